@@ -1,0 +1,73 @@
+use std::path::PathBuf;
+
+use clap::{Args, Subcommand};
+
+use lidar_mcap::bench::BenchRow;
+use lidar_mcap::dataset::{ReadOptions, SemanticKittiSequence, Sequence};
+
+/// Benchmarks that print a table: medians of several runs, each next to a baseline measured in the
+/// same run (the machines are noisy; compare ratios, not absolute times).
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    pub which: BenchCommand,
+    /// Runs per measurement.
+    #[arg(long, default_value_t = 5, global = true)]
+    pub runs: usize,
+    /// Print JSON rows instead of a table.
+    #[arg(long, global = true)]
+    pub json: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Ingest throughput (MB/s of .bin input) vs the raw read speed of the same files.
+    ///
+    /// Example: lidar-mcap bench ingest ../shared/data/semantickitti-real --sequence 00
+    Ingest {
+        /// SemanticKITTI root.
+        root: PathBuf,
+        #[arg(long, default_value = "00")]
+        sequence: String,
+    },
+}
+
+pub fn run(args: BenchArgs) -> anyhow::Result<()> {
+    let rows = match args.which {
+        BenchCommand::Ingest { root, sequence } => {
+            let options = ReadOptions {
+                allow_missing_labels: true,
+                ..Default::default()
+            };
+            let seq = SemanticKittiSequence::open(&root, &sequence, &options)?;
+            let files: Vec<PathBuf> = seq
+                .frames()
+                .iter()
+                .map(|f| seq.directory().join("velodyne").join(format!("{f:06}.bin")))
+                .collect();
+            lidar_mcap::stages::ingest::benchmark(&seq, &files, args.runs)?
+        }
+    };
+    print_rows(&rows, args.json)
+}
+
+pub fn print_rows(rows: &[BenchRow], json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(rows)?);
+        return Ok(());
+    }
+    println!("| benchmark | median | unit | runs | notes |");
+    println!("| --- | ---: | --- | --- | --- |");
+    for r in rows {
+        let runs: Vec<String> = r.runs.iter().map(|v| format!("{v:.4}")).collect();
+        println!(
+            "| {} | {:.4} | {} | {} | {} |",
+            r.name,
+            r.median,
+            r.unit,
+            runs.join(", "),
+            r.note
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,140 @@
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Args, ValueEnum};
+
+use lidar_mcap::map::{MapConfig, VoxelMode};
+use lidar_mcap::mcap_io::McapOptions;
+use lidar_mcap::stages::map::{MapProgress, MapStageOptions, run_map};
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum VoxelModeArg {
+    /// Keep the first point of each voxel (LiDiff / MinkowskiEngine).
+    First,
+    /// Keep the centroid of each voxel (Open3D voxel_down_sample).
+    Centroid,
+}
+
+/// Build the static ground-truth map and per-scan ground truth (LiDiff's recipe).
+///
+/// Pass 1 aggregates every scan into a voxel map in the world frame: labels masked to 16 bits and
+/// kept where 1 < label < 252 (drops unlabeled, outlier and moving classes), points within
+/// --min-range of the sensor dropped, one point per --voxel-size voxel. Without labels (KITTI-360)
+/// all points are kept; --min-scans K then drops voxels seen in fewer than K scans (moving things).
+/// Pass 2 copies every input record and adds, per scan, /ground_truth/points (frame "velodyne",
+/// same timestamp): map points within --radius of the sensor, z > --min-z, in the 10 m cells the
+/// scan occupies; then /map/points (frame "world") and a "lidar-mcap.map" metadata record.
+///
+/// Example: lidar-mcap map 00.mcap 00-map.mcap --radius 50
+#[derive(Debug, Args)]
+pub struct MapArgs {
+    /// Input MCAP written by `lidar-mcap ingest`.
+    pub input: PathBuf,
+    /// Output MCAP (the input's records plus the map channels).
+    pub output: PathBuf,
+    /// Topic of the input scans.
+    #[arg(long, default_value = "/velodyne/points")]
+    pub topic: String,
+    /// Map voxel edge in metres.
+    #[arg(long, default_value_t = 0.1)]
+    pub voxel_size: f32,
+    #[arg(long, value_enum, default_value_t = VoxelModeArg::First)]
+    pub voxel_mode: VoxelModeArg,
+    /// Points closer than this to the sensor (the ego vehicle) are not mapped.
+    #[arg(long, default_value_t = 3.5)]
+    pub min_range: f32,
+    /// Scans without labels: keep voxels observed in at least this many scans.
+    #[arg(long, default_value_t = 1)]
+    pub min_scans: u32,
+    /// Ground-truth radius around the sensor, metres (3-D distance).
+    #[arg(long, default_value_t = 50.0)]
+    pub radius: f32,
+    /// Ground truth keeps z > this (sensor frame).
+    #[arg(long, default_value_t = -4.0, allow_hyphen_values = true)]
+    pub min_z: f32,
+    /// Ground truth keeps z < this (LiDiff's evaluation band uses 4.4).
+    #[arg(long, allow_hyphen_values = true)]
+    pub max_z: Option<f32>,
+    /// Shorthand for --max-z 4.4.
+    #[arg(long, conflicts_with = "max_z")]
+    pub eval_band: bool,
+    /// Ground truth keeps only map points in the (x, y) cells of this size that the scan occupies.
+    #[arg(long, default_value_t = 10.0)]
+    pub cell_size: f32,
+    /// Do not restrict ground truth to the cells the scan occupies.
+    #[arg(long)]
+    pub all_cells: bool,
+    /// Split /map/points into messages of at most this many points.
+    #[arg(long, default_value_t = 2_000_000)]
+    pub max_map_message_points: usize,
+}
+
+pub fn run(a: MapArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(a.voxel_size > 0.0, "--voxel-size must be positive");
+    anyhow::ensure!(a.radius > 0.0, "--radius must be positive");
+    let options = MapStageOptions {
+        config: MapConfig {
+            voxel_size: a.voxel_size,
+            voxel_mode: match a.voxel_mode {
+                VoxelModeArg::First => VoxelMode::First,
+                VoxelModeArg::Centroid => VoxelMode::Centroid,
+            },
+            min_range: a.min_range,
+            min_scans_per_voxel: a.min_scans,
+            radius: a.radius,
+            min_z: a.min_z,
+            max_z: if a.eval_band { Some(4.4) } else { a.max_z },
+            cell_size: (!a.all_cells).then_some(a.cell_size),
+        },
+        topic: a.topic,
+        max_points_per_map_message: a.max_map_message_points,
+        mcap: McapOptions::default(),
+    };
+    let total = lidar_mcap::stages::info::summarize(&a.input)
+        .ok()
+        .and_then(|s| {
+            s.channels
+                .iter()
+                .find(|c| c.topic == options.topic)
+                .map(|c| c.messages as usize)
+        })
+        .unwrap_or(0);
+    let build = super::progress::bar(total, "map pass 1/2 (build)", "scans");
+    let mut crop = None;
+    let summary = run_map(&a.input, &a.output, &options, &mut |p| match p {
+        MapProgress::Build { scans } => build.set_position(scans as u64),
+        MapProgress::Crop { scans } => {
+            if crop.is_none() {
+                build.finish_and_clear();
+            }
+            crop.get_or_insert_with(|| {
+                super::progress::bar(total, "map pass 2/2 (ground truth)", "scans")
+            })
+            .set_position(scans as u64)
+        }
+    })
+    .with_context(|| {
+        format!(
+            "map {} → {} failed; no output written",
+            a.input.display(),
+            a.output.display()
+        )
+    })?;
+    build.finish_and_clear();
+    if let Some(c) = crop {
+        c.finish_and_clear();
+    }
+    eprintln!(
+        "mapped {} scans: {} of {} points kept → {} map points; ground truth {:.0} points/scan; build {:.2} s, crops {:.2} s; wrote {} ({:.2} MB)",
+        summary.scans,
+        summary.points_kept,
+        summary.points_in,
+        summary.map_points,
+        summary.ground_truth_points_mean,
+        summary.build_seconds,
+        summary.crop_seconds,
+        a.output.display(),
+        summary.output_bytes as f64 / 1e6
+    );
+    Ok(())
+}

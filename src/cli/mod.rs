@@ -1,0 +1,52 @@
+//! The command line: clap types and one file per subcommand. Only this module and `main.rs` know
+//! clap; each subcommand turns its flags into library options and calls the library.
+
+mod bench;
+mod info;
+mod ingest;
+mod map;
+mod progress;
+
+use clap::{Parser, Subcommand};
+
+/// LiDAR driving datasets → MCAP, ground-truth maps, and few-step diffusion scene completion.
+///
+/// Every output is written to a temp file beside the destination and renamed on success, so a
+/// failed run leaves nothing half-written. Results go to stdout, progress and diagnostics to stderr.
+#[derive(Debug, Parser)]
+#[command(
+    name = "lidar-mcap",
+    version,
+    about,
+    long_about,
+    propagate_version = true
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Convert a dataset sequence (SemanticKITTI or KITTI-360 layout) to MCAP.
+    #[command(subcommand)]
+    Ingest(ingest::IngestCommand),
+    /// Summarise an MCAP file from its summary section: channels, counts, time range, metadata.
+    ///
+    /// Example: lidar-mcap info 00.mcap --json
+    Info(info::InfoArgs),
+    /// Build the static ground-truth map and per-scan ground truth from an ingested MCAP.
+    Map(map::MapArgs),
+    /// Benchmarks with same-run baselines (ingest, map, eval, simulate, model).
+    Bench(bench::BenchArgs),
+}
+
+/// Runs the parsed command.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Ingest(cmd) => ingest::run(cmd),
+        Command::Info(args) => info::run(args),
+        Command::Map(args) => map::run(args),
+        Command::Bench(args) => bench::run(args),
+    }
+}

@@ -1,0 +1,268 @@
+//! KITTI-360 raw scans with the vehicle poses of `data_poses`:
+//! `ROOT/data_3d_raw/2013_05_28_drive_SSSS_sync/velodyne_points/{data/*.bin, timestamps.txt}`,
+//! `ROOT/data_poses/2013_05_28_drive_SSSS_sync/poses.txt` (frame-indexed, not every frame has one)
+//! and `ROOT/calibration/{calib_cam_to_velo.txt, calib_cam_to_pose.txt}`.
+//!
+//! `world_from_velodyne = poses[frame] · pose_from_cam0 · (velo_from_cam0)⁻¹`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use super::kitti_files::{numbered_files, pose_from_3x4, read_scan_bin, read_text, require_dir};
+use super::{DatasetKind, ReadOptions, Sequence};
+use crate::cloud::Scan;
+use crate::error::{Error, Result};
+use crate::geometry::Pose;
+
+/// The drive folder name KITTI-360 uses for a sequence number.
+pub fn drive_name(sequence: &str) -> String {
+    format!("2013_05_28_drive_{sequence}_sync")
+}
+
+/// A validated KITTI-360 sequence.
+#[derive(Debug)]
+pub struct Kitti360Sequence {
+    sequence: String,
+    frames: Vec<usize>,
+    scan_paths: Vec<PathBuf>,
+    world_from_lidar: Vec<Pose>,
+    timestamps_nanos: Vec<u64>,
+    skipped: Vec<(usize, String)>,
+    calibration: Vec<(String, Pose)>,
+    input_bytes: u64,
+}
+
+impl Kitti360Sequence {
+    /// Validates the layout for `sequence` (e.g. "0000") and prepares to read the selected frames.
+    /// Frames without a pose are skipped and listed in [`Sequence::skipped`].
+    pub fn open(root: &Path, sequence: &str, options: &ReadOptions) -> Result<Self> {
+        let drive = drive_name(sequence);
+        let raw_dir = root
+            .join("data_3d_raw")
+            .join(&drive)
+            .join("velodyne_points");
+        require_dir(&raw_dir, "velodyne_points")?;
+        let data_dir = raw_dir.join("data");
+        require_dir(&data_dir, "velodyne_points/data")?;
+        let selected: Vec<(usize, PathBuf)> = numbered_files(&data_dir, "bin")?
+            .into_iter()
+            .filter(|(f, _)| options.frames.contains(*f))
+            .collect();
+        if selected.is_empty() {
+            return Err(Error::format(
+                &data_dir,
+                format!("no .bin scans in frames {}", options.frames),
+            ));
+        }
+
+        let timestamps_path = raw_dir.join("timestamps.txt");
+        let timestamps = read_timestamps(&timestamps_path)?;
+        let poses_path = root.join("data_poses").join(&drive).join("poses.txt");
+        let poses = read_frame_poses(&poses_path)?;
+
+        let calib_dir = root.join("calibration");
+        let cam_to_velo_path = calib_dir.join("calib_cam_to_velo.txt");
+        let velo_from_cam0 = read_single_matrix(&cam_to_velo_path)?;
+        let cam_to_pose_path = calib_dir.join("calib_cam_to_pose.txt");
+        let cameras = read_cam_to_pose(&cam_to_pose_path)?;
+        let pose_from_cam0 = cameras
+            .iter()
+            .find(|(k, _)| k == "image_00")
+            .map(|(_, p)| *p)
+            .ok_or_else(|| Error::format(&cam_to_pose_path, "no \"image_00:\" line"))?;
+        let cam0_from_velo = velo_from_cam0
+            .inverse()
+            .ok_or_else(|| Error::format(&cam_to_velo_path, "the matrix is singular"))?;
+        let pose_from_velo = pose_from_cam0.compose(&cam0_from_velo);
+
+        let mut frames = Vec::new();
+        let mut scan_paths = Vec::new();
+        let mut world_from_lidar = Vec::new();
+        let mut timestamps_nanos = Vec::new();
+        let mut skipped = Vec::new();
+        let mut input_bytes = 0;
+        for (frame, path) in selected {
+            let Some(stamp) = timestamps.get(frame) else {
+                return Err(Error::format(
+                    &timestamps_path,
+                    format!(
+                        "{} lines, but scan {frame:010}.bin needs line {}",
+                        timestamps.len(),
+                        frame + 1
+                    ),
+                ));
+            };
+            let Some(world_from_pose) = poses.get(&frame) else {
+                skipped.push((frame, "no pose in data_poses/poses.txt".to_string()));
+                continue;
+            };
+            input_bytes += std::fs::metadata(&path)
+                .map_err(|e| Error::io(&path, e))?
+                .len();
+            frames.push(frame);
+            scan_paths.push(path);
+            world_from_lidar.push(world_from_pose.compose(&pose_from_velo));
+            timestamps_nanos.push(*stamp);
+        }
+        if frames.is_empty() {
+            return Err(Error::format(
+                &poses_path,
+                "none of the selected frames has a pose",
+            ));
+        }
+        let mut calibration = cameras;
+        calibration.push(("cam0_to_velo".to_string(), velo_from_cam0));
+        calibration.push(("velo_to_pose".to_string(), pose_from_velo));
+        Ok(Self {
+            sequence: sequence.to_string(),
+            frames,
+            scan_paths,
+            world_from_lidar,
+            timestamps_nanos,
+            skipped,
+            calibration,
+            input_bytes,
+        })
+    }
+}
+
+impl Sequence for Kitti360Sequence {
+    fn kind(&self) -> DatasetKind {
+        DatasetKind::Kitti360
+    }
+    fn sequence(&self) -> &str {
+        &self.sequence
+    }
+    fn frames(&self) -> &[usize] {
+        &self.frames
+    }
+    fn skipped(&self) -> &[(usize, String)] {
+        &self.skipped
+    }
+    fn read(&self, position: usize) -> Result<Scan> {
+        let path = self
+            .scan_paths
+            .get(position)
+            .ok_or_else(|| Error::invalid(format!("scan position {position} out of range")))?;
+        Ok(Scan {
+            index: self.frames[position],
+            timestamp_nanos: self.timestamps_nanos[position],
+            world_from_lidar: self.world_from_lidar[position],
+            cloud: read_scan_bin(path)?,
+        })
+    }
+    fn calibration(&self) -> Vec<(String, Pose)> {
+        self.calibration.clone()
+    }
+    fn input_bytes(&self) -> u64 {
+        self.input_bytes
+    }
+    fn has_labels(&self) -> bool {
+        false
+    }
+}
+
+/// Parses `YYYY-MM-DD HH:MM:SS.fffffffff` (UTC) to nanoseconds since the Unix epoch.
+pub fn parse_timestamp(text: &str) -> Option<u64> {
+    let t = chrono::NaiveDateTime::parse_from_str(text.trim(), "%Y-%m-%d %H:%M:%S%.f").ok()?;
+    u64::try_from(t.and_utc().timestamp_nanos_opt()?).ok()
+}
+
+fn read_timestamps(path: &Path) -> Result<Vec<u64>> {
+    let text = read_text(path)?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            parse_timestamp(l).ok_or_else(|| {
+                Error::parse(
+                    path,
+                    i + 1,
+                    format!(
+                        "{:?} is not a timestamp like 2013-05-28 08:46:02.903844544",
+                        l.trim()
+                    ),
+                )
+            })
+        })
+        .collect()
+}
+
+/// `frame r11 r12 r13 t1 r21 r22 r23 t2 r31 r32 r33 t3` per line.
+fn read_frame_poses(path: &Path) -> Result<BTreeMap<usize, Pose>> {
+    let text = read_text(path)?;
+    let mut out = BTreeMap::new();
+    for (i, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let (frame, rest) = line
+            .trim()
+            .split_once(char::is_whitespace)
+            .ok_or_else(|| Error::parse(path, i + 1, "expected a frame number and 12 numbers"))?;
+        let frame: usize = frame
+            .parse()
+            .map_err(|_| Error::parse(path, i + 1, format!("{frame:?} is not a frame number")))?;
+        if out
+            .insert(frame, pose_from_3x4(path, i + 1, rest)?)
+            .is_some()
+        {
+            return Err(Error::parse(
+                path,
+                i + 1,
+                format!("frame {frame} has two poses"),
+            ));
+        }
+    }
+    Ok(out)
+}
+
+fn read_single_matrix(path: &Path) -> Result<Pose> {
+    let text = read_text(path)?;
+    let lines: Vec<(usize, &str)> = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .collect();
+    match lines.as_slice() {
+        [(i, line)] => pose_from_3x4(path, i + 1, line),
+        _ => Err(Error::format(
+            path,
+            format!(
+                "expected one line of 12 numbers, found {} lines",
+                lines.len()
+            ),
+        )),
+    }
+}
+
+fn read_cam_to_pose(path: &Path) -> Result<Vec<(String, Pose)>> {
+    let text = read_text(path)?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let (key, rest) = line.split_once(':').ok_or_else(|| {
+            Error::parse(
+                path,
+                i + 1,
+                format!("expected \"image_0N: 12 numbers\", found {line:?}"),
+            )
+        })?;
+        out.push((key.trim().to_string(), pose_from_3x4(path, i + 1, rest)?));
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn timestamps_parse_to_utc_nanoseconds() {
+        let n = parse_timestamp("2013-05-28 08:46:02.903844544").unwrap();
+        assert_eq!(n, 1_369_730_762_903_844_544);
+        assert!(parse_timestamp("yesterday").is_none());
+    }
+}

@@ -1,0 +1,128 @@
+//! Dataset readers: each turns a dataset's own folder layout into [`Scan`]s, one at a time, after
+//! validating everything that can be validated up front (folders, calibration, pose and timestamp
+//! counts, label coverage) so a long ingest does not fail at scan 4000.
+
+pub mod kitti360;
+mod kitti_files;
+pub mod semantickitti;
+
+use std::fmt;
+use std::str::FromStr;
+
+use crate::cloud::Scan;
+use crate::error::{Error, Result};
+use crate::geometry::Pose;
+
+pub use kitti360::Kitti360Sequence;
+pub use semantickitti::SemanticKittiSequence;
+
+/// The dataset layouts we read (and the simulator writes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DatasetKind {
+    SemanticKitti,
+    Kitti360,
+}
+
+impl DatasetKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DatasetKind::SemanticKitti => "semantickitti",
+            DatasetKind::Kitti360 => "kitti360",
+        }
+    }
+}
+
+impl fmt::Display for DatasetKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A half-open range of frame numbers, written `A..B` (B excluded), `A..=B`, `A..` or `..B`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FrameRange {
+    pub start: usize,
+    /// Exclusive end; `None` means up to the last frame.
+    pub end: Option<usize>,
+}
+
+impl FrameRange {
+    pub fn contains(&self, frame: usize) -> bool {
+        frame >= self.start && self.end.is_none_or(|end| frame < end)
+    }
+}
+
+impl FromStr for FrameRange {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Self> {
+        let bad = || {
+            Error::invalid(format!(
+                "frame range {s:?}: expected A..B, A..=B, A.. or ..B"
+            ))
+        };
+        let (a, b, inclusive) = if let Some((a, b)) = s.split_once("..=") {
+            (a, b, true)
+        } else if let Some((a, b)) = s.split_once("..") {
+            (a, b, false)
+        } else {
+            return Err(bad());
+        };
+        let start = if a.is_empty() {
+            0
+        } else {
+            a.trim().parse().map_err(|_| bad())?
+        };
+        let end = if b.is_empty() {
+            if inclusive {
+                return Err(bad());
+            }
+            None
+        } else {
+            let b: usize = b.trim().parse().map_err(|_| bad())?;
+            Some(if inclusive { b + 1 } else { b })
+        };
+        if end.is_some_and(|e| e <= start) {
+            return Err(Error::invalid(format!("frame range {s:?} is empty")));
+        }
+        Ok(FrameRange { start, end })
+    }
+}
+
+impl fmt::Display for FrameRange {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.end {
+            Some(end) => write!(f, "{}..{}", self.start, end),
+            None => write!(f, "{}..", self.start),
+        }
+    }
+}
+
+/// Options common to every reader.
+#[derive(Debug, Clone, Default)]
+pub struct ReadOptions {
+    pub frames: FrameRange,
+    /// Accept a sequence in which only some scans have a label file.
+    pub allow_missing_labels: bool,
+    /// Nanoseconds added to SemanticKITTI's relative `times.txt` seconds (see [`semantickitti::DEFAULT_EPOCH_NANOS`]).
+    pub epoch_nanos: Option<u64>,
+}
+
+/// A validated sequence ready to be read scan by scan.
+pub trait Sequence: Send + Sync {
+    fn kind(&self) -> DatasetKind;
+    /// The sequence id as the dataset names it ("00", "0000").
+    fn sequence(&self) -> &str;
+    /// Frame numbers that will be read, in order.
+    fn frames(&self) -> &[usize];
+    /// Frames inside the requested range that are skipped, with the reason (e.g. no pose).
+    fn skipped(&self) -> &[(usize, String)];
+    /// Reads the `position`-th selected scan (not the frame number).
+    fn read(&self, position: usize) -> Result<Scan>;
+    /// Named calibration matrices, recorded in the MCAP metadata.
+    fn calibration(&self) -> Vec<(String, Pose)>;
+    /// Total bytes of the scan files that will be read (for throughput reports).
+    fn input_bytes(&self) -> u64;
+    /// Whether scans carry labels.
+    fn has_labels(&self) -> bool;
+}

@@ -1,0 +1,359 @@
+//! The aggregated static ground-truth map (LiDiff's `map_from_scans` recipe), built incrementally:
+//! each scan's points go straight into a voxel hash set, so the cost per scan does not grow with the
+//! map (the reference re-voxelises the whole map after every scan, O(n²) over a sequence).
+
+use std::collections::HashMap;
+
+use crate::cloud::Cloud;
+use crate::geometry::{Point, Pose, VoxelKey, norm, voxel_at_point};
+use crate::labels;
+
+/// Which point a voxel keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum VoxelMode {
+    /// The first point that fell into the voxel (LiDiff's MinkowskiEngine `sparse_quantize`).
+    First,
+    /// The centroid of every point that fell into the voxel (Open3D's `voxel_down_sample`).
+    Centroid,
+}
+
+/// Parameters of the map build and the per-scan ground-truth crop (LiDiff's numbers by default).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct MapConfig {
+    pub voxel_size: f32,
+    pub voxel_mode: VoxelMode,
+    /// Points within this range of the sensor (the ego vehicle) are dropped.
+    pub min_range: f32,
+    /// Scans without labels: keep only voxels observed in at least this many scans, a simple
+    /// dynamic-object filter (moving things occupy a voxel briefly). 1 keeps everything.
+    pub min_scans_per_voxel: u32,
+    /// Crop: map points within this 3-D distance of the scan position.
+    pub radius: f32,
+    /// Crop: keep z > `min_z` in the sensor frame.
+    pub min_z: f32,
+    /// Crop: optionally keep z < `max_z` (LiDiff's evaluation band uses 4.4).
+    pub max_z: Option<f32>,
+    /// Crop: keep map points in the `cell_size` × `cell_size` (x, y) cells of the sensor frame that
+    /// the scan itself occupies. `None` disables the restriction.
+    pub cell_size: Option<f32>,
+}
+
+impl Default for MapConfig {
+    fn default() -> Self {
+        Self {
+            voxel_size: 0.1,
+            voxel_mode: VoxelMode::First,
+            min_range: 3.5,
+            min_scans_per_voxel: 1,
+            radius: 50.0,
+            min_z: -4.0,
+            max_z: None,
+            cell_size: Some(10.0),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Voxel {
+    sum: [f64; 3],
+    first: Point,
+    count: u32,
+    label: u32,
+    scans: u32,
+    last_scan: u32,
+}
+
+/// Edge of the square world tiles that index the finished map for crops.
+const TILE_SIZE: f32 = 10.0;
+
+/// The static map: one point per voxel, in the world frame.
+#[derive(Debug, Default)]
+pub struct GroundTruthMap {
+    voxels: HashMap<VoxelKey, Voxel>,
+    scans: u32,
+    points_in: u64,
+    points_kept: u64,
+    labelled_scans: u32,
+}
+
+/// The finished map with a tile index for fast radius crops.
+#[derive(Debug)]
+pub struct FrozenMap {
+    pub points: Vec<Point>,
+    /// Raw label of each point (0 where the scans had none).
+    pub labels: Vec<u32>,
+    tiles: HashMap<(i32, i32), Vec<u32>>,
+}
+
+impl GroundTruthMap {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds one scan (sensor frame) taken at `world_from_lidar`.
+    pub fn insert_scan(&mut self, cloud: &Cloud, world_from_lidar: &Pose, config: &MapConfig) {
+        let scan_index = self.scans;
+        self.scans += 1;
+        if cloud.labels.is_some() {
+            self.labelled_scans += 1;
+        }
+        for (i, p) in cloud.points.iter().enumerate() {
+            self.points_in += 1;
+            let raw_label = cloud.labels.as_ref().map(|l| l[i]);
+            if let Some(raw) = raw_label
+                && !labels::is_static_labelled(labels::semantic(raw))
+            {
+                continue;
+            }
+            if norm(*p) <= config.min_range {
+                continue;
+            }
+            self.points_kept += 1;
+            let w = world_from_lidar.transform_point(*p);
+            let key = voxel_at_point(w, config.voxel_size);
+            let v = self.voxels.entry(key).or_insert(Voxel {
+                sum: [0.0; 3],
+                first: w,
+                count: 0,
+                label: raw_label.unwrap_or(0),
+                scans: 0,
+                last_scan: u32::MAX,
+            });
+            v.count += 1;
+            if config.voxel_mode == VoxelMode::Centroid {
+                v.sum[0] += w[0] as f64;
+                v.sum[1] += w[1] as f64;
+                v.sum[2] += w[2] as f64;
+            }
+            if v.last_scan != scan_index {
+                v.last_scan = scan_index;
+                v.scans += 1;
+            }
+        }
+    }
+
+    pub fn voxel_count(&self) -> usize {
+        self.voxels.len()
+    }
+
+    pub fn scans(&self) -> u32 {
+        self.scans
+    }
+
+    /// Points offered and points that passed the label and range filters.
+    pub fn counts(&self) -> (u64, u64) {
+        (self.points_in, self.points_kept)
+    }
+
+    /// Ends the build: one point per voxel, sorted by voxel key so the output does not depend on
+    /// hash order, and indexed by world tiles.
+    pub fn freeze(self, config: &MapConfig) -> FrozenMap {
+        let min_scans = if self.labelled_scans > 0 {
+            1
+        } else {
+            config.min_scans_per_voxel.max(1)
+        };
+        let mut entries: Vec<(VoxelKey, Voxel)> = self
+            .voxels
+            .into_iter()
+            .filter(|(_, v)| v.scans >= min_scans)
+            .collect();
+        entries.sort_unstable_by_key(|(k, _)| *k);
+        let mut points = Vec::with_capacity(entries.len());
+        let mut labels = Vec::with_capacity(entries.len());
+        let mut tiles: HashMap<(i32, i32), Vec<u32>> = HashMap::new();
+        for (_, v) in entries {
+            let p = match config.voxel_mode {
+                VoxelMode::First => v.first,
+                VoxelMode::Centroid => {
+                    let n = v.count as f64;
+                    [
+                        (v.sum[0] / n) as f32,
+                        (v.sum[1] / n) as f32,
+                        (v.sum[2] / n) as f32,
+                    ]
+                }
+            };
+            let tile = (
+                (p[0] / TILE_SIZE).floor() as i32,
+                (p[1] / TILE_SIZE).floor() as i32,
+            );
+            tiles.entry(tile).or_default().push(points.len() as u32);
+            points.push(p);
+            labels.push(v.label);
+        }
+        FrozenMap {
+            points,
+            labels,
+            tiles,
+        }
+    }
+}
+
+impl FrozenMap {
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// LiDiff's per-scan ground truth for a scan (sensor frame) at `world_from_lidar`: map points
+    /// within `radius` of the sensor, moved into the sensor frame, z-filtered, restricted to the
+    /// cells the scan occupies. Returns the points with their labels.
+    pub fn crop(
+        &self,
+        scan: &[Point],
+        world_from_lidar: &Pose,
+        config: &MapConfig,
+    ) -> Option<(Vec<Point>, Vec<u32>)> {
+        let lidar_from_world = world_from_lidar.inverse()?;
+        let center = world_from_lidar.translation();
+        let (cx, cy, cz) = (center.x as f32, center.y as f32, center.z as f32);
+        let r = config.radius;
+        let r2 = r * r;
+        let occupied: Option<std::collections::HashSet<(i32, i32)>> =
+            config.cell_size.map(|cell| {
+                scan.iter()
+                    .filter(|p| norm(**p) < r && p[2] > config.min_z)
+                    .map(|p| ((p[0] / cell).floor() as i32, (p[1] / cell).floor() as i32))
+                    .collect()
+            });
+        let (tx0, tx1) = (
+            ((cx - r) / TILE_SIZE).floor() as i32,
+            ((cx + r) / TILE_SIZE).floor() as i32,
+        );
+        let (ty0, ty1) = (
+            ((cy - r) / TILE_SIZE).floor() as i32,
+            ((cy + r) / TILE_SIZE).floor() as i32,
+        );
+        let mut points = Vec::new();
+        let mut labels = Vec::new();
+        for tx in tx0..=tx1 {
+            for ty in ty0..=ty1 {
+                let Some(indices) = self.tiles.get(&(tx, ty)) else {
+                    continue;
+                };
+                for &i in indices {
+                    let w = self.points[i as usize];
+                    let (dx, dy, dz) = (w[0] - cx, w[1] - cy, w[2] - cz);
+                    if dx * dx + dy * dy + dz * dz >= r2 {
+                        continue;
+                    }
+                    let p = lidar_from_world.transform_point(w);
+                    if p[2] <= config.min_z || config.max_z.is_some_and(|m| p[2] >= m) {
+                        continue;
+                    }
+                    if let (Some(occ), Some(cell)) = (&occupied, config.cell_size)
+                        && !occ
+                            .contains(&((p[0] / cell).floor() as i32, (p[1] / cell).floor() as i32))
+                    {
+                        continue;
+                    }
+                    points.push(p);
+                    labels.push(self.labels[i as usize]);
+                }
+            }
+        }
+        Some((points, labels))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cloud(points: Vec<Point>, labels: Option<Vec<u32>>) -> Cloud {
+        Cloud {
+            points,
+            intensity: None,
+            labels,
+        }
+    }
+
+    #[test]
+    fn filters_labels_range_and_keeps_one_point_per_voxel() {
+        let mut map = GroundTruthMap::new();
+        let cfg = MapConfig::default();
+        let pts = vec![
+            [10.0, 0.0, 0.0],
+            [10.01, 0.01, 0.0],
+            [1.0, 0.0, 0.0],
+            [20.0, 0.0, 0.0],
+            [30.0, 0.0, 0.0],
+        ];
+        map.insert_scan(
+            &cloud(pts, Some(vec![40, 40, 40, 252, 1])),
+            &Pose::identity(),
+            &cfg,
+        );
+        let frozen = map.freeze(&cfg);
+        assert_eq!(frozen.points, vec![[10.0, 0.0, 0.0]]);
+        assert_eq!(frozen.labels, vec![40]);
+    }
+
+    #[test]
+    fn centroid_mode_averages() {
+        let mut map = GroundTruthMap::new();
+        let cfg = MapConfig {
+            voxel_mode: VoxelMode::Centroid,
+            ..Default::default()
+        };
+        map.insert_scan(
+            &cloud(vec![[10.02, 0.02, 0.02], [10.04, 0.04, 0.04]], None),
+            &Pose::identity(),
+            &cfg,
+        );
+        let p = map.freeze(&cfg).points[0];
+        assert!((p[0] - 10.03).abs() < 1e-5 && (p[1] - 0.03).abs() < 1e-5);
+    }
+
+    #[test]
+    fn dynamic_filter_without_labels_needs_repeated_observations() {
+        let mut map = GroundTruthMap::new();
+        let cfg = MapConfig {
+            min_scans_per_voxel: 2,
+            ..Default::default()
+        };
+        map.insert_scan(
+            &cloud(vec![[10.0, 0.0, 0.0], [15.0, 0.0, 0.0]], None),
+            &Pose::identity(),
+            &cfg,
+        );
+        map.insert_scan(
+            &cloud(vec![[10.0, 0.0, 0.0], [18.0, 0.0, 0.0]], None),
+            &Pose::identity(),
+            &cfg,
+        );
+        assert_eq!(map.freeze(&cfg).points, vec![[10.0, 0.0, 0.0]]);
+    }
+
+    #[test]
+    fn crop_respects_radius_z_and_cells() {
+        let mut map = GroundTruthMap::new();
+        let cfg = MapConfig::default();
+        let pts = vec![
+            [10.0, 0.0, 0.0],
+            [60.0, 0.0, 0.0],
+            [10.0, 0.0, -5.0],
+            [-30.0, 0.0, 0.0],
+            [10.0, 5.0, 1.0],
+        ];
+        map.insert_scan(&cloud(pts, None), &Pose::identity(), &cfg);
+        let frozen = map.freeze(&cfg);
+        let pose = Pose::from_translation_rotation(
+            nalgebra::Vector3::new(1.0, 0.0, 0.0),
+            Default::default(),
+        );
+        // The scan occupies only the cell x ∈ [0, 10), y ∈ [0, 10) of the sensor frame.
+        let (gt, _) = frozen.crop(&[[5.0, 5.0, 0.0]], &pose, &cfg).unwrap();
+        assert_eq!(gt, vec![[9.0, 0.0, 0.0], [9.0, 5.0, 1.0]]);
+        let no_cells = MapConfig {
+            cell_size: None,
+            ..Default::default()
+        };
+        let (gt, _) = frozen.crop(&[[5.0, 5.0, 0.0]], &pose, &no_cells).unwrap();
+        assert_eq!(gt.len(), 3, "{gt:?}");
+    }
+}

@@ -1,0 +1,258 @@
+//! Streaming MCAP input over any byte source, with chunk and data-section CRCs checked: memory
+//! holds one chunk at a time, never the file. Plus summary-only reads for `info`.
+
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::Read;
+use std::path::Path;
+use std::sync::Arc;
+
+use mcap::records::{MessageHeader, Record};
+use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+
+use crate::error::{Error, Result};
+
+/// A schema seen in the input.
+#[derive(Debug, Clone)]
+pub struct SchemaInfo {
+    pub id: u16,
+    pub name: String,
+    pub encoding: String,
+    pub data: Vec<u8>,
+}
+
+/// A channel seen in the input, with its schema.
+#[derive(Debug, Clone)]
+pub struct ChannelInfo {
+    pub id: u16,
+    pub topic: String,
+    pub message_encoding: String,
+    pub metadata: std::collections::BTreeMap<String, String>,
+    pub schema: Option<Arc<SchemaInfo>>,
+}
+
+impl ChannelInfo {
+    pub fn schema_name(&self) -> &str {
+        self.schema.as_ref().map(|s| s.name.as_str()).unwrap_or("")
+    }
+}
+
+/// What the stream yields.
+#[derive(Debug)]
+pub enum InputEvent {
+    /// A data-section record other than a message (schema, channel, attachment, metadata, private
+    /// records). Summary-section repeats and indexes are not yielded: writers regenerate them.
+    Record(Record<'static>),
+    /// A message with its channel.
+    Message {
+        channel: Arc<ChannelInfo>,
+        header: MessageHeader,
+        data: Vec<u8>,
+    },
+}
+
+/// Reads records in file order from a byte source.
+pub struct McapInput<R: Read> {
+    source: R,
+    reader: LinearReader,
+    schemas: HashMap<u16, Arc<SchemaInfo>>,
+    channels: HashMap<u16, Arc<ChannelInfo>>,
+    name: String,
+    finished_data: bool,
+}
+
+impl McapInput<File> {
+    pub fn open(path: &Path) -> Result<Self> {
+        let file = File::open(path).map_err(|e| Error::io(path, e))?;
+        Ok(Self::new(file, path.display().to_string()))
+    }
+}
+
+impl<R: Read> McapInput<R> {
+    /// `name` is used in error messages.
+    pub fn new(source: R, name: String) -> Self {
+        let options = LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true);
+        Self {
+            source,
+            reader: LinearReader::new_with_options(options),
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            name,
+            finished_data: false,
+        }
+    }
+
+    fn fail(&self, e: impl std::fmt::Display) -> Error {
+        Error::invalid(format!("{}: not a readable MCAP file: {e}", self.name))
+    }
+
+    /// The next event, or `None` at the end of the file.
+    pub fn next_event(&mut self) -> Option<Result<InputEvent>> {
+        loop {
+            let event = match self.reader.next_event()? {
+                Ok(ev) => ev,
+                Err(e) => return Some(Err(self.fail(e))),
+            };
+            let record = match event {
+                LinearReadEvent::ReadRequest(need) => {
+                    let buf = self.reader.insert(need);
+                    match self.source.read(buf) {
+                        Ok(n) => {
+                            self.reader.notify_read(n);
+                            continue;
+                        }
+                        Err(e) => return Some(Err(Error::io(&self.name, e))),
+                    }
+                }
+                LinearReadEvent::Record { opcode, data } => {
+                    match mcap::parse_record(opcode, data) {
+                        Ok(r) => r.into_owned(),
+                        Err(e) => return Some(Err(self.fail(e))),
+                    }
+                }
+            };
+            if self.finished_data {
+                continue; // summary section: repeats of what we already yielded, and indexes
+            }
+            match record {
+                Record::DataEnd(_) => {
+                    self.finished_data = true;
+                }
+                Record::Header(_)
+                | Record::Footer(_)
+                | Record::MessageIndex(_)
+                | Record::ChunkIndex(_)
+                | Record::AttachmentIndex(_)
+                | Record::Statistics(_)
+                | Record::MetadataIndex(_)
+                | Record::SummaryOffset(_)
+                | Record::Chunk { .. } => {}
+                Record::Schema { header, data } => {
+                    let info = Arc::new(SchemaInfo {
+                        id: header.id,
+                        name: header.name.clone(),
+                        encoding: header.encoding.clone(),
+                        data: data.to_vec(),
+                    });
+                    self.schemas.insert(header.id, info);
+                    return Some(Ok(InputEvent::Record(Record::Schema { header, data })));
+                }
+                Record::Channel(ch) => {
+                    let schema = if ch.schema_id == 0 {
+                        None
+                    } else {
+                        match self.schemas.get(&ch.schema_id) {
+                            Some(s) => Some(s.clone()),
+                            None => {
+                                return Some(Err(self.fail(format!(
+                                    "channel {} ({}) refers to unknown schema {}",
+                                    ch.id, ch.topic, ch.schema_id
+                                ))));
+                            }
+                        }
+                    };
+                    self.channels.insert(
+                        ch.id,
+                        Arc::new(ChannelInfo {
+                            id: ch.id,
+                            topic: ch.topic.clone(),
+                            message_encoding: ch.message_encoding.clone(),
+                            metadata: ch.metadata.clone(),
+                            schema,
+                        }),
+                    );
+                    return Some(Ok(InputEvent::Record(Record::Channel(ch))));
+                }
+                Record::Message { header, data } => {
+                    let Some(channel) = self.channels.get(&header.channel_id).cloned() else {
+                        return Some(Err(
+                            self.fail(format!("message on unknown channel {}", header.channel_id))
+                        ));
+                    };
+                    return Some(Ok(InputEvent::Message {
+                        channel,
+                        header,
+                        data: data.into_owned(),
+                    }));
+                }
+                other => return Some(Ok(InputEvent::Record(other))),
+            }
+        }
+    }
+}
+
+/// Copies non-message records (schemas, channels, attachments, metadata, private records) to an
+/// output, keeping their ids, so a stage's output holds every input record.
+pub fn copy_record(out: &mut super::McapOutput, record: &Record<'static>) -> Result<()> {
+    let w = out.writer();
+    match record {
+        Record::Schema { header, data } => {
+            w.add_schema_with_id(header.id, &header.name, &header.encoding, data)?;
+        }
+        Record::Channel(ch) => {
+            w.add_channel_with_id(
+                ch.id,
+                ch.schema_id,
+                &ch.topic,
+                &ch.message_encoding,
+                &ch.metadata,
+            )?;
+        }
+        Record::Attachment { header, data, .. } => {
+            w.attach(&mcap::Attachment {
+                log_time: header.log_time,
+                create_time: header.create_time,
+                name: header.name.clone(),
+                media_type: header.media_type.clone(),
+                data: std::borrow::Cow::Borrowed(data),
+            })?;
+        }
+        Record::Metadata(m) => w.write_metadata(m)?,
+        Record::Unknown { opcode, data } if *opcode >= 0x80 => {
+            w.write_private_record(*opcode, data, Default::default())?;
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+/// Schema and channel ids used by an input, from its summary when it has one; stages allocate
+/// their new ids above these so nothing collides with records copied later.
+pub fn max_ids(path: &Path) -> Result<(u16, u16)> {
+    let summary = read_summary(path)?;
+    Ok(match summary {
+        Some(s) => (
+            s.schemas.keys().copied().max().unwrap_or(0),
+            s.channels.keys().copied().max().unwrap_or(0),
+        ),
+        None => (0x7F00, 0x7F00),
+    })
+}
+
+/// The summary section (no chunk is read), if the file has one.
+pub fn read_summary(path: &Path) -> Result<Option<mcap::Summary>> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    // SAFETY: the map is read-only and lives only inside this function; a concurrent truncation by
+    // another process would fault, which is the accepted risk of every mmap-based MCAP reader.
+    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
+    mcap::Summary::read(&map)
+        .map_err(|e| Error::invalid(format!("{}: not a readable MCAP file: {e}", path.display())))
+}
+
+/// Metadata records named in the summary's metadata index, read by offset.
+pub fn read_metadata(path: &Path) -> Result<Vec<mcap::records::Metadata>> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    // SAFETY: as in `read_summary`.
+    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
+    let Some(summary) = mcap::Summary::read(&map)? else {
+        return Ok(Vec::new());
+    };
+    summary
+        .metadata_indexes
+        .iter()
+        .map(|idx| mcap::read::metadata(&map, idx).map_err(Error::from))
+        .collect()
+}

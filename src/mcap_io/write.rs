@@ -1,0 +1,163 @@
+//! An MCAP output that only appears at its final path once it is complete: records go to a temp
+//! file in the destination folder, renamed over the destination by [`McapOutput::finish`]. A
+//! failed or interrupted stage leaves no half-written file behind.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use mcap::records::{MessageHeader, Metadata};
+use mcap::{Compression, WriteOptions, Writer};
+use tempfile::NamedTempFile;
+
+use crate::error::{Error, Result};
+
+/// How outputs are chunked and compressed.
+#[derive(Debug, Clone)]
+pub struct McapOptions {
+    /// zstd level (1 is fast and already shrinks float point data well).
+    pub zstd_level: u32,
+    pub chunk_size: u64,
+}
+
+impl Default for McapOptions {
+    fn default() -> Self {
+        Self {
+            zstd_level: 1,
+            chunk_size: 4 * 1024 * 1024,
+        }
+    }
+}
+
+/// A seekable MCAP writer bound to a temp file that becomes `path` on success.
+pub struct McapOutput {
+    writer: Writer<BufWriter<File>>,
+    temp: NamedTempFile,
+    path: PathBuf,
+}
+
+impl McapOutput {
+    pub fn create(path: &Path, options: &McapOptions) -> Result<Self> {
+        let dir = match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        if !dir.is_dir() {
+            return Err(Error::format(&dir, "output folder does not exist"));
+        }
+        let name = path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or("out.mcap");
+        let temp = tempfile::Builder::new()
+            .prefix(&format!(".{name}."))
+            .suffix(".partial")
+            .tempfile_in(&dir)
+            .map_err(|e| Error::io(&dir, e))?;
+        let file = temp
+            .as_file()
+            .try_clone()
+            .map_err(|e| Error::io(temp.path(), e))?;
+        let writer = WriteOptions::new()
+            .compression(Some(Compression::Zstd))
+            .compression_level(options.zstd_level)
+            .chunk_size(Some(options.chunk_size))
+            .library(format!("lidar-mcap {}", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::with_capacity(1 << 20, file))?;
+        Ok(Self {
+            writer,
+            temp,
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// Registers a channel carrying a Foxglove protobuf type `T` on `topic`.
+    pub fn add_foxglove_channel<T: foxglove::Encode>(&mut self, topic: &str) -> Result<u16> {
+        let schema =
+            T::get_schema().ok_or_else(|| Error::invalid("Foxglove type without schema"))?;
+        let schema_id = self
+            .writer
+            .add_schema(&schema.name, &schema.encoding, &schema.data)?;
+        Ok(self.writer.add_channel(
+            schema_id,
+            topic,
+            &T::get_message_encoding(),
+            &BTreeMap::new(),
+        )?)
+    }
+
+    /// Registers a JSON channel with a JSON Schema (Foxglove's plot panel reads these).
+    pub fn add_json_channel(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        json_schema: &str,
+    ) -> Result<u16> {
+        let schema_id = self.writer.add_schema(
+            schema_name,
+            super::topics::JSON_SCHEMA,
+            json_schema.as_bytes(),
+        )?;
+        Ok(self
+            .writer
+            .add_channel(schema_id, topic, super::topics::JSON, &BTreeMap::new())?)
+    }
+
+    /// Writes a protobuf message on a registered channel; `log_time` doubles as publish time.
+    pub fn write_proto<M: prost::Message>(
+        &mut self,
+        channel_id: u16,
+        sequence: u32,
+        log_time: u64,
+        msg: &M,
+    ) -> Result<()> {
+        let bytes = msg.encode_to_vec();
+        self.write_raw(
+            &MessageHeader {
+                channel_id,
+                sequence,
+                log_time,
+                publish_time: log_time,
+            },
+            &bytes,
+        )
+    }
+
+    pub fn write_raw(&mut self, header: &MessageHeader, data: &[u8]) -> Result<()> {
+        Ok(self.writer.write_to_known_channel(header, data)?)
+    }
+
+    pub fn write_metadata(&mut self, name: &str, values: BTreeMap<String, String>) -> Result<()> {
+        Ok(self.writer.write_metadata(&Metadata {
+            name: name.to_string(),
+            metadata: values,
+        })?)
+    }
+
+    /// Direct access for copying records with their original ids.
+    pub fn writer(&mut self) -> &mut Writer<BufWriter<File>> {
+        &mut self.writer
+    }
+
+    /// Writes the summary, flushes and renames the temp file to the destination. Returns the
+    /// output size in bytes.
+    pub fn finish(mut self) -> Result<u64> {
+        self.writer.finish()?;
+        let buf = self.writer.into_inner();
+        let file = buf
+            .into_inner()
+            .map_err(|e| Error::io(self.temp.path(), e.into_error()))?;
+        file.sync_all()
+            .map_err(|e| Error::io(self.temp.path(), e))?;
+        let size = file
+            .metadata()
+            .map_err(|e| Error::io(self.temp.path(), e))?
+            .len();
+        drop(file);
+        self.temp
+            .persist(&self.path)
+            .map_err(|e| Error::io(&self.path, e.error))?;
+        Ok(size)
+    }
+}

@@ -1,0 +1,3 @@
+//! Completion metrics.
+pub mod nearest;
+pub use nearest::{chamfer, chamfer_distances, nearest_distances, ChamferDistances, NeighbourIndex};

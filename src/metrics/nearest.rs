@@ -1,0 +1,569 @@
+//! Exact nearest-neighbour distances between two clouds, the kernel of Chamfer distance and of
+//! precision/recall.
+//!
+//! A straightforward k-d tree (kiddo `ImmutableKdTree` + `query_batch`) spends most of its time
+//! descending from the root for every query and building a median-split tree. Completion metrics
+//! always query one whole cloud against another, so this index exploits spatial coherence instead:
+//!
+//! * **Build = a sort.** Points are quantised to 16 bits per axis over the cloud's bounding cube and
+//!   radix-sorted by Morton (Z-order) code. The tree is the binary radix tree of the sorted codes:
+//!   a node splits where the highest differing code bit flips, so every node is an octree-aligned
+//!   region and its tight bounding box is compact. No median selection, no per-level passes.
+//! * **Queries in Morton order with a warm start.** The query cloud is put in the same order, so
+//!   consecutive queries are neighbours in space. Each query first scans the leaf that held the
+//!   previous query's nearest neighbour; that gives a tight upper bound before the descent, and
+//!   the descent prunes almost everything else by box distance.
+//! * **Both directions share the work.** [`chamfer_distances`] builds one index per cloud (the two
+//!   builds run in parallel) and each index serves as the query order of the other direction.
+//!
+//! Exactness: squared distances are computed in `f32` from the stored `f32` coordinates, and a box
+//! is pruned only when its computed distance is not smaller than the best computed point distance.
+//! IEEE rounding is monotone, so a box's computed distance never exceeds the computed distance of
+//! a point inside it; the result is exactly the minimum over all points of the computed `f32`
+//! squared distance, whatever the traversal order (so results do not depend on thread count).
+//! The found neighbour's distance is then recomputed in `f64`, which makes the value agree with
+//! `f64` reference implementations (Open3D, scipy) to rounding in all but exact near-ties.
+
+use rayon::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::geometry::Point;
+
+/// Points per leaf at most. 16 keeps a leaf scan inside two cache lines per axis and gave the
+/// best time on the real 124k-point scans (8 and 32 were 10-20% slower).
+const LEAF_SIZE: usize = 16;
+
+/// Quantisation bits per axis of the Morton code (48-bit codes, four 12-bit radix passes).
+/// Only the tree's shape depends on it, never the results.
+const MORTON_BITS: u32 = 16;
+
+/// Queries per parallel task. Each task restarts its warm start, so this trades scheduling
+/// granularity against one cold descent per task.
+const QUERY_CHUNK: usize = 2048;
+
+/// Coordinates beyond this magnitude are rejected: squared distances between them could overflow
+/// `f32`, and no LiDAR scan in metres comes near it.
+pub const MAX_COORDINATE: f32 = 1.0e15;
+
+/// A node of the radix tree. Internal nodes have `count == 0` and their children at `first` and
+/// `first + 1`; leaves hold points `first..first + count` of the index's sorted arrays.
+#[derive(Debug, Clone, Copy, Default)]
+struct Node {
+    lo: [f32; 3],
+    hi: [f32; 3],
+    first: u32,
+    count: u32,
+}
+
+/// A cloud sorted in Morton order with a radix tree over it, for exact nearest-neighbour queries.
+#[derive(Debug, Clone)]
+pub struct NeighbourIndex {
+    /// Coordinates in Morton order, one array per axis so that leaf scans vectorise.
+    xs: Vec<f32>,
+    ys: Vec<f32>,
+    zs: Vec<f32>,
+    /// `order[k]` is the index in the input cloud of sorted point `k`.
+    order: Vec<u32>,
+    nodes: Vec<Node>,
+}
+
+impl NeighbourIndex {
+    /// Builds the index of `cloud`. Errors on an empty cloud, on non-finite coordinates and on
+    /// coordinates beyond [`MAX_COORDINATE`], naming the first offending point.
+    pub fn new(cloud: &[Point]) -> Result<Self> {
+        validate_cloud(cloud, "cloud")?;
+        Ok(Self::build(cloud))
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.order.len()
+    }
+
+    /// Always false: an index is never built over an empty cloud.
+    pub fn is_empty(&self) -> bool {
+        self.order.is_empty()
+    }
+
+    /// The builder for an already validated, non-empty cloud.
+    fn build(cloud: &[Point]) -> Self {
+        let (lo, hi) = bounds(cloud);
+        let extent = (0..3).map(|a| hi[a] - lo[a]).fold(0.0f32, f32::max);
+        let cells = ((1u32 << MORTON_BITS) - 1) as f32;
+        // The scale maps the bounding cube onto the quantisation grid; a single repeated point
+        // (extent 0) gets scale 0 and code 0, which the count split below handles.
+        let scale = if extent > 0.0 { cells / extent } else { 0.0 };
+        let mut keyed: Vec<(u64, u32)> = cloud
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let q = |a: usize| (((p[a] - lo[a]) * scale) as u32).min(cells as u32);
+                (morton_code(q(0), q(1), q(2)), i as u32)
+            })
+            .collect();
+        radix_sort(&mut keyed);
+
+        let n = cloud.len();
+        let mut index = NeighbourIndex {
+            xs: Vec::with_capacity(n),
+            ys: Vec::with_capacity(n),
+            zs: Vec::with_capacity(n),
+            order: Vec::with_capacity(n),
+            nodes: Vec::with_capacity(2 * n / LEAF_SIZE * 2 + 1),
+        };
+        for &(_, i) in &keyed {
+            let p = cloud[i as usize];
+            index.xs.push(p[0]);
+            index.ys.push(p[1]);
+            index.zs.push(p[2]);
+            index.order.push(i);
+        }
+        let codes: Vec<u64> = keyed.iter().map(|&(c, _)| c).collect();
+        index.nodes.push(Node::default());
+        index.build_node(0, 0, n, &codes);
+        index
+    }
+
+    /// Fills node `node` for sorted points `start..end` and returns its bounding box.
+    fn build_node(&mut self, node: usize, start: usize, end: usize, codes: &[u64]) -> ([f32; 3], [f32; 3]) {
+        if end - start <= LEAF_SIZE {
+            let mut lo = [f32::INFINITY; 3];
+            let mut hi = [f32::NEG_INFINITY; 3];
+            for k in start..end {
+                let p = [self.xs[k], self.ys[k], self.zs[k]];
+                for a in 0..3 {
+                    lo[a] = lo[a].min(p[a]);
+                    hi[a] = hi[a].max(p[a]);
+                }
+            }
+            self.nodes[node] = Node {
+                lo,
+                hi,
+                first: start as u32,
+                count: (end - start) as u32,
+            };
+            return (lo, hi);
+        }
+        let split = split_point(&codes[start..end]) + start;
+        let left = self.nodes.len();
+        self.nodes.push(Node::default());
+        self.nodes.push(Node::default());
+        let (llo, lhi) = self.build_node(left, start, split, codes);
+        let (rlo, rhi) = self.build_node(left + 1, split, end, codes);
+        let lo = [llo[0].min(rlo[0]), llo[1].min(rlo[1]), llo[2].min(rlo[2])];
+        let hi = [lhi[0].max(rhi[0]), lhi[1].max(rhi[1]), lhi[2].max(rhi[2])];
+        self.nodes[node] = Node {
+            lo,
+            hi,
+            first: left as u32,
+            count: 0,
+        };
+        (lo, hi)
+    }
+
+    /// Smallest computed squared distance from `q` to the points of leaf `leaf`.
+    #[inline(always)]
+    fn leaf_min(&self, q: Point, leaf: &Node) -> f32 {
+        let range = leaf.first as usize..(leaf.first + leaf.count) as usize;
+        let (xs, ys, zs) = (&self.xs[range.clone()], &self.ys[range.clone()], &self.zs[range]);
+        let mut best = f32::INFINITY;
+        for ((&x, &y), &z) in xs.iter().zip(ys).zip(zs) {
+            let (dx, dy, dz) = (x - q[0], y - q[1], z - q[2]);
+            let d = dx * dx + dy * dy + dz * dz;
+            best = if d < best { d } else { best };
+        }
+        best
+    }
+
+    /// The `f64` distance from `q` to its nearest point within leaf `leaf`, for the final value.
+    fn leaf_min_f64(&self, q: Point, leaf: &Node) -> f64 {
+        let (qx, qy, qz) = (q[0] as f64, q[1] as f64, q[2] as f64);
+        let mut best = f64::INFINITY;
+        for k in leaf.first as usize..(leaf.first + leaf.count) as usize {
+            let (dx, dy, dz) = (self.xs[k] as f64 - qx, self.ys[k] as f64 - qy, self.zs[k] as f64 - qz);
+            best = best.min(dx * dx + dy * dy + dz * dz);
+        }
+        best.sqrt()
+    }
+
+    /// Exact nearest-neighbour distance of `q`. `warm` is the leaf that held the previous query's
+    /// neighbour (or `u32::MAX`); on return it holds this query's.
+    #[inline]
+    fn nearest(&self, q: Point, warm: &mut u32, stack: &mut Vec<(u32, f32)>) -> f64 {
+        let mut best = f32::INFINITY;
+        let mut best_leaf = u32::MAX;
+        if let Some(leaf) = self.nodes.get(*warm as usize) {
+            best = self.leaf_min(q, leaf);
+            best_leaf = *warm;
+        }
+        stack.clear();
+        let mut node = 0u32;
+        loop {
+            let n = &self.nodes[node as usize];
+            if n.count > 0 {
+                if node != *warm {
+                    let d = self.leaf_min(q, n);
+                    if d < best {
+                        best = d;
+                        best_leaf = node;
+                    }
+                }
+            } else {
+                let (l, r) = (n.first, n.first + 1);
+                let dl = box_distance2(q, &self.nodes[l as usize]);
+                let dr = box_distance2(q, &self.nodes[r as usize]);
+                let (near, dn, far, df) = if dl <= dr { (l, dl, r, dr) } else { (r, dr, l, dl) };
+                if df < best {
+                    stack.push((far, df));
+                }
+                if dn < best {
+                    node = near;
+                    continue;
+                }
+            }
+            // Next pending subtree that can still hold something nearer.
+            loop {
+                match stack.pop() {
+                    None => {
+                        *warm = best_leaf;
+                        return self.leaf_min_f64(q, &self.nodes[best_leaf as usize]);
+                    }
+                    Some((candidate, d)) if d < best => {
+                        node = candidate;
+                        break;
+                    }
+                    Some(_) => {}
+                }
+            }
+        }
+    }
+
+    /// Nearest-neighbour distances in `self` of the points of `queries`, in the sorted order of
+    /// `queries` (which keeps consecutive queries close in space).
+    fn distances_in_query_order(&self, queries: &NeighbourIndex) -> Vec<f64> {
+        let mut out = vec![0.0f64; queries.len()];
+        out.par_chunks_mut(QUERY_CHUNK).enumerate().for_each(|(chunk, slots)| {
+            let start = chunk * QUERY_CHUNK;
+            let mut warm = u32::MAX;
+            let mut stack = Vec::with_capacity(128);
+            for (k, slot) in slots.iter_mut().enumerate() {
+                let i = start + k;
+                let q = [queries.xs[i], queries.ys[i], queries.zs[i]];
+                *slot = self.nearest(q, &mut warm, &mut stack);
+            }
+        });
+        out
+    }
+
+    /// Nearest-neighbour distance in `self` of every point of `queries`, in the input order of
+    /// the cloud `queries` was built from.
+    pub fn distances_from(&self, queries: &NeighbourIndex) -> Vec<f64> {
+        let sorted = self.distances_in_query_order(queries);
+        let mut out = vec![0.0f64; queries.len()];
+        for (d, &i) in sorted.iter().zip(&queries.order) {
+            out[i as usize] = *d;
+        }
+        out
+    }
+}
+
+/// Squared distance from `q` to the box of `node` (0 inside).
+#[inline(always)]
+fn box_distance2(q: Point, node: &Node) -> f32 {
+    let mut d = 0.0f32;
+    for a in 0..3 {
+        let below = node.lo[a] - q[a];
+        let above = q[a] - node.hi[a];
+        let t = below.max(above).max(0.0);
+        d += t * t;
+    }
+    d
+}
+
+/// Index within `codes` (sorted, at least two) where the node splits: where the highest bit
+/// that differs between the first and last code flips, or the middle when all codes are equal.
+fn split_point(codes: &[u64]) -> usize {
+    let (first, last) = (codes[0], codes[codes.len() - 1]);
+    if first == last {
+        return codes.len() / 2;
+    }
+    let bit = 63 - (first ^ last).leading_zeros();
+    codes.partition_point(|c| (c >> bit) & 1 == 0)
+}
+
+/// Interleaves the low 16 bits of three coordinates into a 48-bit Morton code.
+fn morton_code(x: u32, y: u32, z: u32) -> u64 {
+    fn spread(v: u32) -> u64 {
+        let mut v = (v as u64) & 0xffff;
+        v = (v | (v << 16)) & 0x0000_ff00_00ff;
+        v = (v | (v << 8)) & 0x00f0_0f00_f00f;
+        v = (v | (v << 4)) & 0x0c30_c30c_30c3;
+        v = (v | (v << 2)) & 0x2492_4924_9249;
+        v
+    }
+    spread(x) | (spread(y) << 1) | (spread(z) << 2)
+}
+
+/// Stable LSD radix sort of 48-bit keys with 12-bit digits; skips digits all keys share.
+fn radix_sort(items: &mut Vec<(u64, u32)>) {
+    const DIGIT: u32 = 12;
+    const BUCKETS: usize = 1 << DIGIT;
+    let mut scratch = vec![(0u64, 0u32); items.len()];
+    let mut counts = vec![0usize; BUCKETS];
+    for pass in 0..(3 * MORTON_BITS).div_ceil(DIGIT) {
+        let shift = pass * DIGIT;
+        counts.iter_mut().for_each(|c| *c = 0);
+        for &(key, _) in items.iter() {
+            counts[((key >> shift) as usize) & (BUCKETS - 1)] += 1;
+        }
+        if counts.iter().any(|&c| c == items.len()) {
+            continue;
+        }
+        let mut offset = 0;
+        for c in counts.iter_mut() {
+            let here = *c;
+            *c = offset;
+            offset += here;
+        }
+        for &item in items.iter() {
+            let bucket = ((item.0 >> shift) as usize) & (BUCKETS - 1);
+            scratch[counts[bucket]] = item;
+            counts[bucket] += 1;
+        }
+        std::mem::swap(items, &mut scratch);
+    }
+}
+
+/// Component-wise bounds of a non-empty cloud.
+fn bounds(cloud: &[Point]) -> ([f32; 3], [f32; 3]) {
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for p in cloud {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    (lo, hi)
+}
+
+/// Checks that `cloud` is non-empty and every coordinate is finite and below
+/// [`MAX_COORDINATE`]; `what` names the cloud in the error ("prediction", "ground truth").
+pub fn validate_cloud(cloud: &[Point], what: &str) -> Result<()> {
+    if cloud.is_empty() {
+        return Err(Error::invalid(format!("{what}: empty cloud (no points to compare)")));
+    }
+    if let Some((i, p)) = cloud
+        .iter()
+        .enumerate()
+        .find(|(_, p)| p.iter().any(|c| !c.is_finite() || c.abs() > MAX_COORDINATE))
+    {
+        return Err(Error::invalid(format!(
+            "{what}: point {i} is {p:?}; coordinates must be finite and within ±{MAX_COORDINATE:e} m"
+        )));
+    }
+    Ok(())
+}
+
+/// Exact nearest-neighbour distance (metres) from every point of `from` to the cloud `to`, in
+/// the order of `from`. Errors on empty or non-finite clouds.
+pub fn nearest_distances(from: &[Point], to: &[Point]) -> Result<Vec<f64>> {
+    validate_cloud(from, "query cloud")?;
+    validate_cloud(to, "target cloud")?;
+    let (from_index, to_index) = rayon::join(|| NeighbourIndex::build(from), || NeighbourIndex::build(to));
+    Ok(to_index.distances_from(&from_index))
+}
+
+/// Nearest-neighbour distances in both directions between two clouds.
+#[derive(Debug, Clone)]
+pub struct ChamferDistances {
+    /// For every point of `a` (in input order), the distance to its nearest point of `b`.
+    pub a_to_b: Vec<f64>,
+    /// For every point of `b` (in input order), the distance to its nearest point of `a`.
+    pub b_to_a: Vec<f64>,
+}
+
+impl ChamferDistances {
+    /// `(mean(a→b) + mean(b→a)) / 2`, each mean over its own cloud's points.
+    pub fn chamfer(&self) -> f64 {
+        (mean(&self.a_to_b) + mean(&self.b_to_a)) / 2.0
+    }
+}
+
+/// Mean in `f64`, summed in index order so that the value does not depend on thread count.
+pub(crate) fn mean(values: &[f64]) -> f64 {
+    values.iter().sum::<f64>() / values.len() as f64
+}
+
+/// Both directions of nearest-neighbour distances, from one index per cloud built in parallel.
+pub fn chamfer_distances(a: &[Point], b: &[Point]) -> Result<ChamferDistances> {
+    validate_cloud(a, "first cloud")?;
+    validate_cloud(b, "second cloud")?;
+    let (a_index, b_index) = rayon::join(|| NeighbourIndex::build(a), || NeighbourIndex::build(b));
+    let (a_to_b, b_to_a) = rayon::join(|| b_index.distances_from(&a_index), || a_index.distances_from(&b_index));
+    Ok(ChamferDistances { a_to_b, b_to_a })
+}
+
+/// Chamfer distance as the reference evaluation defines it (REFERENCE.md §4): the mean
+/// Euclidean nearest-neighbour distance from `a` to `b` and from `b` to `a`, averaged; metres,
+/// not squared. Symmetric in its arguments.
+pub fn chamfer(a: &[Point], b: &[Point]) -> Result<f64> {
+    Ok(chamfer_distances(a, b)?.chamfer())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn brute_force(from: &[Point], to: &[Point]) -> Vec<f64> {
+        from.iter()
+            .map(|p| {
+                to.iter()
+                    .map(|q| {
+                        let d: f64 = (0..3).map(|a| (p[a] as f64 - q[a] as f64).powi(2)).sum();
+                        d
+                    })
+                    .fold(f64::INFINITY, f64::min)
+                    .sqrt()
+            })
+            .collect()
+    }
+
+    fn random_cloud(rng: &mut ChaCha8Rng, n: usize, half_width: f32) -> Vec<Point> {
+        (0..n)
+            .map(|_| {
+                [
+                    rng.random_range(-half_width..half_width),
+                    rng.random_range(-half_width..half_width),
+                    rng.random_range(-half_width / 10.0..half_width / 10.0),
+                ]
+            })
+            .collect()
+    }
+
+    fn assert_close(got: &[f64], want: &[f64]) {
+        assert_eq!(got.len(), want.len());
+        for (i, (g, w)) in got.iter().zip(want).enumerate() {
+            assert!((g - w).abs() <= 1e-6 * w.max(1e-3), "point {i}: got {g}, brute force {w}");
+        }
+    }
+
+    #[test]
+    fn matches_brute_force_on_clouds_of_very_different_sizes_with_far_outliers() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut big = random_cloud(&mut rng, 6000, 20.0);
+        let mut small = random_cloud(&mut rng, 150, 20.0);
+        // Outliers tens of metres from everything: their distances must still be exact.
+        big.push([80.0, -75.0, 30.0]);
+        small.push([-60.0, 90.0, -40.0]);
+        small.push([1000.0, 0.0, 0.0]);
+        let both = chamfer_distances(&big, &small).unwrap();
+        assert_close(&both.a_to_b, &brute_force(&big, &small));
+        assert_close(&both.b_to_a, &brute_force(&small, &big));
+        let far = both.b_to_a[small.len() - 1];
+        assert!(far > 900.0, "outlier distance {far}");
+        // Chamfer divides each direction by its own cloud's size.
+        let bf_ab = brute_force(&big, &small);
+        let bf_ba = brute_force(&small, &big);
+        let want = (bf_ab.iter().sum::<f64>() / big.len() as f64 + bf_ba.iter().sum::<f64>() / small.len() as f64) / 2.0;
+        let got = chamfer(&big, &small).unwrap();
+        assert!((got - want).abs() <= 1e-9 * want, "chamfer {got} vs {want}");
+        assert!((chamfer(&small, &big).unwrap() - got).abs() <= 1e-12 * got);
+    }
+
+    #[test]
+    fn handles_duplicates_single_points_and_clustered_clouds() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut dense: Vec<Point> = (0..500).map(|_| [1.0, 2.0, 3.0]).collect();
+        dense.extend(random_cloud(&mut rng, 300, 0.01));
+        let single = vec![[0.5f32, -0.5, 0.25]];
+        assert_close(&nearest_distances(&dense, &single).unwrap(), &brute_force(&dense, &single));
+        assert_close(&nearest_distances(&single, &dense).unwrap(), &brute_force(&single, &dense));
+        let same = nearest_distances(&dense, &dense).unwrap();
+        assert!(same.iter().all(|&d| d == 0.0));
+    }
+
+    #[test]
+    fn lidar_like_rings_match_brute_force() {
+        // Rings of points at growing range: dense near the sensor, sparse far away, like a scan.
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let ring = |rng: &mut ChaCha8Rng, n: usize| -> Vec<Point> {
+            (0..n)
+                .map(|_| {
+                    let r = 3.0 + 60.0 * rng.random::<f32>().powi(2);
+                    let a = rng.random_range(0.0..std::f32::consts::TAU);
+                    [r * a.cos(), r * a.sin(), -1.7 + rng.random_range(-0.05..0.05)]
+                })
+                .collect()
+        };
+        let a = ring(&mut rng, 4000);
+        let b = ring(&mut rng, 2500);
+        let both = chamfer_distances(&a, &b).unwrap();
+        assert_close(&both.a_to_b, &brute_force(&a, &b));
+        assert_close(&both.b_to_a, &brute_force(&b, &a));
+    }
+
+    #[test]
+    fn rejects_empty_and_non_finite_clouds() {
+        let good = vec![[0.0f32, 0.0, 0.0]];
+        assert!(chamfer(&[], &good).unwrap_err().to_string().contains("empty"));
+        let bad = vec![[0.0f32, f32::NAN, 0.0]];
+        let message = chamfer(&good, &bad).unwrap_err().to_string();
+        assert!(message.contains("point 0"), "{message}");
+        assert!(nearest_distances(&good, &[[f32::INFINITY, 0.0, 0.0]]).is_err());
+        assert!(NeighbourIndex::new(&[[2.0e15, 0.0, 0.0]]).is_err());
+    }
+
+    #[test]
+    fn morton_code_interleaves_bits() {
+        assert_eq!(morton_code(1, 0, 0), 0b001);
+        assert_eq!(morton_code(0, 1, 0), 0b010);
+        assert_eq!(morton_code(0, 0, 1), 0b100);
+        assert_eq!(morton_code(3, 0, 0), 0b001_001);
+        assert_eq!(morton_code(0xffff, 0xffff, 0xffff), (1u64 << 48) - 1);
+    }
+
+    #[test]
+    fn radix_sort_is_a_stable_sort() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut items: Vec<(u64, u32)> = (0..5000).map(|i| (rng.random_range(0..1u64 << 48) & !0xff, i)).collect();
+        items.extend((0..100).map(|i| (42u64, 5000 + i)));
+        let mut want = items.clone();
+        want.sort_by_key(|&(k, _)| k);
+        radix_sort(&mut items);
+        assert_eq!(items, want);
+    }
+}
+
+impl NeighbourIndex {
+    /// TEMP stats
+    pub fn stats(&self, queries: &NeighbourIndex) -> (f64, f64, f64, usize, f64) {
+        let (mut nodes, mut leaves, mut pts) = (0u64, 0u64, 0u64);
+        let mut warm = u32::MAX;
+        let mut stack: Vec<(u32, f32)> = Vec::new();
+        for i in 0..queries.len() {
+            let q = [queries.xs[i], queries.ys[i], queries.zs[i]];
+            let mut best = f32::INFINITY; let mut best_leaf = u32::MAX;
+            if let Some(leaf) = self.nodes.get(warm as usize) { best = self.leaf_min(q, leaf); best_leaf = warm; leaves += 1; pts += leaf.count as u64; }
+            stack.clear(); stack.push((0, 0.0));
+            while let Some((node, d)) = stack.pop() {
+                if d >= best { continue; }
+                nodes += 1;
+                let n = &self.nodes[node as usize];
+                if n.count > 0 { if node != warm { leaves += 1; pts += n.count as u64; let d = self.leaf_min(q, n); if d < best { best = d; best_leaf = node; } } }
+                else { let (l, r) = (n.first, n.first + 1);
+                    let dl = box_distance2(q, &self.nodes[l as usize]); let dr = box_distance2(q, &self.nodes[r as usize]);
+                    if dl <= dr { stack.push((r, dr)); stack.push((l, dl)); } else { stack.push((l, dl)); stack.push((r, dr)); } }
+            }
+            warm = best_leaf;
+        }
+        let nq = queries.len() as f64;
+        let nleaves = self.nodes.iter().filter(|n| n.count > 0).count();
+        // depth
+        fn depth(nodes: &[Node], i: usize, d: usize, acc: &mut (usize, usize)) { let n = &nodes[i]; if n.count > 0 { acc.0 += d; acc.1 += 1; } else { depth(nodes, n.first as usize, d + 1, acc); depth(nodes, n.first as usize + 1, d + 1, acc); } }
+        let mut acc = (0, 0); depth(&self.nodes, 0, 0, &mut acc);
+        (nodes as f64 / nq, leaves as f64 / nq, pts as f64 / nq, nleaves, acc.0 as f64 / acc.1 as f64)
+    }
+}

@@ -1,0 +1,148 @@
+//! `lidar-mcap bench` rows for the model: forward time at 20k and 100k points, training step
+//! time, peak RSS, and the sparse convolution's FLOP/s next to a dense matmul of the same
+//! FLOP count measured in the same run.
+
+use std::hint::black_box;
+
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Tensor};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use crate::bench::{BenchRow, peak_rss_mib, time_runs};
+use crate::error::{Error, Result};
+use crate::geometry::Point;
+
+use super::config::ModelConfig;
+use super::diffusion::NoiseSchedule;
+use super::preprocess::{crop_scan, farthest_point_sample, resample_to_count};
+use super::sparse_conv::{KernelMap, SparseConv, submanifold_map, VoxelSet};
+use super::synthetic::synthetic_pair;
+use super::train::{TrainingExample, example_loss, training_device};
+use super::unet::DiffusionNetwork;
+use super::tensor_values;
+
+fn noisy(points: &[Point], sigma: f32, rng: &mut ChaCha8Rng) -> Vec<Point> {
+    points
+        .iter()
+        .map(|p| {
+            let mut q = *p;
+            for v in &mut q {
+                let z: f32 = StandardNormal.sample(rng);
+                *v += sigma * z;
+            }
+            q
+        })
+        .collect()
+}
+
+/// Runs every model benchmark `runs` times (median reported) with the `lite` preset.
+pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
+    let runs = runs.max(1);
+    let config = ModelConfig::preset("lite")?;
+    let schedule = NoiseSchedule::from_config(&config);
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let pair = synthetic_pair(0, 40.0, 0.1, 64);
+    let scan = farthest_point_sample(&crop_scan(&pair.scan, &config), config.scan_points, &mut rng);
+    let device = Device::flex();
+    let network = DiffusionNetwork::new(&config, 0, &device)?;
+    let condition = network.condition_encoder.encode(&scan, &config, &device)?;
+    let mut rows = Vec::new();
+
+    for n in [20_000usize, 100_000] {
+        let x_t = noisy(&resample_to_count(&pair.ground_truth, n, &mut rng), schedule.sigma(500) as f32, &mut rng);
+        let mut failure = None;
+        let (seconds, _) = time_runs(runs, || {
+            match network.denoiser.forward(&x_t, 500, &condition, &config).and_then(tensor_values) {
+                Ok(v) => {
+                    black_box(v);
+                }
+                Err(e) => failure = Some(e),
+            }
+        });
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        rows.push(BenchRow::new(
+            format!("denoiser forward, {n} points (lite)"),
+            "s",
+            seconds,
+            format!("voxel {} m, channels {:?}, no autodiff", config.voxel_size, config.channels),
+        ));
+    }
+
+    // Training step: forward + backward + Adam at the preset's scene size.
+    let train_device = training_device();
+    let mut trainee = DiffusionNetwork::new(&config, 1, &train_device)?;
+    let mut optimizer = AdamConfig::new().init();
+    let example = TrainingExample {
+        scan: scan.clone(),
+        x0: resample_to_count(&pair.ground_truth, config.scene_points, &mut rng),
+        timestep: 500,
+        noise: (0..config.scene_points * 3).map(|_| StandardNormal.sample(&mut rng)).collect(),
+        conditioned: true,
+    };
+    let mut step_seconds = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        let start = std::time::Instant::now();
+        let loss = example_loss(&trainee, &example, &config, &schedule, &train_device)?;
+        let grads = GradientsParams::from_grads(loss.backward(), &trainee);
+        trainee = optimizer.step(1e-4, trainee, grads);
+        step_seconds.push(start.elapsed().as_secs_f64());
+    }
+    rows.push(BenchRow::new(
+        format!("training step, {} scene / {} scan points (lite)", config.scene_points, config.scan_points),
+        "s",
+        step_seconds,
+        "forward + backward + Adam",
+    ));
+
+    // One 32→32 submanifold conv on the voxels of 100k noisy points, against a dense matmul
+    // with the same number of multiply-adds.
+    let x_t = noisy(&resample_to_count(&pair.ground_truth, 100_000, &mut rng), 0.05, &mut rng);
+    let (voxels, _) = VoxelSet::from_keys(x_t.iter().map(|&p| crate::geometry::voxel_at_point(p, config.voxel_size)));
+    let pairs = submanifold_map(&voxels);
+    let map = KernelMap::new(voxels.len(), voxels.len(), &pairs, &device);
+    let channels = 32;
+    let conv = SparseConv::new(27, channels, channels, &mut rng, &device);
+    let features = Tensor::<2>::random([voxels.len(), channels], burn::tensor::Distribution::Default, &device);
+    let products = voxels.len() + pairs.iter().map(|p| p.input.len()).sum::<usize>();
+    let flops = 2.0 * (products * channels * channels) as f64;
+    let mut failure: Option<Error> = None;
+    let (conv_seconds, _) = time_runs(runs, || match tensor_values(conv.forward_submanifold(features.clone(), &map)) {
+        Ok(v) => {
+            black_box(v);
+        }
+        Err(e) => failure = Some(e),
+    });
+    let a = Tensor::<2>::random([products, channels], burn::tensor::Distribution::Default, &device);
+    let b = Tensor::<2>::random([channels, channels], burn::tensor::Distribution::Default, &device);
+    let (dense_seconds, _) = time_runs(runs, || match tensor_values(a.clone().matmul(b.clone())) {
+        Ok(v) => {
+            black_box(v);
+        }
+        Err(e) => failure = Some(e),
+    });
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    let conv_median = crate::bench::median(&conv_seconds);
+    let dense_median = crate::bench::median(&dense_seconds);
+    rows.push(BenchRow::new(
+        format!("sparse conv 3x3x3 {channels}->{channels}, {} voxels", voxels.len()),
+        "GFLOP/s",
+        conv_seconds.iter().map(|s| flops / s / 1e9).collect(),
+        format!("{products} gathered rows, {:.1} ms median; {:.2}x the dense matmul below", conv_median * 1e3, dense_median / conv_median),
+    ));
+    rows.push(BenchRow::new(
+        format!("dense matmul [{products}x{channels}]@[{channels}x{channels}] (baseline)"),
+        "GFLOP/s",
+        dense_seconds.iter().map(|s| flops / s / 1e9).collect(),
+        format!("same FLOP count, {:.1} ms median", dense_median * 1e3),
+    ));
+    if let Some(rss) = peak_rss_mib() {
+        rows.push(BenchRow::new("model benchmark peak RSS", "MiB", vec![rss], "VmHWM after all rows"));
+    }
+    Ok(rows)
+}

@@ -1,0 +1,191 @@
+//! Checkpoints: weights as SafeTensors (`X.safetensors`), the configuration and training state
+//! as a JSON sidecar next to it (`X.json`), and for `--resume` the Adam state as burnpack
+//! (`X.optim.bpk`). Adam keys its state by parameter id, which SafeTensors does not store, so
+//! the sidecar lists the ids in module visiting order and resuming restores them.
+
+use std::path::{Path, PathBuf};
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+use super::config::ModelConfig;
+use super::unet::DiffusionNetwork;
+
+/// Tag written into every sidecar, so a wrong JSON file fails with a clear message.
+pub const SIDECAR_FORMAT: &str = "lidar-mcap-diffusion/1";
+
+/// What a checkpoint's network is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelRole {
+    /// Trained with the denoising loss; sampled with many steps.
+    #[default]
+    Teacher,
+    /// Distilled for few-step sampling.
+    Student,
+}
+
+/// Where training stopped, for `--resume`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainingState {
+    /// Optimiser steps completed.
+    pub step: usize,
+    /// Steps the run was asked for.
+    pub total_steps: usize,
+    pub seed: u64,
+    pub learning_rate: f64,
+    pub warmup_steps: usize,
+    /// Mean loss of the last logged window.
+    pub recent_loss: f64,
+    /// Wall-clock seconds spent training so far (all runs).
+    pub seconds: f64,
+    /// File name of the optimiser state next to the weights (none for inference-only files).
+    pub optimizer: Option<String>,
+    /// Parameter ids in module visiting order, to reattach the optimiser state.
+    pub param_ids: Vec<u64>,
+}
+
+/// The JSON sidecar.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Sidecar {
+    pub format: String,
+    pub role: ModelRole,
+    pub config: ModelConfig,
+    #[serde(default)]
+    pub training: Option<TrainingState>,
+}
+
+impl Sidecar {
+    pub fn parse(json: &str, path: &Path) -> Result<Self> {
+        let sidecar: Sidecar = serde_json::from_str(json)
+            .map_err(|e| Error::format(path, format!("model sidecar: {e}")))?;
+        if sidecar.format != SIDECAR_FORMAT {
+            return Err(Error::format(
+                path,
+                format!("model sidecar format {:?}, expected {SIDECAR_FORMAT:?}", sidecar.format),
+            ));
+        }
+        sidecar.config.validate()?;
+        Ok(sidecar)
+    }
+}
+
+/// `X.json` for `X.safetensors`.
+pub fn sidecar_path(weights: &Path) -> PathBuf {
+    weights.with_extension("json")
+}
+
+/// `X.optim.bpk` for `X.safetensors`.
+pub fn optimizer_path(weights: &Path) -> PathBuf {
+    weights.with_extension("optim.bpk")
+}
+
+/// SafeTensors bytes of the network's weights.
+pub fn weights_to_bytes(network: &DiffusionNetwork) -> Result<Vec<u8>> {
+    let mut store = SafetensorsStore::from_bytes(None);
+    network
+        .save_into(&mut store)
+        .map_err(|e| Error::Model(format!("serialising weights: {e}")))?;
+    store.get_bytes().map_err(|e| Error::Model(format!("serialising weights: {e}")))
+}
+
+/// A network of `config`'s shape on `device` with the weights of `bytes`.
+pub fn network_from_bytes(bytes: &[u8], config: &ModelConfig, device: &Device) -> Result<DiffusionNetwork> {
+    let mut network = DiffusionNetwork::new(config, 0, device)?;
+    let mut store = SafetensorsStore::from_bytes(Some(bytes.to_vec()));
+    let applied = network
+        .load_from(&mut store)
+        .map_err(|e| Error::Model(format!("loading weights: {e}")))?;
+    if !applied.missing.is_empty() || !applied.errors.is_empty() {
+        return Err(Error::Model(format!(
+            "weights do not fit the {} configuration: {} missing, {} errors (first: {:?})",
+            config.preset,
+            applied.missing.len(),
+            applied.errors.len(),
+            applied.missing.first().map(|m| &m.0)
+        )));
+    }
+    Ok(network)
+}
+
+/// Writes `bytes` to `path` through a temporary file, so an interrupted save never leaves a
+/// truncated checkpoint behind.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+    }
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".partial");
+    let tmp = PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes).map_err(|e| Error::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// Saves weights and sidecar.
+pub fn save(network: &DiffusionNetwork, sidecar: &Sidecar, weights: &Path) -> Result<()> {
+    write_atomically(weights, &weights_to_bytes(network)?)?;
+    let json = serde_json::to_string_pretty(sidecar).map_err(|e| Error::Model(format!("sidecar: {e}")))?;
+    write_atomically(&sidecar_path(weights), json.as_bytes())
+}
+
+/// Reads a sidecar from disk.
+pub fn read_sidecar(weights: &Path) -> Result<Sidecar> {
+    let path = sidecar_path(weights);
+    let json = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    Sidecar::parse(&json, &path)
+}
+
+/// Loads weights and sidecar onto `device`.
+pub fn load(weights: &Path, device: &Device) -> Result<(DiffusionNetwork, Sidecar)> {
+    let sidecar = read_sidecar(weights)?;
+    let bytes = std::fs::read(weights).map_err(|e| Error::io(weights, e))?;
+    let network = network_from_bytes(&bytes, &sidecar.config, device)
+        .map_err(|e| Error::format(weights, e.to_string()))?;
+    Ok((network, sidecar))
+}
+
+struct IdCollector(Vec<u64>);
+
+impl ModuleVisitor for IdCollector {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.push(param.id.val());
+    }
+}
+
+/// Parameter ids in visiting order.
+pub fn param_ids<M: Module>(module: &M) -> Vec<u64> {
+    let mut collector = IdCollector(Vec::new());
+    module.visit(&mut collector);
+    collector.0
+}
+
+struct IdAssigner<'a> {
+    ids: &'a [u64],
+    next: usize,
+}
+
+impl ModuleMapper for IdAssigner<'_> {
+    fn map_float<const D: usize>(&mut self, mut param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        if let Some(&id) = self.ids.get(self.next) {
+            param.id = ParamId::from(id);
+        }
+        self.next += 1;
+        param
+    }
+}
+
+/// Gives the module's parameters the ids of `ids` (visiting order), as saved by [`param_ids`].
+pub fn assign_param_ids<M: Module>(module: M, ids: &[u64]) -> Result<M> {
+    let count = param_ids(&module).len();
+    if count != ids.len() {
+        return Err(Error::Model(format!(
+            "checkpoint lists {} parameter ids, the network has {count}",
+            ids.len()
+        )));
+    }
+    Ok(module.map(&mut IdAssigner { ids, next: 0 }))
+}

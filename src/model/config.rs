@@ -1,0 +1,189 @@
+//! Model presets. One struct holds every size and diffusion constant so that a checkpoint's JSON
+//! sidecar fully describes the network that its weights belong to.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// Sizes of the network, the input preprocessing and the diffusion process.
+///
+/// `channels` lists the stem width, then one width per down stage, then one per up stage, so it
+/// has `2 * stages + 1` entries (LiDiff: `[32, 32, 64, 128, 256, 256, 128, 96, 96]`, four stages).
+/// The condition encoder reuses the stem and down-stage widths.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    /// Name of the preset this configuration started from (`tiny`, `lite`, `lidiff`).
+    pub preset: String,
+    /// Edge of the finest voxels, metres.
+    pub voxel_size: f32,
+    /// Points the input scan is farthest-point sampled to.
+    pub scan_points: usize,
+    /// Points of the completed scene (the scan repeated `scene_points / scan_points` times).
+    pub scene_points: usize,
+    /// Stem, down-stage and up-stage widths (`2 * stages + 1` entries).
+    pub channels: Vec<usize>,
+    /// Residual blocks after each down or up convolution (LiDiff: 2).
+    pub residual_blocks: usize,
+    /// Width of the sinusoidal timestep embedding.
+    pub timestep_embedding: usize,
+    /// Hidden width of the per-point head (LiDiff: 20).
+    pub head_hidden: usize,
+    /// Input scan points closer than this are the ego vehicle and are dropped, metres.
+    pub min_range: f32,
+    /// Input and ground-truth points farther than this are dropped, metres.
+    pub max_range: f32,
+    /// Points below this height (sensor frame) are dropped, metres.
+    pub min_z: f32,
+    /// Number of diffusion timesteps (LiDiff: 1000).
+    pub diffusion_steps: usize,
+    /// First beta of the linear schedule.
+    pub beta_start: f64,
+    /// Last beta of the linear schedule.
+    pub beta_end: f64,
+    /// Probability of training a step without the condition (classifier-free guidance).
+    pub condition_dropout: f64,
+    /// Weight of the `(mean ε̂)² + (std ε̂ − 1)²` regulariser (LiDiff: 5).
+    pub regularization_weight: f64,
+}
+
+impl ModelConfig {
+    /// The named preset: `tiny` (unit tests), `lite` (the CPU default) or `lidiff` (paper scale).
+    pub fn preset(name: &str) -> Result<Self> {
+        let base = |preset: &str| ModelConfig {
+            preset: preset.to_string(),
+            voxel_size: 0.1,
+            scan_points: 3_000,
+            scene_points: 30_000,
+            channels: vec![16, 24, 32, 48, 32, 24, 24],
+            residual_blocks: 1,
+            timestep_embedding: 32,
+            head_hidden: 20,
+            min_range: 3.5,
+            max_range: 50.0,
+            min_z: -4.0,
+            diffusion_steps: 1000,
+            beta_start: 3.5e-5,
+            beta_end: 0.007,
+            condition_dropout: 0.1,
+            regularization_weight: 5.0,
+        };
+        let config = match name {
+            "tiny" => ModelConfig {
+                voxel_size: 0.2,
+                scan_points: 256,
+                scene_points: 2_048,
+                channels: vec![8, 12, 16, 12, 12],
+                timestep_embedding: 16,
+                head_hidden: 16,
+                ..base("tiny")
+            },
+            "lite" => base("lite"),
+            "lidiff" => ModelConfig {
+                voxel_size: 0.05,
+                scan_points: 18_000,
+                scene_points: 180_000,
+                channels: vec![32, 32, 64, 128, 256, 256, 128, 96, 96],
+                residual_blocks: 2,
+                timestep_embedding: 96,
+                ..base("lidiff")
+            },
+            other => {
+                return Err(Error::invalid(format!(
+                    "unknown model preset {other:?} (expected tiny, lite or lidiff)"
+                )));
+            }
+        };
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Number of down (and up) stages.
+    pub fn stages(&self) -> usize {
+        self.channels.len() / 2
+    }
+
+    /// Width of the condition encoder's output (the deepest down stage).
+    pub fn condition_channels(&self) -> usize {
+        self.channels[self.stages()]
+    }
+
+    /// Checks the invariants the network relies on, so that a hand-edited sidecar fails early.
+    pub fn validate(&self) -> Result<()> {
+        let fail = |message: String| Err(Error::invalid(format!("model config: {message}")));
+        if self.channels.len() < 3 || self.channels.len() % 2 == 0 {
+            return fail(format!(
+                "channels needs 2 * stages + 1 >= 3 entries, got {}",
+                self.channels.len()
+            ));
+        }
+        if self.channels.contains(&0) {
+            return fail("channels must be positive".into());
+        }
+        if !(self.voxel_size.is_finite() && self.voxel_size > 0.0) {
+            return fail(format!("voxel_size must be positive, got {}", self.voxel_size));
+        }
+        if self.scan_points == 0 || self.scene_points < self.scan_points {
+            return fail(format!(
+                "need 0 < scan_points <= scene_points, got {} and {}",
+                self.scan_points, self.scene_points
+            ));
+        }
+        if self.timestep_embedding < 2 || self.timestep_embedding % 2 != 0 {
+            return fail(format!(
+                "timestep_embedding must be even and >= 2, got {}",
+                self.timestep_embedding
+            ));
+        }
+        if self.head_hidden == 0 {
+            return fail("head_hidden must be positive".into());
+        }
+        if self.diffusion_steps < 2 {
+            return fail("diffusion_steps must be >= 2".into());
+        }
+        if !(0.0 < self.beta_start && self.beta_start <= self.beta_end && self.beta_end < 1.0) {
+            return fail(format!(
+                "need 0 < beta_start <= beta_end < 1, got {} and {}",
+                self.beta_start, self.beta_end
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.condition_dropout) {
+            return fail(format!(
+                "condition_dropout must be in [0, 1], got {}",
+                self.condition_dropout
+            ));
+        }
+        if !(self.min_range >= 0.0 && self.min_range < self.max_range) {
+            return fail(format!(
+                "need 0 <= min_range < max_range, got {} and {}",
+                self.min_range, self.max_range
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_are_valid_and_lidiff_matches_the_paper() {
+        for name in ["tiny", "lite", "lidiff"] {
+            let config = ModelConfig::preset(name).unwrap();
+            assert_eq!(config.preset, name);
+        }
+        let lidiff = ModelConfig::preset("lidiff").unwrap();
+        assert_eq!(lidiff.channels, vec![32, 32, 64, 128, 256, 256, 128, 96, 96]);
+        assert_eq!(lidiff.stages(), 4);
+        assert_eq!(lidiff.condition_channels(), 256);
+        assert_eq!((lidiff.scan_points, lidiff.scene_points), (18_000, 180_000));
+        assert!(ModelConfig::preset("huge").is_err());
+    }
+
+    #[test]
+    fn validate_rejects_an_even_channel_list() {
+        let mut config = ModelConfig::preset("tiny").unwrap();
+        config.channels = vec![8, 8, 8, 8];
+        assert!(config.validate().is_err());
+    }
+}

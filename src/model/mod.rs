@@ -1,0 +1,200 @@
+//! The LiDiff-style conditional point diffusion model on burn's Flex CPU backend.
+//!
+//! burn stays inside this module: the public API exchanges points (`&[Point]`, `Vec<Point>`).
+//! [`train`] fits a teacher; [`CompletionModel`] loads one and completes raw scans with
+//! DPM-Solver++. Every random choice is seeded, and inference never builds an autodiff graph.
+
+pub mod benchmark;
+pub mod checkpoint;
+pub mod config;
+pub mod diffusion;
+pub mod preprocess;
+pub mod sampler;
+pub mod sparse_conv;
+pub mod synthetic;
+pub mod train;
+pub mod unet;
+
+use std::path::Path;
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use crate::error::{Error, Result};
+use crate::geometry::Point;
+
+pub use benchmark::benchmark;
+pub use checkpoint::{ModelRole, Sidecar, TrainingState};
+pub use config::ModelConfig;
+pub use diffusion::NoiseSchedule;
+pub use sampler::{Solver, evenly_spaced_timesteps};
+pub use train::{TrainOptions, TrainProgress, TrainSummary, TrainingPair, train};
+pub use unet::{Condition, DiffusionNetwork};
+
+/// How to sample a completion.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampleOptions {
+    /// Strictly descending timesteps; the last step goes to clean data.
+    pub timesteps: Vec<usize>,
+    /// Classifier-free guidance weight `w` in `ε_u + w (ε_c − ε_u)` (1: condition only).
+    pub cfg_weight: f32,
+    pub seed: u64,
+    pub solver: Solver,
+}
+
+impl SampleOptions {
+    /// `steps` evenly spaced timesteps from 999, LiDiff's guidance weight 6 and its SDE solver.
+    pub fn new(steps: usize) -> Self {
+        Self {
+            timesteps: evenly_spaced_timesteps(1000, steps),
+            cfg_weight: 6.0,
+            seed: 0,
+            solver: Solver::DpmSolverPp2MSde,
+        }
+    }
+}
+
+/// A trained network on the Flex backend without autodiff, for inference.
+#[derive(Debug, Clone)]
+pub struct CompletionModel {
+    network: DiffusionNetwork,
+    sidecar: Sidecar,
+    device: Device,
+    schedule: NoiseSchedule,
+}
+
+impl CompletionModel {
+    /// Reads `X.safetensors` and its `X.json` sidecar.
+    pub fn load(path: &Path) -> Result<Self> {
+        let device = Device::flex();
+        let (network, sidecar) = checkpoint::load(path, &device)?;
+        Ok(Self::from_parts(network, sidecar, device))
+    }
+
+    /// From bytes (for a model embedded with `include_bytes!`).
+    pub fn from_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
+        let device = Device::flex();
+        let sidecar = Sidecar::parse(sidecar_json, Path::new("<embedded sidecar>"))?;
+        let network = checkpoint::network_from_bytes(weights, &sidecar.config, &device)?;
+        Ok(Self::from_parts(network, sidecar, device))
+    }
+
+    /// Wraps a network (moved off autodiff if it was on it).
+    pub fn from_parts(network: DiffusionNetwork, sidecar: Sidecar, device: Device) -> Self {
+        let device = device.without_autodiff();
+        let network = network.valid();
+        let schedule = NoiseSchedule::from_config(&sidecar.config);
+        Self { network, sidecar, device, schedule }
+    }
+
+    pub fn config(&self) -> &ModelConfig {
+        &self.sidecar.config
+    }
+
+    pub fn role(&self) -> ModelRole {
+        self.sidecar.role
+    }
+
+    pub fn sidecar(&self) -> &Sidecar {
+        &self.sidecar
+    }
+
+    /// The network, e.g. to initialise a student and an auxiliary model from a teacher.
+    pub fn network(&self) -> &DiffusionNetwork {
+        &self.network
+    }
+
+    pub fn schedule(&self) -> &NoiseSchedule {
+        &self.schedule
+    }
+
+    /// Saves weights and sidecar (the training state is kept as loaded).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        checkpoint::save(&self.network, &self.sidecar, path)
+    }
+
+    /// The model input for a raw sensor-frame scan: cropped and farthest-point sampled.
+    pub fn prepare_scan(&self, scan: &[Point], seed: u64) -> Result<Vec<Point>> {
+        let config = self.config();
+        let cropped = preprocess::crop_scan(scan, config);
+        if cropped.is_empty() {
+            return Err(Error::invalid(format!(
+                "scan has no points between {} and {} m above z = {}",
+                config.min_range, config.max_range, config.min_z
+            )));
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        Ok(preprocess::farthest_point_sample(&cropped, config.scan_points, &mut rng))
+    }
+
+    /// Guided noise prediction `ε_u + w (ε_c − ε_u)` for the absolute points `x_t`.
+    pub fn guided_epsilon(
+        &self,
+        x_t: &[Point],
+        timestep: usize,
+        condition: &Condition,
+        unconditional: &Condition,
+        cfg_weight: f32,
+    ) -> Result<Vec<f32>> {
+        let config = self.config();
+        let hierarchy = unet::SparseHierarchy::new(x_t, config, &self.device)?;
+        let denoiser = &self.network.denoiser;
+        let eps = if cfg_weight == 1.0 {
+            denoiser.forward_hierarchy(&hierarchy, timestep, condition, config)
+        } else {
+            let unguided = denoiser.forward_hierarchy(&hierarchy, timestep, unconditional, config);
+            if cfg_weight == 0.0 {
+                unguided
+            } else {
+                let guided = denoiser.forward_hierarchy(&hierarchy, timestep, condition, config);
+                unguided.clone() + (guided - unguided) * cfg_weight
+            }
+        };
+        tensor_values(eps)
+    }
+
+    /// Completes a raw sensor-frame scan: crop, farthest point sampling, the scan repeated to
+    /// `scene_points` plus N(0, I) noise, then DPM-Solver++ on the offsets from the repeated
+    /// scan. All solver state is local to this call.
+    pub fn complete(&self, scan: &[Point], opts: &SampleOptions) -> Result<Vec<Point>> {
+        let config = self.config();
+        sampler::check_timesteps(&opts.timesteps, &self.schedule)?;
+        if !opts.cfg_weight.is_finite() {
+            return Err(Error::invalid(format!("guidance weight must be finite, got {}", opts.cfg_weight)));
+        }
+        let prepared = self.prepare_scan(scan, opts.seed)?;
+        let x_init = preprocess::repeat_to_count(&prepared, config.scene_points);
+        let condition = self.network.condition_encoder.encode(&prepared, config, &self.device)?;
+        let unconditional = Condition::unconditional(config, &self.device);
+        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed.wrapping_add(1));
+        let y_start: Vec<f32> = (0..x_init.len() * 3).map(|_| StandardNormal.sample(&mut rng)).collect();
+        let absolute = |y: &[f32]| -> Vec<Point> {
+            x_init
+                .iter()
+                .zip(y.chunks_exact(3))
+                .map(|(p, d)| [p[0] + d[0], p[1] + d[1], p[2] + d[2]])
+                .collect()
+        };
+        let y = sampler::dpm_solver_pp(
+            &self.schedule,
+            &opts.timesteps,
+            opts.solver,
+            y_start,
+            opts.seed.wrapping_add(2),
+            |y, timestep| self.guided_epsilon(&absolute(y), timestep, &condition, &unconditional, opts.cfg_weight),
+        )?;
+        Ok(absolute(&y))
+    }
+}
+
+/// The values of a tensor, row-major.
+pub(crate) fn tensor_values<const D: usize>(tensor: Tensor<D>) -> Result<Vec<f32>> {
+    tensor
+        .into_data()
+        .convert::<f32>()
+        .into_vec::<f32>()
+        .map_err(|e| Error::Model(format!("reading a tensor: {e:?}")))
+}

@@ -1,0 +1,215 @@
+//! DPM-Solver++ (2M, and its SDE variant) over an arbitrary descending timestep list, on the
+//! offsets `y = x − x_init` as LiDiff applies it. The solver state lives in one call, so
+//! nothing leaks from one scan to the next (the reference code keeps it in a shared scheduler).
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+use super::diffusion::NoiseSchedule;
+
+/// Which DPM-Solver++ update to use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum Solver {
+    /// Deterministic second-order multistep solver of the probability-flow ODE.
+    DpmSolverPp2M,
+    /// Second-order multistep solver of the reverse SDE (LiDiff's `sde-dpmsolver++`).
+    #[default]
+    DpmSolverPp2MSde,
+}
+
+/// `count` timesteps evenly spaced from `steps − 1` down to 0 (exclusive of 0 unless count
+/// covers it), rounded: `linspace(999, 0, count + 1)[..count]`, which for count 8 gives
+/// 999, 874, 749, 624, 500, 375, 250, 125 and for count 1 gives 999.
+pub fn evenly_spaced_timesteps(steps: usize, count: usize) -> Vec<usize> {
+    let last = (steps.max(1) - 1) as f64;
+    let count = count.max(1);
+    (0..count)
+        .map(|i| (last - i as f64 * last / count as f64).round() as usize)
+        .collect()
+}
+
+/// Checks a timestep list: non-empty, strictly descending, inside the schedule.
+pub fn check_timesteps(timesteps: &[usize], schedule: &NoiseSchedule) -> Result<()> {
+    if timesteps.is_empty() {
+        return Err(Error::invalid("sampling needs at least one timestep"));
+    }
+    if let Some(&t) = timesteps.iter().find(|&&t| t >= schedule.steps()) {
+        return Err(Error::invalid(format!(
+            "timestep {t} is outside the schedule's 0..{}",
+            schedule.steps()
+        )));
+    }
+    if timesteps.windows(2).any(|w| w[1] >= w[0]) {
+        return Err(Error::invalid(format!("timesteps must strictly descend, got {timesteps:?}")));
+    }
+    Ok(())
+}
+
+/// Integrates from `y = y_start` at `timesteps[0]` down to clean data (σ = 0, after the last
+/// listed timestep). `epsilon(y, timestep)` returns the noise prediction for the offsets `y`
+/// (the caller adds `x_init` back before evaluating the network). The SDE variant draws its
+/// noise from `seed`.
+pub fn dpm_solver_pp(
+    schedule: &NoiseSchedule,
+    timesteps: &[usize],
+    solver: Solver,
+    y_start: Vec<f32>,
+    seed: u64,
+    mut epsilon: impl FnMut(&[f32], usize) -> Result<Vec<f32>>,
+) -> Result<Vec<f32>> {
+    check_timesteps(timesteps, schedule)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut y = y_start;
+    // Previous data prediction and its λ, for the second-order correction.
+    let mut previous: Option<(Vec<f32>, f64)> = None;
+    for (i, &t) in timesteps.iter().enumerate() {
+        let eps = epsilon(&y, t)?;
+        if eps.len() != y.len() {
+            return Err(Error::Model(format!(
+                "noise prediction has {} values for {} coordinates",
+                eps.len(),
+                y.len()
+            )));
+        }
+        let (alpha_t, sigma_t, lambda_t) = (schedule.alpha(t), schedule.sigma(t), schedule.lambda(t));
+        let data: Vec<f32> = y
+            .iter()
+            .zip(&eps)
+            .map(|(&yv, &e)| ((yv as f64 - sigma_t * e as f64) / alpha_t) as f32)
+            .collect();
+        let Some(&s) = timesteps.get(i + 1) else {
+            // Last step to σ = 0: both variants reduce to the data prediction (α = 1, e^{-h} = 0).
+            return Ok(data);
+        };
+        let (alpha_s, sigma_s, lambda_s) = (schedule.alpha(s), schedule.sigma(s), schedule.lambda(s));
+        let h = lambda_s - lambda_t;
+        // D = D0 + ½ D1 with D1 = (D0 − D_prev) / r, r = h_prev / h (diffusers' "midpoint").
+        let correction = previous.as_ref().map(|(prev, lambda_prev)| {
+            let r = (lambda_t - lambda_prev) / h;
+            (prev, 0.5 / r)
+        });
+        let combined = |j: usize| -> f64 {
+            let d0 = data[j] as f64;
+            match correction {
+                Some((prev, half_over_r)) => d0 + half_over_r * (d0 - prev[j] as f64),
+                None => d0,
+            }
+        };
+        match solver {
+            Solver::DpmSolverPp2M => {
+                let a = sigma_s / sigma_t;
+                let b = -alpha_s * ((-h).exp() - 1.0);
+                for (j, yv) in y.iter_mut().enumerate() {
+                    *yv = (a * *yv as f64 + b * combined(j)) as f32;
+                }
+            }
+            Solver::DpmSolverPp2MSde => {
+                let a = sigma_s / sigma_t * (-h).exp();
+                let b = alpha_s * (1.0 - (-2.0 * h).exp());
+                let c = sigma_s * (1.0 - (-2.0 * h).exp()).max(0.0).sqrt();
+                for (j, yv) in y.iter_mut().enumerate() {
+                    let z: f64 = StandardNormal.sample(&mut rng);
+                    *yv = (a * *yv as f64 + b * combined(j) + c * z) as f32;
+                }
+            }
+        }
+        previous = Some((data, lambda_t));
+    }
+    Err(Error::Model("sampler ended without a final step".into()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Exact ε-predictor of the variance-preserving process for 1-D data N(μ, s²):
+    /// `E[ε | y_t] = σ (y − α μ) / (α² s² + σ²)`.
+    fn exact_epsilon(schedule: &NoiseSchedule, mu: f64, s: f64) -> impl Fn(&[f32], usize) -> Result<Vec<f32>> + '_ {
+        move |y, t| {
+            let (a, sg) = (schedule.alpha(t), schedule.sigma(t));
+            Ok(y.iter().map(|&v| (sg * (v as f64 - a * mu) / (a * a * s * s + sg * sg)) as f32).collect())
+        }
+    }
+
+    #[test]
+    fn timestep_lists_match_scorelidar() {
+        assert_eq!(evenly_spaced_timesteps(1000, 8), vec![999, 874, 749, 624, 500, 375, 250, 125]);
+        assert_eq!(evenly_spaced_timesteps(1000, 4), vec![999, 749, 500, 250]);
+        assert_eq!(evenly_spaced_timesteps(1000, 2), vec![999, 500]);
+        assert_eq!(evenly_spaced_timesteps(1000, 1), vec![999]);
+        assert_eq!(evenly_spaced_timesteps(1000, 50).len(), 50);
+        let schedule = NoiseSchedule::linear(3.5e-5, 0.007, 1000);
+        assert!(check_timesteps(&[999, 999], &schedule).is_err());
+        assert!(check_timesteps(&[1000], &schedule).is_err());
+        assert!(check_timesteps(&[], &schedule).is_err());
+    }
+
+    #[test]
+    fn ode_solver_lands_on_the_exact_flow_map_of_a_gaussian() {
+        // The probability-flow ODE maps y_T to μ + s (y_T − α_T μ) / √(α_T² s² + σ_T²).
+        let schedule = NoiseSchedule::linear(3.5e-5, 0.007, 1000);
+        let (mu, s) = (0.7, 0.3);
+        let starts: Vec<f32> = vec![-2.0, -0.5, 0.0, 0.4, 1.5];
+        let (a, sg) = (schedule.alpha(999), schedule.sigma(999));
+        let exact: Vec<f64> = starts
+            .iter()
+            .map(|&y| mu + s * (y as f64 - a * mu) / (a * a * s * s + sg * sg).sqrt())
+            .collect();
+        let error = |count: usize| {
+            let out = dpm_solver_pp(
+                &schedule,
+                &evenly_spaced_timesteps(1000, count),
+                Solver::DpmSolverPp2M,
+                starts.clone(),
+                0,
+                exact_epsilon(&schedule, mu, s),
+            )
+            .unwrap();
+            out.iter().zip(&exact).map(|(&o, e)| (o as f64 - e).abs()).fold(0.0, f64::max)
+        };
+        let (e10, e50) = (error(10), error(50));
+        assert!(e50 < 0.01, "50-step error {e50}");
+        assert!(e50 < e10, "error should fall with more steps: {e10} -> {e50}");
+    }
+
+    #[test]
+    fn sde_solver_samples_have_the_exact_posterior_mean() {
+        // Reverse-SDE samples from y_T follow q(x0 | y_T), whose mean is
+        // μ + α_T s² (y_T − α_T μ) / (α_T² s² + σ_T²).
+        let schedule = NoiseSchedule::linear(3.5e-5, 0.007, 1000);
+        let (mu, s) = (-0.4, 0.5);
+        let y_t = 1.2f64;
+        let (a, sg) = (schedule.alpha(999), schedule.sigma(999));
+        let posterior_mean = mu + a * s * s * (y_t - a * mu) / (a * a * s * s + sg * sg);
+        let posterior_std = (s * s * sg * sg / (a * a * s * s + sg * sg)).sqrt();
+        let n = 20_000;
+        let out = dpm_solver_pp(
+            &schedule,
+            &evenly_spaced_timesteps(1000, 50),
+            Solver::DpmSolverPp2MSde,
+            vec![y_t as f32; n],
+            7,
+            exact_epsilon(&schedule, mu, s),
+        )
+        .unwrap();
+        let mean = out.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
+        let std = (out.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
+        assert!((mean - posterior_mean).abs() < 0.02, "mean {mean} vs {posterior_mean}");
+        assert!((std - posterior_std).abs() < 0.05 * posterior_std, "std {std} vs {posterior_std}");
+        // Seeded: the same seed repeats the samples exactly.
+        let again = dpm_solver_pp(
+            &schedule,
+            &evenly_spaced_timesteps(1000, 50),
+            Solver::DpmSolverPp2MSde,
+            vec![y_t as f32; n],
+            7,
+            exact_epsilon(&schedule, mu, s),
+        )
+        .unwrap();
+        assert_eq!(out, again);
+    }
+}

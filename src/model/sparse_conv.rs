@@ -1,0 +1,593 @@
+//! Sparse voxel convolution from burn primitives: kernel maps are computed in Rust from a hash
+//! map over integer voxel coordinates, and each kernel offset is one gather → matmul →
+//! scatter-add. That decomposition backpropagates at the speed of its parts, whereas one big
+//! gather followed by `narrow` per offset is pathologically slow in burn's autodiff.
+
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
+
+use burn::module::{Module, Param};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use rayon::prelude::*;
+
+use crate::geometry::VoxelKey;
+
+/// Multiplicative hash for voxel keys: SipHash (the std default) costs more than the rest of
+/// the kernel-map construction.
+#[derive(Default, Clone, Copy)]
+pub struct VoxelKeyHasher(u64);
+
+impl Hasher for VoxelKeyHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(8) ^ b as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        }
+    }
+    fn write_i32(&mut self, v: i32) {
+        self.0 = (self.0.rotate_left(21) ^ (v as u32 as u64)).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
+    fn write_usize(&mut self, v: usize) {
+        self.0 = (self.0.rotate_left(21) ^ v as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
+}
+
+/// Voxel key → index, with the fast hasher.
+pub type VoxelLookup = HashMap<VoxelKey, usize, BuildHasherDefault<VoxelKeyHasher>>;
+
+/// The voxels of one resolution level, indexed in order of first appearance.
+#[derive(Debug, Clone, Default)]
+pub struct VoxelSet {
+    pub keys: Vec<VoxelKey>,
+    pub lookup: VoxelLookup,
+}
+
+impl VoxelSet {
+    /// Unique keys of `keys` plus, for each input, the index of its voxel.
+    pub fn from_keys(keys: impl IntoIterator<Item = VoxelKey>) -> (Self, Vec<usize>) {
+        let mut set = VoxelSet::default();
+        let members = keys
+            .into_iter()
+            .map(|key| {
+                let next = set.keys.len();
+                *set.lookup.entry(key).or_insert_with(|| {
+                    set.keys.push(key);
+                    next
+                })
+            })
+            .collect();
+        (set, members)
+    }
+
+    pub fn len(&self) -> usize {
+        self.keys.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.keys.is_empty()
+    }
+
+    /// The next coarser level (voxels of twice the edge): `floor(key / 2)` per axis, and for
+    /// each voxel of `self` its parent index and its child slot `0..8` inside the parent.
+    pub fn coarsen(&self) -> (VoxelSet, Vec<usize>, Vec<usize>) {
+        let parents = self.keys.iter().map(|k| [k[0].div_euclid(2), k[1].div_euclid(2), k[2].div_euclid(2)]);
+        let (coarse, parent_of) = VoxelSet::from_keys(parents);
+        let slots = self
+            .keys
+            .iter()
+            .map(|k| {
+                (k[0].rem_euclid(2) * 4 + k[1].rem_euclid(2) * 2 + k[2].rem_euclid(2)) as usize
+            })
+            .collect();
+        (coarse, parent_of, slots)
+    }
+}
+
+/// The 27 offsets of a 3×3×3 kernel; index `(dx+1)*9 + (dy+1)*3 + (dz+1)`, centre 13.
+pub fn kernel_offsets() -> [[i32; 3]; 27] {
+    let mut out = [[0; 3]; 27];
+    for (i, o) in out.iter_mut().enumerate() {
+        *o = [(i / 9) as i32 - 1, ((i / 3) % 3) as i32 - 1, (i % 3) as i32 - 1];
+    }
+    out
+}
+
+/// Index of the centre offset in [`kernel_offsets`].
+pub const CENTER_OFFSET: usize = 13;
+
+/// Input → output voxel pairs of one kernel offset, on the host.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct OffsetPairs {
+    pub offset: usize,
+    pub input: Vec<usize>,
+    pub output: Vec<usize>,
+}
+
+/// Submanifold 3×3×3 kernel map: for every non-centre offset `o`, the pairs `(i, j)` with
+/// `key[i] = key[j] + o`, i.e. output voxel `j` reads input voxel `i` through weight `o`. The
+/// centre offset pairs every voxel with itself and is left out (it is a plain matmul).
+pub fn submanifold_map(voxels: &VoxelSet) -> Vec<OffsetPairs> {
+    let offsets = kernel_offsets();
+    (0..27)
+        .into_par_iter()
+        .filter(|&k| k != CENTER_OFFSET)
+        .map(|k| {
+            let o = offsets[k];
+            let mut input = Vec::new();
+            let mut output = Vec::new();
+            for (j, key) in voxels.keys.iter().enumerate() {
+                let neighbour = [key[0] + o[0], key[1] + o[1], key[2] + o[2]];
+                if let Some(&i) = voxels.lookup.get(&neighbour) {
+                    input.push(i);
+                    output.push(j);
+                }
+            }
+            OffsetPairs { offset: k, input, output }
+        })
+        .filter(|pairs| !pairs.input.is_empty())
+        .collect()
+}
+
+/// Stride-2, k=2 map from a fine level to its coarse level: per child slot, the fine voxels in
+/// that slot (`input`) and their parents (`output`).
+pub fn downsample_map(parent_of: &[usize], slots: &[usize]) -> Vec<OffsetPairs> {
+    let mut maps: Vec<OffsetPairs> = (0..8)
+        .map(|offset| OffsetPairs { offset, input: Vec::new(), output: Vec::new() })
+        .collect();
+    for (fine, (&parent, &slot)) in parent_of.iter().zip(slots).enumerate() {
+        maps[slot].input.push(fine);
+        maps[slot].output.push(parent);
+    }
+    maps.retain(|m| !m.input.is_empty());
+    maps
+}
+
+/// [`OffsetPairs`] as index tensors on a device.
+#[derive(Debug, Clone)]
+pub struct OffsetIndices {
+    pub offset: usize,
+    pub input: Tensor<1, Int>,
+    pub output: Tensor<1, Int>,
+}
+
+/// A kernel map ready for the convolution layers.
+#[derive(Debug, Clone)]
+pub struct KernelMap {
+    pub inputs: usize,
+    pub outputs: usize,
+    pub offsets: Vec<OffsetIndices>,
+}
+
+/// An index tensor on `device`.
+pub fn index_tensor(indices: &[usize], device: &Device) -> Tensor<1, Int> {
+    let values: Vec<i64> = indices.iter().map(|&i| i as i64).collect();
+    let n = values.len();
+    Tensor::from_data(TensorData::new(values, [n]), device)
+}
+
+impl KernelMap {
+    pub fn new(inputs: usize, outputs: usize, pairs: &[OffsetPairs], device: &Device) -> Self {
+        let offsets = pairs
+            .iter()
+            .map(|p| OffsetIndices {
+                offset: p.offset,
+                input: index_tensor(&p.input, device),
+                output: index_tensor(&p.output, device),
+            })
+            .collect();
+        Self { inputs, outputs, offsets }
+    }
+
+    /// The transposed map (outputs become inputs), for the up convolution.
+    pub fn transposed(&self) -> Self {
+        Self {
+            inputs: self.outputs,
+            outputs: self.inputs,
+            offsets: self
+                .offsets
+                .iter()
+                .map(|o| OffsetIndices {
+                    offset: o.offset,
+                    input: o.output.clone(),
+                    output: o.input.clone(),
+                })
+                .collect(),
+        }
+    }
+}
+
+/// Normal(0, std) weights from a seeded generator, as a parameter.
+pub fn normal_param<const D: usize>(
+    shape: [usize; D],
+    std: f32,
+    rng: &mut ChaCha8Rng,
+    device: &Device,
+) -> Param<Tensor<D>> {
+    let n: usize = shape.iter().product();
+    let values: Vec<f32> = (0..n)
+        .map(|_| {
+            let z: f32 = StandardNormal.sample(rng);
+            z * std
+        })
+        .collect();
+    Param::from_data(TensorData::new(values, shape), device)
+}
+
+/// A constant-filled parameter.
+pub fn constant_param<const D: usize>(shape: [usize; D], value: f32, device: &Device) -> Param<Tensor<D>> {
+    let n: usize = shape.iter().product();
+    Param::from_data(TensorData::new(vec![value; n], shape), device)
+}
+
+/// Sparse convolution with one `[in, out]` weight per kernel offset (27 for submanifold 3×3×3,
+/// 8 for the k=2 down and transposed up convolutions). No bias: a normalisation follows.
+#[derive(Module, Debug)]
+pub struct SparseConv {
+    /// `[offsets, in, out]`.
+    pub weight: Param<Tensor<3>>,
+}
+
+impl SparseConv {
+    /// He initialisation over the fan-in `offsets * in`.
+    pub fn new(offsets: usize, inputs: usize, outputs: usize, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+        let std = (2.0 / (offsets * inputs) as f32).sqrt();
+        Self { weight: normal_param([offsets, inputs, outputs], std, rng, device) }
+    }
+
+    fn offset_weight(&self, weight: &Tensor<3>, k: usize) -> Tensor<2> {
+        let [_, cin, cout] = weight.dims();
+        weight.clone().slice([k..k + 1]).reshape([cin, cout])
+    }
+
+    /// Submanifold convolution: `features` `[n, in]` → `[n, out]` on the same voxels.
+    pub fn forward_submanifold(&self, features: Tensor<2>, map: &KernelMap) -> Tensor<2> {
+        let weight = self.weight.val();
+        let mut out = features.clone().matmul(self.offset_weight(&weight, CENTER_OFFSET));
+        for o in &map.offsets {
+            let contribution = features
+                .clone()
+                .select(0, o.input.clone())
+                .matmul(self.offset_weight(&weight, o.offset));
+            out = out.select_assign(0, o.output.clone(), contribution, IndexingUpdateOp::Add);
+        }
+        out
+    }
+
+    /// Strided (down) or transposed (up) convolution: `features` `[map.inputs, in]` →
+    /// `[map.outputs, out]`.
+    pub fn forward_mapped(&self, features: Tensor<2>, map: &KernelMap) -> Tensor<2> {
+        let weight = self.weight.val();
+        let [_, _, cout] = weight.dims();
+        let mut out = Tensor::zeros([map.outputs, cout], &features.device());
+        for o in &map.offsets {
+            let contribution = features
+                .clone()
+                .select(0, o.input.clone())
+                .matmul(self.offset_weight(&weight, o.offset));
+            out = out.select_assign(0, o.output.clone(), contribution, IndexingUpdateOp::Add);
+        }
+        out
+    }
+}
+
+/// Fully connected layer `[n, in] → [n, out]` (also the 1×1×1 sparse convolution).
+#[derive(Module, Debug)]
+pub struct Dense {
+    /// `[in, out]`.
+    pub weight: Param<Tensor<2>>,
+    pub bias: Param<Tensor<1>>,
+}
+
+impl Dense {
+    /// PyTorch's default-like uniform fan-in scaling, drawn as a normal of the same variance.
+    pub fn new(inputs: usize, outputs: usize, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+        let std = (1.0 / inputs as f32).sqrt();
+        Self {
+            weight: normal_param([inputs, outputs], std, rng, device),
+            bias: constant_param([outputs], 0.0, device),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        x.matmul(self.weight.val()) + self.bias.val().unsqueeze_dim(0)
+    }
+}
+
+/// Per-channel normalisation over all voxels of the scene, with a learned scale and shift.
+/// With one scene per batch this is what batch norm computes in training; using it in
+/// evaluation too avoids running statistics, so train and inference behave alike.
+#[derive(Module, Debug)]
+pub struct VoxelNorm {
+    pub gamma: Param<Tensor<1>>,
+    pub beta: Param<Tensor<1>>,
+}
+
+impl VoxelNorm {
+    pub fn new(channels: usize, device: &Device) -> Self {
+        Self {
+            gamma: constant_param([channels], 1.0, device),
+            beta: constant_param([channels], 0.0, device),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let (var, mean) = x.clone().var_mean_bias(0);
+        let normalised = (x - mean) / (var + 1e-5).sqrt();
+        normalised * self.gamma.val().unsqueeze_dim(0) + self.beta.val().unsqueeze_dim(0)
+    }
+}
+
+/// Submanifold conv → norm → ReLU.
+#[derive(Module, Debug)]
+pub struct ConvBlock {
+    pub conv: SparseConv,
+    pub norm: VoxelNorm,
+}
+
+impl ConvBlock {
+    pub fn new(inputs: usize, outputs: usize, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+        Self { conv: SparseConv::new(27, inputs, outputs, rng, device), norm: VoxelNorm::new(outputs, device) }
+    }
+
+    pub fn forward(&self, x: Tensor<2>, map: &KernelMap) -> Tensor<2> {
+        relu(self.norm.forward(self.conv.forward_submanifold(x, map)))
+    }
+}
+
+/// Down (k=2, stride 2) or transposed up convolution → norm → ReLU.
+#[derive(Module, Debug)]
+pub struct ResampleBlock {
+    pub conv: SparseConv,
+    pub norm: VoxelNorm,
+}
+
+impl ResampleBlock {
+    pub fn new(inputs: usize, outputs: usize, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+        Self { conv: SparseConv::new(8, inputs, outputs, rng, device), norm: VoxelNorm::new(outputs, device) }
+    }
+
+    pub fn forward(&self, x: Tensor<2>, map: &KernelMap) -> Tensor<2> {
+        relu(self.norm.forward(self.conv.forward_mapped(x, map)))
+    }
+}
+
+/// MinkowskiEngine's residual block: two submanifold convs with norms, plus a 1×1 projection
+/// when the width changes, then ReLU of the sum.
+#[derive(Module, Debug)]
+pub struct ResidualBlock {
+    pub conv1: SparseConv,
+    pub norm1: VoxelNorm,
+    pub conv2: SparseConv,
+    pub norm2: VoxelNorm,
+    pub projection: Option<Dense>,
+    pub projection_norm: Option<VoxelNorm>,
+}
+
+impl ResidualBlock {
+    pub fn new(inputs: usize, outputs: usize, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+        let (projection, projection_norm) = if inputs == outputs {
+            (None, None)
+        } else {
+            (Some(Dense::new(inputs, outputs, rng, device)), Some(VoxelNorm::new(outputs, device)))
+        };
+        Self {
+            conv1: SparseConv::new(27, inputs, outputs, rng, device),
+            norm1: VoxelNorm::new(outputs, device),
+            conv2: SparseConv::new(27, outputs, outputs, rng, device),
+            norm2: VoxelNorm::new(outputs, device),
+            projection,
+            projection_norm,
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<2>, map: &KernelMap) -> Tensor<2> {
+        let main = relu(self.norm1.forward(self.conv1.forward_submanifold(x.clone(), map)));
+        let main = self.norm2.forward(self.conv2.forward_submanifold(main, map));
+        let skip = match (&self.projection, &self.projection_norm) {
+            (Some(projection), Some(norm)) => norm.forward(projection.forward(x)),
+            _ => x,
+        };
+        relu(main + skip)
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn random_voxels(n: usize, extent: i32, seed: u64) -> VoxelSet {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let keys: Vec<VoxelKey> = (0..n)
+            .map(|_| [rng.random_range(-extent..extent), rng.random_range(-extent..extent), rng.random_range(-extent..extent)])
+            .collect();
+        VoxelSet::from_keys(keys).0
+    }
+
+    #[test]
+    fn submanifold_map_matches_brute_force_neighbour_search() {
+        let voxels = random_voxels(400, 6, 1);
+        let map = submanifold_map(&voxels);
+        let offsets = kernel_offsets();
+        let mut expected: Vec<(usize, usize, usize)> = Vec::new();
+        for (j, kj) in voxels.keys.iter().enumerate() {
+            for (i, ki) in voxels.keys.iter().enumerate() {
+                let d = [ki[0] - kj[0], ki[1] - kj[1], ki[2] - kj[2]];
+                if i != j && d.iter().all(|v| v.abs() <= 1) {
+                    let k = offsets.iter().position(|o| *o == d).unwrap();
+                    expected.push((k, i, j));
+                }
+            }
+        }
+        let mut got: Vec<(usize, usize, usize)> = map
+            .iter()
+            .flat_map(|p| p.input.iter().zip(&p.output).map(move |(&i, &j)| (p.offset, i, j)))
+            .collect();
+        expected.sort_unstable();
+        got.sort_unstable();
+        assert_eq!(got, expected);
+        assert!(!got.is_empty());
+    }
+
+    #[test]
+    fn downsample_map_groups_children_under_floor_halved_parents() {
+        let voxels = random_voxels(300, 5, 2);
+        let (coarse, parent_of, slots) = voxels.coarsen();
+        let map = downsample_map(&parent_of, &slots);
+        let mut seen = vec![false; voxels.len()];
+        for p in &map {
+            for (&fine, &parent) in p.input.iter().zip(&p.output) {
+                let k = voxels.keys[fine];
+                let c = coarse.keys[parent];
+                let child = [k[0] - 2 * c[0], k[1] - 2 * c[1], k[2] - 2 * c[2]];
+                assert!(child.iter().all(|v| (0..2).contains(v)));
+                assert_eq!((child[0] * 4 + child[1] * 2 + child[2]) as usize, p.offset);
+                assert!(!seen[fine]);
+                seen[fine] = true;
+            }
+        }
+        assert!(seen.iter().all(|&s| s));
+    }
+}
+
+#[cfg(test)]
+mod dense_tests {
+    use super::*;
+    use burn::module::ParamId;
+    use burn::tensor::module::{conv_transpose3d, conv3d};
+    use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
+    use rand::{Rng, SeedableRng};
+
+    const GRID: usize = 6;
+
+    /// Random occupied voxels of a GRID³ block and random features on them.
+    fn sparse_block(channels: usize, seed: u64) -> (VoxelSet, Vec<f32>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut keys = Vec::new();
+        for x in 0..GRID as i32 {
+            for y in 0..GRID as i32 {
+                for z in 0..GRID as i32 {
+                    if rng.random_bool(0.4) {
+                        keys.push([x, y, z]);
+                    }
+                }
+            }
+        }
+        let (set, _) = VoxelSet::from_keys(keys);
+        let features = (0..set.len() * channels).map(|_| rng.random_range(-1.0..1.0)).collect();
+        (set, features)
+    }
+
+    /// Scatters sparse features into a dense `[1, C, G, G, G]` grid.
+    fn densify(set: &VoxelSet, features: &[f32], channels: usize, grid: usize) -> Vec<f32> {
+        let mut dense = vec![0.0; channels * grid * grid * grid];
+        for (i, k) in set.keys.iter().enumerate() {
+            for c in 0..channels {
+                let (x, y, z) = (k[0] as usize, k[1] as usize, k[2] as usize);
+                dense[((c * grid + x) * grid + y) * grid + z] = features[i * channels + c];
+            }
+        }
+        dense
+    }
+
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().convert::<f32>().into_vec::<f32>().unwrap()
+    }
+
+    fn conv_with(weight: Vec<f32>, offsets: usize, cin: usize, cout: usize, device: &Device) -> SparseConv {
+        let w = Tensor::<3>::from_data(TensorData::new(weight, [offsets, cin, cout]), device);
+        SparseConv { weight: Param::initialized(ParamId::new(), w) }
+    }
+
+    /// Dense weight `[out, in, 2|3, 2|3, 2|3]` (or `[in, out, ...]` when transposed) from
+    /// per-offset `[in, out]` matrices.
+    fn dense_weight(weight: &[f32], offsets: usize, cin: usize, cout: usize, transposed: bool) -> Vec<f32> {
+        let k = if offsets == 27 { 3 } else { 2 };
+        let mut dense = vec![0.0; cin * cout * offsets];
+        for (o, (kx, ky, kz)) in (0..offsets).map(|o| (o / (k * k), (o / k) % k, o % k)).enumerate() {
+            for c in 0..cin {
+                for d in 0..cout {
+                    let spatial = (kx * k + ky) * k + kz;
+                    let index = if transposed { (c * cout + d) * offsets + spatial } else { (d * cin + c) * offsets + spatial };
+                    dense[index] = weight[(o * cin + c) * cout + d];
+                }
+            }
+        }
+        dense
+    }
+
+    #[test]
+    fn submanifold_conv_equals_dense_conv3d_at_occupied_voxels() {
+        let device = Device::flex();
+        let (cin, cout) = (3, 4);
+        let (set, features) = sparse_block(cin, 11);
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let weight: Vec<f32> = (0..27 * cin * cout).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let map = KernelMap::new(set.len(), set.len(), &submanifold_map(&set), &device);
+        let conv = conv_with(weight.clone(), 27, cin, cout, &device);
+        let x = Tensor::<2>::from_data(TensorData::new(features.clone(), [set.len(), cin]), &device);
+        let sparse = values(conv.forward_submanifold(x, &map));
+
+        let g = GRID;
+        let dense_x = Tensor::<5>::from_data(TensorData::new(densify(&set, &features, cin, g), [1, cin, g, g, g]), &device);
+        let w = Tensor::<5>::from_data(TensorData::new(dense_weight(&weight, 27, cin, cout, false), [cout, cin, 3, 3, 3]), &device);
+        let dense = values(conv3d(dense_x, w, None, ConvOptions::new([1, 1, 1], [1, 1, 1], [1, 1, 1], 1)));
+        for (i, k) in set.keys.iter().enumerate() {
+            for d in 0..cout {
+                let (x, y, z) = (k[0] as usize, k[1] as usize, k[2] as usize);
+                let expected = dense[((d * g + x) * g + y) * g + z];
+                let got = sparse[i * cout + d];
+                assert!((expected - got).abs() < 1e-4, "voxel {k:?} channel {d}: {got} vs {expected}");
+            }
+        }
+    }
+
+    #[test]
+    fn down_and_transposed_up_conv_equal_dense_strided_convs() {
+        let device = Device::flex();
+        let (cin, cout) = (3, 2);
+        let (set, features) = sparse_block(cin, 21);
+        let (coarse, parent_of, slots) = set.coarsen();
+        let down_map = KernelMap::new(set.len(), coarse.len(), &downsample_map(&parent_of, &slots), &device);
+        let mut rng = ChaCha8Rng::seed_from_u64(22);
+        let weight: Vec<f32> = (0..8 * cin * cout).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let conv = conv_with(weight.clone(), 8, cin, cout, &device);
+        let g = GRID;
+        let h = GRID / 2;
+
+        // Down: fine → coarse.
+        let x = Tensor::<2>::from_data(TensorData::new(features.clone(), [set.len(), cin]), &device);
+        let sparse = values(conv.forward_mapped(x, &down_map));
+        let dense_x = Tensor::<5>::from_data(TensorData::new(densify(&set, &features, cin, g), [1, cin, g, g, g]), &device);
+        let w = Tensor::<5>::from_data(TensorData::new(dense_weight(&weight, 8, cin, cout, false), [cout, cin, 2, 2, 2]), &device);
+        let dense = values(conv3d(dense_x, w, None, ConvOptions::new([2, 2, 2], [0, 0, 0], [1, 1, 1], 1)));
+        for (i, k) in coarse.keys.iter().enumerate() {
+            for d in 0..cout {
+                let (x, y, z) = (k[0] as usize, k[1] as usize, k[2] as usize);
+                let expected = dense[((d * h + x) * h + y) * h + z];
+                assert!((expected - sparse[i * cout + d]).abs() < 1e-4);
+            }
+        }
+
+        // Up: coarse → fine, with the transposed map.
+        let coarse_features: Vec<f32> = (0..coarse.len() * cin).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let x = Tensor::<2>::from_data(TensorData::new(coarse_features.clone(), [coarse.len(), cin]), &device);
+        let sparse = values(conv.forward_mapped(x, &down_map.transposed()));
+        let dense_x = Tensor::<5>::from_data(TensorData::new(densify(&coarse, &coarse_features, cin, h), [1, cin, h, h, h]), &device);
+        let w = Tensor::<5>::from_data(TensorData::new(dense_weight(&weight, 8, cin, cout, true), [cin, cout, 2, 2, 2]), &device);
+        let options = ConvTransposeOptions::new([2, 2, 2], [0, 0, 0], [0, 0, 0], [1, 1, 1], 1);
+        let dense = values(conv_transpose3d(dense_x, w, None, options));
+        for (i, k) in set.keys.iter().enumerate() {
+            for d in 0..cout {
+                let (x, y, z) = (k[0] as usize, k[1] as usize, k[2] as usize);
+                let expected = dense[((d * g + x) * g + y) * g + z];
+                assert!((expected - sparse[i * cout + d]).abs() < 1e-4);
+            }
+        }
+    }
+}

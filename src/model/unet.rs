@@ -1,0 +1,621 @@
+//! The LiDiff-style network: a condition encoder on the input scan and a sparse UNet that
+//! predicts the noise ε of every point of a noisy scene.
+
+use burn::module::Module;
+use burn::tensor::activation::leaky_relu;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::geometry::{Point, VoxelKey, voxel_at_point};
+
+use super::config::ModelConfig;
+use super::sparse_conv::{
+    ConvBlock, Dense, KernelMap, ResampleBlock, ResidualBlock, VoxelLookup, VoxelSet, constant_param,
+    downsample_map, index_tensor, normal_param, submanifold_map,
+};
+
+/// Features of a finest-level voxel: mean position / max range (3), mean position relative to
+/// the voxel centre in voxel units (3), and `ln(1 + points)`. The relative terms carry the
+/// local geometry that absolute coordinates at metre scale would drown.
+pub const INPUT_FEATURES: usize = 7;
+
+/// The voxel hierarchy of one cloud and everything the layers need to run on it.
+#[derive(Debug, Clone)]
+pub struct SparseHierarchy {
+    /// Points of the cloud.
+    pub points: usize,
+    /// Voxels per level (`stages + 1` levels, finest first).
+    pub voxels: Vec<usize>,
+    /// Mean point position of each voxel, per level.
+    pub centers: Vec<Vec<Point>>,
+    /// Submanifold maps per level.
+    pub submanifold: Vec<KernelMap>,
+    /// Down maps from level `l` to `l + 1`.
+    pub down: Vec<KernelMap>,
+    /// Finest voxel of each point.
+    pub point_voxel: Tensor<1, Int>,
+    /// `[voxels[0], INPUT_FEATURES]` input features.
+    pub features: Tensor<2>,
+    /// `[points, 3]` offset of each point from its voxel centre, in voxel units.
+    pub point_offsets: Tensor<2>,
+}
+
+impl SparseHierarchy {
+    pub fn new(points: &[Point], config: &ModelConfig, device: &Device) -> Result<Self> {
+        if points.is_empty() {
+            return Err(Error::Model("cannot run the network on an empty cloud".into()));
+        }
+        if points.iter().any(|p| p.iter().any(|v| !v.is_finite())) {
+            return Err(Error::Model("cloud has a non-finite coordinate".into()));
+        }
+        let vs = config.voxel_size;
+        let keys: Vec<VoxelKey> = points.par_iter().map(|&p| voxel_at_point(p, vs)).collect();
+        let (finest, point_voxel) = VoxelSet::from_keys(keys.iter().copied());
+        let mut levels = vec![finest];
+        let mut parents = Vec::new();
+        for _ in 0..config.stages() {
+            let (coarse, parent_of, slots) = levels[levels.len() - 1].coarsen();
+            parents.push((parent_of, slots));
+            levels.push(coarse);
+        }
+
+        // Mean positions per level, accumulated from the points up.
+        let mut sums = vec![[0.0f64; 3]; levels[0].len()];
+        let mut counts = vec![0usize; levels[0].len()];
+        for (p, &v) in points.iter().zip(&point_voxel) {
+            for a in 0..3 {
+                sums[v][a] += p[a] as f64;
+            }
+            counts[v] += 1;
+        }
+        let finest_counts = counts.clone();
+        let mut centers = Vec::with_capacity(levels.len());
+        centers.push(mean_positions(&sums, &counts));
+        for (l, (parent_of, _)) in parents.iter().enumerate() {
+            let mut coarse_sums = vec![[0.0f64; 3]; levels[l + 1].len()];
+            let mut coarse_counts = vec![0usize; levels[l + 1].len()];
+            for (fine, &parent) in parent_of.iter().enumerate() {
+                for a in 0..3 {
+                    coarse_sums[parent][a] += sums[fine][a];
+                }
+                coarse_counts[parent] += counts[fine];
+            }
+            centers.push(mean_positions(&coarse_sums, &coarse_counts));
+            sums = coarse_sums;
+            counts = coarse_counts;
+        }
+
+        let mut features = Vec::with_capacity(levels[0].len() * INPUT_FEATURES);
+        for (v, key) in levels[0].keys.iter().enumerate() {
+            let m = centers[0][v];
+            for a in 0..3 {
+                features.push(m[a] / config.max_range);
+            }
+            for a in 0..3 {
+                features.push(m[a] / vs - (key[a] as f32 + 0.5));
+            }
+            features.push((1.0 + finest_counts[v] as f32).ln());
+        }
+        let mut offsets = Vec::with_capacity(points.len() * 3);
+        for (p, key) in points.iter().zip(&keys) {
+            for a in 0..3 {
+                offsets.push(p[a] / vs - (key[a] as f32 + 0.5));
+            }
+        }
+
+        let submanifold_pairs: Vec<_> = levels.par_iter().map(submanifold_map).collect();
+        let submanifold = submanifold_pairs
+            .iter()
+            .zip(&levels)
+            .map(|(pairs, level)| KernelMap::new(level.len(), level.len(), pairs, device))
+            .collect();
+        let down = parents
+            .iter()
+            .enumerate()
+            .map(|(l, (parent_of, slots))| {
+                KernelMap::new(levels[l].len(), levels[l + 1].len(), &downsample_map(parent_of, slots), device)
+            })
+            .collect();
+        let n0 = levels[0].len();
+        Ok(Self {
+            points: points.len(),
+            voxels: levels.iter().map(VoxelSet::len).collect(),
+            centers,
+            submanifold,
+            down,
+            point_voxel: index_tensor(&point_voxel, device),
+            features: Tensor::from_data(TensorData::new(features, [n0, INPUT_FEATURES]), device),
+            point_offsets: Tensor::from_data(TensorData::new(offsets, [points.len(), 3]), device),
+        })
+    }
+}
+
+fn mean_positions(sums: &[[f64; 3]], counts: &[usize]) -> Vec<Point> {
+    sums.iter()
+        .zip(counts)
+        .map(|(s, &c)| {
+            let c = c.max(1) as f64;
+            [(s[0] / c) as f32, (s[1] / c) as f32, (s[2] / c) as f32]
+        })
+        .collect()
+}
+
+/// Nearest-neighbour search over the few hundred condition voxel centres: a hash grid with
+/// cells of the condition voxel size, searched in growing rings.
+#[derive(Debug, Clone)]
+pub struct CenterIndex {
+    centers: Vec<Point>,
+    cell: f32,
+    grid: std::collections::HashMap<VoxelKey, Vec<usize>, std::hash::BuildHasherDefault<super::sparse_conv::VoxelKeyHasher>>,
+}
+
+impl CenterIndex {
+    pub fn new(centers: Vec<Point>, cell: f32) -> Self {
+        let mut grid: std::collections::HashMap<VoxelKey, Vec<usize>, _> = Default::default();
+        for (i, &c) in centers.iter().enumerate() {
+            grid.entry(voxel_at_point(c, cell)).or_insert_with(Vec::new).push(i);
+        }
+        Self { centers, cell, grid }
+    }
+
+    /// Index of the centre nearest to `q` (lowest index on ties); `None` without centres.
+    pub fn nearest(&self, q: Point) -> Option<usize> {
+        if self.centers.is_empty() {
+            return None;
+        }
+        let d2 = |c: Point| (0..3).map(|a| (c[a] - q[a]) * (c[a] - q[a])).sum::<f32>();
+        let better = |best: Option<(f32, usize)>, cand: (f32, usize)| match best {
+            Some(b) if (b.0, b.1) <= (cand.0, cand.1) => Some(b),
+            _ => Some(cand),
+        };
+        let home = voxel_at_point(q, self.cell);
+        let mut best: Option<(f32, usize)> = None;
+        const MAX_RING: i32 = 24;
+        for r in 0..=MAX_RING {
+            for dx in -r..=r {
+                for dy in -r..=r {
+                    for dz in -r..=r {
+                        if dx.abs().max(dy.abs()).max(dz.abs()) != r {
+                            continue;
+                        }
+                        let key = [home[0] + dx, home[1] + dy, home[2] + dz];
+                        if let Some(members) = self.grid.get(&key) {
+                            for &i in members {
+                                best = better(best, (d2(self.centers[i]), i));
+                            }
+                        }
+                    }
+                }
+            }
+            // Anything in ring r + 1 or beyond is at least r cells away.
+            if let Some((d, _)) = best {
+                let bound = r as f32 * self.cell;
+                if d <= bound * bound {
+                    return best.map(|b| b.1);
+                }
+            }
+        }
+        // Far from every centre: exhaustive search.
+        self.centers
+            .iter()
+            .enumerate()
+            .fold(None, |best, (i, &c)| better(best, (d2(c), i)))
+            .map(|b| b.1)
+    }
+}
+
+/// The encoded input scan: features of its coarsest voxels and where they are.
+#[derive(Debug, Clone)]
+pub struct Condition {
+    /// `[voxels, condition_channels]`.
+    pub features: Tensor<2>,
+    pub index: CenterIndex,
+}
+
+impl Condition {
+    /// The dropped condition of classifier-free guidance: one all-zero feature vector that every
+    /// voxel finds as its nearest.
+    pub fn unconditional(config: &ModelConfig, device: &Device) -> Self {
+        let cell = config.voxel_size * (1u32 << config.stages()) as f32;
+        Self {
+            features: Tensor::zeros([1, config.condition_channels()], device),
+            index: CenterIndex::new(vec![[0.0; 3]], cell),
+        }
+    }
+
+    /// For each point of `queries`, the row of its nearest condition voxel.
+    pub fn nearest_rows(&self, queries: &[Point], device: &Device) -> Tensor<1, Int> {
+        let rows: Vec<usize> = queries.par_iter().map(|&q| self.index.nearest(q).unwrap_or(0)).collect();
+        index_tensor(&rows, device)
+    }
+}
+
+/// A down stage: k=2 stride-2 conv, then residual blocks widening to the stage's width.
+#[derive(Module, Debug)]
+pub struct DownStage {
+    pub down: ResampleBlock,
+    pub blocks: Vec<ResidualBlock>,
+}
+
+/// An up stage: k=2 transposed conv, concatenation with the skip, then residual blocks.
+#[derive(Module, Debug)]
+pub struct UpStage {
+    pub up: ResampleBlock,
+    pub blocks: Vec<ResidualBlock>,
+}
+
+/// Stem plus down stages, shared by the condition encoder and the UNet's first half.
+#[derive(Module, Debug)]
+pub struct SparseEncoder {
+    pub stem: Vec<ConvBlock>,
+    pub stages: Vec<DownStage>,
+}
+
+impl SparseEncoder {
+    pub fn new(config: &ModelConfig, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+        let c = &config.channels;
+        let stem = vec![ConvBlock::new(INPUT_FEATURES, c[0], rng, device), ConvBlock::new(c[0], c[0], rng, device)];
+        let stages = (0..config.stages())
+            .map(|l| DownStage {
+                down: ResampleBlock::new(c[l], c[l], rng, device),
+                blocks: residual_stack(c[l], c[l + 1], config.residual_blocks, rng, device),
+            })
+            .collect();
+        Self { stem, stages }
+    }
+
+    fn forward_stem(&self, h: &SparseHierarchy) -> Tensor<2> {
+        let mut x = h.features.clone();
+        for block in &self.stem {
+            x = block.forward(x, &h.submanifold[0]);
+        }
+        x
+    }
+
+    fn forward_stage(&self, l: usize, x: Tensor<2>, h: &SparseHierarchy) -> Tensor<2> {
+        let stage = &self.stages[l];
+        let mut x = stage.down.forward(x, &h.down[l]);
+        for block in &stage.blocks {
+            x = block.forward(x, &h.submanifold[l + 1]);
+        }
+        x
+    }
+}
+
+fn residual_stack(inputs: usize, outputs: usize, count: usize, rng: &mut ChaCha8Rng, device: &Device) -> Vec<ResidualBlock> {
+    (0..count.max(1))
+        .map(|i| ResidualBlock::new(if i == 0 { inputs } else { outputs }, outputs, rng, device))
+        .collect()
+}
+
+/// Encodes the input scan to features at stride `2^stages`, for the nearest-voxel lookup.
+#[derive(Module, Debug)]
+pub struct ConditionEncoder {
+    pub backbone: SparseEncoder,
+}
+
+impl ConditionEncoder {
+    pub fn new(config: &ModelConfig, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+        Self { backbone: SparseEncoder::new(config, rng, device) }
+    }
+
+    /// Encodes the (already cropped and sampled) scan.
+    pub fn encode(&self, scan: &[Point], config: &ModelConfig, device: &Device) -> Result<Condition> {
+        let h = SparseHierarchy::new(scan, config, device)?;
+        let mut x = self.backbone.forward_stem(&h);
+        for l in 0..config.stages() {
+            x = self.backbone.forward_stage(l, x, &h);
+        }
+        let stages = config.stages();
+        let cell = config.voxel_size * (1u32 << stages) as f32;
+        Ok(Condition { features: x, index: CenterIndex::new(h.centers[stages].clone(), cell) })
+    }
+}
+
+/// Per-channel weights for one level from its nearest condition feature and the timestep:
+/// `w = out(LeakyReLU(cond(c) + time(τ)))`, multiplied into the features. `cond(c)` runs on
+/// the few condition voxels before the gather, which equals LiDiff's concatenation MLP.
+#[derive(Module, Debug)]
+pub struct Modulation {
+    pub condition: Dense,
+    pub timestep: Dense,
+    pub out: Dense,
+}
+
+impl Modulation {
+    fn new(condition_channels: usize, timestep_channels: usize, channels: usize, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+        let hidden = condition_channels;
+        // Start near identity (weights ≈ 1) so the untrained UNet passes features through.
+        let out = Dense {
+            weight: normal_param([hidden, channels], 0.3 / (hidden as f32).sqrt(), rng, device),
+            bias: constant_param([channels], 1.0, device),
+        };
+        Self {
+            condition: Dense::new(condition_channels, hidden, rng, device),
+            timestep: Dense::new(timestep_channels, hidden, rng, device),
+            out,
+        }
+    }
+
+    fn forward(&self, x: Tensor<2>, condition: &Condition, rows: Tensor<1, Int>, timestep: Tensor<2>) -> Tensor<2> {
+        let c = self.condition.forward(condition.features.clone()).select(0, rows);
+        let t = self.timestep.forward(timestep);
+        let weights = self.out.forward(leaky_relu(c + t, 0.1));
+        x * weights
+    }
+}
+
+/// The denoising UNet: `forward(x_t, timestep, condition) → ε̂`.
+#[derive(Module, Debug)]
+pub struct Denoiser {
+    pub encoder: SparseEncoder,
+    pub up: Vec<UpStage>,
+    pub modulations: Vec<Modulation>,
+    pub timestep_hidden: Dense,
+    pub timestep_out: Dense,
+    pub head_hidden: Dense,
+    pub head_out: Dense,
+}
+
+impl Denoiser {
+    pub fn new(config: &ModelConfig, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+        let c = &config.channels;
+        let k = config.stages();
+        let encoder = SparseEncoder::new(config, rng, device);
+        let up = (0..k)
+            .map(|j| UpStage {
+                up: ResampleBlock::new(c[k + j], c[k + 1 + j], rng, device),
+                blocks: residual_stack(c[k + 1 + j] + c[k - 1 - j], c[k + 1 + j], config.residual_blocks, rng, device),
+            })
+            .collect();
+        let dt = config.timestep_embedding;
+        let cc = config.condition_channels();
+        let modulations = (0..2 * k).map(|i| Modulation::new(cc, dt, c[i], rng, device)).collect();
+        Self {
+            encoder,
+            up,
+            modulations,
+            timestep_hidden: Dense::new(dt, dt, rng, device),
+            timestep_out: Dense::new(dt, dt, rng, device),
+            head_hidden: Dense::new(c[2 * k] + 3, config.head_hidden, rng, device),
+            head_out: Dense::new(config.head_hidden, 3, rng, device),
+        }
+    }
+
+    /// ε̂ `[points, 3]` for the noisy cloud `x_t` at `timestep`.
+    pub fn forward(&self, x_t: &[Point], timestep: usize, condition: &Condition, config: &ModelConfig) -> Result<Tensor<2>> {
+        let device = condition.features.device();
+        let h = SparseHierarchy::new(x_t, config, &device)?;
+        Ok(self.forward_hierarchy(&h, timestep, condition, config))
+    }
+
+    /// [`forward`](Self::forward) on a prepared hierarchy.
+    pub fn forward_hierarchy(&self, h: &SparseHierarchy, timestep: usize, condition: &Condition, config: &ModelConfig) -> Tensor<2> {
+        let device = condition.features.device();
+        let k = config.stages();
+        let embedding = timestep_embedding(timestep, config.timestep_embedding, &device);
+        let tau = self.timestep_out.forward(leaky_relu(self.timestep_hidden.forward(embedding), 0.1));
+        let rows: Vec<Tensor<1, Int>> = h.centers.iter().map(|c| condition.nearest_rows(c, &device)).collect();
+
+        let mut x = self.encoder.forward_stem(h);
+        let mut skips = Vec::with_capacity(k);
+        for l in 0..k {
+            skips.push(x.clone());
+            x = self.modulations[l].forward(x, condition, rows[l].clone(), tau.clone());
+            x = self.encoder.forward_stage(l, x, h);
+        }
+        for j in 0..k {
+            let level = k - j;
+            x = self.modulations[k + j].forward(x, condition, rows[level].clone(), tau.clone());
+            let stage = &self.up[j];
+            x = stage.up.forward(x, &h.down[level - 1].transposed());
+            x = Tensor::cat(vec![x, skips[level - 1].clone()], 1);
+            for block in &stage.blocks {
+                x = block.forward(x, &h.submanifold[level - 1]);
+            }
+        }
+        let per_point = x.select(0, h.point_voxel.clone());
+        let head_input = Tensor::cat(vec![per_point, h.point_offsets.clone()], 1);
+        self.head_out.forward(leaky_relu(self.head_hidden.forward(head_input), 0.1))
+    }
+}
+
+/// The sinusoidal embedding `[sin(τ f_i), cos(τ f_i)]`, `f_i = 10000^(−i/(half−1))`, as `[1, dim]`.
+pub fn timestep_embedding(timestep: usize, dim: usize, device: &Device) -> Tensor<2> {
+    let half = dim / 2;
+    let scale = (10_000f64).ln() / (half.max(2) - 1) as f64;
+    let mut values = vec![0.0f32; dim];
+    for i in 0..half {
+        let angle = timestep as f64 * (-(i as f64) * scale).exp();
+        values[i] = angle.sin() as f32;
+        values[half + i] = angle.cos() as f32;
+    }
+    Tensor::from_data(TensorData::new(values, [1, dim]), device)
+}
+
+/// The whole network: condition encoder plus denoiser. Kept as two modules so distillation can
+/// freeze the encoder and copy the denoiser.
+#[derive(Module, Debug)]
+pub struct DiffusionNetwork {
+    pub condition_encoder: ConditionEncoder,
+    pub denoiser: Denoiser,
+}
+
+impl DiffusionNetwork {
+    /// A freshly initialised network; the same seed gives the same weights.
+    pub fn new(config: &ModelConfig, seed: u64, device: &Device) -> Result<Self> {
+        use rand::SeedableRng;
+        config.validate()?;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        Ok(Self {
+            condition_encoder: ConditionEncoder::new(config, &mut rng, device),
+            denoiser: Denoiser::new(config, &mut rng, device),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::sparse_conv::{SparseConv, VoxelNorm};
+    use burn::module::{Param, ParamId};
+    use rand::{Rng, SeedableRng};
+
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().convert::<f32>().into_vec::<f32>().unwrap()
+    }
+
+    /// Compares autodiff gradients of `loss(params, input)` with central finite differences at
+    /// a few random coordinates of each argument.
+    fn check_gradients(
+        params: usize,
+        inputs: usize,
+        seed: u64,
+        loss: impl Fn(Tensor<1>, Tensor<1>) -> Tensor<1>,
+    ) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let p: Vec<f32> = (0..params).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let x: Vec<f32> = (0..inputs).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let ad = Device::flex().autodiff();
+        let pt = Tensor::<1>::from_data(TensorData::new(p.clone(), [params]), &ad).require_grad();
+        let xt = Tensor::<1>::from_data(TensorData::new(x.clone(), [inputs]), &ad).require_grad();
+        let grads = loss(pt.clone(), xt.clone()).backward();
+        let gp = values(pt.grad(&grads).expect("parameter gradient"));
+        let gx = values(xt.grad(&grads).expect("input gradient"));
+        let plain = Device::flex();
+        let eval = |p: &[f32], x: &[f32]| -> f64 {
+            let pt = Tensor::<1>::from_data(TensorData::new(p.to_vec(), [params]), &plain);
+            let xt = Tensor::<1>::from_data(TensorData::new(x.to_vec(), [inputs]), &plain);
+            loss(pt, xt).into_scalar::<f32>() as f64
+        };
+        let eps = 1e-3f32;
+        for (which, analytic, len) in [(0, &gp, params), (1, &gx, inputs)] {
+            for _ in 0..10 {
+                let i = rng.random_range(0..len);
+                let (mut plus_p, mut minus_p, mut plus_x, mut minus_x) = (p.clone(), p.clone(), x.clone(), x.clone());
+                if which == 0 {
+                    plus_p[i] += eps;
+                    minus_p[i] -= eps;
+                } else {
+                    plus_x[i] += eps;
+                    minus_x[i] -= eps;
+                }
+                let numeric = (eval(&plus_p, &plus_x) - eval(&minus_p, &minus_x)) / (2.0 * eps as f64);
+                let a = analytic[i] as f64;
+                assert!(
+                    (numeric - a).abs() <= 2e-2 * (1.0 + a.abs()),
+                    "{} {i}: autodiff {a} vs finite difference {numeric}",
+                    if which == 0 { "parameter" } else { "input" }
+                );
+            }
+        }
+    }
+
+    fn random_hierarchy(points: usize, config: &ModelConfig, device: &Device, seed: u64) -> SparseHierarchy {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let cloud: Vec<Point> = (0..points)
+            .map(|_| [rng.random_range(-1.5..1.5), rng.random_range(-1.5..1.5), rng.random_range(-0.5..0.5)])
+            .collect();
+        SparseHierarchy::new(&cloud, config, device).unwrap()
+    }
+
+    /// A weighted sum, so every output element gets a distinct gradient.
+    fn weighted_sum(out: Tensor<2>) -> Tensor<1> {
+        let [n, c] = out.dims();
+        let weights: Vec<f32> = (0..n * c).map(|i| ((i * 7919) % 13) as f32 / 13.0 - 0.4).collect();
+        let w = Tensor::<2>::from_data(TensorData::new(weights, [n, c]), &out.device());
+        (out * w).sum()
+    }
+
+    #[test]
+    fn sparse_conv_gradients_match_finite_differences() {
+        let config = ModelConfig::preset("tiny").unwrap();
+        for (offsets, level_from, level_to) in [(27, 0, 0), (8, 0, 1), (8, 1, 0)] {
+            let (cin, cout) = (3, 2);
+            let loss = |p: Tensor<1>, x: Tensor<1>| {
+                let device = p.device();
+                let h = random_hierarchy(120, &config, &device, 5);
+                let conv = SparseConv { weight: Param::initialized(ParamId::new(), p.reshape([offsets, cin, cout])) };
+                let n_in = h.voxels[level_from];
+                let x = x.reshape([n_in, cin]);
+                let out = match (offsets, level_from, level_to) {
+                    (27, l, _) => conv.forward_submanifold(x, &h.submanifold[l]),
+                    (_, 0, 1) => conv.forward_mapped(x, &h.down[0]),
+                    _ => conv.forward_mapped(x, &h.down[0].transposed()),
+                };
+                weighted_sum(out)
+            };
+            let n_in = random_hierarchy(120, &config, &Device::flex(), 5).voxels[level_from];
+            check_gradients(offsets * cin * cout, n_in * cin, 2, loss);
+        }
+    }
+
+    #[test]
+    fn norm_dense_and_residual_gradients_match_finite_differences() {
+        let config = ModelConfig::preset("tiny").unwrap();
+        let n = random_hierarchy(120, &config, &Device::flex(), 5).voxels[0];
+        // Normalisation: scale and shift as parameters.
+        check_gradients(6, n * 3, 3, |p, x| {
+            let norm = VoxelNorm {
+                gamma: Param::initialized(ParamId::new(), p.clone().slice([0..3])),
+                beta: Param::initialized(ParamId::new(), p.slice([3..6])),
+            };
+            weighted_sum(norm.forward(x.reshape([n, 3])))
+        });
+        // Dense layer.
+        check_gradients(3 * 4 + 4, n * 3, 4, |p, x| {
+            let dense = Dense {
+                weight: Param::initialized(ParamId::new(), p.clone().slice([0..12]).reshape([3, 4])),
+                bias: Param::initialized(ParamId::new(), p.slice([12..16])),
+            };
+            weighted_sum(dense.forward(x.reshape([n, 3])))
+        });
+        // Residual block with a projection: gradients w.r.t. its input, through both convs,
+        // norms and ReLUs (its weights are fixed by the seed).
+        check_gradients(1, n * 3, 5, |p, x| {
+            let device = x.device();
+            let h = random_hierarchy(120, &config, &device, 5);
+            let mut rng = ChaCha8Rng::seed_from_u64(8);
+            let block = ResidualBlock::new(3, 4, &mut rng, &device);
+            weighted_sum(block.forward(x.reshape([n, 3]), &h.submanifold[0])) + p.sum() * 0.0
+        });
+    }
+
+    #[test]
+    fn denoiser_output_has_one_noise_vector_per_point_and_is_deterministic() {
+        let config = ModelConfig::preset("tiny").unwrap();
+        let device = Device::flex();
+        let network = DiffusionNetwork::new(&config, 3, &device).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let scan: Vec<Point> = (0..200).map(|_| [rng.random_range(-8.0..8.0), rng.random_range(-8.0..8.0), -1.7]).collect();
+        let x_t: Vec<Point> = (0..900).map(|_| [rng.random_range(-8.0..8.0), rng.random_range(-8.0..8.0), rng.random_range(-2.0..1.0)]).collect();
+        let condition = network.condition_encoder.encode(&scan, &config, &device).unwrap();
+        let a = values(network.denoiser.forward(&x_t, 500, &condition, &config).unwrap());
+        assert_eq!(a.len(), 900 * 3);
+        assert!(a.iter().all(|v| v.is_finite()));
+        let again = DiffusionNetwork::new(&config, 3, &device).unwrap();
+        let condition = again.condition_encoder.encode(&scan, &config, &device).unwrap();
+        let b = values(again.denoiser.forward(&x_t, 500, &condition, &config).unwrap());
+        assert_eq!(a, b);
+        let unconditional = Condition::unconditional(&config, &device);
+        let c = values(network.denoiser.forward(&x_t, 500, &unconditional, &config).unwrap());
+        assert_ne!(a, c, "the condition must change the prediction");
+    }
+
+    #[test]
+    fn nearest_centre_search_matches_brute_force() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let centers: Vec<Point> = (0..300).map(|_| [rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0), rng.random_range(-2.0..2.0)]).collect();
+        let index = CenterIndex::new(centers.clone(), 0.8);
+        for _ in 0..500 {
+            let q: Point = [rng.random_range(-40.0..40.0), rng.random_range(-40.0..40.0), rng.random_range(-5.0..5.0)];
+            let d2 = |c: &Point| (0..3).map(|a| (c[a] - q[a]) * (c[a] - q[a])).sum::<f32>();
+            let brute = (0..centers.len()).min_by(|&i, &j| d2(&centers[i]).total_cmp(&d2(&centers[j])).then(i.cmp(&j))).unwrap();
+            let found = index.nearest(q).unwrap();
+            assert_eq!(d2(&centers[found]), d2(&centers[brute]));
+        }
+        assert_eq!(CenterIndex::new(Vec::new(), 1.0).nearest([0.0; 3]), None);
+    }
+}

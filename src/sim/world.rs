@@ -1,0 +1,290 @@
+//! The ray-castable scene: primitive shapes with their SemanticKITTI labels and materials, held
+//! in a parry3d `Bvh` so that one ray costs a logarithmic traversal, not a loop over shapes.
+//!
+//! parry3d's `Compound` cannot nest composite shapes, so multi-part objects (a car is body, cabin
+//! and wheels) are flattened into their primitives, each a leaf of our own `Bvh` that carries the
+//! object's label, instance id and albedo. Ground triangles are leaves too, so the hit triangle
+//! gives its own label (road, parking, sidewalk, terrain) without a second lookup.
+
+use parry3d::bounding_volume::Aabb;
+use parry3d::math::{Pose as ParryPose, Vector};
+use parry3d::partitioning::{Bvh, BvhBuildStrategy};
+use parry3d::query::{Ray, RayCast};
+use parry3d::shape::{Ball, Capsule, Cone, Cuboid, Triangle};
+
+/// What a ray learns from the surface it hits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Surface {
+    /// SemanticKITTI semantic label id.
+    pub label: u16,
+    /// Instance id (0 for stuff classes); goes into the upper 16 bits of a `.label` value.
+    pub instance: u16,
+    /// Diffuse reflectivity in 0..1, scaled by the incidence angle to give intensity.
+    pub albedo: f32,
+}
+
+impl Surface {
+    pub fn new(label: u16, instance: u16, albedo: f32) -> Self {
+        Self { label, instance, albedo }
+    }
+
+    /// The `.label` file value: semantic label in the low 16 bits, instance in the high 16.
+    pub fn label_value(&self) -> u32 {
+        u32::from(self.label) | (u32::from(self.instance) << 16)
+    }
+}
+
+/// One convex piece of geometry, in world coordinates.
+///
+/// Triangles, capsules and balls are stored in world coordinates directly (no pose to apply per
+/// ray); cuboids and cones carry a pose because parry defines them around their own origin.
+#[derive(Debug, Clone)]
+pub enum Primitive {
+    Triangle(Triangle),
+    Cuboid { shape: Cuboid, pose: ParryPose },
+    Capsule(Capsule),
+    Ball { shape: Ball, center: Vector },
+    Cone { shape: Cone, pose: ParryPose },
+}
+
+impl Primitive {
+    /// An upright box: `center`, half extents along its own axes, rotated by `yaw` about +z.
+    pub fn oriented_box(center: Vector, half_extents: Vector, yaw: f32) -> Self {
+        Primitive::Cuboid {
+            shape: Cuboid::new(half_extents),
+            pose: ParryPose::from_parts(center, parry3d::math::Rotation::from_rotation_z(yaw)),
+        }
+    }
+
+    /// An upright cone whose base sits at `base` (parry's cones point along +y: rotate to +z).
+    pub fn upright_cone(base: Vector, height: f32, radius: f32) -> Self {
+        let half = 0.5 * height;
+        Primitive::Cone {
+            shape: Cone::new(half, radius),
+            pose: ParryPose::from_parts(
+                base + Vector::new(0.0, 0.0, half),
+                parry3d::math::Rotation::from_rotation_x(std::f32::consts::FRAC_PI_2),
+            ),
+        }
+    }
+
+    pub fn aabb(&self) -> Aabb {
+        match self {
+            Primitive::Triangle(t) => t.local_aabb(),
+            Primitive::Cuboid { shape, pose } => shape.aabb(pose),
+            Primitive::Capsule(c) => c.local_aabb(),
+            Primitive::Ball { shape, center } => shape.aabb(&ParryPose::from_translation(*center)),
+            Primitive::Cone { shape, pose } => shape.aabb(pose),
+        }
+    }
+
+    /// Distance along `ray` (unit direction) to the first hit closer than `max_distance`.
+    #[inline]
+    pub fn cast(&self, ray: &Ray, max_distance: f32) -> Option<f32> {
+        match self {
+            Primitive::Triangle(t) => t.cast_local_ray(ray, max_distance, true),
+            Primitive::Cuboid { shape, pose } => shape.cast_ray(pose, ray, max_distance, true),
+            Primitive::Capsule(c) => c.cast_local_ray(ray, max_distance, true),
+            Primitive::Ball { shape, center } => {
+                let local = Ray::new(ray.origin - *center, ray.dir);
+                shape.cast_local_ray(&local, max_distance, true)
+            }
+            Primitive::Cone { shape, pose } => shape.cast_ray(pose, ray, max_distance, true),
+        }
+    }
+
+    /// Unit surface normal facing the ray at a hit `distance` along it. Only the winning hit of
+    /// a ray needs a normal, so it is computed once per ray instead of for every candidate leaf.
+    pub fn normal_at_hit(&self, ray: &Ray, distance: f32) -> Vector {
+        let reach = distance + 1e-3;
+        let normal = match self {
+            Primitive::Triangle(t) => t.normal(),
+            Primitive::Cuboid { shape, pose } => shape
+                .cast_ray_and_get_normal(pose, ray, reach, true)
+                .map(|hit| hit.normal),
+            Primitive::Capsule(c) => c.cast_local_ray_and_get_normal(ray, reach, true).map(|hit| hit.normal),
+            Primitive::Ball { center, .. } => Some((ray.point_at(distance) - *center).normalize_or_zero()),
+            Primitive::Cone { shape, pose } => shape
+                .cast_ray_and_get_normal(pose, ray, reach, true)
+                .map(|hit| hit.normal),
+        };
+        let normal = normal.unwrap_or(-ray.dir);
+        if normal.dot(ray.dir) > 0.0 { -normal } else { normal }
+    }
+}
+
+/// A primitive and the surface it belongs to.
+#[derive(Debug, Clone)]
+pub struct Part {
+    pub primitive: Primitive,
+    pub surface: Surface,
+}
+
+impl Part {
+    pub fn new(primitive: Primitive, surface: Surface) -> Self {
+        Self { primitive, surface }
+    }
+}
+
+/// The first surface along a ray.
+#[derive(Debug, Clone, Copy)]
+pub struct Hit {
+    pub distance: f32,
+    /// Unit normal facing the ray.
+    pub normal: Vector,
+    pub surface: Surface,
+}
+
+/// Parts behind a bounding-volume hierarchy.
+#[derive(Debug, Clone)]
+pub struct PartSet {
+    parts: Vec<Part>,
+    bvh: Bvh,
+}
+
+impl PartSet {
+    /// Builds the hierarchy with parry's binned SAH builder (leaf `i` is `parts[i]`).
+    pub fn new(parts: Vec<Part>) -> Self {
+        let aabbs: Vec<Aabb> = parts.iter().map(|part| part.primitive.aabb()).collect();
+        let bvh = if aabbs.is_empty() {
+            Bvh::new()
+        } else {
+            Bvh::from_leaves(BvhBuildStrategy::Binned, &aabbs)
+        };
+        Self { parts, bvh }
+    }
+
+    pub fn parts(&self) -> &[Part] {
+        &self.parts
+    }
+
+    pub fn len(&self) -> usize {
+        self.parts.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.parts.is_empty()
+    }
+
+    /// Nearest hit closer than `max_distance`: the leaf index and distance, without a normal.
+    #[inline]
+    pub fn cast(&self, ray: &Ray, max_distance: f32) -> Option<(u32, f32)> {
+        if self.parts.is_empty() {
+            return None;
+        }
+        self.bvh
+            .cast_ray(ray, max_distance, |leaf, best| self.parts[leaf as usize].primitive.cast(ray, best))
+            .filter(|(_, distance)| *distance < max_distance)
+    }
+
+    /// The full hit (normal and surface) for a leaf that `cast` returned.
+    pub fn hit(&self, leaf: u32, ray: &Ray, distance: f32) -> Hit {
+        let part = &self.parts[leaf as usize];
+        Hit {
+            distance,
+            normal: part.primitive.normal_at_hit(ray, distance),
+            surface: part.surface,
+        }
+    }
+
+    /// Whether `point` is strictly inside a solid part by more than `margin` (used to drop dense
+    /// ground-truth samples buried in other objects). Triangles have no inside.
+    pub fn buries(&self, point: Vector, margin: f32) -> bool {
+        use parry3d::query::PointQuery;
+        let probe = Aabb::new(point - Vector::splat(margin), point + Vector::splat(margin));
+        self.bvh.intersect_aabb(&probe).any(|leaf| {
+            let primitive = &self.parts[leaf as usize].primitive;
+            let projection = match primitive {
+                Primitive::Triangle(_) => return false,
+                Primitive::Cuboid { shape, pose } => shape.project_point(pose, point, false),
+                Primitive::Capsule(c) => c.project_local_point(point, false),
+                Primitive::Ball { shape, center } => shape.project_local_point(point - *center, false),
+                Primitive::Cone { shape, pose } => shape.project_point(pose, point, false),
+            };
+            projection.is_inside && projection.point.distance(point) > margin
+        })
+    }
+}
+
+/// Casts `ray` against the moving parts first and then the static parts up to that distance, so
+/// that a per-scan hierarchy of a few dozen moving parts can sit beside the fixed static one.
+#[inline]
+pub fn cast_scene(statics: &PartSet, dynamics: &PartSet, ray: &Ray, max_distance: f32) -> Option<Hit> {
+    let moving = dynamics.cast(ray, max_distance);
+    let limit = moving.map_or(max_distance, |(_, distance)| distance);
+    match statics.cast(ray, limit) {
+        Some((leaf, distance)) => Some(statics.hit(leaf, ray, distance)),
+        None => moving.map(|(leaf, distance)| dynamics.hit(leaf, ray, distance)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn surface(label: u16) -> Surface {
+        Surface::new(label, 0, 0.5)
+    }
+
+    #[test]
+    fn nearest_of_several_shapes_wins_with_facing_normal() {
+        let parts = vec![
+            Part::new(
+                Primitive::oriented_box(Vector::new(10.0, 0.0, 0.0), Vector::new(0.5, 2.0, 2.0), 0.3),
+                surface(50),
+            ),
+            Part::new(
+                Primitive::Ball { shape: Ball::new(1.0), center: Vector::new(5.0, 0.0, 0.0) },
+                surface(70),
+            ),
+            Part::new(
+                Primitive::Capsule(Capsule::new(Vector::new(3.0, 0.0, -1.0), Vector::new(3.0, 0.0, 1.0), 0.2)),
+                surface(80),
+            ),
+            Part::new(
+                Primitive::Triangle(Triangle::new(
+                    Vector::new(-5.0, -5.0, -1.0),
+                    Vector::new(20.0, -5.0, -1.0),
+                    Vector::new(-5.0, 20.0, -1.0),
+                )),
+                surface(40),
+            ),
+        ];
+        let statics = PartSet::new(parts);
+        let empty = PartSet::new(Vec::new());
+        let ray = Ray::new(Vector::ZERO, Vector::X);
+        let hit = cast_scene(&statics, &empty, &ray, 100.0).unwrap();
+        assert_eq!(hit.surface.label, 80);
+        assert!((hit.distance - 2.8).abs() < 1e-4);
+        assert!((hit.normal - Vector::new(-1.0, 0.0, 0.0)).length() < 1e-4);
+        let down = Ray::new(Vector::ZERO, Vector::new(0.0, 0.0, -1.0));
+        let hit = cast_scene(&statics, &empty, &down, 100.0).unwrap();
+        assert_eq!(hit.surface.label, 40);
+        assert!((hit.distance - 1.0).abs() < 1e-5);
+        assert!(hit.normal.z > 0.999);
+        let up = Ray::new(Vector::ZERO, Vector::Z);
+        assert!(cast_scene(&statics, &empty, &up, 100.0).is_none());
+        // A moving part in front of the static ones wins; one behind them does not.
+        let dynamics = PartSet::new(vec![Part::new(
+            Primitive::Ball { shape: Ball::new(0.5), center: Vector::new(2.0, 0.0, 0.0) },
+            surface(254),
+        )]);
+        assert_eq!(cast_scene(&statics, &dynamics, &ray, 100.0).unwrap().surface.label, 254);
+        let far = PartSet::new(vec![Part::new(
+            Primitive::Ball { shape: Ball::new(0.5), center: Vector::new(30.0, 0.0, 0.0) },
+            surface(252),
+        )]);
+        assert_eq!(cast_scene(&statics, &far, &ray, 100.0).unwrap().surface.label, 80);
+    }
+
+    #[test]
+    fn buried_points_are_detected() {
+        let set = PartSet::new(vec![Part::new(
+            Primitive::oriented_box(Vector::ZERO, Vector::splat(1.0), 0.0),
+            surface(50),
+        )]);
+        assert!(set.buries(Vector::new(0.5, 0.0, 0.0), 0.01));
+        assert!(!set.buries(Vector::new(0.995, 0.0, 0.0), 0.01));
+        assert!(!set.buries(Vector::new(1.5, 0.0, 0.0), 0.01));
+    }
+}

@@ -1,0 +1,225 @@
+//! `map`: two streaming passes over an ingested MCAP. Pass 1 builds the static map; pass 2 copies
+//! every input record and adds each scan's ground truth (`/ground_truth/points`), then the map
+//! itself (`/map/points`) and a `lidar-mcap.map` metadata record. Memory is bounded by the map.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::Instant;
+
+use foxglove::messages::PointCloud;
+
+use crate::cloud::Cloud;
+use crate::error::{Error, Result};
+use crate::map::{FrozenMap, GroundTruthMap, MapConfig};
+use crate::mcap_io::McapOptions;
+use crate::mcap_io::topics::{
+    GROUND_TRUTH_POINTS, LIDAR_FRAME, MAP_METADATA, MAP_POINTS, WORLD_FRAME,
+};
+use crate::mcap_io::{Coloring, InputEvent, encode_cloud};
+use crate::stages::copy::{StageOutput, for_each_event};
+use crate::stages::scans::ScanPairer;
+
+/// Options of the map stage.
+#[derive(Debug, Clone)]
+pub struct MapStageOptions {
+    pub config: MapConfig,
+    /// Topic of the input scans.
+    pub topic: String,
+    /// `/map/points` is split into messages of at most this many points (sorted by voxel).
+    pub max_points_per_map_message: usize,
+    pub mcap: McapOptions,
+}
+
+impl Default for MapStageOptions {
+    fn default() -> Self {
+        Self {
+            config: MapConfig::default(),
+            topic: crate::mcap_io::topics::SCAN_POINTS.to_string(),
+            max_points_per_map_message: 2_000_000,
+            mcap: McapOptions::default(),
+        }
+    }
+}
+
+/// Progress of the two passes.
+#[derive(Debug, Clone, Copy)]
+pub enum MapProgress {
+    Build { scans: usize },
+    Crop { scans: usize },
+}
+
+/// What the stage did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct MapSummary {
+    pub scans: usize,
+    pub points_in: u64,
+    pub points_kept: u64,
+    pub map_points: usize,
+    pub ground_truth_points_mean: f64,
+    pub build_seconds: f64,
+    pub crop_seconds: f64,
+    pub output_bytes: u64,
+}
+
+/// Builds the map of `input` (pass 1) without writing anything.
+pub fn build_map(
+    input: &Path,
+    options: &MapStageOptions,
+    on_scan: &mut dyn FnMut(usize),
+) -> Result<(FrozenMap, usize, (u64, u64))> {
+    let mut map = GroundTruthMap::new();
+    let mut pairer = ScanPairer::new(&options.topic);
+    let mut scans = 0;
+    for_each_event(input, |event| {
+        if let Some(scan) = pairer.offer(&event)? {
+            map.insert_scan(&scan.cloud, &scan.world_from_lidar, &options.config);
+            scans += 1;
+            on_scan(scans);
+        }
+        Ok(())
+    })?;
+    pairer.finish()?;
+    let counts = map.counts();
+    Ok((map.freeze(&options.config), scans, counts))
+}
+
+pub fn run_map(
+    input: &Path,
+    output: &Path,
+    options: &MapStageOptions,
+    on_progress: &mut dyn FnMut(MapProgress),
+) -> Result<MapSummary> {
+    let build_start = Instant::now();
+    let (map, scans, (points_in, points_kept)) = build_map(input, options, &mut |scans| {
+        on_progress(MapProgress::Build { scans })
+    })?;
+    if map.is_empty() {
+        return Err(Error::invalid(format!(
+            "{}: the map is empty: no point passed the label and range filters",
+            input.display()
+        )));
+    }
+    let build_seconds = build_start.elapsed().as_secs_f64();
+
+    let crop_start = Instant::now();
+    let mut out = StageOutput::create(input, output, &options.mcap)?;
+    let gt_channel = out.add_foxglove_channel::<PointCloud>(GROUND_TRUTH_POINTS)?;
+    let map_channel = out.add_foxglove_channel::<PointCloud>(MAP_POINTS)?;
+    let mut pairer = ScanPairer::new(&options.topic);
+    let mut done = 0usize;
+    let mut gt_total = 0u64;
+    let mut first_stamp = None;
+    for_each_event(input, |event| {
+        out.copy(&event)?;
+        let InputEvent::Message { .. } = &event else {
+            return Ok(());
+        };
+        if let Some(scan) = pairer.offer(&event)? {
+            first_stamp.get_or_insert(scan.timestamp_nanos);
+            let (points, labels) = map
+                .crop(&scan.cloud.points, &scan.world_from_lidar, &options.config)
+                .ok_or_else(|| {
+                    Error::invalid(format!(
+                        "scan at {} ns has a singular pose",
+                        scan.timestamp_nanos
+                    ))
+                })?;
+            gt_total += points.len() as u64;
+            let has_labels = labels.iter().any(|l| *l != 0);
+            let cloud = Cloud {
+                points,
+                intensity: None,
+                labels: has_labels.then_some(labels),
+            };
+            let frame = if scan.frame_id.is_empty() {
+                LIDAR_FRAME
+            } else {
+                &scan.frame_id
+            };
+            let msg = encode_cloud(&cloud, frame, scan.timestamp_nanos, Coloring::Auto);
+            out.write_proto(gt_channel, done as u32, scan.header.log_time, &msg)?;
+            done += 1;
+            on_progress(MapProgress::Crop { scans: done });
+        }
+        Ok(())
+    })?;
+    pairer.finish()?;
+
+    let stamp = first_stamp.unwrap_or(0);
+    let has_labels = map.labels.iter().any(|l| *l != 0);
+    let chunk = options.max_points_per_map_message.max(1);
+    for (i, start) in (0..map.len()).step_by(chunk).enumerate() {
+        let end = (start + chunk).min(map.len());
+        let cloud = Cloud {
+            points: map.points[start..end].to_vec(),
+            intensity: None,
+            labels: has_labels.then(|| map.labels[start..end].to_vec()),
+        };
+        let msg = encode_cloud(&cloud, WORLD_FRAME, stamp, Coloring::Auto);
+        out.write_proto(map_channel, i as u32, stamp, &msg)?;
+    }
+    let crop_seconds = crop_start.elapsed().as_secs_f64();
+    let ground_truth_points_mean = if done > 0 {
+        gt_total as f64 / done as f64
+    } else {
+        0.0
+    };
+    let c = &options.config;
+    let mut meta = BTreeMap::new();
+    meta.insert("voxel_size".into(), c.voxel_size.to_string());
+    meta.insert(
+        "voxel_mode".into(),
+        format!("{:?}", c.voxel_mode).to_lowercase(),
+    );
+    meta.insert("min_range".into(), c.min_range.to_string());
+    meta.insert(
+        "min_scans_per_voxel".into(),
+        c.min_scans_per_voxel.to_string(),
+    );
+    meta.insert(
+        "label_filter".into(),
+        if has_labels {
+            "1 < label < 252".into()
+        } else {
+            "none (no labels)".into()
+        },
+    );
+    meta.insert("radius".into(), c.radius.to_string());
+    meta.insert("min_z".into(), c.min_z.to_string());
+    meta.insert(
+        "max_z".into(),
+        c.max_z
+            .map(|v| v.to_string())
+            .unwrap_or_else(|| "none".into()),
+    );
+    meta.insert(
+        "cell_size".into(),
+        c.cell_size
+            .map(|v| v.to_string())
+            .unwrap_or_else(|| "none".into()),
+    );
+    meta.insert("scans".into(), scans.to_string());
+    meta.insert("points_in".into(), points_in.to_string());
+    meta.insert("points_kept".into(), points_kept.to_string());
+    meta.insert("map_points".into(), map.len().to_string());
+    meta.insert(
+        "ground_truth_points_mean".into(),
+        format!("{ground_truth_points_mean:.1}"),
+    );
+    meta.insert(
+        "tool_version".into(),
+        format!("lidar-mcap {}", env!("CARGO_PKG_VERSION")),
+    );
+    out.write_metadata(MAP_METADATA, meta)?;
+    let output_bytes = out.finish()?;
+    Ok(MapSummary {
+        scans,
+        points_in,
+        points_kept,
+        map_points: map.len(),
+        ground_truth_points_mean,
+        build_seconds,
+        crop_seconds,
+        output_bytes,
+    })
+}

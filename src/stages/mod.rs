@@ -1,0 +1,7 @@
+//! Stages: streaming transforms from input topics to output topics.
+
+pub mod copy;
+pub mod info;
+pub mod ingest;
+pub mod map;
+pub mod scans;

@@ -1,0 +1,5 @@
+//! Integration tests: each runs the real `lidar-mcap` binary on real files in a fresh temp folder.
+
+mod util;
+
+mod ingest;

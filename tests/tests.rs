@@ -3,3 +3,4 @@
 mod util;
 
 mod ingest;
+mod map;

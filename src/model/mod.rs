@@ -194,7 +194,6 @@ impl CompletionModel {
 pub(crate) fn tensor_values<const D: usize>(tensor: Tensor<D>) -> Result<Vec<f32>> {
     tensor
         .into_data()
-        .convert::<f32>()
-        .into_vec::<f32>()
+        .try_into_vec_as::<f32>()
         .map_err(|e| Error::Model(format!("reading a tensor: {e:?}")))
 }

@@ -139,7 +139,8 @@ impl Augmentation {
         let normal = Normal::new(0.0, 0.06).unwrap_or_else(|_| unreachable!("valid sigma"));
         let mut perturb = [0.0f64; 3];
         for angle in &mut perturb {
-            *angle = normal.sample(rng).clamp(-0.18, 0.18);
+            let value: f64 = normal.sample(rng);
+            *angle = value.clamp(-0.18, 0.18);
         }
         let scale = rng.random_range(0.95..1.05);
         let flip_x = if rng.random_bool(0.5) { -1.0 } else { 1.0 };

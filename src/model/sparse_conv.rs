@@ -496,7 +496,7 @@ mod dense_tests {
     }
 
     fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().convert::<f32>().into_vec::<f32>().unwrap()
+        t.into_data().try_into_vec_as::<f32>().unwrap()
     }
 
     fn conv_with(weight: Vec<f32>, offsets: usize, cin: usize, cout: usize, device: &Device) -> SparseConv {

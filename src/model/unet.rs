@@ -12,7 +12,7 @@ use crate::geometry::{Point, VoxelKey, voxel_at_point};
 
 use super::config::ModelConfig;
 use super::sparse_conv::{
-    ConvBlock, Dense, KernelMap, ResampleBlock, ResidualBlock, VoxelLookup, VoxelSet, constant_param,
+    ConvBlock, Dense, KernelMap, ResampleBlock, ResidualBlock, VoxelSet, constant_param,
     downsample_map, index_tensor, normal_param, submanifold_map,
 };
 
@@ -464,7 +464,7 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().convert::<f32>().into_vec::<f32>().unwrap()
+        t.into_data().try_into_vec_as::<f32>().unwrap()
     }
 
     /// Compares autodiff gradients of `loss(params, input)` with central finite differences at

@@ -24,3 +24,6 @@ pub mod mcap_io;
 pub mod stages;
 
 pub use error::{Error, Result};
+
+#[cfg(feature = "python")]
+pub mod python;

@@ -12,7 +12,16 @@ pub fn real_map() -> (tempfile::TempDir, std::path::PathBuf, std::path::PathBuf)
     let ingest = dir.path().join("real.mcap");
     let map = dir.path().join("map.mcap");
     let root = real_root();
-    run_ok(&["ingest", "semantickitti", s(&root), "--frames", "0..6", "--allow-missing-labels", "-o", s(&ingest)]);
+    run_ok(&[
+        "ingest",
+        "semantickitti",
+        s(&root),
+        "--frames",
+        "0..6",
+        "--allow-missing-labels",
+        "-o",
+        s(&ingest),
+    ]);
     run_ok(&["map", s(&ingest), s(&map)]);
     (dir, ingest, map)
 }
@@ -35,9 +44,16 @@ fn real_map_copies_inputs_and_densifies_frame_zero() {
     let input = messages(&ingest);
     let output = messages(&map);
     // Every input message is in the output, byte-identical, with its times and sequence number.
-    let copied: Vec<_> = output.iter().filter(|m| m.0 == "/velodyne/points" || m.0 == "/tf").cloned().collect();
+    let copied: Vec<_> = output
+        .iter()
+        .filter(|m| m.0 == "/velodyne/points" || m.0 == "/tf")
+        .cloned()
+        .collect();
     assert_eq!(copied, input);
-    let gt: Vec<_> = output.iter().filter(|m| m.0 == "/ground_truth/points").collect();
+    let gt: Vec<_> = output
+        .iter()
+        .filter(|m| m.0 == "/ground_truth/points")
+        .collect();
     let maps: Vec<_> = output.iter().filter(|m| m.0 == "/map/points").collect();
     assert_eq!((gt.len(), maps.len()), (6, 1));
 
@@ -45,26 +61,40 @@ fn real_map_copies_inputs_and_densifies_frame_zero() {
     let gt0 = PointCloud::decode(&gt[0].5[..]).unwrap();
     assert_eq!(gt0.frame_id, "velodyne");
     assert_eq!(gt0.timestamp, scan0.timestamp);
-    let within = |pts: &[[f32; 3]]| pts.iter().filter(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() < 50.0).count();
+    let within = |pts: &[[f32; 3]]| {
+        pts.iter()
+            .filter(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() < 50.0)
+            .count()
+    };
     let (n_scan, n_gt) = (within(&xyz(&scan0)), within(&xyz(&gt0)));
-    assert!(n_gt > n_scan, "ground truth of frame 0 has {n_gt} points within 50 m, the scan {n_scan}");
+    assert!(
+        n_gt > n_scan,
+        "ground truth of frame 0 has {n_gt} points within 50 m, the scan {n_scan}"
+    );
 
     let map_cloud = PointCloud::decode(&maps[0].5[..]).unwrap();
     assert_eq!(map_cloud.frame_id, "world");
     let pts = xyz(&map_cloud);
     // LiDiff's first-point voxelisation of these 6 scans (refbench map_ref.py --voxel-mode first).
     assert_eq!(pts.len(), 188_064);
-    let mut keys: Vec<[i64; 3]> = pts.iter().map(|p| p.map(|v| (v / 0.1).floor() as i64)).collect();
+    let mut keys: Vec<[i64; 3]> = pts
+        .iter()
+        .map(|p| p.map(|v| (v / 0.1).floor() as i64))
+        .collect();
     keys.sort();
     keys.dedup();
     assert_eq!(keys.len(), pts.len(), "one point per voxel");
 
-    let json: serde_json::Value = serde_json::from_str(&run_ok(&["info", s(&map), "--json"])).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&run_ok(&["info", s(&map), "--json"])).unwrap();
     let meta = &json["metadata"]["lidar-mcap.map"];
     assert_eq!(meta["map_points"], "188064");
     assert_eq!(meta["voxel_size"], "0.1");
     assert_eq!(meta["label_filter"], "1 < label < 252");
-    assert_eq!(json["metadata"]["lidar-mcap.dataset"]["scan_count"], "6", "input metadata copied");
+    assert_eq!(
+        json["metadata"]["lidar-mcap.dataset"]["scan_count"], "6",
+        "input metadata copied"
+    );
 }
 
 #[test]
@@ -75,7 +105,13 @@ fn map_rejects_inputs_without_scans_and_leaves_nothing() {
     let err = run_err(&["map", s(&bogus), s(&dir.path().join("out.mcap"))]);
     assert!(err.contains("bogus.mcap"), "{err}");
     let (_d, ingest, _map) = real_map();
-    let err = run_err(&["map", s(&ingest), s(&dir.path().join("out.mcap")), "--topic", "/lidar_top"]);
+    let err = run_err(&[
+        "map",
+        s(&ingest),
+        s(&dir.path().join("out.mcap")),
+        "--topic",
+        "/lidar_top",
+    ]);
     assert!(err.contains("no messages on /lidar_top"), "{err}");
     // Truncated input: the CRC/structure check fails before anything is renamed into place.
     let bytes = std::fs::read(&ingest).unwrap();

@@ -28,6 +28,7 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::geometry::Point;
+use super::radix;
 
 /// Points per leaf at most. 16 keeps a leaf scan inside two cache lines per axis and gave the
 /// best time on the real 124k-point scans (8 and 32 were 10-20% slower).
@@ -37,9 +38,9 @@ const LEAF_SIZE: usize = 16;
 /// Only the tree's shape depends on it, never the results.
 const MORTON_BITS: u32 = 16;
 
-/// Queries per parallel task. Each task restarts its warm start, so this trades scheduling
-/// granularity against one cold descent per task.
-const QUERY_CHUNK: usize = 2048;
+/// Query leaves per parallel task. Each task restarts its warm start, so this trades scheduling
+/// granularity against one cold search per task.
+const LEAVES_PER_TASK: usize = 128;
 
 /// Coordinates beyond this magnitude are rejected: squared distances between them could overflow
 /// `f32`, and no LiDAR scan in metres comes near it.
@@ -65,6 +66,8 @@ pub struct NeighbourIndex {
     /// `order[k]` is the index in the input cloud of sorted point `k`.
     order: Vec<u32>,
     nodes: Vec<Node>,
+    /// The leaf nodes in the order of the points they hold.
+    leaves: Vec<u32>,
 }
 
 impl NeighbourIndex {
@@ -101,7 +104,7 @@ impl NeighbourIndex {
                 (morton_code(q(0), q(1), q(2)), i as u32)
             })
             .collect();
-        radix_sort(&mut keyed);
+        radix::sort_by_key(&mut keyed, 3 * MORTON_BITS, |&(code, _)| code);
 
         let n = cloud.len();
         let mut index = NeighbourIndex {
@@ -110,6 +113,7 @@ impl NeighbourIndex {
             zs: Vec::with_capacity(n),
             order: Vec::with_capacity(n),
             nodes: Vec::with_capacity(2 * n / LEAF_SIZE * 2 + 1),
+            leaves: Vec::with_capacity(n / LEAF_SIZE * 2 + 1),
         };
         for &(_, i) in &keyed {
             let p = cloud[i as usize];
@@ -142,6 +146,7 @@ impl NeighbourIndex {
                 first: start as u32,
                 count: (end - start) as u32,
             };
+            self.leaves.push(node as u32);
             return (lo, hi);
         }
         let split = split_point(&codes[start..end]) + start;
@@ -161,74 +166,96 @@ impl NeighbourIndex {
         (lo, hi)
     }
 
-    /// Smallest computed squared distance from `q` to the points of leaf `leaf`.
+    /// Lowers the block's best squared distances with the points of leaf `leaf_id`: a 16-lane
+    /// kernel over the block's queries, which the compiler vectorises.
     #[inline(always)]
-    fn leaf_min(&self, q: Point, leaf: &Node) -> f32 {
+    fn scan_leaf<const LANES: usize>(&self, block: &mut QueryBlock, leaf_id: u32) {
+        let leaf = &self.nodes[leaf_id as usize];
+        let range = leaf.first as usize..(leaf.first + leaf.count) as usize;
+        let (xs, ys, zs) = (&self.xs[range.clone()], &self.ys[range.clone()], &self.zs[range]);
+        let mut lowest = block.best;
+        for ((&x, &y), &z) in xs.iter().zip(ys).zip(zs) {
+            for i in 0..LANES {
+                let (dx, dy, dz) = (block.x[i] - x, block.y[i] - y, block.z[i] - z);
+                let d = dx * dx + dy * dy + dz * dz;
+                lowest[i] = if d < lowest[i] { d } else { lowest[i] };
+            }
+        }
+        for i in 0..LANES {
+            if lowest[i] < block.best[i] {
+                block.best[i] = lowest[i];
+                block.best_leaf[i] = leaf_id;
+            }
+        }
+    }
+
+    /// The `f64` distance from `q` to the point of leaf `leaf_id` with the smallest computed
+    /// `f32` distance: the search's answer, measured again in `f64`.
+    fn leaf_min_f64(&self, q: Point, leaf_id: u32) -> f64 {
+        let leaf = &self.nodes[leaf_id as usize];
         let range = leaf.first as usize..(leaf.first + leaf.count) as usize;
         let (xs, ys, zs) = (&self.xs[range.clone()], &self.ys[range.clone()], &self.zs[range]);
         let mut best = f32::INFINITY;
-        for ((&x, &y), &z) in xs.iter().zip(ys).zip(zs) {
+        let mut best_k = 0;
+        for (k, ((&x, &y), &z)) in xs.iter().zip(ys).zip(zs).enumerate() {
             let (dx, dy, dz) = (x - q[0], y - q[1], z - q[2]);
             let d = dx * dx + dy * dy + dz * dz;
-            best = if d < best { d } else { best };
+            if d < best {
+                best = d;
+                best_k = k;
+            }
         }
-        best
+        let (dx, dy, dz) = (
+            xs[best_k] as f64 - q[0] as f64,
+            ys[best_k] as f64 - q[1] as f64,
+            zs[best_k] as f64 - q[2] as f64,
+        );
+        (dx * dx + dy * dy + dz * dz).sqrt()
     }
 
-    /// The `f64` distance from `q` to its nearest point within leaf `leaf`, for the final value.
-    fn leaf_min_f64(&self, q: Point, leaf: &Node) -> f64 {
-        let (qx, qy, qz) = (q[0] as f64, q[1] as f64, q[2] as f64);
-        let mut best = f64::INFINITY;
-        for k in leaf.first as usize..(leaf.first + leaf.count) as usize {
-            let (dx, dy, dz) = (self.xs[k] as f64 - qx, self.ys[k] as f64 - qy, self.zs[k] as f64 - qz);
-            best = best.min(dx * dx + dy * dy + dz * dz);
+    /// Exact nearest-neighbour search for every query of `block` (whose box is `lo..hi`). `warm`
+    /// is a leaf likely to be near (the previous block's answer), scanned first for a bound.
+    fn search_block<const LANES: usize>(
+        &self,
+        block: &mut QueryBlock,
+        lo: [f32; 3],
+        hi: [f32; 3],
+        warm: u32,
+        stack: &mut Vec<(u32, f32)>,
+    ) {
+        block.best = [f32::INFINITY; LEAF_SIZE];
+        block.best_leaf = [u32::MAX; LEAF_SIZE];
+        if (warm as usize) < self.nodes.len() {
+            self.scan_leaf::<LANES>(block, warm);
         }
-        best.sqrt()
-    }
-
-    /// Exact nearest-neighbour distance of `q`. `warm` is the leaf that held the previous query's
-    /// neighbour (or `u32::MAX`); on return it holds this query's.
-    #[inline]
-    fn nearest(&self, q: Point, warm: &mut u32, stack: &mut Vec<(u32, f32)>) -> f64 {
-        let mut best = f32::INFINITY;
-        let mut best_leaf = u32::MAX;
-        if let Some(leaf) = self.nodes.get(*warm as usize) {
-            best = self.leaf_min(q, leaf);
-            best_leaf = *warm;
-        }
+        let mut bound = block.bound::<LANES>();
         stack.clear();
         let mut node = 0u32;
         loop {
             let n = &self.nodes[node as usize];
             if n.count > 0 {
-                if node != *warm {
-                    let d = self.leaf_min(q, n);
-                    if d < best {
-                        best = d;
-                        best_leaf = node;
-                    }
+                if node != warm && block.can_improve::<LANES>(n) {
+                    self.scan_leaf::<LANES>(block, node);
+                    bound = block.bound::<LANES>();
                 }
             } else {
                 let (l, r) = (n.first, n.first + 1);
-                let dl = box_distance2(q, &self.nodes[l as usize]);
-                let dr = box_distance2(q, &self.nodes[r as usize]);
+                let dl = box_box_distance2(lo, hi, &self.nodes[l as usize]);
+                let dr = box_box_distance2(lo, hi, &self.nodes[r as usize]);
                 let (near, dn, far, df) = if dl <= dr { (l, dl, r, dr) } else { (r, dr, l, dl) };
-                if df < best {
+                if df < bound {
                     stack.push((far, df));
                 }
-                if dn < best {
+                if dn < bound {
                     node = near;
                     continue;
                 }
             }
-            // Next pending subtree that can still hold something nearer.
+            // Next pending subtree that can still hold something nearer for some query.
             loop {
                 match stack.pop() {
-                    None => {
-                        *warm = best_leaf;
-                        return self.leaf_min_f64(q, &self.nodes[best_leaf as usize]);
-                    }
-                    Some((candidate, d)) if d < best => {
+                    None => return,
+                    Some((candidate, d)) if d < bound => {
                         node = candidate;
                         break;
                     }
@@ -239,17 +266,46 @@ impl NeighbourIndex {
     }
 
     /// Nearest-neighbour distances in `self` of the points of `queries`, in the sorted order of
-    /// `queries` (which keeps consecutive queries close in space).
+    /// `queries`: one block search per leaf of `queries`, in parallel over runs of leaves.
     fn distances_in_query_order(&self, queries: &NeighbourIndex) -> Vec<f64> {
         let mut out = vec![0.0f64; queries.len()];
-        out.par_chunks_mut(QUERY_CHUNK).enumerate().for_each(|(chunk, slots)| {
-            let start = chunk * QUERY_CHUNK;
-            let mut warm = u32::MAX;
+        // Split the output into the contiguous runs of points each task's leaves cover.
+        let mut tasks = Vec::new();
+        let mut rest: &mut [f64] = &mut out;
+        for leaves in queries.leaves.chunks(LEAVES_PER_TASK) {
+            let points: usize = leaves.iter().map(|&l| queries.nodes[l as usize].count as usize).sum();
+            let (head, tail) = rest.split_at_mut(points);
+            tasks.push((leaves, head));
+            rest = tail;
+        }
+        tasks.into_par_iter().for_each(|(leaves, slots)| {
+            let mut block = QueryBlock::default();
             let mut stack = Vec::with_capacity(128);
-            for (k, slot) in slots.iter_mut().enumerate() {
-                let i = start + k;
-                let q = [queries.xs[i], queries.ys[i], queries.zs[i]];
-                *slot = self.nearest(q, &mut warm, &mut stack);
+            let mut warm = u32::MAX;
+            let mut offset = 0;
+            for &leaf_id in leaves {
+                let leaf = &queries.nodes[leaf_id as usize];
+                let first = leaf.first as usize;
+                let count = leaf.count as usize;
+                for i in 0..LEAF_SIZE {
+                    // Padding lanes repeat the first query so that they never loosen the bound.
+                    let k = first + if i < count { i } else { 0 };
+                    block.x[i] = queries.xs[k];
+                    block.y[i] = queries.ys[k];
+                    block.z[i] = queries.zs[k];
+                }
+                // Half-empty leaves take the 8-lane kernel: half the work for a third of them.
+                if count <= LEAF_SIZE / 2 {
+                    self.search_block::<{ LEAF_SIZE / 2 }>(&mut block, leaf.lo, leaf.hi, warm, &mut stack);
+                } else {
+                    self.search_block::<LEAF_SIZE>(&mut block, leaf.lo, leaf.hi, warm, &mut stack);
+                }
+                for i in 0..count {
+                    let q = [block.x[i], block.y[i], block.z[i]];
+                    slots[offset + i] = self.leaf_min_f64(q, block.best_leaf[i]);
+                }
+                warm = block.best_leaf[count - 1];
+                offset += count;
             }
         });
         out
@@ -267,14 +323,71 @@ impl NeighbourIndex {
     }
 }
 
-/// Squared distance from `q` to the box of `node` (0 inside).
+/// The queries of one leaf of the query index, padded to [`LEAF_SIZE`] lanes, with the best
+/// squared distance found so far and the leaf it came from.
+#[derive(Debug, Clone, Copy)]
+struct QueryBlock {
+    x: [f32; LEAF_SIZE],
+    y: [f32; LEAF_SIZE],
+    z: [f32; LEAF_SIZE],
+    best: [f32; LEAF_SIZE],
+    best_leaf: [u32; LEAF_SIZE],
+}
+
+impl Default for QueryBlock {
+    fn default() -> Self {
+        Self {
+            x: [0.0; LEAF_SIZE],
+            y: [0.0; LEAF_SIZE],
+            z: [0.0; LEAF_SIZE],
+            best: [f32::INFINITY; LEAF_SIZE],
+            best_leaf: [u32::MAX; LEAF_SIZE],
+        }
+    }
+}
+
+impl QueryBlock {
+    /// The largest best distance of the block: a subtree farther than this from the block's box
+    /// cannot improve any of its queries.
+    #[inline(always)]
+    fn bound<const LANES: usize>(&self) -> f32 {
+        self.best[..LANES].iter().fold(0.0f32, |m, &d| if d > m { d } else { m })
+    }
+
+    /// Whether the box of `node` is nearer to some query than that query's best so far. The
+    /// block's bound prunes by the block's box; this per-lane test skips most leaves the bound
+    /// lets through, at the cost of one box distance per lane instead of one per point.
+    #[inline(always)]
+    fn can_improve<const LANES: usize>(&self, node: &Node) -> bool {
+        let mut any = false;
+        for i in 0..LANES {
+            let q = [self.x[i], self.y[i], self.z[i]];
+            let mut d = 0.0f32;
+            for a in 0..3 {
+                let below = node.lo[a] - q[a];
+                let above = q[a] - node.hi[a];
+                let t = if below > above { below } else { above };
+                let t = if t > 0.0 { t } else { 0.0 };
+                d += t * t;
+            }
+            any |= d < self.best[i];
+        }
+        any
+    }
+}
+
+/// Squared distance between the box `lo..hi` and the box of `node` (0 where they overlap).
 #[inline(always)]
-fn box_distance2(q: Point, node: &Node) -> f32 {
+fn box_box_distance2(lo: [f32; 3], hi: [f32; 3], node: &Node) -> f32 {
     let mut d = 0.0f32;
     for a in 0..3 {
-        let below = node.lo[a] - q[a];
-        let above = q[a] - node.hi[a];
-        let t = below.max(above).max(0.0);
+        let t = if node.lo[a] > hi[a] {
+            node.lo[a] - hi[a]
+        } else if lo[a] > node.hi[a] {
+            lo[a] - node.hi[a]
+        } else {
+            0.0
+        };
         d += t * t;
     }
     d
@@ -302,36 +415,6 @@ fn morton_code(x: u32, y: u32, z: u32) -> u64 {
         v
     }
     spread(x) | (spread(y) << 1) | (spread(z) << 2)
-}
-
-/// Stable LSD radix sort of 48-bit keys with 12-bit digits; skips digits all keys share.
-fn radix_sort(items: &mut Vec<(u64, u32)>) {
-    const DIGIT: u32 = 12;
-    const BUCKETS: usize = 1 << DIGIT;
-    let mut scratch = vec![(0u64, 0u32); items.len()];
-    let mut counts = vec![0usize; BUCKETS];
-    for pass in 0..(3 * MORTON_BITS).div_ceil(DIGIT) {
-        let shift = pass * DIGIT;
-        counts.iter_mut().for_each(|c| *c = 0);
-        for &(key, _) in items.iter() {
-            counts[((key >> shift) as usize) & (BUCKETS - 1)] += 1;
-        }
-        if counts.iter().any(|&c| c == items.len()) {
-            continue;
-        }
-        let mut offset = 0;
-        for c in counts.iter_mut() {
-            let here = *c;
-            *c = offset;
-            offset += here;
-        }
-        for &item in items.iter() {
-            let bucket = ((item.0 >> shift) as usize) & (BUCKETS - 1);
-            scratch[counts[bucket]] = item;
-            counts[bucket] += 1;
-        }
-        std::mem::swap(items, &mut scratch);
-    }
 }
 
 /// Component-wise bounds of a non-empty cloud.
@@ -524,46 +607,5 @@ mod tests {
         assert_eq!(morton_code(3, 0, 0), 0b001_001);
         assert_eq!(morton_code(0xffff, 0xffff, 0xffff), (1u64 << 48) - 1);
     }
-
-    #[test]
-    fn radix_sort_is_a_stable_sort() {
-        let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let mut items: Vec<(u64, u32)> = (0..5000).map(|i| (rng.random_range(0..1u64 << 48) & !0xff, i)).collect();
-        items.extend((0..100).map(|i| (42u64, 5000 + i)));
-        let mut want = items.clone();
-        want.sort_by_key(|&(k, _)| k);
-        radix_sort(&mut items);
-        assert_eq!(items, want);
-    }
 }
 
-impl NeighbourIndex {
-    /// TEMP stats
-    pub fn stats(&self, queries: &NeighbourIndex) -> (f64, f64, f64, usize, f64) {
-        let (mut nodes, mut leaves, mut pts) = (0u64, 0u64, 0u64);
-        let mut warm = u32::MAX;
-        let mut stack: Vec<(u32, f32)> = Vec::new();
-        for i in 0..queries.len() {
-            let q = [queries.xs[i], queries.ys[i], queries.zs[i]];
-            let mut best = f32::INFINITY; let mut best_leaf = u32::MAX;
-            if let Some(leaf) = self.nodes.get(warm as usize) { best = self.leaf_min(q, leaf); best_leaf = warm; leaves += 1; pts += leaf.count as u64; }
-            stack.clear(); stack.push((0, 0.0));
-            while let Some((node, d)) = stack.pop() {
-                if d >= best { continue; }
-                nodes += 1;
-                let n = &self.nodes[node as usize];
-                if n.count > 0 { if node != warm { leaves += 1; pts += n.count as u64; let d = self.leaf_min(q, n); if d < best { best = d; best_leaf = node; } } }
-                else { let (l, r) = (n.first, n.first + 1);
-                    let dl = box_distance2(q, &self.nodes[l as usize]); let dr = box_distance2(q, &self.nodes[r as usize]);
-                    if dl <= dr { stack.push((r, dr)); stack.push((l, dl)); } else { stack.push((l, dl)); stack.push((r, dr)); } }
-            }
-            warm = best_leaf;
-        }
-        let nq = queries.len() as f64;
-        let nleaves = self.nodes.iter().filter(|n| n.count > 0).count();
-        // depth
-        fn depth(nodes: &[Node], i: usize, d: usize, acc: &mut (usize, usize)) { let n = &nodes[i]; if n.count > 0 { acc.0 += d; acc.1 += 1; } else { depth(nodes, n.first as usize, d + 1, acc); depth(nodes, n.first as usize + 1, d + 1, acc); } }
-        let mut acc = (0, 0); depth(&self.nodes, 0, 0, &mut acc);
-        (nodes as f64 / nq, leaves as f64 / nq, pts as f64 / nq, nleaves, acc.0 as f64 / acc.1 as f64)
-    }
-}

@@ -17,7 +17,7 @@ use crate::geometry::Point;
 use super::config::ModelConfig;
 use super::diffusion::NoiseSchedule;
 use super::preprocess::{crop_scan, farthest_point_sample, resample_to_count};
-use super::sparse_conv::{KernelMap, SparseConv, submanifold_map, VoxelSet};
+use super::sparse_conv::{KernelMap, SparseConv, VoxelSet, submanifold_table};
 use super::synthetic::synthetic_pair;
 use super::train::{TrainingExample, example_loss, training_device};
 use super::unet::DiffusionNetwork;
@@ -102,15 +102,15 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
     // with the same number of multiply-adds.
     let x_t = noisy(&resample_to_count(&pair.ground_truth, 100_000, &mut rng), 0.05, &mut rng);
     let (voxels, _) = VoxelSet::from_keys(x_t.iter().map(|&p| crate::geometry::voxel_at_point(p, config.voxel_size)));
-    let pairs = submanifold_map(&voxels);
-    let map = KernelMap::new(voxels.len(), voxels.len(), &pairs, &device);
+    let taps = KernelMap::taps(&submanifold_table(&voxels), voxels.len());
+    let map = KernelMap::submanifold(&voxels, &device);
     let channels = 32;
     let conv = SparseConv::new(27, channels, channels, &mut rng, &device);
     let features = Tensor::<2>::random([voxels.len(), channels], burn::tensor::Distribution::Default, &device);
-    let products = voxels.len() + pairs.iter().map(|p| p.input.len()).sum::<usize>();
+    let products = taps;
     let flops = 2.0 * (products * channels * channels) as f64;
     let mut failure: Option<Error> = None;
-    let (conv_seconds, _) = time_runs(runs, || match tensor_values(conv.forward_submanifold(features.clone(), &map)) {
+    let (conv_seconds, _) = time_runs(runs, || match tensor_values(conv.forward(features.clone(), &map)) {
         Ok(v) => {
             black_box(v);
         }

@@ -100,67 +100,61 @@ pub fn kernel_offsets() -> [[i32; 3]; 27] {
 /// Index of the centre offset in [`kernel_offsets`].
 pub const CENTER_OFFSET: usize = 13;
 
-/// Input → output voxel pairs of one kernel offset, on the host.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct OffsetPairs {
-    pub offset: usize,
-    pub input: Vec<usize>,
-    pub output: Vec<usize>,
-}
-
-/// Submanifold 3×3×3 kernel map: for every non-centre offset `o`, the pairs `(i, j)` with
-/// `key[i] = key[j] + o`, i.e. output voxel `j` reads input voxel `i` through weight `o`. The
-/// centre offset pairs every voxel with itself and is left out (it is a plain matmul).
-pub fn submanifold_map(voxels: &VoxelSet) -> Vec<OffsetPairs> {
+/// Submanifold 3×3×3 neighbour table, `[voxels * 27]` row-major: entry `j * 27 + k` is the
+/// voxel at `key[j] + offset[k]`, or `voxels.len()` (a zero row) where there is none.
+pub fn submanifold_table(voxels: &VoxelSet) -> Vec<usize> {
     let offsets = kernel_offsets();
-    (0..27)
-        .into_par_iter()
-        .filter(|&k| k != CENTER_OFFSET)
-        .map(|k| {
-            let o = offsets[k];
-            let mut input = Vec::new();
-            let mut output = Vec::new();
-            for (j, key) in voxels.keys.iter().enumerate() {
+    let missing = voxels.len();
+    voxels
+        .keys
+        .par_iter()
+        .flat_map_iter(|key| {
+            offsets.iter().map(move |o| {
                 let neighbour = [key[0] + o[0], key[1] + o[1], key[2] + o[2]];
-                if let Some(&i) = voxels.lookup.get(&neighbour) {
-                    input.push(i);
-                    output.push(j);
-                }
-            }
-            OffsetPairs { offset: k, input, output }
+                voxels.lookup.get(&neighbour).copied().unwrap_or(missing)
+            })
         })
-        .filter(|pairs| !pairs.input.is_empty())
         .collect()
 }
 
-/// Stride-2, k=2 map from a fine level to its coarse level: per child slot, the fine voxels in
-/// that slot (`input`) and their parents (`output`).
-pub fn downsample_map(parent_of: &[usize], slots: &[usize]) -> Vec<OffsetPairs> {
-    let mut maps: Vec<OffsetPairs> = (0..8)
-        .map(|offset| OffsetPairs { offset, input: Vec::new(), output: Vec::new() })
-        .collect();
-    for (fine, (&parent, &slot)) in parent_of.iter().zip(slots).enumerate() {
-        maps[slot].input.push(fine);
-        maps[slot].output.push(parent);
+/// Stride-2, k=2 table from a fine level to its coarse level, `[coarse * 8]`: entry
+/// `p * 8 + slot` is the fine voxel in that child slot of parent `p`, or `fine` (a zero row).
+pub fn downsample_table(parent_of: &[usize], slots: &[usize], coarse: usize) -> Vec<usize> {
+    let fine = parent_of.len();
+    let mut table = vec![fine; coarse * 8];
+    for (f, (&parent, &slot)) in parent_of.iter().zip(slots).enumerate() {
+        table[parent * 8 + slot] = f;
     }
-    maps.retain(|m| !m.input.is_empty());
-    maps
+    table
 }
 
-/// [`OffsetPairs`] as index tensors on a device.
+/// The input → output voxel pairs of one non-centre submanifold offset.
 #[derive(Debug, Clone)]
-pub struct OffsetIndices {
+pub struct OffsetPairs {
     pub offset: usize,
     pub input: Tensor<1, Int>,
     pub output: Tensor<1, Int>,
 }
 
 /// A kernel map ready for the convolution layers.
+///
+/// Submanifold maps run one gather → matmul → scatter-add per non-empty offset: at the
+/// model's resolutions most voxels are isolated, so skipping missing taps beats gathering all
+/// 27 taps of every voxel into one dense matmul (measured 2-3× slower here). Down maps gather
+/// the 8 child slots of every parent at once (one matmul, no scatter).
 #[derive(Debug, Clone)]
 pub struct KernelMap {
     pub inputs: usize,
     pub outputs: usize,
-    pub offsets: Vec<OffsetIndices>,
+    /// Taps per output (27 or 8).
+    pub offsets: usize,
+    /// Down maps: `[outputs * 8]` input rows, `inputs` for an empty slot.
+    pub table: Option<Tensor<1, Int>>,
+    /// Submanifold maps: the pairs of each non-centre offset with any.
+    pub pairs: Vec<OffsetPairs>,
+    /// Down maps: `[inputs]` rows `parent * 8 + slot`, which the transposed (up) convolution
+    /// reads.
+    pub child_rows: Option<Tensor<1, Int>>,
 }
 
 /// An index tensor on `device`.
@@ -171,33 +165,45 @@ pub fn index_tensor(indices: &[usize], device: &Device) -> Tensor<1, Int> {
 }
 
 impl KernelMap {
-    pub fn new(inputs: usize, outputs: usize, pairs: &[OffsetPairs], device: &Device) -> Self {
-        let offsets = pairs
-            .iter()
-            .map(|p| OffsetIndices {
-                offset: p.offset,
-                input: index_tensor(&p.input, device),
-                output: index_tensor(&p.output, device),
+    /// The submanifold 3×3×3 map of one level.
+    pub fn submanifold(voxels: &VoxelSet, device: &Device) -> Self {
+        let n = voxels.len();
+        let table = submanifold_table(voxels);
+        let pairs = (0..27)
+            .into_par_iter()
+            .filter(|&k| k != CENTER_OFFSET)
+            .filter_map(|k| {
+                let (input, output): (Vec<usize>, Vec<usize>) =
+                    (0..n).filter_map(|j| Some((table[j * 27 + k], j)).filter(|p| p.0 != n)).unzip();
+                (!input.is_empty()).then_some((k, input, output))
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .map(|(offset, input, output)| OffsetPairs {
+                offset,
+                input: index_tensor(&input, device),
+                output: index_tensor(&output, device),
             })
             .collect();
-        Self { inputs, outputs, offsets }
+        Self { inputs: n, outputs: n, offsets: 27, table: None, pairs, child_rows: None }
     }
 
-    /// The transposed map (outputs become inputs), for the up convolution.
-    pub fn transposed(&self) -> Self {
+    /// The k=2 stride-2 map from a level to the next coarser one (see [`VoxelSet::coarsen`]).
+    pub fn downsample(parent_of: &[usize], slots: &[usize], coarse: usize, device: &Device) -> Self {
+        let child_rows: Vec<usize> = parent_of.iter().zip(slots).map(|(&p, &s)| p * 8 + s).collect();
         Self {
-            inputs: self.outputs,
-            outputs: self.inputs,
-            offsets: self
-                .offsets
-                .iter()
-                .map(|o| OffsetIndices {
-                    offset: o.offset,
-                    input: o.output.clone(),
-                    output: o.input.clone(),
-                })
-                .collect(),
+            inputs: parent_of.len(),
+            outputs: coarse,
+            offsets: 8,
+            table: Some(index_tensor(&downsample_table(parent_of, slots, coarse), device)),
+            pairs: Vec::new(),
+            child_rows: Some(index_tensor(&child_rows, device)),
         }
+    }
+
+    /// Multiply-adds per channel pair that hit an existing voxel (the useful work).
+    pub fn taps(table: &[usize], inputs: usize) -> usize {
+        table.iter().filter(|&&i| i != inputs).count()
     }
 }
 
@@ -239,39 +245,44 @@ impl SparseConv {
         Self { weight: normal_param([offsets, inputs, outputs], std, rng, device) }
     }
 
-    fn offset_weight(&self, weight: &Tensor<3>, k: usize) -> Tensor<2> {
-        let [_, cin, cout] = weight.dims();
-        weight.clone().slice([k..k + 1]).reshape([cin, cout])
-    }
-
-    /// Submanifold convolution: `features` `[n, in]` → `[n, out]` on the same voxels.
-    pub fn forward_submanifold(&self, features: Tensor<2>, map: &KernelMap) -> Tensor<2> {
+    /// Submanifold or down convolution: `features` `[map.inputs, in]` → `[map.outputs, out]`.
+    pub fn forward(&self, features: Tensor<2>, map: &KernelMap) -> Tensor<2> {
         let weight = self.weight.val();
-        let mut out = features.clone().matmul(self.offset_weight(&weight, CENTER_OFFSET));
-        for o in &map.offsets {
+        let [offsets, cin, cout] = weight.dims();
+        debug_assert_eq!(offsets, map.offsets);
+        let offset_weight = |k: usize| weight.clone().slice([k..k + 1]).reshape([cin, cout]);
+        if let Some(table) = &map.table {
+            let zero = Tensor::zeros([1, cin], &features.device());
+            let padded = Tensor::cat(vec![features, zero], 0);
+            let gathered = padded.select(0, table.clone()).reshape([map.outputs, offsets * cin]);
+            return gathered.matmul(weight.reshape([offsets * cin, cout]));
+        }
+        let mut out = features.clone().matmul(offset_weight(CENTER_OFFSET));
+        for pairs in &map.pairs {
             let contribution = features
                 .clone()
-                .select(0, o.input.clone())
-                .matmul(self.offset_weight(&weight, o.offset));
-            out = out.select_assign(0, o.output.clone(), contribution, IndexingUpdateOp::Add);
+                .select(0, pairs.input.clone())
+                .matmul(offset_weight(pairs.offset));
+            out = out.select_assign(0, pairs.output.clone(), contribution, IndexingUpdateOp::Add);
         }
         out
     }
 
-    /// Strided (down) or transposed (up) convolution: `features` `[map.inputs, in]` →
-    /// `[map.outputs, out]`.
-    pub fn forward_mapped(&self, features: Tensor<2>, map: &KernelMap) -> Tensor<2> {
+    /// Transposed k=2 convolution along the down map `map`: coarse `features`
+    /// `[map.outputs, in]` → fine `[map.inputs, out]`, each fine voxel reading its parent
+    /// through the weight of its child slot.
+    pub fn forward_transposed(&self, features: Tensor<2>, map: &KernelMap) -> Tensor<2> {
         let weight = self.weight.val();
-        let [_, _, cout] = weight.dims();
-        let mut out = Tensor::zeros([map.outputs, cout], &features.device());
-        for o in &map.offsets {
-            let contribution = features
-                .clone()
-                .select(0, o.input.clone())
-                .matmul(self.offset_weight(&weight, o.offset));
-            out = out.select_assign(0, o.output.clone(), contribution, IndexingUpdateOp::Add);
-        }
-        out
+        let [offsets, cin, cout] = weight.dims();
+        let rows = map
+            .child_rows
+            .clone()
+            .unwrap_or_else(|| unreachable!("transposed convolution needs a down map"));
+        let all_slots = weight.swap_dims(0, 1).reshape([cin, offsets * cout]);
+        features
+            .matmul(all_slots)
+            .reshape([map.outputs * offsets, cout])
+            .select(0, rows)
     }
 }
 
@@ -335,7 +346,7 @@ impl ConvBlock {
     }
 
     pub fn forward(&self, x: Tensor<2>, map: &KernelMap) -> Tensor<2> {
-        relu(self.norm.forward(self.conv.forward_submanifold(x, map)))
+        relu(self.norm.forward(self.conv.forward(x, map)))
     }
 }
 
@@ -351,8 +362,14 @@ impl ResampleBlock {
         Self { conv: SparseConv::new(8, inputs, outputs, rng, device), norm: VoxelNorm::new(outputs, device) }
     }
 
+    /// Down convolution along `map`.
     pub fn forward(&self, x: Tensor<2>, map: &KernelMap) -> Tensor<2> {
-        relu(self.norm.forward(self.conv.forward_mapped(x, map)))
+        relu(self.norm.forward(self.conv.forward(x, map)))
+    }
+
+    /// Transposed (up) convolution back along the down map `map`.
+    pub fn forward_transposed(&self, x: Tensor<2>, map: &KernelMap) -> Tensor<2> {
+        relu(self.norm.forward(self.conv.forward_transposed(x, map)))
     }
 }
 
@@ -386,8 +403,8 @@ impl ResidualBlock {
     }
 
     pub fn forward(&self, x: Tensor<2>, map: &KernelMap) -> Tensor<2> {
-        let main = relu(self.norm1.forward(self.conv1.forward_submanifold(x.clone(), map)));
-        let main = self.norm2.forward(self.conv2.forward_submanifold(main, map));
+        let main = relu(self.norm1.forward(self.conv1.forward(x.clone(), map)));
+        let main = self.norm2.forward(self.conv2.forward(main, map));
         let skip = match (&self.projection, &self.projection_norm) {
             (Some(projection), Some(norm)) => norm.forward(projection.forward(x)),
             _ => x,
@@ -410,46 +427,44 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn submanifold_map_matches_brute_force_neighbour_search() {
+    fn submanifold_table_matches_brute_force_neighbour_search() {
         let voxels = random_voxels(400, 6, 1);
-        let map = submanifold_map(&voxels);
+        let table = submanifold_table(&voxels);
         let offsets = kernel_offsets();
-        let mut expected: Vec<(usize, usize, usize)> = Vec::new();
+        let n = voxels.len();
+        let mut expected = vec![n; n * 27];
         for (j, kj) in voxels.keys.iter().enumerate() {
             for (i, ki) in voxels.keys.iter().enumerate() {
                 let d = [ki[0] - kj[0], ki[1] - kj[1], ki[2] - kj[2]];
-                if i != j && d.iter().all(|v| v.abs() <= 1) {
-                    let k = offsets.iter().position(|o| *o == d).unwrap();
-                    expected.push((k, i, j));
+                if let Some(k) = offsets.iter().position(|o| *o == d) {
+                    expected[j * 27 + k] = i;
                 }
             }
         }
-        let mut got: Vec<(usize, usize, usize)> = map
-            .iter()
-            .flat_map(|p| p.input.iter().zip(&p.output).map(move |(&i, &j)| (p.offset, i, j)))
-            .collect();
-        expected.sort_unstable();
-        got.sort_unstable();
-        assert_eq!(got, expected);
-        assert!(!got.is_empty());
+        assert_eq!(table, expected);
+        // Some voxels have neighbours besides themselves, some taps are missing.
+        assert!(KernelMap::taps(&table, n) > n);
+        assert!(KernelMap::taps(&table, n) < n * 27);
     }
 
     #[test]
-    fn downsample_map_groups_children_under_floor_halved_parents() {
+    fn downsample_table_puts_children_under_floor_halved_parents() {
         let voxels = random_voxels(300, 5, 2);
         let (coarse, parent_of, slots) = voxels.coarsen();
-        let map = downsample_map(&parent_of, &slots);
+        let table = downsample_table(&parent_of, &slots, coarse.len());
         let mut seen = vec![false; voxels.len()];
-        for p in &map {
-            for (&fine, &parent) in p.input.iter().zip(&p.output) {
-                let k = voxels.keys[fine];
-                let c = coarse.keys[parent];
-                let child = [k[0] - 2 * c[0], k[1] - 2 * c[1], k[2] - 2 * c[2]];
-                assert!(child.iter().all(|v| (0..2).contains(v)));
-                assert_eq!((child[0] * 4 + child[1] * 2 + child[2]) as usize, p.offset);
-                assert!(!seen[fine]);
-                seen[fine] = true;
+        for (entry, &fine) in table.iter().enumerate() {
+            if fine == voxels.len() {
+                continue;
             }
+            let (parent, slot) = (entry / 8, entry % 8);
+            let k = voxels.keys[fine];
+            let c = coarse.keys[parent];
+            let child = [k[0] - 2 * c[0], k[1] - 2 * c[1], k[2] - 2 * c[2]];
+            assert!(child.iter().all(|v| (0..2).contains(v)));
+            assert_eq!((child[0] * 4 + child[1] * 2 + child[2]) as usize, slot);
+            assert!(!seen[fine]);
+            seen[fine] = true;
         }
         assert!(seen.iter().all(|&s| s));
     }
@@ -528,10 +543,10 @@ mod dense_tests {
         let (set, features) = sparse_block(cin, 11);
         let mut rng = ChaCha8Rng::seed_from_u64(12);
         let weight: Vec<f32> = (0..27 * cin * cout).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let map = KernelMap::new(set.len(), set.len(), &submanifold_map(&set), &device);
+        let map = KernelMap::submanifold(&set, &device);
         let conv = conv_with(weight.clone(), 27, cin, cout, &device);
         let x = Tensor::<2>::from_data(TensorData::new(features.clone(), [set.len(), cin]), &device);
-        let sparse = values(conv.forward_submanifold(x, &map));
+        let sparse = values(conv.forward(x, &map));
 
         let g = GRID;
         let dense_x = Tensor::<5>::from_data(TensorData::new(densify(&set, &features, cin, g), [1, cin, g, g, g]), &device);
@@ -553,7 +568,7 @@ mod dense_tests {
         let (cin, cout) = (3, 2);
         let (set, features) = sparse_block(cin, 21);
         let (coarse, parent_of, slots) = set.coarsen();
-        let down_map = KernelMap::new(set.len(), coarse.len(), &downsample_map(&parent_of, &slots), &device);
+        let down_map = KernelMap::downsample(&parent_of, &slots, coarse.len(), &device);
         let mut rng = ChaCha8Rng::seed_from_u64(22);
         let weight: Vec<f32> = (0..8 * cin * cout).map(|_| rng.random_range(-1.0..1.0)).collect();
         let conv = conv_with(weight.clone(), 8, cin, cout, &device);
@@ -562,7 +577,7 @@ mod dense_tests {
 
         // Down: fine → coarse.
         let x = Tensor::<2>::from_data(TensorData::new(features.clone(), [set.len(), cin]), &device);
-        let sparse = values(conv.forward_mapped(x, &down_map));
+        let sparse = values(conv.forward(x, &down_map));
         let dense_x = Tensor::<5>::from_data(TensorData::new(densify(&set, &features, cin, g), [1, cin, g, g, g]), &device);
         let w = Tensor::<5>::from_data(TensorData::new(dense_weight(&weight, 8, cin, cout, false), [cout, cin, 2, 2, 2]), &device);
         let dense = values(conv3d(dense_x, w, None, ConvOptions::new([2, 2, 2], [0, 0, 0], [1, 1, 1], 1)));
@@ -577,7 +592,7 @@ mod dense_tests {
         // Up: coarse → fine, with the transposed map.
         let coarse_features: Vec<f32> = (0..coarse.len() * cin).map(|_| rng.random_range(-1.0..1.0)).collect();
         let x = Tensor::<2>::from_data(TensorData::new(coarse_features.clone(), [coarse.len(), cin]), &device);
-        let sparse = values(conv.forward_mapped(x, &down_map.transposed()));
+        let sparse = values(conv.forward_transposed(x, &down_map));
         let dense_x = Tensor::<5>::from_data(TensorData::new(densify(&coarse, &coarse_features, cin, h), [1, cin, h, h, h]), &device);
         let w = Tensor::<5>::from_data(TensorData::new(dense_weight(&weight, 8, cin, cout, true), [cin, cout, 2, 2, 2]), &device);
         let options = ConvTransposeOptions::new([2, 2, 2], [0, 0, 0], [0, 0, 0], [1, 1, 1], 1);

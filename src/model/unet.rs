@@ -12,8 +12,8 @@ use crate::geometry::{Point, VoxelKey, voxel_at_point};
 
 use super::config::ModelConfig;
 use super::sparse_conv::{
-    ConvBlock, Dense, KernelMap, ResampleBlock, ResidualBlock, VoxelSet, constant_param,
-    downsample_map, index_tensor, normal_param, submanifold_map,
+    ConvBlock, Dense, KernelMap, ResampleBlock, ResidualBlock, VoxelSet, constant_param, index_tensor,
+    normal_param,
 };
 
 /// Features of a finest-level voxel: mean position / max range (3), mean position relative to
@@ -105,18 +105,11 @@ impl SparseHierarchy {
             }
         }
 
-        let submanifold_pairs: Vec<_> = levels.par_iter().map(submanifold_map).collect();
-        let submanifold = submanifold_pairs
-            .iter()
-            .zip(&levels)
-            .map(|(pairs, level)| KernelMap::new(level.len(), level.len(), pairs, device))
-            .collect();
+        let submanifold = levels.iter().map(|level| KernelMap::submanifold(level, device)).collect();
         let down = parents
             .iter()
             .enumerate()
-            .map(|(l, (parent_of, slots))| {
-                KernelMap::new(levels[l].len(), levels[l + 1].len(), &downsample_map(parent_of, slots), device)
-            })
+            .map(|(l, (parent_of, slots))| KernelMap::downsample(parent_of, slots, levels[l + 1].len(), device))
             .collect();
         let n0 = levels[0].len();
         Ok(Self {
@@ -142,68 +135,59 @@ fn mean_positions(sums: &[[f64; 3]], counts: &[usize]) -> Vec<Point> {
         .collect()
 }
 
-/// Nearest-neighbour search over the few hundred condition voxel centres: a hash grid with
-/// cells of the condition voxel size, searched in growing rings.
+/// Exact nearest-neighbour search over the condition voxel centres: a static k-d tree
+/// (median splits, cycling axes), so a query costs O(log n) wherever it lies.
 #[derive(Debug, Clone)]
 pub struct CenterIndex {
     centers: Vec<Point>,
-    cell: f32,
-    grid: std::collections::HashMap<VoxelKey, Vec<usize>, std::hash::BuildHasherDefault<super::sparse_conv::VoxelKeyHasher>>,
+    /// Centre indices in tree order: the node of `order[lo..hi]` is `order[(lo + hi) / 2]`.
+    order: Vec<usize>,
 }
 
 impl CenterIndex {
-    pub fn new(centers: Vec<Point>, cell: f32) -> Self {
-        let mut grid: std::collections::HashMap<VoxelKey, Vec<usize>, _> = Default::default();
-        for (i, &c) in centers.iter().enumerate() {
-            grid.entry(voxel_at_point(c, cell)).or_insert_with(Vec::new).push(i);
-        }
-        Self { centers, cell, grid }
+    pub fn new(centers: Vec<Point>) -> Self {
+        let mut order: Vec<usize> = (0..centers.len()).collect();
+        build_tree(&centers, &mut order, 0);
+        Self { centers, order }
     }
 
     /// Index of the centre nearest to `q` (lowest index on ties); `None` without centres.
     pub fn nearest(&self, q: Point) -> Option<usize> {
-        if self.centers.is_empty() {
-            return None;
-        }
-        let d2 = |c: Point| (0..3).map(|a| (c[a] - q[a]) * (c[a] - q[a])).sum::<f32>();
-        let better = |best: Option<(f32, usize)>, cand: (f32, usize)| match best {
-            Some(b) if (b.0, b.1) <= (cand.0, cand.1) => Some(b),
-            _ => Some(cand),
-        };
-        let home = voxel_at_point(q, self.cell);
         let mut best: Option<(f32, usize)> = None;
-        const MAX_RING: i32 = 24;
-        for r in 0..=MAX_RING {
-            for dx in -r..=r {
-                for dy in -r..=r {
-                    for dz in -r..=r {
-                        if dx.abs().max(dy.abs()).max(dz.abs()) != r {
-                            continue;
-                        }
-                        let key = [home[0] + dx, home[1] + dy, home[2] + dz];
-                        if let Some(members) = self.grid.get(&key) {
-                            for &i in members {
-                                best = better(best, (d2(self.centers[i]), i));
-                            }
-                        }
-                    }
-                }
-            }
-            // Anything in ring r + 1 or beyond is at least r cells away.
-            if let Some((d, _)) = best {
-                let bound = r as f32 * self.cell;
-                if d <= bound * bound {
-                    return best.map(|b| b.1);
-                }
-            }
-        }
-        // Far from every centre: exhaustive search.
-        self.centers
-            .iter()
-            .enumerate()
-            .fold(None, |best, (i, &c)| better(best, (d2(c), i)))
-            .map(|b| b.1)
+        self.search(q, 0, self.order.len(), 0, &mut best);
+        best.map(|b| b.1)
     }
+
+    fn search(&self, q: Point, lo: usize, hi: usize, axis: usize, best: &mut Option<(f32, usize)>) {
+        if lo >= hi {
+            return;
+        }
+        let mid = (lo + hi) / 2;
+        let i = self.order[mid];
+        let c = self.centers[i];
+        let d2 = (0..3).map(|a| (c[a] - q[a]) * (c[a] - q[a])).sum::<f32>();
+        if best.is_none_or(|b| (d2, i) < (b.0, b.1)) {
+            *best = Some((d2, i));
+        }
+        let diff = q[axis] - c[axis];
+        let (near, far) = if diff < 0.0 { ((lo, mid), (mid + 1, hi)) } else { ((mid + 1, hi), (lo, mid)) };
+        let next = (axis + 1) % 3;
+        self.search(q, near.0, near.1, next, best);
+        if best.is_none_or(|b| diff * diff <= b.0) {
+            self.search(q, far.0, far.1, next, best);
+        }
+    }
+}
+
+fn build_tree(centers: &[Point], order: &mut [usize], axis: usize) {
+    if order.len() <= 1 {
+        return;
+    }
+    let mid = order.len() / 2;
+    order.select_nth_unstable_by(mid, |&a, &b| centers[a][axis].total_cmp(&centers[b][axis]));
+    let (left, right) = order.split_at_mut(mid);
+    build_tree(centers, left, (axis + 1) % 3);
+    build_tree(centers, &mut right[1..], (axis + 1) % 3);
 }
 
 /// The encoded input scan: features of its coarsest voxels and where they are.
@@ -218,10 +202,9 @@ impl Condition {
     /// The dropped condition of classifier-free guidance: one all-zero feature vector that every
     /// voxel finds as its nearest.
     pub fn unconditional(config: &ModelConfig, device: &Device) -> Self {
-        let cell = config.voxel_size * (1u32 << config.stages()) as f32;
         Self {
             features: Tensor::zeros([1, config.condition_channels()], device),
-            index: CenterIndex::new(vec![[0.0; 3]], cell),
+            index: CenterIndex::new(vec![[0.0; 3]]),
         }
     }
 
@@ -308,9 +291,7 @@ impl ConditionEncoder {
         for l in 0..config.stages() {
             x = self.backbone.forward_stage(l, x, &h);
         }
-        let stages = config.stages();
-        let cell = config.voxel_size * (1u32 << stages) as f32;
-        Ok(Condition { features: x, index: CenterIndex::new(h.centers[stages].clone(), cell) })
+        Ok(Condition { features: x, index: CenterIndex::new(h.centers[config.stages()].clone()) })
     }
 }
 
@@ -410,7 +391,7 @@ impl Denoiser {
             let level = k - j;
             x = self.modulations[k + j].forward(x, condition, rows[level].clone(), tau.clone());
             let stage = &self.up[j];
-            x = stage.up.forward(x, &h.down[level - 1].transposed());
+            x = stage.up.forward_transposed(x, &h.down[level - 1]);
             x = Tensor::cat(vec![x, skips[level - 1].clone()], 1);
             for block in &stage.blocks {
                 x = block.forward(x, &h.submanifold[level - 1]);
@@ -541,9 +522,9 @@ mod tests {
                 let n_in = h.voxels[level_from];
                 let x = x.reshape([n_in, cin]);
                 let out = match (offsets, level_from, level_to) {
-                    (27, l, _) => conv.forward_submanifold(x, &h.submanifold[l]),
-                    (_, 0, 1) => conv.forward_mapped(x, &h.down[0]),
-                    _ => conv.forward_mapped(x, &h.down[0].transposed()),
+                    (27, l, _) => conv.forward(x, &h.submanifold[l]),
+                    (_, 0, 1) => conv.forward(x, &h.down[0]),
+                    _ => conv.forward_transposed(x, &h.down[0]),
                 };
                 weighted_sum(out)
             };
@@ -608,7 +589,7 @@ mod tests {
     fn nearest_centre_search_matches_brute_force() {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let centers: Vec<Point> = (0..300).map(|_| [rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0), rng.random_range(-2.0..2.0)]).collect();
-        let index = CenterIndex::new(centers.clone(), 0.8);
+        let index = CenterIndex::new(centers.clone());
         for _ in 0..500 {
             let q: Point = [rng.random_range(-40.0..40.0), rng.random_range(-40.0..40.0), rng.random_range(-5.0..5.0)];
             let d2 = |c: &Point| (0..3).map(|a| (c[a] - q[a]) * (c[a] - q[a])).sum::<f32>();
@@ -616,6 +597,6 @@ mod tests {
             let found = index.nearest(q).unwrap();
             assert_eq!(d2(&centers[found]), d2(&centers[brute]));
         }
-        assert_eq!(CenterIndex::new(Vec::new(), 1.0).nearest([0.0; 3]), None);
+        assert_eq!(CenterIndex::new(Vec::new()).nearest([0.0; 3]), None);
     }
 }

@@ -1,1 +1,424 @@
-//! placeholder
+//! A synthetic driving world whose output has the *format* of the real datasets, so the same
+//! ingest path, map builder and model consume it: our training set, fixtures and test oracle.
+//!
+//! Data flow: [`scene`] generates a seeded street along the whole drive (ground mesh, façades,
+//! parked cars, poles, signs, trees, fences, cones; moving cars and pedestrians in [`actors`]);
+//! [`trajectory`] drives the ego vehicle along it; [`sensor`] casts an HDL-64E sweep per scan
+//! against a parry3d `Bvh` of all parts ([`world`]); [`layout`] writes the SemanticKITTI or
+//! KITTI-360 folder tree; [`dense`] optionally samples the static surfaces as an oracle map.
+//!
+//! ```no_run
+//! use lidar_mcap::sim::{simulate, Layout, SimulateOptions};
+//! let options = SimulateOptions { out_dir: "out".into(), layout: Layout::SemanticKitti, frames: 50, seed: 7, ..Default::default() };
+//! let summary = simulate(&options, &mut |done, total| eprintln!("{done}/{total}"))?;
+//! println!("{} scans, {:.0} points per scan", summary.frames, summary.points_per_scan_mean);
+//! # Ok::<(), lidar_mcap::Error>(())
+//! ```
+
+mod actors;
+mod dense;
+pub mod layout;
+mod scene;
+pub mod sensor;
+mod street;
+mod trajectory;
+mod world;
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::bench::{BenchRow, median, time_runs};
+use crate::error::{Error, Result};
+use crate::geometry::Pose;
+use layout::{Kitti360Writer, SemanticKittiWriter};
+use scene::{Scene, stream_seed};
+pub use sensor::{DEFAULT_AZIMUTH_STEPS, Hdl64e, SensorScan};
+use trajectory::EgoMotion;
+pub use trajectory::MOUNTING_HEIGHT;
+
+/// SemanticKITTI label ids of the classes the simulator produces.
+pub mod semantic {
+    pub const CAR: u16 = 10;
+    pub const PERSON: u16 = 30;
+    pub const ROAD: u16 = 40;
+    pub const PARKING: u16 = 44;
+    pub const SIDEWALK: u16 = 48;
+    pub const BUILDING: u16 = 50;
+    pub const FENCE: u16 = 51;
+    pub const VEGETATION: u16 = 70;
+    pub const TRUNK: u16 = 71;
+    pub const TERRAIN: u16 = 72;
+    pub const POLE: u16 = 80;
+    pub const TRAFFIC_SIGN: u16 = 81;
+    pub const OTHER_OBJECT: u16 = 99;
+    pub const MOVING_CAR: u16 = 252;
+    pub const MOVING_PERSON: u16 = 254;
+}
+
+/// Which dataset's folder tree to write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Layout {
+    /// `sequences/NN/{velodyne, labels, calib.txt, poses.txt, times.txt}`.
+    #[default]
+    SemanticKitti,
+    /// `data_3d_raw/`, `data_poses/`, `calibration/` of KITTI-360 (no labels).
+    Kitti360,
+}
+
+/// What to simulate and where to write it.
+#[derive(Debug, Clone)]
+pub struct SimulateOptions {
+    pub out_dir: PathBuf,
+    pub layout: Layout,
+    /// Sequence number: "00" for SemanticKITTI, "0000" for KITTI-360 (zero-padded to four).
+    pub sequence: String,
+    pub frames: usize,
+    pub seed: u64,
+    /// Firings per laser per turn; 2083 is the HDL-64E at 10 Hz, small values make small fixtures.
+    pub azimuth_steps: usize,
+    /// Also write the static scene's surfaces sampled directly (`dense_truth.bin` + `.label`).
+    pub dense_truth: bool,
+    /// Lattice spacing of the dense ground truth, metres.
+    pub dense_truth_spacing: f32,
+    /// Dense ground truth covers surfaces within this horizontal distance of a scan, metres.
+    pub dense_truth_radius: f64,
+    /// Nominal time between scans, seconds (each scan jitters by up to ±0.5 ms).
+    pub scan_period_secs: f64,
+    /// KITTI-360 only: leave some frames without a pose, as the real `poses.txt` does (see
+    /// [`layout::kitti360_pose_omitted`]).
+    pub pose_gaps: bool,
+}
+
+impl Default for SimulateOptions {
+    fn default() -> Self {
+        Self {
+            out_dir: PathBuf::from("simulated"),
+            layout: Layout::SemanticKitti,
+            sequence: "00".to_string(),
+            frames: 50,
+            seed: 7,
+            azimuth_steps: DEFAULT_AZIMUTH_STEPS,
+            dense_truth: false,
+            dense_truth_spacing: 0.05,
+            dense_truth_radius: 40.0,
+            scan_period_secs: 0.1,
+            pose_gaps: true,
+        }
+    }
+}
+
+/// What `simulate` did.
+#[derive(Debug, Clone)]
+pub struct SimulateSummary {
+    pub frames: usize,
+    pub points_per_scan_mean: f64,
+    pub points_per_scan_min: usize,
+    pub points_per_scan_max: usize,
+    /// Wall-clock seconds per scan of the scan loop (ray casting, sensor model, writing).
+    pub seconds_per_scan: f64,
+    /// Seconds spent generating the scene and the trajectory.
+    pub scene_secs: f64,
+    /// Seconds of the whole call.
+    pub total_secs: f64,
+    /// Primitive shapes in the static scene's hierarchy.
+    pub scene_parts: usize,
+    /// Points of the dense ground truth, when it was written.
+    pub dense_truth_points: Option<usize>,
+    /// KITTI-360 frames written without a pose.
+    pub frames_without_pose: Vec<usize>,
+    /// Every file written.
+    pub files: Vec<PathBuf>,
+}
+
+impl SimulateSummary {
+    /// The one-line summary the CLI prints.
+    pub fn line(&self) -> String {
+        format!(
+            "{} scans, {:.0} points per scan ({}..{}), {:.3} s per scan, {:.2} s total",
+            self.frames,
+            self.points_per_scan_mean,
+            self.points_per_scan_min,
+            self.points_per_scan_max,
+            self.seconds_per_scan,
+            self.total_secs
+        )
+    }
+}
+
+/// A planned drive through a generated scene: everything needed to produce any scan on demand.
+#[derive(Debug, Clone)]
+pub struct Simulation {
+    scene: Scene,
+    motion: EgoMotion,
+    sensor: Hdl64e,
+    seed: u64,
+    timestamps_secs: Vec<f64>,
+    world_from_lidar: Vec<Pose>,
+}
+
+impl Simulation {
+    /// Plans the drive and generates the scene along it.
+    pub fn new(seed: u64, frames: usize, azimuth_steps: usize, scan_period_secs: f64) -> Result<Self> {
+        if frames == 0 {
+            return Err(Error::invalid("simulate needs at least one frame"));
+        }
+        if !(scan_period_secs > 0.001 && scan_period_secs < 10.0) {
+            return Err(Error::invalid(format!("scan period must be in 0.001..10 s, got {scan_period_secs}")));
+        }
+        let sensor = Hdl64e::kitti(azimuth_steps)?;
+        let motion = EgoMotion::random(&mut ChaCha8Rng::seed_from_u64(stream_seed(seed, 100)));
+        let timestamps_secs =
+            trajectory::scan_timestamps(&mut ChaCha8Rng::seed_from_u64(stream_seed(seed, 101)), frames, scan_period_secs);
+        let duration = timestamps_secs.last().copied().unwrap_or(0.0);
+        let scene = scene::generate(seed, motion.s_at(0.0), motion.s_at(duration), duration);
+        let world_from_lidar = timestamps_secs.iter().map(|&t| motion.world_from_lidar(&scene.street, t)).collect();
+        Ok(Self { scene, motion, sensor, seed, timestamps_secs, world_from_lidar })
+    }
+
+    pub fn frames(&self) -> usize {
+        self.timestamps_secs.len()
+    }
+
+    pub fn sensor(&self) -> &Hdl64e {
+        &self.sensor
+    }
+
+    /// Scan timestamps, seconds from the first scan.
+    pub fn timestamps_secs(&self) -> &[f64] {
+        &self.timestamps_secs
+    }
+
+    /// LiDAR poses in the simulation's own world frame (z up, the drive starting near the origin).
+    pub fn world_from_lidar(&self) -> &[Pose] {
+        &self.world_from_lidar
+    }
+
+    /// Primitive shapes in the static scene.
+    pub fn scene_parts(&self) -> usize {
+        self.scene.ground.len() + self.scene.objects.len()
+    }
+
+    /// Scan `index` in the sensor frame, with moving actors placed at its timestamp.
+    pub fn scan(&self, index: usize) -> Result<SensorScan> {
+        let (Some(&time), Some(pose)) = (self.timestamps_secs.get(index), self.world_from_lidar.get(index)) else {
+            return Err(Error::invalid(format!("scan {index} is beyond the {} planned", self.frames())));
+        };
+        let position = pose.translation();
+        let dynamics = actors::moving_parts(
+            &self.scene.actors,
+            &self.scene.street,
+            time,
+            self.motion.s_at(time),
+            (position.x, position.y),
+            f64::from(self.sensor.max_range) + 10.0,
+        );
+        Ok(self
+            .sensor
+            .sweep(&[&dynamics, &self.scene.ground, &self.scene.objects], pose, stream_seed(self.seed, 1000 + index as u64)))
+    }
+
+    /// The dense ground truth in the simulation's world frame.
+    pub fn dense_truth(&self, spacing: f32, radius: f64) -> Result<SensorScan> {
+        if !(spacing >= 0.005 && spacing <= 10.0) {
+            return Err(Error::invalid(format!("dense truth spacing must be in 0.005..10 m, got {spacing}")));
+        }
+        if !(radius > 0.0 && radius <= 1000.0) {
+            return Err(Error::invalid(format!("dense truth radius must be in 0..1000 m, got {radius}")));
+        }
+        Ok(dense::sample(
+            &[&self.scene.ground, &self.scene.objects],
+            &self.scene.objects,
+            &self.sensor,
+            &self.world_from_lidar,
+            spacing,
+            radius,
+        ))
+    }
+}
+
+fn check_sequence(sequence: &str) -> Result<()> {
+    if sequence.is_empty() || sequence.len() > 4 || !sequence.bytes().all(|b| b.is_ascii_digit()) {
+        return Err(Error::invalid(format!("sequence must be 1-4 digits (\"00\", \"0000\"), got {sequence:?}")));
+    }
+    Ok(())
+}
+
+fn transform_cloud(cloud: &mut SensorScan, target_from_world: &Pose) {
+    for point in &mut cloud.points {
+        let moved = target_from_world.transform_point([point[0], point[1], point[2]]);
+        point[..3].copy_from_slice(&moved);
+    }
+}
+
+/// The layout being written.
+enum Writer {
+    SemanticKitti(SemanticKittiWriter),
+    Kitti360(Kitti360Writer),
+}
+
+/// Simulates `opts.frames` scans and writes them in `opts.layout`, calling `on_scan(done, total)`
+/// after each scan.
+pub fn simulate(opts: &SimulateOptions, on_scan: &mut dyn FnMut(usize, usize)) -> Result<SimulateSummary> {
+    let start = Instant::now();
+    check_sequence(&opts.sequence)?;
+    let simulation = Simulation::new(opts.seed, opts.frames, opts.azimuth_steps, opts.scan_period_secs)?;
+    let scene_secs = start.elapsed().as_secs_f64();
+    let mut writer = match opts.layout {
+        Layout::SemanticKitti => Writer::SemanticKitti(SemanticKittiWriter::create(&opts.out_dir, &opts.sequence)?),
+        Layout::Kitti360 => Writer::Kitti360(Kitti360Writer::create(&opts.out_dir, &opts.sequence)?.with_pose_gaps(opts.pose_gaps)),
+    };
+    let loop_start = Instant::now();
+    let (mut total_points, mut min_points, mut max_points) = (0usize, usize::MAX, 0usize);
+    for index in 0..simulation.frames() {
+        let scan = simulation.scan(index)?;
+        total_points += scan.points.len();
+        min_points = min_points.min(scan.points.len());
+        max_points = max_points.max(scan.points.len());
+        match &mut writer {
+            Writer::SemanticKitti(w) => w.write_scan(index, &scan)?,
+            Writer::Kitti360(w) => w.write_scan(index, &scan)?,
+        }
+        on_scan(index + 1, simulation.frames());
+    }
+    let seconds_per_scan = loop_start.elapsed().as_secs_f64() / simulation.frames() as f64;
+    let mut dense_truth_points = None;
+    if opts.dense_truth {
+        let mut cloud = simulation.dense_truth(opts.dense_truth_spacing, opts.dense_truth_radius)?;
+        dense_truth_points = Some(cloud.points.len());
+        match &mut writer {
+            Writer::SemanticKitti(w) => {
+                let first_from_world = simulation.world_from_lidar[0]
+                    .inverse()
+                    .ok_or_else(|| Error::invalid("first LiDAR pose is singular"))?;
+                transform_cloud(&mut cloud, &first_from_world);
+                w.write_cloud("dense_truth", &cloud)?;
+            }
+            Writer::Kitti360(w) => {
+                transform_cloud(&mut cloud, &layout::kitti360_world_from_simulation());
+                w.write_cloud("dense_truth", &cloud)?;
+            }
+        }
+    }
+    let (files, frames_without_pose) = match writer {
+        Writer::SemanticKitti(w) => (w.finish(&simulation.world_from_lidar, &simulation.timestamps_secs)?, Vec::new()),
+        Writer::Kitti360(w) => {
+            let omitted = w.omitted_frames(simulation.frames());
+            (w.finish(&simulation.world_from_lidar, &simulation.timestamps_secs)?, omitted)
+        }
+    };
+    Ok(SimulateSummary {
+        frames: simulation.frames(),
+        points_per_scan_mean: total_points as f64 / simulation.frames() as f64,
+        points_per_scan_min: min_points,
+        points_per_scan_max: max_points,
+        seconds_per_scan,
+        scene_secs,
+        total_secs: start.elapsed().as_secs_f64(),
+        scene_parts: simulation.scene_parts(),
+        dense_truth_points,
+        frames_without_pose,
+        files,
+    })
+}
+
+fn thread_pool(threads: usize) -> Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| Error::invalid(format!("cannot start a {threads}-thread pool: {e}")))
+}
+
+/// Benchmarks the simulator at full resolution (64 × 2083 rays): scene generation, one sweep on
+/// one and two threads, and `simulate` end to end (writing SemanticKITTI files to a temporary
+/// folder) on one and two threads.
+pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
+    let runs = runs.max(1);
+    let frames = 50;
+    let mut rows = Vec::new();
+    let (scene_runs, simulation) = time_runs(runs.min(3), || Simulation::new(7, frames, DEFAULT_AZIMUTH_STEPS, 0.1));
+    let simulation = simulation.ok_or_else(|| Error::invalid("no benchmark run"))??;
+    rows.push(BenchRow::new(
+        "sim: scene generation (50-frame street)",
+        "s",
+        scene_runs,
+        format!("{} primitives in the static Bvh", simulation.scene_parts()),
+    ));
+    for threads in [1, 2] {
+        let pool = thread_pool(threads)?;
+        let mut points = 0;
+        let mut index = 0;
+        let (seconds, _) = time_runs(runs, || {
+            let scan = pool.install(|| simulation.scan(index % frames));
+            index += 1;
+            points = scan.map(|s| s.points.len()).unwrap_or(0);
+        });
+        rows.push(BenchRow::new(
+            format!("sim: one sweep, ray casting + sensor model, {threads} thread(s)"),
+            "s",
+            seconds,
+            format!("{} rays, {points} points; target <= 0.03 s on 2 threads", simulation.sensor().rays()),
+        ));
+    }
+    let unique = format!("lidar-mcap-sim-bench-{}-{}", std::process::id(), start_nanos());
+    let out_dir = std::env::temp_dir().join(unique);
+    for threads in [1, 2] {
+        let pool = thread_pool(threads)?;
+        let options = SimulateOptions { out_dir: out_dir.clone(), frames: 20, ..SimulateOptions::default() };
+        let mut per_scan = Vec::new();
+        let mut throughput = Vec::new();
+        for _ in 0..runs.min(3) {
+            let summary = pool.install(|| simulate(&options, &mut |_, _| {}))?;
+            per_scan.push(summary.seconds_per_scan);
+            throughput.push(summary.frames as f64 / summary.total_secs);
+        }
+        rows.push(BenchRow::new(
+            format!("sim: end to end per scan (sweep + write .bin/.label), {threads} thread(s)"),
+            "s",
+            per_scan,
+            "target <= 0.1 s on 1 thread (the sensor's 10 Hz)",
+        ));
+        let note = format!("20 scans incl. scene generation; median {:.1} scans/s", median(&throughput));
+        rows.push(BenchRow::new(format!("sim: simulate throughput, {threads} thread(s)"), "scans/s", throughput, note));
+    }
+    std::fs::remove_dir_all(&out_dir).map_err(|source| Error::io(&out_dir, source))?;
+    Ok(rows)
+}
+
+fn start_nanos() -> u128 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0)
+}
+
+#[cfg(test)]
+mod tests;
+
+/// TEMPORARY profiling hook.
+pub fn debug_profile() {
+    fn cpu() -> f64 {
+        let stat = std::fs::read_to_string("/proc/self/stat").unwrap();
+        let fields: Vec<&str> = stat.rsplit_once(')').unwrap().1.split_whitespace().collect();
+        (fields[11].parse::<f64>().unwrap() + fields[12].parse::<f64>().unwrap()) / 100.0
+    }
+    let sim = Simulation::new(7, 50, DEFAULT_AZIMUTH_STEPS, 0.1).unwrap();
+    let g = &sim.scene.ground;
+    let o = &sim.scene.objects;
+    let all: Vec<world::Part> = g.parts().iter().chain(o.parts()).cloned().collect();
+    let statics = &world::PartSet::new(all);
+    let empty = world::PartSet::new(Vec::new());
+    let pose = sim.world_from_lidar[0];
+    let pool = thread_pool(1).unwrap();
+    let variants: Vec<(&str, Vec<&world::PartSet>)> = vec![("one bvh", vec![statics]), ("ground then objects", vec![&empty, g, o]), ("objects then ground", vec![o, g]), ("ground", vec![g]), ("objects", vec![o])];
+    for (name, set) in variants {
+        let c0 = cpu();
+        let w0 = Instant::now();
+        let n = 20;
+        let mut points = 0;
+        for _ in 0..n { points = pool.install(|| sim.sensor.sweep(&set, &pose, 1)).points.len(); }
+        eprintln!("{name}: {} parts, cpu {:.4} s/sweep, wall {:.4}, {} points", set.iter().map(|s| s.len()).sum::<usize>(), (cpu() - c0) / n as f64, w0.elapsed().as_secs_f64() / n as f64, points);
+    }
+}

@@ -16,7 +16,7 @@ use super::street::{GroundKind, PARKING_INNER, ROAD_HALF_WIDTH, SIDEWALK_OUTER, 
 use super::world::{Part, PartSet, Primitive, Surface};
 
 /// Length of a ground-mesh row along the street, metres.
-const GROUND_ROW: f64 = 1.0;
+const GROUND_ROW: f64 = 2.0;
 
 /// Derives an independent stream seed from the user's seed and a stream tag (SplitMix64).
 pub fn stream_seed(seed: u64, stream: u64) -> u64 {
@@ -35,11 +35,11 @@ fn stream(seed: u64, tag: u64) -> ChaCha8Rng {
 #[derive(Debug, Clone)]
 pub struct Scene {
     pub street: Street,
-    pub statics: PartSet,
+    /// The ground mesh's triangles.
+    pub ground: PartSet,
+    /// Every other static part.
+    pub objects: PartSet,
     pub actors: Vec<Actor>,
-    /// Arc lengths the static objects cover.
-    pub s_lo: f64,
-    pub s_hi: f64,
 }
 
 /// Places objects given in street coordinates.
@@ -277,7 +277,8 @@ fn furniture(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s_lo: f64
         if trees {
             let mut t = s + rng.random_range(0.0..6.0);
             while t < s + stretch {
-                placer.tree(rng, t, side * rng.random_range(7.6..8.2));
+                let d = side * rng.random_range(7.6..8.2);
+                placer.tree(rng, t, d);
                 t += rng.random_range(7.0..13.0);
             }
         }
@@ -344,9 +345,11 @@ pub fn generate(seed: u64, s_first: f64, s_last: f64, duration_secs: f64) -> Sce
         parked_cars(&mut placer, &mut stream(seed, tag + 3), side, &parking[k]);
     }
     let first_moving = placer.next_instance;
-    let parts = std::mem::take(&mut placer.parts);
+    let (ground, objects): (Vec<Part>, Vec<Part>) = std::mem::take(&mut placer.parts)
+        .into_iter()
+        .partition(|part| matches!(part.primitive, Primitive::Triangle(_)));
     let actors = actors::generate(&mut stream(seed, 3), s_lo, s_hi, duration_secs, first_moving);
-    Scene { statics: PartSet::new(parts), street, actors, s_lo, s_hi }
+    Scene { ground: PartSet::new(ground), objects: PartSet::new(objects), street, actors }
 }
 
 #[cfg(test)]
@@ -358,9 +361,10 @@ mod tests {
         let a = generate(7, 0.0, 50.0, 5.0);
         let b = generate(7, 0.0, 50.0, 5.0);
         let c = generate(8, 0.0, 50.0, 5.0);
-        assert_eq!(a.statics.len(), b.statics.len());
-        assert_ne!(a.statics.len(), c.statics.len());
-        let labels: std::collections::BTreeSet<u16> = a.statics.parts().iter().map(|p| p.surface.label).collect();
+        assert_eq!(a.objects.len(), b.objects.len());
+        assert_ne!(a.objects.len(), c.objects.len());
+        let labels: std::collections::BTreeSet<u16> =
+            a.ground.parts().iter().chain(a.objects.parts()).map(|p| p.surface.label).collect();
         for label in [
             semantic::ROAD,
             semantic::SIDEWALK,

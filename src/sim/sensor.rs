@@ -91,10 +91,11 @@ impl Hdl64e {
         self.directions.len()
     }
 
-    /// Casts one sweep from `world_from_lidar` against the static and moving parts. The random
+    /// Casts one sweep from `world_from_lidar` against the given hierarchies (ground, static
+    /// objects, moving parts: see [`cast_scene`]). The random
     /// draws of each beam come from their own stream seeded by `(seed, beam)`, so the result does
     /// not depend on how rayon splits the beams over threads.
-    pub fn sweep(&self, statics: &PartSet, dynamics: &PartSet, world_from_lidar: &Pose, seed: u64) -> SensorScan {
+    pub fn sweep(&self, sets: &[&PartSet], world_from_lidar: &Pose, seed: u64) -> SensorScan {
         let rotation: Matrix3<f64> = world_from_lidar.rotation_matrix();
         let r: [[f32; 3]; 3] = [
             [rotation[(0, 0)] as f32, rotation[(0, 1)] as f32, rotation[(0, 2)] as f32],
@@ -112,6 +113,7 @@ impl Hdl64e {
                     points: Vec::with_capacity(steps),
                     labels: Vec::with_capacity(steps),
                 };
+                let mut hint = None;
                 for local in &self.directions[beam * steps..(beam + 1) * steps] {
                     let dir = Vector::new(
                         r[0][0] * local[0] + r[0][1] * local[1] + r[0][2] * local[2],
@@ -124,9 +126,10 @@ impl Hdl64e {
                     let range_error = rng.sample::<f32, _>(StandardNormal) * self.range_noise_sigma;
                     let intensity_error = rng.sample::<f32, _>(StandardNormal) * 0.025;
                     let ray = Ray::new(origin, dir);
-                    let Some(hit) = cast_scene(statics, dynamics, &ray, self.max_range) else {
+                    let Some((key, hit)) = cast_scene(sets, &ray, self.max_range, hint) else {
                         continue;
                     };
+                    hint = Some(key);
                     let cos_incidence = -hit.normal.dot(dir);
                     if cos_incidence < 0.02 {
                         continue;
@@ -194,7 +197,7 @@ mod tests {
         ]);
         let mut pose = Pose::identity();
         pose.matrix[(2, 3)] = 1.73;
-        let scan = sensor.sweep(&ground, &PartSet::new(Vec::new()), &pose, 1);
+        let scan = sensor.sweep(&[&ground], &pose, 1);
         assert_eq!(scan.points.len(), scan.labels.len());
         // Only downward beams reach the ground within 120 m: about 56 of 64, minus dropouts.
         assert!(scan.points.len() > 50 * 360 && scan.points.len() < 58 * 360, "{}", scan.points.len());
@@ -203,9 +206,9 @@ mod tests {
             assert!((0.0..=1.0).contains(&p[3]));
         }
         assert!(scan.labels.iter().all(|&l| l == 40));
-        let again = sensor.sweep(&ground, &PartSet::new(Vec::new()), &pose, 1);
+        let again = sensor.sweep(&[&ground], &pose, 1);
         assert_eq!(scan, again);
-        let other = sensor.sweep(&ground, &PartSet::new(Vec::new()), &pose, 2);
+        let other = sensor.sweep(&[&ground], &pose, 2);
         assert_ne!(scan, other);
     }
 

@@ -214,13 +214,6 @@ impl Street {
         StreetFrame { x, y, heading }
     }
 
-    /// Signed curvature of the centre line at `s` (1/m, positive turning left).
-    pub fn curvature_at(&self, s: f64) -> f64 {
-        let index = self.segments.partition_point(|segment| segment.s0 <= s).saturating_sub(1);
-        let segment = &self.segments[index.min(self.segments.len() - 1)];
-        if s > segment.s0 + segment.length { 0.0 } else { segment.curvature }
-    }
-
     /// The world position of street coordinates `(s, d)`.
     pub fn to_world(&self, s: f64, d: f64) -> (f64, f64) {
         self.frame_at(s).offset(d)

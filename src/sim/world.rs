@@ -206,16 +206,35 @@ impl PartSet {
     }
 }
 
-/// Casts `ray` against the moving parts first and then the static parts up to that distance, so
-/// that a per-scan hierarchy of a few dozen moving parts can sit beside the fixed static one.
+/// The part a ray hit: which hierarchy of a [`cast_scene`] list, and which leaf in it.
+pub type PartKey = (usize, u32);
+
+/// Casts `ray` against several hierarchies in turn, each limited to the nearest hit so far, and
+/// returns the nearest hit and its part.
+///
+/// Keeping the ground, the static objects and the per-scan moving parts in separate hierarchies
+/// lets the moving parts change without rebuilding the static ones. `hint` is a part that a
+/// neighbouring ray hit: neighbouring rays of a sweep usually hit the same part, so testing it
+/// first gives a tight distance bound that prunes most of every hierarchy's traversal. The hint
+/// only speeds the search up; the nearest hit is found either way.
 #[inline]
-pub fn cast_scene(statics: &PartSet, dynamics: &PartSet, ray: &Ray, max_distance: f32) -> Option<Hit> {
-    let moving = dynamics.cast(ray, max_distance);
-    let limit = moving.map_or(max_distance, |(_, distance)| distance);
-    match statics.cast(ray, limit) {
-        Some((leaf, distance)) => Some(statics.hit(leaf, ray, distance)),
-        None => moving.map(|(leaf, distance)| dynamics.hit(leaf, ray, distance)),
+pub fn cast_scene(sets: &[&PartSet], ray: &Ray, max_distance: f32, hint: Option<PartKey>) -> Option<(PartKey, Hit)> {
+    let mut best: Option<(PartKey, f32)> = None;
+    let mut limit = max_distance;
+    if let Some((k, leaf)) = hint
+        && let Some(part) = sets.get(k).and_then(|set| set.parts.get(leaf as usize))
+        && let Some(distance) = part.primitive.cast(ray, limit)
+    {
+        best = Some(((k, leaf), distance));
+        limit = distance;
     }
+    for (k, set) in sets.iter().enumerate() {
+        if let Some((leaf, distance)) = set.cast(ray, limit) {
+            best = Some(((k, leaf), distance));
+            limit = distance;
+        }
+    }
+    best.map(|((k, leaf), distance)| ((k, leaf), sets[k].hit(leaf, ray, distance)))
 }
 
 #[cfg(test)]
@@ -253,28 +272,34 @@ mod tests {
         let statics = PartSet::new(parts);
         let empty = PartSet::new(Vec::new());
         let ray = Ray::new(Vector::ZERO, Vector::X);
-        let hit = cast_scene(&statics, &empty, &ray, 100.0).unwrap();
+        let (key, hit) = cast_scene(&[&empty, &statics], &ray, 100.0, None).unwrap();
+        // A hint at any part gives the same answer.
+        for leaf in 0..4 {
+            let (hinted_key, hinted) = cast_scene(&[&empty, &statics], &ray, 100.0, Some((1, leaf))).unwrap();
+            assert_eq!(hinted_key, key);
+            assert_eq!(hinted.distance, hit.distance);
+        }
         assert_eq!(hit.surface.label, 80);
         assert!((hit.distance - 2.8).abs() < 1e-4);
         assert!((hit.normal - Vector::new(-1.0, 0.0, 0.0)).length() < 1e-4);
         let down = Ray::new(Vector::ZERO, Vector::new(0.0, 0.0, -1.0));
-        let hit = cast_scene(&statics, &empty, &down, 100.0).unwrap();
+        let (_, hit) = cast_scene(&[&empty, &statics], &down, 100.0, Some((1, 0))).unwrap();
         assert_eq!(hit.surface.label, 40);
         assert!((hit.distance - 1.0).abs() < 1e-5);
         assert!(hit.normal.z > 0.999);
         let up = Ray::new(Vector::ZERO, Vector::Z);
-        assert!(cast_scene(&statics, &empty, &up, 100.0).is_none());
+        assert!(cast_scene(&[&empty, &statics], &up, 100.0, Some((1, 1))).is_none());
         // A moving part in front of the static ones wins; one behind them does not.
         let dynamics = PartSet::new(vec![Part::new(
             Primitive::Ball { shape: Ball::new(0.5), center: Vector::new(2.0, 0.0, 0.0) },
             surface(254),
         )]);
-        assert_eq!(cast_scene(&statics, &dynamics, &ray, 100.0).unwrap().surface.label, 254);
+        assert_eq!(cast_scene(&[&dynamics, &statics], &ray, 100.0, None).unwrap().1.surface.label, 254);
         let far = PartSet::new(vec![Part::new(
             Primitive::Ball { shape: Ball::new(0.5), center: Vector::new(30.0, 0.0, 0.0) },
             surface(252),
         )]);
-        assert_eq!(cast_scene(&statics, &far, &ray, 100.0).unwrap().surface.label, 80);
+        assert_eq!(cast_scene(&[&far, &statics], &ray, 100.0, Some((0, 0))).unwrap().1.surface.label, 80);
     }
 
     #[test]

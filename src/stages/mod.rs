@@ -4,4 +4,5 @@ pub mod copy;
 pub mod info;
 pub mod ingest;
 pub mod map;
+pub mod pairs;
 pub mod scans;

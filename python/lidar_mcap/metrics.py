@@ -1,0 +1,1 @@
+# metrics bindings arrive with the metrics module

@@ -1,0 +1,220 @@
+//! Python bindings (`import lidar_mcap`), built with maturin behind the `python` feature. Thin
+//! wrappers: numpy in and out, the GIL released during heavy work, library errors raised as
+//! `lidar_mcap.LidarMcapError` (a `ValueError`) with the CLI's messages.
+
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+use numpy::ndarray::{Array1, Array2};
+use numpy::{IntoPyArray, PyArray1, PyArray2};
+use pyo3::create_exception;
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+use crate::dataset::{FrameRange, Kitti360Sequence, ReadOptions, SemanticKittiSequence, Sequence};
+use crate::mcap_io::{McapInput, McapOptions};
+use crate::stages::scans::{PosedScan, ScanPairer};
+
+create_exception!(
+    lidar_mcap,
+    LidarMcapError,
+    PyValueError,
+    "An error from the lidar-mcap core."
+);
+
+fn py_err(e: crate::Error) -> PyErr {
+    LidarMcapError::new_err(e.to_string())
+}
+
+fn frames(range: Option<&str>) -> PyResult<FrameRange> {
+    range
+        .map(|r| r.parse::<FrameRange>().map_err(py_err))
+        .transpose()
+        .map(Option::unwrap_or_default)
+}
+
+/// One scan read from an MCAP file.
+#[pyclass(frozen, module = "lidar_mcap")]
+pub struct Scan {
+    /// Nanoseconds since the Unix epoch (the PointCloud's timestamp).
+    #[pyo3(get)]
+    timestamp_ns: u64,
+    /// float32 array (N, 3), sensor frame, metres.
+    #[pyo3(get)]
+    points: Py<PyArray2<f32>>,
+    /// float32 array (N,), or None.
+    #[pyo3(get)]
+    intensity: Option<Py<PyArray1<f32>>>,
+    /// uint16 array (N,) of semantic labels, or None.
+    #[pyo3(get)]
+    labels: Option<Py<PyArray1<u16>>>,
+    /// float64 array (4, 4): world_from_lidar.
+    #[pyo3(get)]
+    pose: Py<PyArray2<f64>>,
+}
+
+#[pymethods]
+impl Scan {
+    fn __repr__(&self, py: Python<'_>) -> String {
+        format!(
+            "Scan(timestamp_ns={}, points={})",
+            self.timestamp_ns,
+            self.points.bind(py).len().unwrap_or(0)
+        )
+    }
+}
+
+fn to_python(py: Python<'_>, scan: PosedScan) -> PyResult<Scan> {
+    let n = scan.cloud.points.len();
+    let flat: Vec<f32> = scan.cloud.points.iter().flatten().copied().collect();
+    let points =
+        Array2::from_shape_vec((n, 3), flat).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    let mut pose = Array2::<f64>::zeros((4, 4));
+    for r in 0..4 {
+        for c in 0..4 {
+            pose[(r, c)] = scan.world_from_lidar.matrix[(r, c)];
+        }
+    }
+    Ok(Scan {
+        timestamp_ns: scan.timestamp_nanos,
+        points: points.into_pyarray(py).unbind(),
+        intensity: scan
+            .cloud
+            .intensity
+            .map(|v| Array1::from(v).into_pyarray(py).unbind()),
+        labels: scan.cloud.labels.map(|v| {
+            Array1::from_iter(v.into_iter().map(crate::labels::semantic))
+                .into_pyarray(py)
+                .unbind()
+        }),
+        pose: pose.into_pyarray(py).unbind(),
+    })
+}
+
+struct ScanReader {
+    input: McapInput<std::fs::File>,
+    pairer: ScanPairer,
+    done: bool,
+}
+
+impl ScanReader {
+    fn next_scan(&mut self) -> crate::Result<Option<PosedScan>> {
+        if self.done {
+            return Ok(None);
+        }
+        while let Some(event) = self.input.next_event() {
+            if let Some(scan) = self.pairer.offer(&event?)? {
+                return Ok(Some(scan));
+            }
+        }
+        self.done = true;
+        self.pairer.finish()?;
+        Ok(None)
+    }
+}
+
+/// Iterator over the scans of an MCAP file, streaming: one scan in memory at a time.
+#[pyclass(module = "lidar_mcap")]
+pub struct ScanIterator {
+    reader: Mutex<ScanReader>,
+}
+
+#[pymethods]
+impl ScanIterator {
+    fn __iter__(slf: PyRef<'_, Self>) -> PyRef<'_, Self> {
+        slf
+    }
+
+    fn __next__(&self, py: Python<'_>) -> PyResult<Option<Scan>> {
+        let next = py.detach(|| {
+            let mut reader = self
+                .reader
+                .lock()
+                .map_err(|_| crate::Error::invalid("reader poisoned by an earlier error"))?;
+            reader.next_scan()
+        });
+        match next.map_err(py_err)? {
+            Some(scan) => Ok(Some(to_python(py, scan)?)),
+            None => Ok(None),
+        }
+    }
+}
+
+/// Iterates over the scans (PointCloud + matching /tf pose) of an MCAP file.
+#[pyfunction]
+#[pyo3(signature = (path, topic = "/velodyne/points"))]
+fn read_scans(path: PathBuf, topic: &str) -> PyResult<ScanIterator> {
+    let input = McapInput::open(&path).map_err(py_err)?;
+    Ok(ScanIterator {
+        reader: Mutex::new(ScanReader {
+            input,
+            pairer: ScanPairer::new(topic),
+            done: false,
+        }),
+    })
+}
+
+fn ingest_sequence(py: Python<'_>, sequence: &dyn Sequence, out: PathBuf) -> PyResult<Py<PyAny>> {
+    let summary = py
+        .detach(|| {
+            crate::stages::ingest::ingest(sequence, &out, &McapOptions::default(), &mut |_, _| {})
+        })
+        .map_err(py_err)?;
+    let json = serde_json::to_string(&summary).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    let module = py.import("json")?;
+    Ok(module.call_method1("loads", (json,))?.unbind())
+}
+
+/// Converts a SemanticKITTI sequence to MCAP; returns the summary as a dict.
+#[pyfunction]
+#[pyo3(signature = (root, sequence, out, frames = None, allow_missing_labels = false))]
+fn ingest_semantickitti(
+    py: Python<'_>,
+    root: PathBuf,
+    sequence: &str,
+    out: PathBuf,
+    frames: Option<&str>,
+    allow_missing_labels: bool,
+) -> PyResult<Py<PyAny>> {
+    let options = ReadOptions {
+        frames: self::frames(frames)?,
+        allow_missing_labels,
+        epoch_nanos: None,
+    };
+    let seq = py
+        .detach(|| SemanticKittiSequence::open(&root, sequence, &options))
+        .map_err(py_err)?;
+    ingest_sequence(py, &seq, out)
+}
+
+/// Converts a KITTI-360 sequence to MCAP; returns the summary as a dict.
+#[pyfunction]
+#[pyo3(signature = (root, sequence, out, frames = None))]
+fn ingest_kitti360(
+    py: Python<'_>,
+    root: PathBuf,
+    sequence: &str,
+    out: PathBuf,
+    frames: Option<&str>,
+) -> PyResult<Py<PyAny>> {
+    let options = ReadOptions {
+        frames: self::frames(frames)?,
+        ..Default::default()
+    };
+    let seq = py
+        .detach(|| Kitti360Sequence::open(&root, sequence, &options))
+        .map_err(py_err)?;
+    ingest_sequence(py, &seq, out)
+}
+
+/// Adds every binding to the extension module (`lidar_mcap._native`, built by `python/`).
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("LidarMcapError", m.py().get_type::<LidarMcapError>())?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_class::<Scan>()?;
+    m.add_class::<ScanIterator>()?;
+    m.add_function(wrap_pyfunction!(read_scans, m)?)?;
+    m.add_function(wrap_pyfunction!(ingest_semantickitti, m)?)?;
+    m.add_function(wrap_pyfunction!(ingest_kitti360, m)?)?;
+    Ok(())
+}

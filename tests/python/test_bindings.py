@@ -1,0 +1,37 @@
+"""`import lidar_mcap`: numpy arrays equal numpy's own reading of the files; errors are exceptions
+with the CLI's messages."""
+import numpy as np
+import pytest
+
+import lidar_mcap
+
+SEQ = "sequences/00"
+
+
+def test_read_scans_matches_numpy(real_mcap, real_root):
+    scans = list(lidar_mcap.read_scans(str(real_mcap)))
+    assert len(scans) == 6
+    for i, scan in enumerate(scans):
+        raw = np.fromfile(real_root / SEQ / f"velodyne/{i:06d}.bin", dtype="<f4").reshape(-1, 4)
+        assert scan.points.dtype == np.float32 and scan.points.shape == (len(raw), 3)
+        np.testing.assert_array_equal(scan.points, raw[:, :3])
+        np.testing.assert_array_equal(scan.intensity, raw[:, 3])
+        assert scan.pose.shape == (4, 4) and scan.pose.dtype == np.float64
+        if i == 0:
+            lab = np.fromfile(real_root / SEQ / "labels/000000.label", dtype="<u4")
+            assert scan.labels.dtype == np.uint16
+            np.testing.assert_array_equal(scan.labels, (lab & 0xFFFF).astype(np.uint16))
+        else:
+            assert scan.labels is None
+    assert scans[1].timestamp_ns - scans[0].timestamp_ns == 103_735_900
+
+
+def test_ingest_from_python_and_errors(real_root, tmp_path):
+    out = tmp_path / "py.mcap"
+    summary = lidar_mcap.ingest_semantickitti(str(real_root), "00", str(out), frames="0..2", allow_missing_labels=True)
+    assert summary["scans"] == 2 and out.exists()
+    with pytest.raises(lidar_mcap.LidarMcapError, match="have no label file"):
+        lidar_mcap.ingest_semantickitti(str(real_root), "00", str(tmp_path / "x.mcap"))
+    assert not (tmp_path / "x.mcap").exists()
+    with pytest.raises(lidar_mcap.LidarMcapError, match="No such file"):
+        list(lidar_mcap.read_scans(str(tmp_path / "missing.mcap")))

@@ -21,6 +21,7 @@ pub mod geometry;
 pub mod labels;
 pub mod map;
 pub mod mcap_io;
+pub mod model;
 pub mod stages;
 
 pub use error::{Error, Result};

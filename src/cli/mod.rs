@@ -2,10 +2,12 @@
 //! clap; each subcommand turns its flags into library options and calls the library.
 
 mod bench;
+mod complete;
 mod info;
 mod ingest;
 mod map;
 mod progress;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -39,6 +41,10 @@ pub enum Command {
     Map(map::MapArgs),
     /// Benchmarks with same-run baselines (ingest, map, eval, simulate, model).
     Bench(bench::BenchArgs),
+    /// Train the diffusion teacher on scans + ground truth from `map` outputs.
+    Train(train::TrainArgs),
+    /// Complete every scan of an MCAP into a dense scene (/completion/points).
+    Complete(complete::CompleteArgs),
 }
 
 /// Runs the parsed command.
@@ -48,5 +54,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Info(args) => info::run(args),
         Command::Map(args) => map::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Train(args) => train::run(args),
+        Command::Complete(args) => complete::run(args),
     }
 }

@@ -155,6 +155,13 @@ impl McapOutput {
             .map_err(|e| Error::io(self.temp.path(), e))?
             .len();
         drop(file);
+        // Temp files are created 0600; a finished output gets the usual 0644.
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(self.temp.path(), std::fs::Permissions::from_mode(0o644))
+                .map_err(|e| Error::io(self.temp.path(), e))?;
+        }
         self.temp
             .persist(&self.path)
             .map_err(|e| Error::io(&self.path, e.error))?;

@@ -89,13 +89,20 @@ fn fractions_below(distances: &[f64], t: &[f64; THRESHOLD_COUNT]) -> [f64; THRES
 /// Precision/recall/F-score areas from nearest-neighbour distances: `pred_to_gt` holds, for
 /// each predicted point, its distance to the ground truth, `gt_to_pred` the reverse. Errors on
 /// an empty or NaN distance list.
-pub fn precision_recall_from_distances(pred_to_gt: &[f64], gt_to_pred: &[f64]) -> Result<PrecisionRecall> {
+pub fn precision_recall_from_distances(
+    pred_to_gt: &[f64],
+    gt_to_pred: &[f64],
+) -> Result<PrecisionRecall> {
     for (what, d) in [("prediction", pred_to_gt), ("ground truth", gt_to_pred)] {
         if d.is_empty() {
-            return Err(Error::invalid(format!("precision/recall: the {what} has no points")));
+            return Err(Error::invalid(format!(
+                "precision/recall: the {what} has no points"
+            )));
         }
         if d.iter().any(|x| x.is_nan()) {
-            return Err(Error::invalid(format!("precision/recall: NaN distance in the {what}")));
+            return Err(Error::invalid(format!(
+                "precision/recall: NaN distance in the {what}"
+            )));
         }
     }
     let t = thresholds();
@@ -104,7 +111,13 @@ pub fn precision_recall_from_distances(pred_to_gt: &[f64], gt_to_pred: &[f64]) -
     let fscore: Vec<f64> = precision
         .iter()
         .zip(&recall)
-        .map(|(&p, &r)| if p == 0.0 || r == 0.0 { 0.0 } else { 2.0 * p * r / (p + r) })
+        .map(|(&p, &r)| {
+            if p == 0.0 || r == 0.0 {
+                0.0
+            } else {
+                2.0 * p * r / (p + r)
+            }
+        })
         .collect();
     let w = simpson_weights(THRESHOLD_COUNT);
     let norm: f64 = w.iter().sum();
@@ -150,7 +163,10 @@ mod tests {
         }
         assert!((w.iter().sum::<f64>() - 99.0).abs() < 1e-12);
         let odd = simpson_weights(5);
-        assert_eq!(odd, vec![1.0 / 3.0, 4.0 / 3.0, 2.0 / 3.0, 4.0 / 3.0, 1.0 / 3.0]);
+        assert_eq!(
+            odd,
+            vec![1.0 / 3.0, 4.0 / 3.0, 2.0 / 3.0, 4.0 / 3.0, 1.0 / 3.0]
+        );
     }
 
     #[test]
@@ -164,7 +180,9 @@ mod tests {
         assert_eq!(none.fscore, 0.0);
         assert!((none.recall - 1.0).abs() < 1e-12);
         // Half the predicted points well inside every threshold, half outside all of them.
-        let half: Vec<f64> = (0..10).map(|i| if i % 2 == 0 { 0.01 } else { 0.5 }).collect();
+        let half: Vec<f64> = (0..10)
+            .map(|i| if i % 2 == 0 { 0.01 } else { 0.5 })
+            .collect();
         let pr = precision_recall_from_distances(&half, &zeros).unwrap();
         assert!((pr.precision - 0.5).abs() < 1e-12);
         assert!((pr.fscore - 2.0 / 3.0).abs() < 1e-12);

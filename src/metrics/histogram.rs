@@ -60,7 +60,11 @@ impl VoxelHistogram {
         let mut keys: Vec<u64> = cloud
             .par_iter()
             .filter_map(|p| {
-                let (x, y, z) = (histogram_bin(p[0])?, histogram_bin(p[1])?, histogram_bin(p[2])?);
+                let (x, y, z) = (
+                    histogram_bin(p[0])?,
+                    histogram_bin(p[1])?,
+                    histogram_bin(p[2])?,
+                );
                 Some(((x * HISTOGRAM_BINS + y) * HISTOGRAM_BINS + z) as u64)
             })
             .collect();
@@ -111,7 +115,10 @@ impl VoxelHistogram {
     /// The 3-D distribution: points per voxel over the points inside the cube.
     fn voxel_distribution(&self) -> Vec<(u32, f64)> {
         let total = self.points as f64;
-        self.voxels.iter().map(|&(v, c)| (v, c as f64 / total)).collect()
+        self.voxels
+            .iter()
+            .map(|&(v, c)| (v, c as f64 / total))
+            .collect()
     }
 }
 
@@ -156,13 +163,19 @@ pub fn jsd_3d_of(a: &VoxelHistogram, b: &VoxelHistogram) -> f64 {
 /// BEV Jensen-Shannon distance between two clouds (the papers' "JSD"). Symmetric. Errors when a
 /// cloud has no point within ±50 m.
 pub fn jsd_bev(a: &[Point], b: &[Point]) -> Result<f64> {
-    Ok(jsd_bev_of(&VoxelHistogram::new(a, "first cloud")?, &VoxelHistogram::new(b, "second cloud")?))
+    Ok(jsd_bev_of(
+        &VoxelHistogram::new(a, "first cloud")?,
+        &VoxelHistogram::new(b, "second cloud")?,
+    ))
 }
 
 /// 3-D Jensen-Shannon distance between two clouds. Symmetric. Errors when a cloud has no point
 /// within ±50 m.
 pub fn jsd_3d(a: &[Point], b: &[Point]) -> Result<f64> {
-    Ok(jsd_3d_of(&VoxelHistogram::new(a, "first cloud")?, &VoxelHistogram::new(b, "second cloud")?))
+    Ok(jsd_3d_of(
+        &VoxelHistogram::new(a, "first cloud")?,
+        &VoxelHistogram::new(b, "second cloud")?,
+    ))
 }
 
 #[cfg(test)]
@@ -193,7 +206,10 @@ mod tests {
         let rel = |x: f64, m: f64| if x > 0.0 { x * (x / m).ln() } else { 0.0 };
         let (mut l, mut r) = (0.0, 0.0);
         for k in keys {
-            let (x, y) = (p.get(&k).copied().unwrap_or(0.0), q.get(&k).copied().unwrap_or(0.0));
+            let (x, y) = (
+                p.get(&k).copied().unwrap_or(0.0),
+                q.get(&k).copied().unwrap_or(0.0),
+            );
             let m = (x + y) / 2.0;
             l += rel(x, m);
             r += rel(y, m);
@@ -204,7 +220,11 @@ mod tests {
     fn dense_histograms(cloud: &[Point]) -> (BTreeMap<u32, f64>, BTreeMap<u32, f64>) {
         let mut counts: BTreeMap<u32, f64> = BTreeMap::new();
         for p in cloud {
-            if let (Some(x), Some(y), Some(z)) = (histogram_bin(p[0]), histogram_bin(p[1]), histogram_bin(p[2])) {
+            if let (Some(x), Some(y), Some(z)) = (
+                histogram_bin(p[0]),
+                histogram_bin(p[1]),
+                histogram_bin(p[2]),
+            ) {
                 *counts.entry((x * 200 + y) * 200 + z).or_default() += 1.0;
             }
         }
@@ -224,7 +244,13 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let cloud = |rng: &mut ChaCha8Rng, n: usize, spread: f32| -> Vec<Point> {
             (0..n)
-                .map(|_| [rng.random_range(-spread..spread), rng.random_range(-spread..spread), rng.random_range(-3.0..3.0)])
+                .map(|_| {
+                    [
+                        rng.random_range(-spread..spread),
+                        rng.random_range(-spread..spread),
+                        rng.random_range(-3.0..3.0),
+                    ]
+                })
                 .collect()
         };
         let a = cloud(&mut rng, 20000, 60.0);
@@ -255,7 +281,12 @@ mod tests {
         let one: Vec<Point> = vec![[0.1, 0.1, 0.1]];
         assert_eq!(jsd_bev(&many, &one).unwrap(), 0.0);
         // Two voxels in one column: BEV counts the column twice, 3-D weighs by points.
-        let a: Vec<Point> = vec![[0.1, 0.1, 0.1], [0.1, 0.1, 1.1], [0.1, 0.1, 1.1], [5.1, 0.1, 0.1]];
+        let a: Vec<Point> = vec![
+            [0.1, 0.1, 0.1],
+            [0.1, 0.1, 1.1],
+            [0.1, 0.1, 1.1],
+            [5.1, 0.1, 0.1],
+        ];
         let b: Vec<Point> = vec![[0.1, 0.1, 0.1], [5.1, 0.1, 0.1]];
         let p = [(100 * 200 + 100, 2.0 / 3.0), (110 * 200 + 100, 1.0 / 3.0)];
         let q = [(100 * 200 + 100, 0.5), (110 * 200 + 100, 0.5)];

@@ -94,7 +94,12 @@ pub fn compare_voxels(pred: &[u64], gt: &[u64]) -> VoxelCounts {
 
 /// Voxel TP/FP/FN of a predicted cloud against ground truth, at voxel edge `voxel_size` over
 /// `[-range, range]` metres. Errors on a non-positive voxel size or range.
-pub fn iou_counts(pred: &[Point], gt: &[Point], voxel_size: f32, range: f32) -> Result<VoxelCounts> {
+pub fn iou_counts(
+    pred: &[Point],
+    gt: &[Point],
+    voxel_size: f32,
+    range: f32,
+) -> Result<VoxelCounts> {
     let (p, g) = rayon::join(
         || occupied_voxels(pred, voxel_size, range),
         || occupied_voxels(gt, voxel_size, range),
@@ -120,9 +125,20 @@ mod tests {
     #[test]
     fn matches_hash_set_counts_on_random_clouds() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let gt: Vec<Point> = (0..5000).map(|_| [rng.random_range(-60.0..60.0), rng.random_range(-5.0..5.0), rng.random_range(-2.0..2.0)]).collect();
+        let gt: Vec<Point> = (0..5000)
+            .map(|_| {
+                [
+                    rng.random_range(-60.0..60.0),
+                    rng.random_range(-5.0..5.0),
+                    rng.random_range(-2.0..2.0),
+                ]
+            })
+            .collect();
         // The prediction: ground truth jittered, plus a few far points outside the range.
-        let mut pred: Vec<Point> = gt.iter().map(|p| [p[0] + rng.random_range(-0.1..0.1), p[1], p[2] + 0.05]).collect();
+        let mut pred: Vec<Point> = gt
+            .iter()
+            .map(|p| [p[0] + rng.random_range(-0.1..0.1), p[1], p[2] + 0.05])
+            .collect();
         pred.truncate(3000);
         pred.push([70.0, 0.0, 0.0]);
         for v in [0.5f32, 0.2, 0.1] {
@@ -151,8 +167,16 @@ mod tests {
     fn sums_and_undefined_iou() {
         let mut total = VoxelCounts::default();
         assert_eq!(total.iou(), None);
-        total += VoxelCounts { true_positive: 1, false_positive: 2, false_negative: 1 };
-        total += VoxelCounts { true_positive: 3, false_positive: 0, false_negative: 1 };
+        total += VoxelCounts {
+            true_positive: 1,
+            false_positive: 2,
+            false_negative: 1,
+        };
+        total += VoxelCounts {
+            true_positive: 3,
+            false_positive: 0,
+            false_negative: 1,
+        };
         assert_eq!(total.iou(), Some(0.5));
         assert!(iou_counts(&[[0.0; 3]], &[[0.0; 3]], 0.0, 50.0).is_err());
         assert!(iou_counts(&[[0.0; 3]], &[[0.0; 3]], 1e-6, 50.0).is_err());

@@ -26,9 +26,9 @@
 
 use rayon::prelude::*;
 
+use super::radix;
 use crate::error::{Error, Result};
 use crate::geometry::Point;
-use super::radix;
 
 /// Points per leaf at most. 16 keeps a leaf scan inside two cache lines per axis and gave the
 /// best time on the real 124k-point scans (8 and 32 were 10-20% slower).
@@ -129,7 +129,13 @@ impl NeighbourIndex {
     }
 
     /// Fills node `node` for sorted points `start..end` and returns its bounding box.
-    fn build_node(&mut self, node: usize, start: usize, end: usize, codes: &[u64]) -> ([f32; 3], [f32; 3]) {
+    fn build_node(
+        &mut self,
+        node: usize,
+        start: usize,
+        end: usize,
+        codes: &[u64],
+    ) -> ([f32; 3], [f32; 3]) {
         if end - start <= LEAF_SIZE {
             let mut lo = [f32::INFINITY; 3];
             let mut hi = [f32::NEG_INFINITY; 3];
@@ -172,7 +178,11 @@ impl NeighbourIndex {
     fn scan_leaf<const LANES: usize>(&self, block: &mut QueryBlock, leaf_id: u32) {
         let leaf = &self.nodes[leaf_id as usize];
         let range = leaf.first as usize..(leaf.first + leaf.count) as usize;
-        let (xs, ys, zs) = (&self.xs[range.clone()], &self.ys[range.clone()], &self.zs[range]);
+        let (xs, ys, zs) = (
+            &self.xs[range.clone()],
+            &self.ys[range.clone()],
+            &self.zs[range],
+        );
         let mut lowest = block.best;
         for ((&x, &y), &z) in xs.iter().zip(ys).zip(zs) {
             for i in 0..LANES {
@@ -194,7 +204,11 @@ impl NeighbourIndex {
     fn leaf_min_f64(&self, q: Point, leaf_id: u32) -> f64 {
         let leaf = &self.nodes[leaf_id as usize];
         let range = leaf.first as usize..(leaf.first + leaf.count) as usize;
-        let (xs, ys, zs) = (&self.xs[range.clone()], &self.ys[range.clone()], &self.zs[range]);
+        let (xs, ys, zs) = (
+            &self.xs[range.clone()],
+            &self.ys[range.clone()],
+            &self.zs[range],
+        );
         let mut best = f32::INFINITY;
         let mut best_k = 0;
         for (k, ((&x, &y), &z)) in xs.iter().zip(ys).zip(zs).enumerate() {
@@ -242,7 +256,11 @@ impl NeighbourIndex {
                 let (l, r) = (n.first, n.first + 1);
                 let dl = box_box_distance2(lo, hi, &self.nodes[l as usize]);
                 let dr = box_box_distance2(lo, hi, &self.nodes[r as usize]);
-                let (near, dn, far, df) = if dl <= dr { (l, dl, r, dr) } else { (r, dr, l, dl) };
+                let (near, dn, far, df) = if dl <= dr {
+                    (l, dl, r, dr)
+                } else {
+                    (r, dr, l, dl)
+                };
                 if df < bound {
                     stack.push((far, df));
                 }
@@ -273,7 +291,10 @@ impl NeighbourIndex {
         let mut tasks = Vec::new();
         let mut rest: &mut [f64] = &mut out;
         for leaves in queries.leaves.chunks(LEAVES_PER_TASK) {
-            let points: usize = leaves.iter().map(|&l| queries.nodes[l as usize].count as usize).sum();
+            let points: usize = leaves
+                .iter()
+                .map(|&l| queries.nodes[l as usize].count as usize)
+                .sum();
             let (head, tail) = rest.split_at_mut(points);
             tasks.push((leaves, head));
             rest = tail;
@@ -296,7 +317,9 @@ impl NeighbourIndex {
                 }
                 // Half-empty leaves take the 8-lane kernel: half the work for a third of them.
                 if count <= LEAF_SIZE / 2 {
-                    self.search_block::<{ LEAF_SIZE / 2 }>(&mut block, leaf.lo, leaf.hi, warm, &mut stack);
+                    self.search_block::<{ LEAF_SIZE / 2 }>(
+                        &mut block, leaf.lo, leaf.hi, warm, &mut stack,
+                    );
                 } else {
                     self.search_block::<LEAF_SIZE>(&mut block, leaf.lo, leaf.hi, warm, &mut stack);
                 }
@@ -351,7 +374,9 @@ impl QueryBlock {
     /// cannot improve any of its queries.
     #[inline(always)]
     fn bound<const LANES: usize>(&self) -> f32 {
-        self.best[..LANES].iter().fold(0.0f32, |m, &d| if d > m { d } else { m })
+        self.best[..LANES]
+            .iter()
+            .fold(0.0f32, |m, &d| if d > m { d } else { m })
     }
 
     /// Whether the box of `node` is nearer to some query than that query's best so far. The
@@ -434,7 +459,9 @@ fn bounds(cloud: &[Point]) -> ([f32; 3], [f32; 3]) {
 /// [`MAX_COORDINATE`]; `what` names the cloud in the error ("prediction", "ground truth").
 pub fn validate_cloud(cloud: &[Point], what: &str) -> Result<()> {
     if cloud.is_empty() {
-        return Err(Error::invalid(format!("{what}: empty cloud (no points to compare)")));
+        return Err(Error::invalid(format!(
+            "{what}: empty cloud (no points to compare)"
+        )));
     }
     if let Some((i, p)) = cloud
         .iter()
@@ -453,7 +480,8 @@ pub fn validate_cloud(cloud: &[Point], what: &str) -> Result<()> {
 pub fn nearest_distances(from: &[Point], to: &[Point]) -> Result<Vec<f64>> {
     validate_cloud(from, "query cloud")?;
     validate_cloud(to, "target cloud")?;
-    let (from_index, to_index) = rayon::join(|| NeighbourIndex::build(from), || NeighbourIndex::build(to));
+    let (from_index, to_index) =
+        rayon::join(|| NeighbourIndex::build(from), || NeighbourIndex::build(to));
     Ok(to_index.distances_from(&from_index))
 }
 
@@ -483,7 +511,10 @@ pub fn chamfer_distances(a: &[Point], b: &[Point]) -> Result<ChamferDistances> {
     validate_cloud(a, "first cloud")?;
     validate_cloud(b, "second cloud")?;
     let (a_index, b_index) = rayon::join(|| NeighbourIndex::build(a), || NeighbourIndex::build(b));
-    let (a_to_b, b_to_a) = rayon::join(|| b_index.distances_from(&a_index), || a_index.distances_from(&b_index));
+    let (a_to_b, b_to_a) = rayon::join(
+        || b_index.distances_from(&a_index),
+        || a_index.distances_from(&b_index),
+    );
     Ok(ChamferDistances { a_to_b, b_to_a })
 }
 
@@ -529,7 +560,10 @@ mod tests {
     fn assert_close(got: &[f64], want: &[f64]) {
         assert_eq!(got.len(), want.len());
         for (i, (g, w)) in got.iter().zip(want).enumerate() {
-            assert!((g - w).abs() <= 1e-6 * w.max(1e-3), "point {i}: got {g}, brute force {w}");
+            assert!(
+                (g - w).abs() <= 1e-6 * w.max(1e-3),
+                "point {i}: got {g}, brute force {w}"
+            );
         }
     }
 
@@ -550,7 +584,9 @@ mod tests {
         // Chamfer divides each direction by its own cloud's size.
         let bf_ab = brute_force(&big, &small);
         let bf_ba = brute_force(&small, &big);
-        let want = (bf_ab.iter().sum::<f64>() / big.len() as f64 + bf_ba.iter().sum::<f64>() / small.len() as f64) / 2.0;
+        let want = (bf_ab.iter().sum::<f64>() / big.len() as f64
+            + bf_ba.iter().sum::<f64>() / small.len() as f64)
+            / 2.0;
         let got = chamfer(&big, &small).unwrap();
         assert!((got - want).abs() <= 1e-9 * want, "chamfer {got} vs {want}");
         assert!((chamfer(&small, &big).unwrap() - got).abs() <= 1e-12 * got);
@@ -562,8 +598,14 @@ mod tests {
         let mut dense: Vec<Point> = (0..500).map(|_| [1.0, 2.0, 3.0]).collect();
         dense.extend(random_cloud(&mut rng, 300, 0.01));
         let single = vec![[0.5f32, -0.5, 0.25]];
-        assert_close(&nearest_distances(&dense, &single).unwrap(), &brute_force(&dense, &single));
-        assert_close(&nearest_distances(&single, &dense).unwrap(), &brute_force(&single, &dense));
+        assert_close(
+            &nearest_distances(&dense, &single).unwrap(),
+            &brute_force(&dense, &single),
+        );
+        assert_close(
+            &nearest_distances(&single, &dense).unwrap(),
+            &brute_force(&single, &dense),
+        );
         let same = nearest_distances(&dense, &dense).unwrap();
         assert!(same.iter().all(|&d| d == 0.0));
     }
@@ -577,7 +619,11 @@ mod tests {
                 .map(|_| {
                     let r = 3.0 + 60.0 * rng.random::<f32>().powi(2);
                     let a = rng.random_range(0.0..std::f32::consts::TAU);
-                    [r * a.cos(), r * a.sin(), -1.7 + rng.random_range(-0.05..0.05)]
+                    [
+                        r * a.cos(),
+                        r * a.sin(),
+                        -1.7 + rng.random_range(-0.05..0.05),
+                    ]
                 })
                 .collect()
         };
@@ -591,7 +637,12 @@ mod tests {
     #[test]
     fn rejects_empty_and_non_finite_clouds() {
         let good = vec![[0.0f32, 0.0, 0.0]];
-        assert!(chamfer(&[], &good).unwrap_err().to_string().contains("empty"));
+        assert!(
+            chamfer(&[], &good)
+                .unwrap_err()
+                .to_string()
+                .contains("empty")
+        );
         let bad = vec![[0.0f32, f32::NAN, 0.0]];
         let message = chamfer(&good, &bad).unwrap_err().to_string();
         assert!(message.contains("point 0"), "{message}");
@@ -608,4 +659,3 @@ mod tests {
         assert_eq!(morton_code(0xffff, 0xffff, 0xffff), (1u64 << 48) - 1);
     }
 }
-

@@ -82,19 +82,28 @@ fn plot_error(path: &Path, error: impl std::fmt::Display) -> Error {
 
 /// `lo..hi` widened by 5% (and made non-empty) so that points do not sit on the frame.
 fn padded_range(lo: f64, hi: f64) -> std::ops::Range<f64> {
-    let span = if hi > lo { hi - lo } else { lo.abs().max(1.0) * 0.1 };
+    let span = if hi > lo {
+        hi - lo
+    } else {
+        lo.abs().max(1.0) * 0.1
+    };
     (lo - 0.05 * span)..(hi + 0.05 * span)
 }
 
 fn finite_bounds(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
-    values
-        .filter(|v| v.is_finite())
-        .fold(None, |acc, v| Some(acc.map_or((v, v), |(lo, hi): (f64, f64)| (lo.min(v), hi.max(v)))))
+    values.filter(|v| v.is_finite()).fold(None, |acc, v| {
+        Some(acc.map_or((v, v), |(lo, hi): (f64, f64)| (lo.min(v), hi.max(v))))
+    })
 }
 
 /// Writes a 1200×500 PNG: per-scan Chamfer distance against time (left) and the histogram of
 /// nearest-neighbour distances (right). `timestamps_secs` and `cd` pair up per scan.
-pub fn plot_frames(path: &Path, timestamps_secs: &[f64], cd: &[f64], distances: &DistanceHistogram) -> Result<()> {
+pub fn plot_frames(
+    path: &Path,
+    timestamps_secs: &[f64],
+    cd: &[f64],
+    distances: &DistanceHistogram,
+) -> Result<()> {
     if timestamps_secs.len() != cd.len() || cd.is_empty() {
         return Err(Error::invalid(format!(
             "plot: need one CD per timestamp and at least one scan, got {} timestamps and {} values",
@@ -104,7 +113,8 @@ pub fn plot_frames(path: &Path, timestamps_secs: &[f64], cd: &[f64], distances: 
     }
     let (t0, t1) = finite_bounds(timestamps_secs.iter().copied())
         .ok_or_else(|| Error::invalid("plot: no finite timestamps"))?;
-    let (c0, c1) = finite_bounds(cd.iter().copied()).ok_or_else(|| Error::invalid("plot: no finite CD values"))?;
+    let (c0, c1) = finite_bounds(cd.iter().copied())
+        .ok_or_else(|| Error::invalid("plot: no finite CD values"))?;
     let err = |e| plot_error(path, e);
     let root = BitMapBackend::new(path, (1200, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
@@ -123,35 +133,56 @@ pub fn plot_frames(path: &Path, timestamps_secs: &[f64], cd: &[f64], distances: 
         .y_desc("CD (m)")
         .draw()
         .map_err(err)?;
-    let series: Vec<(f64, f64)> = timestamps_secs.iter().copied().zip(cd.iter().copied()).collect();
+    let series: Vec<(f64, f64)> = timestamps_secs
+        .iter()
+        .copied()
+        .zip(cd.iter().copied())
+        .collect();
     chart
-        .draw_series(LineSeries::new(series.iter().copied(), BLUE.stroke_width(2)))
+        .draw_series(LineSeries::new(
+            series.iter().copied(),
+            BLUE.stroke_width(2),
+        ))
         .map_err(err)?;
     chart
-        .draw_series(series.iter().map(|&(t, c)| Circle::new((t, c), 3, BLUE.filled())))
+        .draw_series(
+            series
+                .iter()
+                .map(|&(t, c)| Circle::new((t, c), 3, BLUE.filled())),
+        )
         .map_err(err)?;
 
     let peak = distances.counts.iter().copied().max().unwrap_or(0).max(1) as f64;
     let mut histogram = ChartBuilder::on(&right)
         .caption(
-            format!("Nearest-neighbour distances ({} beyond 2 m)", distances.beyond),
+            format!(
+                "Nearest-neighbour distances ({} beyond 2 m)",
+                distances.beyond
+            ),
             ("sans-serif", 22),
         )
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(75)
-        .build_cartesian_2d(0.0..HISTOGRAM_BIN_WIDTH * HISTOGRAM_BIN_COUNT as f64, 0.0..peak * 1.05)
+        .build_cartesian_2d(
+            0.0..HISTOGRAM_BIN_WIDTH * HISTOGRAM_BIN_COUNT as f64,
+            0.0..peak * 1.05,
+        )
         .map_err(err)?;
     histogram
         .configure_mesh()
         .x_desc("distance (m)")
         .y_desc("points")
+        .y_label_formatter(&|v| format!("{v:.0}"))
         .draw()
         .map_err(err)?;
     histogram
         .draw_series(distances.counts.iter().enumerate().map(|(i, &count)| {
             let x0 = i as f64 * HISTOGRAM_BIN_WIDTH;
-            Rectangle::new([(x0, 0.0), (x0 + HISTOGRAM_BIN_WIDTH, count as f64)], RED.mix(0.7).filled())
+            Rectangle::new(
+                [(x0, 0.0), (x0 + HISTOGRAM_BIN_WIDTH, count as f64)],
+                RED.mix(0.7).filled(),
+            )
         }))
         .map_err(err)?;
     root.present().map_err(err)?;
@@ -163,7 +194,8 @@ pub fn plot_frames(path: &Path, timestamps_secs: &[f64], cd: &[f64], distances: 
 pub fn plot_runs(path: &Path, runs: &[RunPoint]) -> Result<()> {
     let (s0, s1) = finite_bounds(runs.iter().map(|r| r.seconds_per_scan))
         .ok_or_else(|| Error::invalid("plot: no runs with a finite time per scan"))?;
-    let (c0, c1) = finite_bounds(runs.iter().map(|r| r.cd)).ok_or_else(|| Error::invalid("plot: no runs with a finite CD"))?;
+    let (c0, c1) = finite_bounds(runs.iter().map(|r| r.cd))
+        .ok_or_else(|| Error::invalid("plot: no runs with a finite CD"))?;
     let err = |e| plot_error(path, e);
     let root = BitMapBackend::new(path, (800, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
@@ -172,7 +204,8 @@ pub fn plot_runs(path: &Path, runs: &[RunPoint]) -> Result<()> {
         .margin(20)
         .x_label_area_size(50)
         .y_label_area_size(70)
-        .build_cartesian_2d(padded_range(s0.min(0.0), s1), padded_range(c0, c1))
+        // Extra room on the right for the labels of the slowest runs.
+        .build_cartesian_2d(padded_range(s0.min(0.0), s1 * 1.12), padded_range(c0, c1))
         .map_err(err)?;
     chart
         .configure_mesh()
@@ -191,10 +224,15 @@ pub fn plot_runs(path: &Path, runs: &[RunPoint]) -> Result<()> {
         let mut points: Vec<&RunPoint> = runs.iter().filter(|r| r.series == *name).collect();
         points.sort_by(|a, b| a.seconds_per_scan.total_cmp(&b.seconds_per_scan));
         chart
-            .draw_series(LineSeries::new(points.iter().map(|r| (r.seconds_per_scan, r.cd)), colour.stroke_width(2)))
+            .draw_series(LineSeries::new(
+                points.iter().map(|r| (r.seconds_per_scan, r.cd)),
+                colour.stroke_width(2),
+            ))
             .map_err(err)?
             .label(name.to_string())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
+            });
         chart
             .draw_series(points.iter().map(|r| {
                 EmptyElement::at((r.seconds_per_scan, r.cd))
@@ -243,20 +281,35 @@ mod tests {
         let t: Vec<f64> = (0..20).map(|i| i as f64 * 0.1).collect();
         let cd: Vec<f64> = t.iter().map(|x| 0.2 + 0.05 * x.sin()).collect();
         let distances: Vec<f64> = (0..5000).map(|i| (i % 300) as f64 * 0.005).collect();
-        plot_frames(&path, &t, &cd, &DistanceHistogram::from_distances(&distances)).unwrap();
+        plot_frames(
+            &path,
+            &t,
+            &cd,
+            &DistanceHistogram::from_distances(&distances),
+        )
+        .unwrap();
         let (w, h, pixels) = decode(&path);
         assert_eq!((w, h), (1200, 500));
         let colours: HashSet<[u8; 3]> = pixels.iter().copied().collect();
         assert!(colours.len() > 10, "only {} colours", colours.len());
-        let blue = pixels.iter().filter(|p| p[2] > 200 && p[0] < 80 && p[1] < 80).count();
-        let red = pixels.iter().filter(|p| p[0] > 200 && p[1] < 120 && p[2] < 120).count();
+        let blue = pixels
+            .iter()
+            .filter(|p| p[2] > 200 && p[0] < 80 && p[1] < 80)
+            .count();
+        let red = pixels
+            .iter()
+            .filter(|p| p[0] > 200 && p[1] < 120 && p[2] < 120)
+            .count();
         assert!(blue > 500 && red > 5000, "blue {blue}, red {red} pixels");
         // The caption band of the left panel holds dark, anti-aliased text pixels.
         let caption_dark = (0..40usize)
             .flat_map(|y| (0..600usize).map(move |x| y * 1200 + x))
             .filter(|&i| pixels[i].iter().all(|&c| c < 100))
             .count();
-        assert!(caption_dark > 100, "caption looks empty ({caption_dark} dark pixels)");
+        assert!(
+            caption_dark > 100,
+            "caption looks empty ({caption_dark} dark pixels)"
+        );
         std::fs::remove_file(&path).ok();
     }
 
@@ -280,7 +333,11 @@ mod tests {
         assert_eq!((w, h), (800, 600));
         let non_white = pixels.iter().filter(|p| **p != [255, 255, 255]).count();
         let colours: HashSet<[u8; 3]> = pixels.iter().copied().collect();
-        assert!(non_white > 2000 && colours.len() > 10, "{non_white} non-white, {} colours", colours.len());
+        assert!(
+            non_white > 2000 && colours.len() > 10,
+            "{non_white} non-white, {} colours",
+            colours.len()
+        );
         std::fs::remove_file(&path).ok();
         assert!(plot_runs(&path, &[]).is_err());
         assert!(plot_frames(&path, &[0.0], &[], &DistanceHistogram::default()).is_err());
@@ -288,7 +345,8 @@ mod tests {
 
     #[test]
     fn distance_histogram_bins_and_merges() {
-        let mut h = DistanceHistogram::from_distances(&[0.0, 0.019, 0.02, 1.99, 2.0, 5.0, f64::NAN]);
+        let mut h =
+            DistanceHistogram::from_distances(&[0.0, 0.019, 0.02, 1.99, 2.0, 5.0, f64::NAN]);
         assert_eq!(h.counts[0], 2);
         assert_eq!(h.counts[1], 1);
         assert_eq!(h.counts[99], 1);

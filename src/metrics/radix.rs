@@ -7,7 +7,11 @@ const BUCKETS: usize = 1 << DIGIT_BITS;
 
 /// Sorts `items` stably by `key(item)`, which must be below `2^key_bits`. Passes in which every
 /// key has the same digit are skipped.
-pub(crate) fn sort_by_key<T: Copy + Default>(items: &mut Vec<T>, key_bits: u32, key: impl Fn(&T) -> u64) {
+pub(crate) fn sort_by_key<T: Copy + Default>(
+    items: &mut Vec<T>,
+    key_bits: u32,
+    key: impl Fn(&T) -> u64,
+) {
     if items.len() < 2 {
         return;
     }
@@ -52,7 +56,9 @@ mod tests {
     #[test]
     fn sorts_stably_like_the_standard_library() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let mut items: Vec<(u64, u32)> = (0..5000).map(|i| (rng.random_range(0..1u64 << 48) & !0xff, i)).collect();
+        let mut items: Vec<(u64, u32)> = (0..5000)
+            .map(|i| (rng.random_range(0..1u64 << 48) & !0xff, i))
+            .collect();
         items.extend((0..100).map(|i| (42u64, 5000 + i)));
         let mut want = items.clone();
         want.sort_by_key(|&(k, _)| k);

@@ -19,9 +19,9 @@ use super::diffusion::NoiseSchedule;
 use super::preprocess::{crop_scan, farthest_point_sample, resample_to_count};
 use super::sparse_conv::{KernelMap, SparseConv, VoxelSet, submanifold_table};
 use super::synthetic::synthetic_pair;
+use super::tensor_values;
 use super::train::{TrainingExample, example_loss, training_device};
 use super::unet::DiffusionNetwork;
-use super::tensor_values;
 
 fn noisy(points: &[Point], sigma: f32, rng: &mut ChaCha8Rng) -> Vec<Point> {
     points
@@ -44,17 +44,29 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
     let schedule = NoiseSchedule::from_config(&config);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let pair = synthetic_pair(0, 40.0, 0.1, 64);
-    let scan = farthest_point_sample(&crop_scan(&pair.scan, &config), config.scan_points, &mut rng);
+    let scan = farthest_point_sample(
+        &crop_scan(&pair.scan, &config),
+        config.scan_points,
+        &mut rng,
+    );
     let device = Device::flex();
     let network = DiffusionNetwork::new(&config, 0, &device)?;
     let condition = network.condition_encoder.encode(&scan, &config, &device)?;
     let mut rows = Vec::new();
 
     for n in [20_000usize, 100_000] {
-        let x_t = noisy(&resample_to_count(&pair.ground_truth, n, &mut rng), schedule.sigma(500) as f32, &mut rng);
+        let x_t = noisy(
+            &resample_to_count(&pair.ground_truth, n, &mut rng),
+            schedule.sigma(500) as f32,
+            &mut rng,
+        );
         let mut failure = None;
         let (seconds, _) = time_runs(runs, || {
-            match network.denoiser.forward(&x_t, 500, &condition, &config).and_then(tensor_values) {
+            match network
+                .denoiser
+                .forward(&x_t, 500, &condition, &config)
+                .and_then(tensor_values)
+            {
                 Ok(v) => {
                     black_box(v);
                 }
@@ -68,7 +80,10 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
             format!("denoiser forward, {n} points (lite)"),
             "s",
             seconds,
-            format!("voxel {} m, channels {:?}, no autodiff", config.voxel_size, config.channels),
+            format!(
+                "voxel {} m, channels {:?}, no autodiff",
+                config.voxel_size, config.channels
+            ),
         ));
     }
 
@@ -80,7 +95,9 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
         scan: scan.clone(),
         x0: resample_to_count(&pair.ground_truth, config.scene_points, &mut rng),
         timestep: 500,
-        noise: (0..config.scene_points * 3).map(|_| StandardNormal.sample(&mut rng)).collect(),
+        noise: (0..config.scene_points * 3)
+            .map(|_| StandardNormal.sample(&mut rng))
+            .collect(),
         conditioned: true,
     };
     let mut step_seconds = Vec::with_capacity(runs);
@@ -92,7 +109,10 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
         step_seconds.push(start.elapsed().as_secs_f64());
     }
     rows.push(BenchRow::new(
-        format!("training step, {} scene / {} scan points (lite)", config.scene_points, config.scan_points),
+        format!(
+            "training step, {} scene / {} scan points (lite)",
+            config.scene_points, config.scan_points
+        ),
         "s",
         step_seconds,
         "forward + backward + Adam",
@@ -100,24 +120,45 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
 
     // One 32→32 submanifold conv on the voxels of 100k noisy points, against a dense matmul
     // with the same number of multiply-adds.
-    let x_t = noisy(&resample_to_count(&pair.ground_truth, 100_000, &mut rng), 0.05, &mut rng);
-    let (voxels, _) = VoxelSet::from_keys(x_t.iter().map(|&p| crate::geometry::voxel_at_point(p, config.voxel_size)));
+    let x_t = noisy(
+        &resample_to_count(&pair.ground_truth, 100_000, &mut rng),
+        0.05,
+        &mut rng,
+    );
+    let (voxels, _) = VoxelSet::from_keys(
+        x_t.iter()
+            .map(|&p| crate::geometry::voxel_at_point(p, config.voxel_size)),
+    );
     let taps = KernelMap::taps(&submanifold_table(&voxels), voxels.len());
     let map = KernelMap::submanifold(&voxels, &device);
     let channels = 32;
     let conv = SparseConv::new(27, channels, channels, &mut rng, &device);
-    let features = Tensor::<2>::random([voxels.len(), channels], burn::tensor::Distribution::Default, &device);
+    let features = Tensor::<2>::random(
+        [voxels.len(), channels],
+        burn::tensor::Distribution::Default,
+        &device,
+    );
     let products = taps;
     let flops = 2.0 * (products * channels * channels) as f64;
     let mut failure: Option<Error> = None;
-    let (conv_seconds, _) = time_runs(runs, || match tensor_values(conv.forward(features.clone(), &map)) {
-        Ok(v) => {
-            black_box(v);
+    let (conv_seconds, _) = time_runs(runs, || {
+        match tensor_values(conv.forward(features.clone(), &map)) {
+            Ok(v) => {
+                black_box(v);
+            }
+            Err(e) => failure = Some(e),
         }
-        Err(e) => failure = Some(e),
     });
-    let a = Tensor::<2>::random([products, channels], burn::tensor::Distribution::Default, &device);
-    let b = Tensor::<2>::random([channels, channels], burn::tensor::Distribution::Default, &device);
+    let a = Tensor::<2>::random(
+        [products, channels],
+        burn::tensor::Distribution::Default,
+        &device,
+    );
+    let b = Tensor::<2>::random(
+        [channels, channels],
+        burn::tensor::Distribution::Default,
+        &device,
+    );
     let (dense_seconds, _) = time_runs(runs, || match tensor_values(a.clone().matmul(b.clone())) {
         Ok(v) => {
             black_box(v);
@@ -130,10 +171,17 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
     let conv_median = crate::bench::median(&conv_seconds);
     let dense_median = crate::bench::median(&dense_seconds);
     rows.push(BenchRow::new(
-        format!("sparse conv 3x3x3 {channels}->{channels}, {} voxels", voxels.len()),
+        format!(
+            "sparse conv 3x3x3 {channels}->{channels}, {} voxels",
+            voxels.len()
+        ),
         "GFLOP/s",
         conv_seconds.iter().map(|s| flops / s / 1e9).collect(),
-        format!("{products} gathered rows, {:.1} ms median; {:.2}x the dense matmul below", conv_median * 1e3, dense_median / conv_median),
+        format!(
+            "{products} gathered rows, {:.1} ms median; {:.2}x the dense matmul below",
+            conv_median * 1e3,
+            dense_median / conv_median
+        ),
     ));
     rows.push(BenchRow::new(
         format!("dense matmul [{products}x{channels}]@[{channels}x{channels}] (baseline)"),
@@ -142,7 +190,12 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
         format!("same FLOP count, {:.1} ms median", dense_median * 1e3),
     ));
     if let Some(rss) = peak_rss_mib() {
-        rows.push(BenchRow::new("model benchmark peak RSS", "MiB", vec![rss], "VmHWM after all rows"));
+        rows.push(BenchRow::new(
+            "model benchmark peak RSS",
+            "MiB",
+            vec![rss],
+            "VmHWM after all rows",
+        ));
     }
     Ok(rows)
 }

@@ -66,7 +66,10 @@ impl Sidecar {
         if sidecar.format != SIDECAR_FORMAT {
             return Err(Error::format(
                 path,
-                format!("model sidecar format {:?}, expected {SIDECAR_FORMAT:?}", sidecar.format),
+                format!(
+                    "model sidecar format {:?}, expected {SIDECAR_FORMAT:?}",
+                    sidecar.format
+                ),
             ));
         }
         sidecar.config.validate()?;
@@ -90,11 +93,17 @@ pub fn weights_to_bytes(network: &DiffusionNetwork) -> Result<Vec<u8>> {
     network
         .save_into(&mut store)
         .map_err(|e| Error::Model(format!("serialising weights: {e}")))?;
-    store.get_bytes().map_err(|e| Error::Model(format!("serialising weights: {e}")))
+    store
+        .get_bytes()
+        .map_err(|e| Error::Model(format!("serialising weights: {e}")))
 }
 
 /// A network of `config`'s shape on `device` with the weights of `bytes`.
-pub fn network_from_bytes(bytes: &[u8], config: &ModelConfig, device: &Device) -> Result<DiffusionNetwork> {
+pub fn network_from_bytes(
+    bytes: &[u8],
+    config: &ModelConfig,
+    device: &Device,
+) -> Result<DiffusionNetwork> {
     let mut network = DiffusionNetwork::new(config, 0, device)?;
     let mut store = SafetensorsStore::from_bytes(Some(bytes.to_vec()));
     let applied = network
@@ -128,7 +137,8 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
 /// Saves weights and sidecar.
 pub fn save(network: &DiffusionNetwork, sidecar: &Sidecar, weights: &Path) -> Result<()> {
     write_atomically(weights, &weights_to_bytes(network)?)?;
-    let json = serde_json::to_string_pretty(sidecar).map_err(|e| Error::Model(format!("sidecar: {e}")))?;
+    let json =
+        serde_json::to_string_pretty(sidecar).map_err(|e| Error::Model(format!("sidecar: {e}")))?;
     write_atomically(&sidecar_path(weights), json.as_bytes())
 }
 

@@ -52,9 +52,9 @@ impl ModelConfig {
         let base = |preset: &str| ModelConfig {
             preset: preset.to_string(),
             voxel_size: 0.1,
-            scan_points: 3_000,
-            scene_points: 30_000,
-            channels: vec![16, 24, 32, 48, 32, 24, 24],
+            scan_points: 2_500,
+            scene_points: 25_000,
+            channels: vec![16, 24, 32, 48, 32, 24, 16],
             residual_blocks: 1,
             timestep_embedding: 32,
             head_hidden: 20,
@@ -120,7 +120,10 @@ impl ModelConfig {
             return fail("channels must be positive".into());
         }
         if !(self.voxel_size.is_finite() && self.voxel_size > 0.0) {
-            return fail(format!("voxel_size must be positive, got {}", self.voxel_size));
+            return fail(format!(
+                "voxel_size must be positive, got {}",
+                self.voxel_size
+            ));
         }
         if self.scan_points == 0 || self.scene_points < self.scan_points {
             return fail(format!(
@@ -173,7 +176,10 @@ mod tests {
             assert_eq!(config.preset, name);
         }
         let lidiff = ModelConfig::preset("lidiff").unwrap();
-        assert_eq!(lidiff.channels, vec![32, 32, 64, 128, 256, 256, 128, 96, 96]);
+        assert_eq!(
+            lidiff.channels,
+            vec![32, 32, 64, 128, 256, 256, 128, 96, 96]
+        );
         assert_eq!(lidiff.stages(), 4);
         assert_eq!(lidiff.condition_channels(), 256);
         assert_eq!((lidiff.scan_points, lidiff.scene_points), (18_000, 180_000));

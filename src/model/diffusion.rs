@@ -17,7 +17,11 @@ impl NoiseSchedule {
     pub fn linear(beta_start: f64, beta_end: f64, steps: usize) -> Self {
         let betas: Vec<f64> = (0..steps)
             .map(|i| {
-                let f = if steps > 1 { i as f64 / (steps - 1) as f64 } else { 0.0 };
+                let f = if steps > 1 {
+                    i as f64 / (steps - 1) as f64
+                } else {
+                    0.0
+                };
                 beta_start + f * (beta_end - beta_start)
             })
             .collect();
@@ -29,7 +33,10 @@ impl NoiseSchedule {
                 product
             })
             .collect();
-        Self { betas, alphas_cumprod }
+        Self {
+            betas,
+            alphas_cumprod,
+        }
     }
 
     pub fn from_config(config: &ModelConfig) -> Self {
@@ -58,7 +65,11 @@ impl NoiseSchedule {
 
 /// LiDiff's loss: `MSE(ε̂, ε) + w · [(mean ε̂)² + (std ε̂ − 1)²]`, over all elements, with the
 /// unbiased standard deviation as `torch.std` computes it. Returns a `[1]` tensor.
-pub fn denoising_loss(predicted: Tensor<2>, noise: Tensor<2>, regularization_weight: f64) -> Tensor<1> {
+pub fn denoising_loss(
+    predicted: Tensor<2>,
+    noise: Tensor<2>,
+    regularization_weight: f64,
+) -> Tensor<1> {
     let [n, d] = predicted.dims();
     let count = (n * d) as f64;
     let flat = predicted.clone().reshape([n * d]);
@@ -86,7 +97,11 @@ mod tests {
         let direct: f64 = s.betas.iter().map(|b| (1.0 - b).ln()).sum::<f64>().exp();
         assert!((s.alphas_cumprod[999] - direct).abs() < 1e-12);
         // ᾱ_T ≈ exp(−Σβ) ≈ exp(−3.52): the scan's offsets are nearly pure noise at t = 999.
-        assert!((0.028..0.032).contains(&s.alphas_cumprod[999]), "{}", s.alphas_cumprod[999]);
+        assert!(
+            (0.028..0.032).contains(&s.alphas_cumprod[999]),
+            "{}",
+            s.alphas_cumprod[999]
+        );
         for t in [0, 10, 500, 999] {
             let (a, sg) = (s.alpha(t), s.sigma(t));
             assert!((a * a + sg * sg - 1.0).abs() < 1e-12);
@@ -105,10 +120,18 @@ mod tests {
         let loss: f32 = denoising_loss(predicted, noise, 5.0).into_scalar::<f32>();
         let flat: Vec<f64> = p.iter().flatten().map(|&v| v as f64).collect();
         let target: Vec<f64> = e.iter().flatten().map(|&v| v as f64).collect();
-        let mse = flat.iter().zip(&target).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / 6.0;
+        let mse = flat
+            .iter()
+            .zip(&target)
+            .map(|(a, b)| (a - b).powi(2))
+            .sum::<f64>()
+            / 6.0;
         let mean = flat.iter().sum::<f64>() / 6.0;
         let std = (flat.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 5.0).sqrt();
         let expected = mse + 5.0 * (mean * mean + (std - 1.0).powi(2));
-        assert!((loss as f64 - expected).abs() < 1e-5, "{loss} vs {expected}");
+        assert!(
+            (loss as f64 - expected).abs() < 1e-5,
+            "{loss} vs {expected}"
+        );
     }
 }

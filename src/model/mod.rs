@@ -87,7 +87,12 @@ impl CompletionModel {
         let device = device.without_autodiff();
         let network = network.valid();
         let schedule = NoiseSchedule::from_config(&sidecar.config);
-        Self { network, sidecar, device, schedule }
+        Self {
+            network,
+            sidecar,
+            device,
+            schedule,
+        }
     }
 
     pub fn config(&self) -> &ModelConfig {
@@ -127,7 +132,11 @@ impl CompletionModel {
             )));
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        Ok(preprocess::farthest_point_sample(&cropped, config.scan_points, &mut rng))
+        Ok(preprocess::farthest_point_sample(
+            &cropped,
+            config.scan_points,
+            &mut rng,
+        ))
     }
 
     /// Guided noise prediction `ε_u + w (ε_c − ε_u)` for the absolute points `x_t`.
@@ -163,14 +172,22 @@ impl CompletionModel {
         let config = self.config();
         sampler::check_timesteps(&opts.timesteps, &self.schedule)?;
         if !opts.cfg_weight.is_finite() {
-            return Err(Error::invalid(format!("guidance weight must be finite, got {}", opts.cfg_weight)));
+            return Err(Error::invalid(format!(
+                "guidance weight must be finite, got {}",
+                opts.cfg_weight
+            )));
         }
         let prepared = self.prepare_scan(scan, opts.seed)?;
         let x_init = preprocess::repeat_to_count(&prepared, config.scene_points);
-        let condition = self.network.condition_encoder.encode(&prepared, config, &self.device)?;
+        let condition = self
+            .network
+            .condition_encoder
+            .encode(&prepared, config, &self.device)?;
         let unconditional = Condition::unconditional(config, &self.device);
         let mut rng = ChaCha8Rng::seed_from_u64(opts.seed.wrapping_add(1));
-        let y_start: Vec<f32> = (0..x_init.len() * 3).map(|_| StandardNormal.sample(&mut rng)).collect();
+        let y_start: Vec<f32> = (0..x_init.len() * 3)
+            .map(|_| StandardNormal.sample(&mut rng))
+            .collect();
         let absolute = |y: &[f32]| -> Vec<Point> {
             x_init
                 .iter()
@@ -184,7 +201,15 @@ impl CompletionModel {
             opts.solver,
             y_start,
             opts.seed.wrapping_add(2),
-            |y, timestep| self.guided_epsilon(&absolute(y), timestep, &condition, &unconditional, opts.cfg_weight),
+            |y, timestep| {
+                self.guided_epsilon(
+                    &absolute(y),
+                    timestep,
+                    &condition,
+                    &unconditional,
+                    opts.cfg_weight,
+                )
+            },
         )?;
         Ok(absolute(&y))
     }

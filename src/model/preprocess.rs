@@ -13,7 +13,10 @@ use super::config::ModelConfig;
 
 /// Points of the input scan the model conditions on: `min_range < range < max_range`, `z > min_z`.
 pub fn crop_scan(scan: &[Point], config: &ModelConfig) -> Vec<Point> {
-    let (lo, hi) = (config.min_range * config.min_range, config.max_range * config.max_range);
+    let (lo, hi) = (
+        config.min_range * config.min_range,
+        config.max_range * config.max_range,
+    );
     scan.iter()
         .copied()
         .filter(|p| {
@@ -80,7 +83,11 @@ pub fn farthest_point_sample(points: &[Point], count: usize, rng: &mut ChaCha8Rn
             .reduce(
                 || (usize::MAX, -1.0f32),
                 |a, b| {
-                    if b.1 > a.1 || (b.1 == a.1 && b.0 < a.0) { b } else { a }
+                    if b.1 > a.1 || (b.1 == a.1 && b.0 < a.0) {
+                        b
+                    } else {
+                        a
+                    }
                 },
             );
         if best_index == usize::MAX {
@@ -214,8 +221,14 @@ mod tests {
         while chosen.len() < count {
             let next = (0..points.len())
                 .max_by(|&i, &j| {
-                    let di = chosen.iter().map(|&c| d2(points[i], points[c])).fold(f32::INFINITY, f32::min);
-                    let dj = chosen.iter().map(|&c| d2(points[j], points[c])).fold(f32::INFINITY, f32::min);
+                    let di = chosen
+                        .iter()
+                        .map(|&c| d2(points[i], points[c]))
+                        .fold(f32::INFINITY, f32::min);
+                    let dj = chosen
+                        .iter()
+                        .map(|&c| d2(points[j], points[c]))
+                        .fold(f32::INFINITY, f32::min);
                     di.total_cmp(&dj).then(j.cmp(&i))
                 })
                 .unwrap();
@@ -228,7 +241,13 @@ mod tests {
     fn farthest_point_sampling_matches_brute_force() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let points: Vec<Point> = (0..500)
-            .map(|_| [rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0), rng.random_range(-1.0..1.0)])
+            .map(|_| {
+                [
+                    rng.random_range(-5.0..5.0),
+                    rng.random_range(-5.0..5.0),
+                    rng.random_range(-1.0..1.0),
+                ]
+            })
             .collect();
         let mut a = ChaCha8Rng::seed_from_u64(9);
         let start = ChaCha8Rng::seed_from_u64(9).random_range(0..points.len());
@@ -252,9 +271,17 @@ mod tests {
     #[test]
     fn crops_drop_ego_far_and_low_points() {
         let config = ModelConfig::preset("lite").unwrap();
-        let scan = vec![[1.0, 0.0, 0.0], [10.0, 0.0, 0.0], [60.0, 0.0, 0.0], [10.0, 0.0, -5.0]];
+        let scan = vec![
+            [1.0, 0.0, 0.0],
+            [10.0, 0.0, 0.0],
+            [60.0, 0.0, 0.0],
+            [10.0, 0.0, -5.0],
+        ];
         assert_eq!(crop_scan(&scan, &config), vec![[10.0, 0.0, 0.0]]);
-        assert_eq!(crop_ground_truth(&scan, &config), vec![[1.0, 0.0, 0.0], [10.0, 0.0, 0.0]]);
+        assert_eq!(
+            crop_ground_truth(&scan, &config),
+            vec![[1.0, 0.0, 0.0], [10.0, 0.0, 0.0]]
+        );
     }
 
     #[test]

@@ -44,7 +44,9 @@ pub fn check_timesteps(timesteps: &[usize], schedule: &NoiseSchedule) -> Result<
         )));
     }
     if timesteps.windows(2).any(|w| w[1] >= w[0]) {
-        return Err(Error::invalid(format!("timesteps must strictly descend, got {timesteps:?}")));
+        return Err(Error::invalid(format!(
+            "timesteps must strictly descend, got {timesteps:?}"
+        )));
     }
     Ok(())
 }
@@ -75,7 +77,8 @@ pub fn dpm_solver_pp(
                 y.len()
             )));
         }
-        let (alpha_t, sigma_t, lambda_t) = (schedule.alpha(t), schedule.sigma(t), schedule.lambda(t));
+        let (alpha_t, sigma_t, lambda_t) =
+            (schedule.alpha(t), schedule.sigma(t), schedule.lambda(t));
         let data: Vec<f32> = y
             .iter()
             .zip(&eps)
@@ -85,7 +88,8 @@ pub fn dpm_solver_pp(
             // Last step to σ = 0: both variants reduce to the data prediction (α = 1, e^{-h} = 0).
             return Ok(data);
         };
-        let (alpha_s, sigma_s, lambda_s) = (schedule.alpha(s), schedule.sigma(s), schedule.lambda(s));
+        let (alpha_s, sigma_s, lambda_s) =
+            (schedule.alpha(s), schedule.sigma(s), schedule.lambda(s));
         let h = lambda_s - lambda_t;
         // D = D0 + ½ D1 with D1 = (D0 − D_prev) / r, r = h_prev / h (diffusers' "midpoint").
         let correction = previous.as_ref().map(|(prev, lambda_prev)| {
@@ -128,16 +132,25 @@ mod tests {
 
     /// Exact ε-predictor of the variance-preserving process for 1-D data N(μ, s²):
     /// `E[ε | y_t] = σ (y − α μ) / (α² s² + σ²)`.
-    fn exact_epsilon(schedule: &NoiseSchedule, mu: f64, s: f64) -> impl Fn(&[f32], usize) -> Result<Vec<f32>> + '_ {
+    fn exact_epsilon(
+        schedule: &NoiseSchedule,
+        mu: f64,
+        s: f64,
+    ) -> impl Fn(&[f32], usize) -> Result<Vec<f32>> + '_ {
         move |y, t| {
             let (a, sg) = (schedule.alpha(t), schedule.sigma(t));
-            Ok(y.iter().map(|&v| (sg * (v as f64 - a * mu) / (a * a * s * s + sg * sg)) as f32).collect())
+            Ok(y.iter()
+                .map(|&v| (sg * (v as f64 - a * mu) / (a * a * s * s + sg * sg)) as f32)
+                .collect())
         }
     }
 
     #[test]
     fn timestep_lists_match_scorelidar() {
-        assert_eq!(evenly_spaced_timesteps(1000, 8), vec![999, 874, 749, 624, 500, 375, 250, 125]);
+        assert_eq!(
+            evenly_spaced_timesteps(1000, 8),
+            vec![999, 874, 749, 624, 500, 375, 250, 125]
+        );
         assert_eq!(evenly_spaced_timesteps(1000, 4), vec![999, 749, 500, 250]);
         assert_eq!(evenly_spaced_timesteps(1000, 2), vec![999, 500]);
         assert_eq!(evenly_spaced_timesteps(1000, 1), vec![999]);
@@ -169,11 +182,17 @@ mod tests {
                 exact_epsilon(&schedule, mu, s),
             )
             .unwrap();
-            out.iter().zip(&exact).map(|(&o, e)| (o as f64 - e).abs()).fold(0.0, f64::max)
+            out.iter()
+                .zip(&exact)
+                .map(|(&o, e)| (o as f64 - e).abs())
+                .fold(0.0, f64::max)
         };
         let (e10, e50) = (error(10), error(50));
         assert!(e50 < 0.01, "50-step error {e50}");
-        assert!(e50 < e10, "error should fall with more steps: {e10} -> {e50}");
+        assert!(
+            e50 < e10,
+            "error should fall with more steps: {e10} -> {e50}"
+        );
     }
 
     #[test]
@@ -198,8 +217,14 @@ mod tests {
         .unwrap();
         let mean = out.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
         let std = (out.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
-        assert!((mean - posterior_mean).abs() < 0.02, "mean {mean} vs {posterior_mean}");
-        assert!((std - posterior_std).abs() < 0.05 * posterior_std, "std {std} vs {posterior_std}");
+        assert!(
+            (mean - posterior_mean).abs() < 0.02,
+            "mean {mean} vs {posterior_mean}"
+        );
+        assert!(
+            (std - posterior_std).abs() < 0.05 * posterior_std,
+            "std {std} vs {posterior_std}"
+        );
         // Seeded: the same seed repeats the samples exactly.
         let again = dpm_solver_pp(
             &schedule,

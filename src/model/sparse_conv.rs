@@ -75,7 +75,10 @@ impl VoxelSet {
     /// The next coarser level (voxels of twice the edge): `floor(key / 2)` per axis, and for
     /// each voxel of `self` its parent index and its child slot `0..8` inside the parent.
     pub fn coarsen(&self) -> (VoxelSet, Vec<usize>, Vec<usize>) {
-        let parents = self.keys.iter().map(|k| [k[0].div_euclid(2), k[1].div_euclid(2), k[2].div_euclid(2)]);
+        let parents = self
+            .keys
+            .iter()
+            .map(|k| [k[0].div_euclid(2), k[1].div_euclid(2), k[2].div_euclid(2)]);
         let (coarse, parent_of) = VoxelSet::from_keys(parents);
         let slots = self
             .keys
@@ -92,7 +95,11 @@ impl VoxelSet {
 pub fn kernel_offsets() -> [[i32; 3]; 27] {
     let mut out = [[0; 3]; 27];
     for (i, o) in out.iter_mut().enumerate() {
-        *o = [(i / 9) as i32 - 1, ((i / 3) % 3) as i32 - 1, (i % 3) as i32 - 1];
+        *o = [
+            (i / 9) as i32 - 1,
+            ((i / 3) % 3) as i32 - 1,
+            (i % 3) as i32 - 1,
+        ];
     }
     out
 }
@@ -173,8 +180,9 @@ impl KernelMap {
             .into_par_iter()
             .filter(|&k| k != CENTER_OFFSET)
             .filter_map(|k| {
-                let (input, output): (Vec<usize>, Vec<usize>) =
-                    (0..n).filter_map(|j| Some((table[j * 27 + k], j)).filter(|p| p.0 != n)).unzip();
+                let (input, output): (Vec<usize>, Vec<usize>) = (0..n)
+                    .filter_map(|j| Some((table[j * 27 + k], j)).filter(|p| p.0 != n))
+                    .unzip();
                 (!input.is_empty()).then_some((k, input, output))
             })
             .collect::<Vec<_>>()
@@ -185,17 +193,36 @@ impl KernelMap {
                 output: index_tensor(&output, device),
             })
             .collect();
-        Self { inputs: n, outputs: n, offsets: 27, table: None, pairs, child_rows: None }
+        Self {
+            inputs: n,
+            outputs: n,
+            offsets: 27,
+            table: None,
+            pairs,
+            child_rows: None,
+        }
     }
 
     /// The k=2 stride-2 map from a level to the next coarser one (see [`VoxelSet::coarsen`]).
-    pub fn downsample(parent_of: &[usize], slots: &[usize], coarse: usize, device: &Device) -> Self {
-        let child_rows: Vec<usize> = parent_of.iter().zip(slots).map(|(&p, &s)| p * 8 + s).collect();
+    pub fn downsample(
+        parent_of: &[usize],
+        slots: &[usize],
+        coarse: usize,
+        device: &Device,
+    ) -> Self {
+        let child_rows: Vec<usize> = parent_of
+            .iter()
+            .zip(slots)
+            .map(|(&p, &s)| p * 8 + s)
+            .collect();
         Self {
             inputs: parent_of.len(),
             outputs: coarse,
             offsets: 8,
-            table: Some(index_tensor(&downsample_table(parent_of, slots, coarse), device)),
+            table: Some(index_tensor(
+                &downsample_table(parent_of, slots, coarse),
+                device,
+            )),
             pairs: Vec::new(),
             child_rows: Some(index_tensor(&child_rows, device)),
         }
@@ -225,7 +252,11 @@ pub fn normal_param<const D: usize>(
 }
 
 /// A constant-filled parameter.
-pub fn constant_param<const D: usize>(shape: [usize; D], value: f32, device: &Device) -> Param<Tensor<D>> {
+pub fn constant_param<const D: usize>(
+    shape: [usize; D],
+    value: f32,
+    device: &Device,
+) -> Param<Tensor<D>> {
     let n: usize = shape.iter().product();
     Param::from_data(TensorData::new(vec![value; n], shape), device)
 }
@@ -240,9 +271,17 @@ pub struct SparseConv {
 
 impl SparseConv {
     /// He initialisation over the fan-in `offsets * in`.
-    pub fn new(offsets: usize, inputs: usize, outputs: usize, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+    pub fn new(
+        offsets: usize,
+        inputs: usize,
+        outputs: usize,
+        rng: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> Self {
         let std = (2.0 / (offsets * inputs) as f32).sqrt();
-        Self { weight: normal_param([offsets, inputs, outputs], std, rng, device) }
+        Self {
+            weight: normal_param([offsets, inputs, outputs], std, rng, device),
+        }
     }
 
     /// Submanifold or down convolution: `features` `[map.inputs, in]` → `[map.outputs, out]`.
@@ -254,7 +293,9 @@ impl SparseConv {
         if let Some(table) = &map.table {
             let zero = Tensor::zeros([1, cin], &features.device());
             let padded = Tensor::cat(vec![features, zero], 0);
-            let gathered = padded.select(0, table.clone()).reshape([map.outputs, offsets * cin]);
+            let gathered = padded
+                .select(0, table.clone())
+                .reshape([map.outputs, offsets * cin]);
             return gathered.matmul(weight.reshape([offsets * cin, cout]));
         }
         let mut out = features.clone().matmul(offset_weight(CENTER_OFFSET));
@@ -342,7 +383,10 @@ pub struct ConvBlock {
 
 impl ConvBlock {
     pub fn new(inputs: usize, outputs: usize, rng: &mut ChaCha8Rng, device: &Device) -> Self {
-        Self { conv: SparseConv::new(27, inputs, outputs, rng, device), norm: VoxelNorm::new(outputs, device) }
+        Self {
+            conv: SparseConv::new(27, inputs, outputs, rng, device),
+            norm: VoxelNorm::new(outputs, device),
+        }
     }
 
     pub fn forward(&self, x: Tensor<2>, map: &KernelMap) -> Tensor<2> {
@@ -359,7 +403,10 @@ pub struct ResampleBlock {
 
 impl ResampleBlock {
     pub fn new(inputs: usize, outputs: usize, rng: &mut ChaCha8Rng, device: &Device) -> Self {
-        Self { conv: SparseConv::new(8, inputs, outputs, rng, device), norm: VoxelNorm::new(outputs, device) }
+        Self {
+            conv: SparseConv::new(8, inputs, outputs, rng, device),
+            norm: VoxelNorm::new(outputs, device),
+        }
     }
 
     /// Down convolution along `map`.
@@ -390,7 +437,10 @@ impl ResidualBlock {
         let (projection, projection_norm) = if inputs == outputs {
             (None, None)
         } else {
-            (Some(Dense::new(inputs, outputs, rng, device)), Some(VoxelNorm::new(outputs, device)))
+            (
+                Some(Dense::new(inputs, outputs, rng, device)),
+                Some(VoxelNorm::new(outputs, device)),
+            )
         };
         Self {
             conv1: SparseConv::new(27, inputs, outputs, rng, device),
@@ -421,7 +471,13 @@ pub(crate) mod tests {
     fn random_voxels(n: usize, extent: i32, seed: u64) -> VoxelSet {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let keys: Vec<VoxelKey> = (0..n)
-            .map(|_| [rng.random_range(-extent..extent), rng.random_range(-extent..extent), rng.random_range(-extent..extent)])
+            .map(|_| {
+                [
+                    rng.random_range(-extent..extent),
+                    rng.random_range(-extent..extent),
+                    rng.random_range(-extent..extent),
+                ]
+            })
             .collect();
         VoxelSet::from_keys(keys).0
     }
@@ -494,7 +550,9 @@ mod dense_tests {
             }
         }
         let (set, _) = VoxelSet::from_keys(keys);
-        let features = (0..set.len() * channels).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let features = (0..set.len() * channels)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         (set, features)
     }
 
@@ -514,21 +572,42 @@ mod dense_tests {
         t.into_data().try_into_vec_as::<f32>().unwrap()
     }
 
-    fn conv_with(weight: Vec<f32>, offsets: usize, cin: usize, cout: usize, device: &Device) -> SparseConv {
+    fn conv_with(
+        weight: Vec<f32>,
+        offsets: usize,
+        cin: usize,
+        cout: usize,
+        device: &Device,
+    ) -> SparseConv {
         let w = Tensor::<3>::from_data(TensorData::new(weight, [offsets, cin, cout]), device);
-        SparseConv { weight: Param::initialized(ParamId::new(), w) }
+        SparseConv {
+            weight: Param::initialized(ParamId::new(), w),
+        }
     }
 
     /// Dense weight `[out, in, 2|3, 2|3, 2|3]` (or `[in, out, ...]` when transposed) from
     /// per-offset `[in, out]` matrices.
-    fn dense_weight(weight: &[f32], offsets: usize, cin: usize, cout: usize, transposed: bool) -> Vec<f32> {
+    fn dense_weight(
+        weight: &[f32],
+        offsets: usize,
+        cin: usize,
+        cout: usize,
+        transposed: bool,
+    ) -> Vec<f32> {
         let k = if offsets == 27 { 3 } else { 2 };
         let mut dense = vec![0.0; cin * cout * offsets];
-        for (o, (kx, ky, kz)) in (0..offsets).map(|o| (o / (k * k), (o / k) % k, o % k)).enumerate() {
+        for (o, (kx, ky, kz)) in (0..offsets)
+            .map(|o| (o / (k * k), (o / k) % k, o % k))
+            .enumerate()
+        {
             for c in 0..cin {
                 for d in 0..cout {
                     let spatial = (kx * k + ky) * k + kz;
-                    let index = if transposed { (c * cout + d) * offsets + spatial } else { (d * cin + c) * offsets + spatial };
+                    let index = if transposed {
+                        (c * cout + d) * offsets + spatial
+                    } else {
+                        (d * cin + c) * offsets + spatial
+                    };
                     dense[index] = weight[(o * cin + c) * cout + d];
                 }
             }
@@ -542,22 +621,42 @@ mod dense_tests {
         let (cin, cout) = (3, 4);
         let (set, features) = sparse_block(cin, 11);
         let mut rng = ChaCha8Rng::seed_from_u64(12);
-        let weight: Vec<f32> = (0..27 * cin * cout).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let weight: Vec<f32> = (0..27 * cin * cout)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let map = KernelMap::submanifold(&set, &device);
         let conv = conv_with(weight.clone(), 27, cin, cout, &device);
-        let x = Tensor::<2>::from_data(TensorData::new(features.clone(), [set.len(), cin]), &device);
+        let x =
+            Tensor::<2>::from_data(TensorData::new(features.clone(), [set.len(), cin]), &device);
         let sparse = values(conv.forward(x, &map));
 
         let g = GRID;
-        let dense_x = Tensor::<5>::from_data(TensorData::new(densify(&set, &features, cin, g), [1, cin, g, g, g]), &device);
-        let w = Tensor::<5>::from_data(TensorData::new(dense_weight(&weight, 27, cin, cout, false), [cout, cin, 3, 3, 3]), &device);
-        let dense = values(conv3d(dense_x, w, None, ConvOptions::new([1, 1, 1], [1, 1, 1], [1, 1, 1], 1)));
+        let dense_x = Tensor::<5>::from_data(
+            TensorData::new(densify(&set, &features, cin, g), [1, cin, g, g, g]),
+            &device,
+        );
+        let w = Tensor::<5>::from_data(
+            TensorData::new(
+                dense_weight(&weight, 27, cin, cout, false),
+                [cout, cin, 3, 3, 3],
+            ),
+            &device,
+        );
+        let dense = values(conv3d(
+            dense_x,
+            w,
+            None,
+            ConvOptions::new([1, 1, 1], [1, 1, 1], [1, 1, 1], 1),
+        ));
         for (i, k) in set.keys.iter().enumerate() {
             for d in 0..cout {
                 let (x, y, z) = (k[0] as usize, k[1] as usize, k[2] as usize);
                 let expected = dense[((d * g + x) * g + y) * g + z];
                 let got = sparse[i * cout + d];
-                assert!((expected - got).abs() < 1e-4, "voxel {k:?} channel {d}: {got} vs {expected}");
+                assert!(
+                    (expected - got).abs() < 1e-4,
+                    "voxel {k:?} channel {d}: {got} vs {expected}"
+                );
             }
         }
     }
@@ -570,17 +669,34 @@ mod dense_tests {
         let (coarse, parent_of, slots) = set.coarsen();
         let down_map = KernelMap::downsample(&parent_of, &slots, coarse.len(), &device);
         let mut rng = ChaCha8Rng::seed_from_u64(22);
-        let weight: Vec<f32> = (0..8 * cin * cout).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let weight: Vec<f32> = (0..8 * cin * cout)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let conv = conv_with(weight.clone(), 8, cin, cout, &device);
         let g = GRID;
         let h = GRID / 2;
 
         // Down: fine → coarse.
-        let x = Tensor::<2>::from_data(TensorData::new(features.clone(), [set.len(), cin]), &device);
+        let x =
+            Tensor::<2>::from_data(TensorData::new(features.clone(), [set.len(), cin]), &device);
         let sparse = values(conv.forward(x, &down_map));
-        let dense_x = Tensor::<5>::from_data(TensorData::new(densify(&set, &features, cin, g), [1, cin, g, g, g]), &device);
-        let w = Tensor::<5>::from_data(TensorData::new(dense_weight(&weight, 8, cin, cout, false), [cout, cin, 2, 2, 2]), &device);
-        let dense = values(conv3d(dense_x, w, None, ConvOptions::new([2, 2, 2], [0, 0, 0], [1, 1, 1], 1)));
+        let dense_x = Tensor::<5>::from_data(
+            TensorData::new(densify(&set, &features, cin, g), [1, cin, g, g, g]),
+            &device,
+        );
+        let w = Tensor::<5>::from_data(
+            TensorData::new(
+                dense_weight(&weight, 8, cin, cout, false),
+                [cout, cin, 2, 2, 2],
+            ),
+            &device,
+        );
+        let dense = values(conv3d(
+            dense_x,
+            w,
+            None,
+            ConvOptions::new([2, 2, 2], [0, 0, 0], [1, 1, 1], 1),
+        ));
         for (i, k) in coarse.keys.iter().enumerate() {
             for d in 0..cout {
                 let (x, y, z) = (k[0] as usize, k[1] as usize, k[2] as usize);
@@ -590,11 +706,28 @@ mod dense_tests {
         }
 
         // Up: coarse → fine, with the transposed map.
-        let coarse_features: Vec<f32> = (0..coarse.len() * cin).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let x = Tensor::<2>::from_data(TensorData::new(coarse_features.clone(), [coarse.len(), cin]), &device);
+        let coarse_features: Vec<f32> = (0..coarse.len() * cin)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let x = Tensor::<2>::from_data(
+            TensorData::new(coarse_features.clone(), [coarse.len(), cin]),
+            &device,
+        );
         let sparse = values(conv.forward_transposed(x, &down_map));
-        let dense_x = Tensor::<5>::from_data(TensorData::new(densify(&coarse, &coarse_features, cin, h), [1, cin, h, h, h]), &device);
-        let w = Tensor::<5>::from_data(TensorData::new(dense_weight(&weight, 8, cin, cout, true), [cin, cout, 2, 2, 2]), &device);
+        let dense_x = Tensor::<5>::from_data(
+            TensorData::new(
+                densify(&coarse, &coarse_features, cin, h),
+                [1, cin, h, h, h],
+            ),
+            &device,
+        );
+        let w = Tensor::<5>::from_data(
+            TensorData::new(
+                dense_weight(&weight, 8, cin, cout, true),
+                [cin, cout, 2, 2, 2],
+            ),
+            &device,
+        );
         let options = ConvTransposeOptions::new([2, 2, 2], [0, 0, 0], [0, 0, 0], [1, 1, 1], 1);
         let dense = values(conv_transpose3d(dense_x, w, None, options));
         for (i, k) in set.keys.iter().enumerate() {

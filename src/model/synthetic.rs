@@ -30,15 +30,32 @@ pub fn synthetic_pair(seed: u64, extent: f32, spacing: f32, rings: usize) -> Tra
         let distance = rng.random_range(0.25 * extent..0.8 * extent);
         let angle = rng.random_range(0.0..std::f32::consts::TAU);
         let (cx, cy) = (distance * angle.cos(), distance * angle.sin());
-        let (sx, sy) = (rng.random_range(0.1 * extent..0.3 * extent), rng.random_range(0.05 * extent..0.2 * extent));
+        let (sx, sy) = (
+            rng.random_range(0.1 * extent..0.3 * extent),
+            rng.random_range(0.05 * extent..0.2 * extent),
+        );
         let height = rng.random_range(1.0..3.0);
-        sample_box(&mut ground_truth, [cx, cy], [sx, sy], height, spacing, &mut rng);
+        sample_box(
+            &mut ground_truth,
+            [cx, cy],
+            [sx, sy],
+            height,
+            spacing,
+            &mut rng,
+        );
     }
     let scan = ring_subset(&ground_truth, rings, &mut rng);
     TrainingPair { scan, ground_truth }
 }
 
-fn sample_box(out: &mut Vec<Point>, center: [f32; 2], size: [f32; 2], height: f32, spacing: f32, rng: &mut ChaCha8Rng) {
+fn sample_box(
+    out: &mut Vec<Point>,
+    center: [f32; 2],
+    size: [f32; 2],
+    height: f32,
+    spacing: f32,
+    rng: &mut ChaCha8Rng,
+) {
     let (x0, x1) = (center[0] - size[0] / 2.0, center[0] + size[0] / 2.0);
     let (y0, y1) = (center[1] - size[1] / 2.0, center[1] + size[1] / 2.0);
     let top = GROUND_Z + height;
@@ -59,16 +76,21 @@ fn sample_box(out: &mut Vec<Point>, center: [f32; 2], size: [f32; 2], height: f3
     }
     for i in 0..n(size[0]) {
         for j in 0..n(size[1]) {
-            out.push([x0 + (i as f32 + 0.5) * spacing, y0 + (j as f32 + 0.5) * spacing, top + jitter()]);
+            out.push([
+                x0 + (i as f32 + 0.5) * spacing,
+                y0 + (j as f32 + 0.5) * spacing,
+                top + jitter(),
+            ]);
         }
     }
 }
 
-/// Points whose elevation is within 0.25° of one of `rings` beam angles, with 1 cm noise.
+/// Points whose elevation is within a tenth of the beam spacing of one of `rings` beam
+/// angles, with 1 cm noise.
 fn ring_subset(points: &[Point], rings: usize, rng: &mut ChaCha8Rng) -> Vec<Point> {
     let (lo, hi) = (-24f32.to_radians(), 2f32.to_radians());
     let step = (hi - lo) / (rings.max(2) - 1) as f32;
-    let tolerance = 0.25f32.to_radians();
+    let tolerance = 0.1 * step;
     points
         .iter()
         .filter(|p| {
@@ -76,7 +98,13 @@ fn ring_subset(points: &[Point], rings: usize, rng: &mut ChaCha8Rng) -> Vec<Poin
             let k = ((elevation - lo) / step).round();
             k >= 0.0 && k < rings as f32 && (elevation - (lo + k * step)).abs() < tolerance
         })
-        .map(|p| [p[0] + rng.random_range(-0.01..0.01), p[1] + rng.random_range(-0.01..0.01), p[2]])
+        .map(|p| {
+            [
+                p[0] + rng.random_range(-0.01..0.01),
+                p[1] + rng.random_range(-0.01..0.01),
+                p[2],
+            ]
+        })
         .collect()
 }
 
@@ -87,7 +115,11 @@ mod tests {
     #[test]
     fn scan_is_a_sparse_subset_of_the_ground_truth() {
         let pair = synthetic_pair(1, 12.0, 0.2, 16);
-        assert!(pair.ground_truth.len() > 10_000, "{}", pair.ground_truth.len());
+        assert!(
+            pair.ground_truth.len() > 10_000,
+            "{}",
+            pair.ground_truth.len()
+        );
         assert!(pair.scan.len() > 300, "{}", pair.scan.len());
         assert!(pair.scan.len() * 5 < pair.ground_truth.len());
         assert_eq!(synthetic_pair(1, 12.0, 0.2, 16).scan, pair.scan);

@@ -19,7 +19,9 @@ use crate::geometry::Point;
 use super::checkpoint::{self, ModelRole, SIDECAR_FORMAT, Sidecar, TrainingState};
 use super::config::ModelConfig;
 use super::diffusion::{NoiseSchedule, denoising_loss};
-use super::preprocess::{Augmentation, crop_ground_truth, crop_scan, farthest_point_sample, resample_to_count};
+use super::preprocess::{
+    Augmentation, crop_ground_truth, crop_scan, farthest_point_sample, resample_to_count,
+};
 use super::unet::{Condition, DiffusionNetwork};
 
 /// One training example: a raw scan and its LiDiff ground truth, both in the sensor frame.
@@ -128,7 +130,13 @@ impl TrainingExample {
         self.x0
             .iter()
             .zip(self.noise.chunks_exact(3))
-            .map(|(p, e)| [p[0] + sigma * e[0], p[1] + sigma * e[1], p[2] + sigma * e[2]])
+            .map(|(p, e)| {
+                [
+                    p[0] + sigma * e[0],
+                    p[1] + sigma * e[1],
+                    p[2] + sigma * e[2],
+                ]
+            })
             .collect()
     }
 }
@@ -152,8 +160,13 @@ fn draw_example(
     let prepared = &mut pairs[index];
     if prepared.scan.is_none() {
         let cropped = crop_scan(&prepared.pair.scan, config);
-        let mut fps_rng = ChaCha8Rng::seed_from_u64(seed ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        prepared.scan = Some(farthest_point_sample(&cropped, config.scan_points, &mut fps_rng));
+        let mut fps_rng =
+            ChaCha8Rng::seed_from_u64(seed ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        prepared.scan = Some(farthest_point_sample(
+            &cropped,
+            config.scan_points,
+            &mut fps_rng,
+        ));
     }
     let scan = prepared.scan.as_deref().unwrap_or_default();
     let ground_truth = crop_ground_truth(&prepared.pair.ground_truth, config);
@@ -164,12 +177,24 @@ fn draw_example(
         )));
     }
     let augmentation = Augmentation::random(&mut rng);
-    let x0 = augmentation.apply_all(&resample_to_count(&ground_truth, config.scene_points, &mut rng));
+    let x0 = augmentation.apply_all(&resample_to_count(
+        &ground_truth,
+        config.scene_points,
+        &mut rng,
+    ));
     let scan = augmentation.apply_all(scan);
     let timestep = rng.random_range(0..config.diffusion_steps);
-    let noise: Vec<f32> = (0..x0.len() * 3).map(|_| StandardNormal.sample(&mut rng)).collect();
+    let noise: Vec<f32> = (0..x0.len() * 3)
+        .map(|_| StandardNormal.sample(&mut rng))
+        .collect();
     let conditioned = !rng.random_bool(config.condition_dropout);
-    Ok(TrainingExample { scan, x0, timestep, noise, conditioned })
+    Ok(TrainingExample {
+        scan,
+        x0,
+        timestep,
+        noise,
+        conditioned,
+    })
 }
 
 /// The denoising loss of one example (on the network's device, with autodiff if it has it).
@@ -181,14 +206,25 @@ pub fn example_loss(
     device: &Device,
 ) -> Result<Tensor<1>> {
     let condition = if example.conditioned {
-        network.condition_encoder.encode(&example.scan, config, device)?
+        network
+            .condition_encoder
+            .encode(&example.scan, config, device)?
     } else {
         Condition::unconditional(config, device)
     };
     let x_t = example.noisy(schedule);
-    let predicted = network.denoiser.forward(&x_t, example.timestep, &condition, config)?;
-    let noise = Tensor::<2>::from_data(TensorData::new(example.noise.clone(), [x_t.len(), 3]), device);
-    Ok(denoising_loss(predicted, noise, config.regularization_weight))
+    let predicted = network
+        .denoiser
+        .forward(&x_t, example.timestep, &condition, config)?;
+    let noise = Tensor::<2>::from_data(
+        TensorData::new(example.noise.clone(), [x_t.len(), 3]),
+        device,
+    );
+    Ok(denoising_loss(
+        predicted,
+        noise,
+        config.regularization_weight,
+    ))
 }
 
 /// The device training runs on: Flex with autodiff.
@@ -205,13 +241,18 @@ pub fn train(
 ) -> Result<TrainSummary> {
     config.validate()?;
     if pairs.is_empty() {
-        return Err(Error::invalid("training needs at least one scan / ground-truth pair"));
+        return Err(Error::invalid(
+            "training needs at least one scan / ground-truth pair",
+        ));
     }
     if opts.steps == 0 {
         return Err(Error::invalid("training needs at least one step"));
     }
     if !(opts.learning_rate.is_finite() && opts.learning_rate > 0.0) {
-        return Err(Error::invalid(format!("learning rate must be positive, got {}", opts.learning_rate)));
+        return Err(Error::invalid(format!(
+            "learning rate must be positive, got {}",
+            opts.learning_rate
+        )));
     }
     let device = training_device();
     let schedule = NoiseSchedule::from_config(config);
@@ -247,7 +288,10 @@ pub fn train(
         )));
     }
 
-    let mut prepared: Vec<PreparedPair> = pairs.iter().map(|pair| PreparedPair { pair, scan: None }).collect();
+    let mut prepared: Vec<PreparedPair> = pairs
+        .iter()
+        .map(|pair| PreparedPair { pair, scan: None })
+        .collect();
     let mut log = LossLog::open(opts.loss_csv.as_deref(), first_step)?;
     let mut losses = Vec::with_capacity(opts.steps - first_step);
     let mut step_seconds = Vec::with_capacity(opts.steps - first_step);
@@ -260,14 +304,23 @@ pub fn train(
         let loss = example_loss(&network, &example, config, &schedule, &device)?;
         let loss_value = loss.clone().into_scalar::<f32>() as f64;
         if !loss_value.is_finite() {
-            return Err(Error::Model(format!("loss became {loss_value} at step {step}")));
+            return Err(Error::Model(format!(
+                "loss became {loss_value} at step {step}"
+            )));
         }
         let grads = GradientsParams::from_grads(loss.backward(), &network);
         network = optimizer.step(lr, network, grads);
         let seconds = start.elapsed().as_secs_f64();
         losses.push(loss_value);
         step_seconds.push(seconds);
-        log.push(step + 1, loss_value, lr, example.timestep, example.conditioned, seconds)?;
+        log.push(
+            step + 1,
+            loss_value,
+            lr,
+            example.timestep,
+            example.conditioned,
+            seconds,
+        )?;
         on_step(&TrainProgress {
             step: step + 1,
             total: opts.steps,
@@ -314,9 +367,12 @@ fn save_training_checkpoint(
     if let Some(parent) = optim_path.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
     }
-    optimizer
-        .save(&optim_path)
-        .map_err(|e| Error::Model(format!("{}: saving optimiser state: {e}", optim_path.display())))?;
+    optimizer.save(&optim_path).map_err(|e| {
+        Error::Model(format!(
+            "{}: saving optimiser state: {e}",
+            optim_path.display()
+        ))
+    })?;
     let window = &losses[losses.len().saturating_sub(50)..];
     let sidecar = Sidecar {
         format: SIDECAR_FORMAT.to_string(),
@@ -330,7 +386,9 @@ fn save_training_checkpoint(
             warmup_steps: opts.warmup_steps,
             recent_loss: window.iter().sum::<f64>() / window.len().max(1) as f64,
             seconds,
-            optimizer: optim_path.file_name().map(|n| n.to_string_lossy().into_owned()),
+            optimizer: optim_path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned()),
             param_ids: checkpoint::param_ids(network),
         }),
     };
@@ -349,7 +407,10 @@ const CSV_HEADER: &str = "step,loss,learning_rate,timestep,conditioned,seconds";
 impl LossLog {
     fn open(path: Option<&Path>, first_step: usize) -> Result<Self> {
         let Some(path) = path else {
-            return Ok(Self { file: None, history: Vec::new() });
+            return Ok(Self {
+                file: None,
+                history: Vec::new(),
+            });
         };
         let mut kept = Vec::new();
         let mut history = Vec::new();
@@ -381,13 +442,28 @@ impl LossLog {
         for line in kept {
             writeln!(writer, "{line}").map_err(|e| Error::io(path, e))?;
         }
-        Ok(Self { file: Some((path.to_path_buf(), writer)), history })
+        Ok(Self {
+            file: Some((path.to_path_buf(), writer)),
+            history,
+        })
     }
 
-    fn push(&mut self, step: usize, loss: f64, lr: f64, timestep: usize, conditioned: bool, seconds: f64) -> Result<()> {
+    fn push(
+        &mut self,
+        step: usize,
+        loss: f64,
+        lr: f64,
+        timestep: usize,
+        conditioned: bool,
+        seconds: f64,
+    ) -> Result<()> {
         if let Some((path, writer)) = &mut self.file {
-            writeln!(writer, "{step},{loss},{lr:e},{timestep},{},{seconds:.4}", conditioned as u8)
-                .map_err(|e| Error::io(path.as_path(), e))?;
+            writeln!(
+                writer,
+                "{step},{loss},{lr:e},{timestep},{},{seconds:.4}",
+                conditioned as u8
+            )
+            .map_err(|e| Error::io(path.as_path(), e))?;
             self.history.push((step, loss));
         }
         Ok(())
@@ -414,12 +490,23 @@ pub fn plot_losses(history: &[(usize, f64)], path: &Path) -> Result<()> {
         .map(|(i, &(step, _))| {
             let lo = i.saturating_sub(window - 1);
             let slice = &history[lo..=i];
-            (step, slice.iter().map(|v| v.1).sum::<f64>() / slice.len() as f64)
+            (
+                step,
+                slice.iter().map(|v| v.1).sum::<f64>() / slice.len() as f64,
+            )
         })
         .collect();
     let max_step = history.last().map(|v| v.0).unwrap_or(1).max(1);
-    let min_loss = history.iter().map(|v| v.1).fold(f64::INFINITY, f64::min).max(1e-6);
-    let max_loss = history.iter().map(|v| v.1).fold(0.0, f64::max).max(min_loss * 1.01);
+    let min_loss = history
+        .iter()
+        .map(|v| v.1)
+        .fold(f64::INFINITY, f64::min)
+        .max(1e-6);
+    let max_loss = history
+        .iter()
+        .map(|v| v.1)
+        .fold(0.0, f64::max)
+        .max(min_loss * 1.01);
     if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
     }
@@ -429,16 +516,36 @@ pub fn plot_losses(history: &[(usize, f64)], path: &Path) -> Result<()> {
         let mut builder = ChartBuilder::on(&root);
         builder.margin(20);
         if with_text {
-            builder.caption("denoising loss", ("sans-serif", 22)).x_label_area_size(40).y_label_area_size(60);
+            builder
+                .caption("denoising loss", ("sans-serif", 22))
+                .x_label_area_size(40)
+                .y_label_area_size(60);
         }
-        let mut chart = builder.build_cartesian_2d(0usize..max_step, (min_loss..max_loss).log_scale())?;
+        let mut chart =
+            builder.build_cartesian_2d(0usize..max_step, (min_loss..max_loss).log_scale())?;
         if with_text {
-            chart.configure_mesh().x_desc("step").y_desc("loss").draw()?;
+            chart
+                .configure_mesh()
+                .x_desc("step")
+                .y_desc("loss")
+                .draw()?;
         } else {
-            chart.configure_mesh().disable_x_mesh().disable_y_mesh().x_labels(0).y_labels(0).draw()?;
+            chart
+                .configure_mesh()
+                .disable_x_mesh()
+                .disable_y_mesh()
+                .x_labels(0)
+                .y_labels(0)
+                .draw()?;
         }
-        chart.draw_series(LineSeries::new(history.iter().copied(), RGBColor(170, 190, 230)))?;
-        chart.draw_series(LineSeries::new(smooth.iter().copied(), BLUE.stroke_width(2)))?;
+        chart.draw_series(LineSeries::new(
+            history.iter().copied(),
+            RGBColor(170, 190, 230),
+        ))?;
+        chart.draw_series(LineSeries::new(
+            smooth.iter().copied(),
+            BLUE.stroke_width(2),
+        ))?;
         root.present()?;
         Ok(())
     };
@@ -456,21 +563,44 @@ mod tests {
     use burn::module::Module;
 
     /// Mean MSE(ε̂, ε) over fixed examples, on a network without autodiff.
-    fn evaluation_mse(network: &DiffusionNetwork, pairs: &[TrainingPair], config: &ModelConfig) -> f64 {
+    fn evaluation_mse(
+        network: &DiffusionNetwork,
+        pairs: &[TrainingPair],
+        config: &ModelConfig,
+    ) -> f64 {
         let device = Device::flex();
         let network = network.valid();
         let schedule = NoiseSchedule::from_config(config);
-        let mut prepared: Vec<PreparedPair> = pairs.iter().map(|pair| PreparedPair { pair, scan: None }).collect();
+        let mut prepared: Vec<PreparedPair> = pairs
+            .iter()
+            .map(|pair| PreparedPair { pair, scan: None })
+            .collect();
         let mut total = 0.0;
         let count = 12;
         for i in 0..count {
             let mut example = draw_example(&mut prepared, config, 1234, i).unwrap();
             example.conditioned = true;
             example.timestep = 50 + i * 70;
-            let condition = network.condition_encoder.encode(&example.scan, config, &device).unwrap();
-            let eps = network.denoiser.forward(&example.noisy(&schedule), example.timestep, &condition, config).unwrap();
+            let condition = network
+                .condition_encoder
+                .encode(&example.scan, config, &device)
+                .unwrap();
+            let eps = network
+                .denoiser
+                .forward(
+                    &example.noisy(&schedule),
+                    example.timestep,
+                    &condition,
+                    config,
+                )
+                .unwrap();
             let eps = tensor_values(eps).unwrap();
-            total += eps.iter().zip(&example.noise).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>() / eps.len() as f64;
+            total += eps
+                .iter()
+                .zip(&example.noise)
+                .map(|(a, b)| ((a - b) as f64).powi(2))
+                .sum::<f64>()
+                / eps.len() as f64;
         }
         total / count as f64
     }
@@ -497,19 +627,37 @@ mod tests {
         opts.checkpoint_every = 0;
         opts.loss_csv = Some(dir.path().join("loss.csv"));
         opts.loss_plot = Some(dir.path().join("loss.png"));
-        let before = evaluation_mse(&DiffusionNetwork::new(&config, opts.seed, &Device::flex()).unwrap(), &pairs, &config);
+        let before = evaluation_mse(
+            &DiffusionNetwork::new(&config, opts.seed, &Device::flex()).unwrap(),
+            &pairs,
+            &config,
+        );
         let mut steps = 0;
         let summary = train(&config, &pairs, &opts, &mut |p| steps = p.step).unwrap();
         assert_eq!(steps, 300);
         let model = CompletionModel::load(&output).unwrap();
         let after = evaluation_mse(model.network(), &pairs, &config);
-        eprintln!("training loss {:.3} -> {:.3}; held-out MSE {before:.3} -> {after:.3}", summary.initial_loss, summary.final_loss);
-        assert!(summary.final_loss < 0.6 * summary.initial_loss, "{summary:?}");
+        eprintln!(
+            "training loss {:.3} -> {:.3}; held-out MSE {before:.3} -> {after:.3}",
+            summary.initial_loss, summary.final_loss
+        );
+        assert!(
+            summary.final_loss < 0.6 * summary.initial_loss,
+            "{summary:?}"
+        );
         assert!(after < 0.8 * before, "MSE {before} -> {after}");
-        assert!(after < 0.9, "the model must beat predicting zero noise (MSE 1): {after}");
+        assert!(
+            after < 0.9,
+            "the model must beat predicting zero noise (MSE 1): {after}"
+        );
         let csv = std::fs::read_to_string(dir.path().join("loss.csv")).unwrap();
         assert_eq!(csv.lines().count(), 301);
-        assert!(std::fs::metadata(dir.path().join("loss.png")).unwrap().len() > 1000);
+        assert!(
+            std::fs::metadata(dir.path().join("loss.png"))
+                .unwrap()
+                .len()
+                > 1000
+        );
         // The trained model completes a scan deterministically.
         let mut sample = SampleOptions::new(4);
         sample.cfg_weight = 2.0;
@@ -532,8 +680,16 @@ mod tests {
         train(&config, &pairs, &opts, &mut |p| {
             if p.step == 4 {
                 std::fs::copy(&straight, &copy).unwrap();
-                std::fs::copy(checkpoint::sidecar_path(&straight), checkpoint::sidecar_path(&copy)).unwrap();
-                std::fs::copy(checkpoint::optimizer_path(&straight), checkpoint::optimizer_path(&copy)).unwrap();
+                std::fs::copy(
+                    checkpoint::sidecar_path(&straight),
+                    checkpoint::sidecar_path(&copy),
+                )
+                .unwrap();
+                std::fs::copy(
+                    checkpoint::optimizer_path(&straight),
+                    checkpoint::optimizer_path(&copy),
+                )
+                .unwrap();
             }
         })
         .unwrap();

@@ -12,8 +12,8 @@ use crate::geometry::{Point, VoxelKey, voxel_at_point};
 
 use super::config::ModelConfig;
 use super::sparse_conv::{
-    ConvBlock, Dense, KernelMap, ResampleBlock, ResidualBlock, VoxelSet, constant_param, index_tensor,
-    normal_param,
+    ConvBlock, Dense, KernelMap, ResampleBlock, ResidualBlock, VoxelSet, constant_param,
+    index_tensor, normal_param,
 };
 
 /// Features of a finest-level voxel: mean position / max range (3), mean position relative to
@@ -45,7 +45,9 @@ pub struct SparseHierarchy {
 impl SparseHierarchy {
     pub fn new(points: &[Point], config: &ModelConfig, device: &Device) -> Result<Self> {
         if points.is_empty() {
-            return Err(Error::Model("cannot run the network on an empty cloud".into()));
+            return Err(Error::Model(
+                "cannot run the network on an empty cloud".into(),
+            ));
         }
         if points.iter().any(|p| p.iter().any(|v| !v.is_finite())) {
             return Err(Error::Model("cloud has a non-finite coordinate".into()));
@@ -105,11 +107,16 @@ impl SparseHierarchy {
             }
         }
 
-        let submanifold = levels.iter().map(|level| KernelMap::submanifold(level, device)).collect();
+        let submanifold = levels
+            .iter()
+            .map(|level| KernelMap::submanifold(level, device))
+            .collect();
         let down = parents
             .iter()
             .enumerate()
-            .map(|(l, (parent_of, slots))| KernelMap::downsample(parent_of, slots, levels[l + 1].len(), device))
+            .map(|(l, (parent_of, slots))| {
+                KernelMap::downsample(parent_of, slots, levels[l + 1].len(), device)
+            })
             .collect();
         let n0 = levels[0].len();
         Ok(Self {
@@ -170,7 +177,11 @@ impl CenterIndex {
             *best = Some((d2, i));
         }
         let diff = q[axis] - c[axis];
-        let (near, far) = if diff < 0.0 { ((lo, mid), (mid + 1, hi)) } else { ((mid + 1, hi), (lo, mid)) };
+        let (near, far) = if diff < 0.0 {
+            ((lo, mid), (mid + 1, hi))
+        } else {
+            ((mid + 1, hi), (lo, mid))
+        };
         let next = (axis + 1) % 3;
         self.search(q, near.0, near.1, next, best);
         if best.is_none_or(|b| diff * diff <= b.0) {
@@ -210,7 +221,10 @@ impl Condition {
 
     /// For each point of `queries`, the row of its nearest condition voxel.
     pub fn nearest_rows(&self, queries: &[Point], device: &Device) -> Tensor<1, Int> {
-        let rows: Vec<usize> = queries.par_iter().map(|&q| self.index.nearest(q).unwrap_or(0)).collect();
+        let rows: Vec<usize> = queries
+            .par_iter()
+            .map(|&q| self.index.nearest(q).unwrap_or(0))
+            .collect();
         index_tensor(&rows, device)
     }
 }
@@ -239,7 +253,10 @@ pub struct SparseEncoder {
 impl SparseEncoder {
     pub fn new(config: &ModelConfig, rng: &mut ChaCha8Rng, device: &Device) -> Self {
         let c = &config.channels;
-        let stem = vec![ConvBlock::new(INPUT_FEATURES, c[0], rng, device), ConvBlock::new(c[0], c[0], rng, device)];
+        let stem = vec![
+            ConvBlock::new(INPUT_FEATURES, c[0], rng, device),
+            ConvBlock::new(c[0], c[0], rng, device),
+        ];
         let stages = (0..config.stages())
             .map(|l| DownStage {
                 down: ResampleBlock::new(c[l], c[l], rng, device),
@@ -267,7 +284,13 @@ impl SparseEncoder {
     }
 }
 
-fn residual_stack(inputs: usize, outputs: usize, count: usize, rng: &mut ChaCha8Rng, device: &Device) -> Vec<ResidualBlock> {
+fn residual_stack(
+    inputs: usize,
+    outputs: usize,
+    count: usize,
+    rng: &mut ChaCha8Rng,
+    device: &Device,
+) -> Vec<ResidualBlock> {
     (0..count.max(1))
         .map(|i| ResidualBlock::new(if i == 0 { inputs } else { outputs }, outputs, rng, device))
         .collect()
@@ -281,17 +304,27 @@ pub struct ConditionEncoder {
 
 impl ConditionEncoder {
     pub fn new(config: &ModelConfig, rng: &mut ChaCha8Rng, device: &Device) -> Self {
-        Self { backbone: SparseEncoder::new(config, rng, device) }
+        Self {
+            backbone: SparseEncoder::new(config, rng, device),
+        }
     }
 
     /// Encodes the (already cropped and sampled) scan.
-    pub fn encode(&self, scan: &[Point], config: &ModelConfig, device: &Device) -> Result<Condition> {
+    pub fn encode(
+        &self,
+        scan: &[Point],
+        config: &ModelConfig,
+        device: &Device,
+    ) -> Result<Condition> {
         let h = SparseHierarchy::new(scan, config, device)?;
         let mut x = self.backbone.forward_stem(&h);
         for l in 0..config.stages() {
             x = self.backbone.forward_stage(l, x, &h);
         }
-        Ok(Condition { features: x, index: CenterIndex::new(h.centers[config.stages()].clone()) })
+        Ok(Condition {
+            features: x,
+            index: CenterIndex::new(h.centers[config.stages()].clone()),
+        })
     }
 }
 
@@ -306,11 +339,22 @@ pub struct Modulation {
 }
 
 impl Modulation {
-    fn new(condition_channels: usize, timestep_channels: usize, channels: usize, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+    fn new(
+        condition_channels: usize,
+        timestep_channels: usize,
+        channels: usize,
+        rng: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> Self {
         let hidden = condition_channels;
         // Start near identity (weights ≈ 1) so the untrained UNet passes features through.
         let out = Dense {
-            weight: normal_param([hidden, channels], 0.3 / (hidden as f32).sqrt(), rng, device),
+            weight: normal_param(
+                [hidden, channels],
+                0.3 / (hidden as f32).sqrt(),
+                rng,
+                device,
+            ),
             bias: constant_param([channels], 1.0, device),
         };
         Self {
@@ -320,8 +364,17 @@ impl Modulation {
         }
     }
 
-    fn forward(&self, x: Tensor<2>, condition: &Condition, rows: Tensor<1, Int>, timestep: Tensor<2>) -> Tensor<2> {
-        let c = self.condition.forward(condition.features.clone()).select(0, rows);
+    fn forward(
+        &self,
+        x: Tensor<2>,
+        condition: &Condition,
+        rows: Tensor<1, Int>,
+        timestep: Tensor<2>,
+    ) -> Tensor<2> {
+        let c = self
+            .condition
+            .forward(condition.features.clone())
+            .select(0, rows);
         let t = self.timestep.forward(timestep);
         let weights = self.out.forward(leaky_relu(c + t, 0.1));
         x * weights
@@ -348,12 +401,20 @@ impl Denoiser {
         let up = (0..k)
             .map(|j| UpStage {
                 up: ResampleBlock::new(c[k + j], c[k + 1 + j], rng, device),
-                blocks: residual_stack(c[k + 1 + j] + c[k - 1 - j], c[k + 1 + j], config.residual_blocks, rng, device),
+                blocks: residual_stack(
+                    c[k + 1 + j] + c[k - 1 - j],
+                    c[k + 1 + j],
+                    config.residual_blocks,
+                    rng,
+                    device,
+                ),
             })
             .collect();
         let dt = config.timestep_embedding;
         let cc = config.condition_channels();
-        let modulations = (0..2 * k).map(|i| Modulation::new(cc, dt, c[i], rng, device)).collect();
+        let modulations = (0..2 * k)
+            .map(|i| Modulation::new(cc, dt, c[i], rng, device))
+            .collect();
         Self {
             encoder,
             up,
@@ -366,19 +427,37 @@ impl Denoiser {
     }
 
     /// ε̂ `[points, 3]` for the noisy cloud `x_t` at `timestep`.
-    pub fn forward(&self, x_t: &[Point], timestep: usize, condition: &Condition, config: &ModelConfig) -> Result<Tensor<2>> {
+    pub fn forward(
+        &self,
+        x_t: &[Point],
+        timestep: usize,
+        condition: &Condition,
+        config: &ModelConfig,
+    ) -> Result<Tensor<2>> {
         let device = condition.features.device();
         let h = SparseHierarchy::new(x_t, config, &device)?;
         Ok(self.forward_hierarchy(&h, timestep, condition, config))
     }
 
     /// [`forward`](Self::forward) on a prepared hierarchy.
-    pub fn forward_hierarchy(&self, h: &SparseHierarchy, timestep: usize, condition: &Condition, config: &ModelConfig) -> Tensor<2> {
+    pub fn forward_hierarchy(
+        &self,
+        h: &SparseHierarchy,
+        timestep: usize,
+        condition: &Condition,
+        config: &ModelConfig,
+    ) -> Tensor<2> {
         let device = condition.features.device();
         let k = config.stages();
         let embedding = timestep_embedding(timestep, config.timestep_embedding, &device);
-        let tau = self.timestep_out.forward(leaky_relu(self.timestep_hidden.forward(embedding), 0.1));
-        let rows: Vec<Tensor<1, Int>> = h.centers.iter().map(|c| condition.nearest_rows(c, &device)).collect();
+        let tau = self
+            .timestep_out
+            .forward(leaky_relu(self.timestep_hidden.forward(embedding), 0.1));
+        let rows: Vec<Tensor<1, Int>> = h
+            .centers
+            .iter()
+            .map(|c| condition.nearest_rows(c, &device))
+            .collect();
 
         let mut x = self.encoder.forward_stem(h);
         let mut skips = Vec::with_capacity(k);
@@ -399,7 +478,8 @@ impl Denoiser {
         }
         let per_point = x.select(0, h.point_voxel.clone());
         let head_input = Tensor::cat(vec![per_point, h.point_offsets.clone()], 1);
-        self.head_out.forward(leaky_relu(self.head_hidden.forward(head_input), 0.1))
+        self.head_out
+            .forward(leaky_relu(self.head_hidden.forward(head_input), 0.1))
     }
 }
 
@@ -475,7 +555,8 @@ mod tests {
         for (which, analytic, len) in [(0, &gp, params), (1, &gx, inputs)] {
             for _ in 0..10 {
                 let i = rng.random_range(0..len);
-                let (mut plus_p, mut minus_p, mut plus_x, mut minus_x) = (p.clone(), p.clone(), x.clone(), x.clone());
+                let (mut plus_p, mut minus_p, mut plus_x, mut minus_x) =
+                    (p.clone(), p.clone(), x.clone(), x.clone());
                 if which == 0 {
                     plus_p[i] += eps;
                     minus_p[i] -= eps;
@@ -483,7 +564,8 @@ mod tests {
                     plus_x[i] += eps;
                     minus_x[i] -= eps;
                 }
-                let numeric = (eval(&plus_p, &plus_x) - eval(&minus_p, &minus_x)) / (2.0 * eps as f64);
+                let numeric =
+                    (eval(&plus_p, &plus_x) - eval(&minus_p, &minus_x)) / (2.0 * eps as f64);
                 let a = analytic[i] as f64;
                 assert!(
                     (numeric - a).abs() <= 2e-2 * (1.0 + a.abs()),
@@ -494,10 +576,21 @@ mod tests {
         }
     }
 
-    fn random_hierarchy(points: usize, config: &ModelConfig, device: &Device, seed: u64) -> SparseHierarchy {
+    fn random_hierarchy(
+        points: usize,
+        config: &ModelConfig,
+        device: &Device,
+        seed: u64,
+    ) -> SparseHierarchy {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let cloud: Vec<Point> = (0..points)
-            .map(|_| [rng.random_range(-1.5..1.5), rng.random_range(-1.5..1.5), rng.random_range(-0.5..0.5)])
+            .map(|_| {
+                [
+                    rng.random_range(-1.5..1.5),
+                    rng.random_range(-1.5..1.5),
+                    rng.random_range(-0.5..0.5),
+                ]
+            })
             .collect();
         SparseHierarchy::new(&cloud, config, device).unwrap()
     }
@@ -505,7 +598,9 @@ mod tests {
     /// A weighted sum, so every output element gets a distinct gradient.
     fn weighted_sum(out: Tensor<2>) -> Tensor<1> {
         let [n, c] = out.dims();
-        let weights: Vec<f32> = (0..n * c).map(|i| ((i * 7919) % 13) as f32 / 13.0 - 0.4).collect();
+        let weights: Vec<f32> = (0..n * c)
+            .map(|i| ((i * 7919) % 13) as f32 / 13.0 - 0.4)
+            .collect();
         let w = Tensor::<2>::from_data(TensorData::new(weights, [n, c]), &out.device());
         (out * w).sum()
     }
@@ -518,7 +613,9 @@ mod tests {
             let loss = |p: Tensor<1>, x: Tensor<1>| {
                 let device = p.device();
                 let h = random_hierarchy(120, &config, &device, 5);
-                let conv = SparseConv { weight: Param::initialized(ParamId::new(), p.reshape([offsets, cin, cout])) };
+                let conv = SparseConv {
+                    weight: Param::initialized(ParamId::new(), p.reshape([offsets, cin, cout])),
+                };
                 let n_in = h.voxels[level_from];
                 let x = x.reshape([n_in, cin]);
                 let out = match (offsets, level_from, level_to) {
@@ -548,7 +645,10 @@ mod tests {
         // Dense layer.
         check_gradients(3 * 4 + 4, n * 3, 4, |p, x| {
             let dense = Dense {
-                weight: Param::initialized(ParamId::new(), p.clone().slice([0..12]).reshape([3, 4])),
+                weight: Param::initialized(
+                    ParamId::new(),
+                    p.clone().slice([0..12]).reshape([3, 4]),
+                ),
                 bias: Param::initialized(ParamId::new(), p.slice([12..16])),
             };
             weighted_sum(dense.forward(x.reshape([n, 3])))
@@ -570,30 +670,81 @@ mod tests {
         let device = Device::flex();
         let network = DiffusionNetwork::new(&config, 3, &device).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let scan: Vec<Point> = (0..200).map(|_| [rng.random_range(-8.0..8.0), rng.random_range(-8.0..8.0), -1.7]).collect();
-        let x_t: Vec<Point> = (0..900).map(|_| [rng.random_range(-8.0..8.0), rng.random_range(-8.0..8.0), rng.random_range(-2.0..1.0)]).collect();
-        let condition = network.condition_encoder.encode(&scan, &config, &device).unwrap();
-        let a = values(network.denoiser.forward(&x_t, 500, &condition, &config).unwrap());
+        let scan: Vec<Point> = (0..200)
+            .map(|_| {
+                [
+                    rng.random_range(-8.0..8.0),
+                    rng.random_range(-8.0..8.0),
+                    -1.7,
+                ]
+            })
+            .collect();
+        let x_t: Vec<Point> = (0..900)
+            .map(|_| {
+                [
+                    rng.random_range(-8.0..8.0),
+                    rng.random_range(-8.0..8.0),
+                    rng.random_range(-2.0..1.0),
+                ]
+            })
+            .collect();
+        let condition = network
+            .condition_encoder
+            .encode(&scan, &config, &device)
+            .unwrap();
+        let a = values(
+            network
+                .denoiser
+                .forward(&x_t, 500, &condition, &config)
+                .unwrap(),
+        );
         assert_eq!(a.len(), 900 * 3);
         assert!(a.iter().all(|v| v.is_finite()));
         let again = DiffusionNetwork::new(&config, 3, &device).unwrap();
-        let condition = again.condition_encoder.encode(&scan, &config, &device).unwrap();
-        let b = values(again.denoiser.forward(&x_t, 500, &condition, &config).unwrap());
+        let condition = again
+            .condition_encoder
+            .encode(&scan, &config, &device)
+            .unwrap();
+        let b = values(
+            again
+                .denoiser
+                .forward(&x_t, 500, &condition, &config)
+                .unwrap(),
+        );
         assert_eq!(a, b);
         let unconditional = Condition::unconditional(&config, &device);
-        let c = values(network.denoiser.forward(&x_t, 500, &unconditional, &config).unwrap());
+        let c = values(
+            network
+                .denoiser
+                .forward(&x_t, 500, &unconditional, &config)
+                .unwrap(),
+        );
         assert_ne!(a, c, "the condition must change the prediction");
     }
 
     #[test]
     fn nearest_centre_search_matches_brute_force() {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let centers: Vec<Point> = (0..300).map(|_| [rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0), rng.random_range(-2.0..2.0)]).collect();
+        let centers: Vec<Point> = (0..300)
+            .map(|_| {
+                [
+                    rng.random_range(-20.0..20.0),
+                    rng.random_range(-20.0..20.0),
+                    rng.random_range(-2.0..2.0),
+                ]
+            })
+            .collect();
         let index = CenterIndex::new(centers.clone());
         for _ in 0..500 {
-            let q: Point = [rng.random_range(-40.0..40.0), rng.random_range(-40.0..40.0), rng.random_range(-5.0..5.0)];
+            let q: Point = [
+                rng.random_range(-40.0..40.0),
+                rng.random_range(-40.0..40.0),
+                rng.random_range(-5.0..5.0),
+            ];
             let d2 = |c: &Point| (0..3).map(|a| (c[a] - q[a]) * (c[a] - q[a])).sum::<f32>();
-            let brute = (0..centers.len()).min_by(|&i, &j| d2(&centers[i]).total_cmp(&d2(&centers[j])).then(i.cmp(&j))).unwrap();
+            let brute = (0..centers.len())
+                .min_by(|&i, &j| d2(&centers[i]).total_cmp(&d2(&centers[j])).then(i.cmp(&j)))
+                .unwrap();
             let found = index.nearest(q).unwrap();
             assert_eq!(d2(&centers[found]), d2(&centers[brute]));
         }

@@ -27,36 +27,45 @@ impl CarShape {
             length: rng.random_range(3.8..4.8),
             width: rng.random_range(1.68..1.9),
             height: rng.random_range(1.4..1.6),
-            albedo: rng.random_range(0.12..0.6),
+            albedo: rng.random_range(0.2..0.65),
         }
     }
 
     /// Body, cabin and four wheels: six boxes standing on `ground` with the nose towards `yaw`.
     pub fn parts(&self, ground: Vector, yaw: f32, label: u16, instance: u16, out: &mut Vec<Part>) {
         let (cos, sin) = (yaw.cos(), yaw.sin());
-        let place = |x: f32, y: f32, z: f32| ground + Vector::new(x * cos - y * sin, x * sin + y * cos, z);
+        let place =
+            |x: f32, y: f32, z: f32| ground + Vector::new(x * cos - y * sin, x * sin + y * cos, z);
         let paint = Surface::new(label, instance, self.albedo);
         let body_bottom = 0.3;
         let body_top = 0.62 * self.height + 0.1;
         out.push(Part::new(
             Primitive::oriented_box(
                 place(0.0, 0.0, 0.5 * (body_bottom + body_top)),
-                Vector::new(0.5 * self.length, 0.5 * self.width, 0.5 * (body_top - body_bottom)),
+                Vector::new(
+                    0.5 * self.length,
+                    0.5 * self.width,
+                    0.5 * (body_top - body_bottom),
+                ),
                 yaw,
             ),
             paint,
         ));
         // Glass reflects little of the laser back.
-        let glass = Surface::new(label, instance, 0.08);
+        let glass = Surface::new(label, instance, 0.12);
         out.push(Part::new(
             Primitive::oriented_box(
                 place(-0.08 * self.length, 0.0, 0.5 * (body_top + self.height)),
-                Vector::new(0.27 * self.length, 0.5 * self.width - 0.08, 0.5 * (self.height - body_top)),
+                Vector::new(
+                    0.27 * self.length,
+                    0.5 * self.width - 0.08,
+                    0.5 * (self.height - body_top),
+                ),
                 yaw,
             ),
             glass,
         ));
-        let rubber = Surface::new(label, instance, 0.05);
+        let rubber = Surface::new(label, instance, 0.08);
         for (x, y) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
             out.push(Part::new(
                 Primitive::oriented_box(
@@ -83,7 +92,10 @@ pub fn person_parts(ground: Vector, height: f32, surface: Surface, out: &mut Vec
         surface,
     ));
     out.push(Part::new(
-        Primitive::Ball { shape: Ball::new(head), center: ground + Vector::new(0.0, 0.0, height - head) },
+        Primitive::Ball {
+            shape: Ball::new(head),
+            center: ground + Vector::new(0.0, 0.0, height - head),
+        },
         surface,
     ));
 }
@@ -101,7 +113,13 @@ pub enum Motion {
     /// Constant speed along the street (negative: against increasing `s`) at offset `d`.
     Along { s0: f64, d: f64, speed: f64 },
     /// A car ahead of the ego vehicle in its lane, at a gap that breathes slowly.
-    Lead { d: f64, gap_mean: f64, gap_amplitude: f64, gap_period_secs: f64, phase: f64 },
+    Lead {
+        d: f64,
+        gap_mean: f64,
+        gap_amplitude: f64,
+        gap_period_secs: f64,
+        phase: f64,
+    },
 }
 
 /// A moving car (label 252) or walking person (254).
@@ -118,9 +136,19 @@ impl Actor {
     pub fn placement(&self, time_secs: f64, ego_s: f64) -> (f64, f64, f64) {
         match self.motion {
             Motion::Along { s0, d, speed } => (s0 + speed * time_secs, d, speed.signum()),
-            Motion::Lead { d, gap_mean, gap_amplitude, gap_period_secs, phase } => {
+            Motion::Lead {
+                d,
+                gap_mean,
+                gap_amplitude,
+                gap_period_secs,
+                phase,
+            } => {
                 let w = std::f64::consts::TAU / gap_period_secs;
-                (ego_s + gap_mean + gap_amplitude * (w * time_secs + phase).sin(), d, 1.0)
+                (
+                    ego_s + gap_mean + gap_amplitude * (w * time_secs + phase).sin(),
+                    d,
+                    1.0,
+                )
             }
         }
     }
@@ -131,9 +159,15 @@ impl Actor {
         let frame = street.frame_at(s);
         let (x, y) = frame.offset(d);
         let ground = Vector::new(x as f32, y as f32, street.surface_height(s, d) as f32);
-        let yaw = if direction >= 0.0 { frame.heading } else { frame.heading + std::f64::consts::PI };
+        let yaw = if direction >= 0.0 {
+            frame.heading
+        } else {
+            frame.heading + std::f64::consts::PI
+        };
         match self.body {
-            Body::Car(shape) => shape.parts(ground, yaw as f32, semantic::MOVING_CAR, self.instance, out),
+            Body::Car(shape) => {
+                shape.parts(ground, yaw as f32, semantic::MOVING_CAR, self.instance, out)
+            }
             Body::Person { height, albedo } => person_parts(
                 ground,
                 height,
@@ -147,12 +181,22 @@ impl Actor {
 /// The moving actors of a drive lasting `duration_secs` over arc lengths `s_lo..s_hi`: a stream
 /// of oncoming cars in the other lane, maybe a car leading the ego vehicle, and pedestrians on
 /// both sidewalks. Instance ids start at `first_instance`.
-pub fn generate(rng: &mut ChaCha8Rng, s_lo: f64, s_hi: f64, duration_secs: f64, first_instance: u16) -> Vec<Actor> {
+pub fn generate(
+    rng: &mut ChaCha8Rng,
+    s_lo: f64,
+    s_hi: f64,
+    duration_secs: f64,
+    first_instance: u16,
+) -> Vec<Actor> {
     let mut actors = Vec::new();
     let mut instance = first_instance;
     let mut next_instance = || {
         let id = instance;
-        instance = if instance == u16::MAX { 1 } else { instance + 1 };
+        instance = if instance == u16::MAX {
+            1
+        } else {
+            instance + 1
+        };
         id
     };
     // Oncoming traffic flows at one speed, so cars in the same lane never drive through each other.
@@ -162,7 +206,11 @@ pub fn generate(rng: &mut ChaCha8Rng, s_lo: f64, s_hi: f64, duration_secs: f64, 
     while s < s_end {
         actors.push(Actor {
             body: Body::Car(CarShape::random(rng)),
-            motion: Motion::Along { s0: s, d: LANE_OFFSET, speed: -oncoming_speed },
+            motion: Motion::Along {
+                s0: s,
+                d: LANE_OFFSET,
+                speed: -oncoming_speed,
+            },
             instance: next_instance(),
         });
         s += rng.random_range(22.0..70.0);
@@ -186,8 +234,15 @@ pub fn generate(rng: &mut ChaCha8Rng, s_lo: f64, s_hi: f64, duration_secs: f64, 
         while s < s_hi + walk_margin {
             let speed = rng.random_range(1.0..1.6) * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
             actors.push(Actor {
-                body: Body::Person { height: rng.random_range(1.55..1.9), albedo: rng.random_range(0.15..0.45) },
-                motion: Motion::Along { s0: s, d: side * rng.random_range(6.9..SIDEWALK_OUTER - 0.6), speed },
+                body: Body::Person {
+                    height: rng.random_range(1.55..1.9),
+                    albedo: rng.random_range(0.25..0.5),
+                },
+                motion: Motion::Along {
+                    s0: s,
+                    d: side * rng.random_range(6.9..SIDEWALK_OUTER - 0.6),
+                    speed,
+                },
                 instance: next_instance(),
             });
             s += rng.random_range(12.0..45.0);

@@ -46,7 +46,10 @@ impl Reach {
             let cy = ((p.y - origin.1) / CELL) as i64;
             for y in (cy - span).max(0)..(cy + span + 1).min(height as i64) {
                 for x in (cx - span).max(0)..(cx + span + 1).min(width as i64) {
-                    let center = (origin.0 + (x as f64 + 0.5) * CELL, origin.1 + (y as f64 + 0.5) * CELL);
+                    let center = (
+                        origin.0 + (x as f64 + 0.5) * CELL,
+                        origin.1 + (y as f64 + 0.5) * CELL,
+                    );
                     let distance = (center.0 - p.x).powi(2) + (center.1 - p.y).powi(2);
                     let cell = y as usize * width + x as usize;
                     if distance < best[cell] {
@@ -56,7 +59,14 @@ impl Reach {
                 }
             }
         }
-        Self { origin, width, height, nearest, positions, radius }
+        Self {
+            origin,
+            width,
+            height,
+            nearest,
+            positions,
+            radius,
+        }
     }
 
     /// The scan nearest to `point` if `point` is within `radius` of it.
@@ -68,7 +78,8 @@ impl Reach {
         }
         let index = self.nearest[y as usize * self.width + x as usize];
         let position = self.positions.get(index as usize)?;
-        let distance = (position.x - f64::from(point.x)).powi(2) + (position.y - f64::from(point.y)).powi(2);
+        let distance =
+            (position.x - f64::from(point.x)).powi(2) + (position.y - f64::from(point.y)).powi(2);
         (distance <= self.radius * self.radius).then_some(index as usize)
     }
 }
@@ -115,14 +126,17 @@ fn sample_part(part: &Part, spacing: f32, out: &mut Vec<Vector>) {
             for i in 0..along {
                 let center = c.segment.a + axis * ((i as f32 + 0.5) / along as f32);
                 for k in 0..around {
-                    let angle = std::f32::consts::TAU * (k as f32 + 0.5 * (i % 2) as f32) / around as f32;
+                    let angle =
+                        std::f32::consts::TAU * (k as f32 + 0.5 * (i % 2) as f32) / around as f32;
                     out.push(center + (e1 * angle.cos() + e2 * angle.sin()) * c.radius);
                 }
             }
             // The upper cap; the lower one is buried in the ground.
             sphere_points(c.segment.b, c.radius, spacing, Some(direction), out);
         }
-        Primitive::Ball { shape, center } => sphere_points(*center, shape.radius, spacing, None, out),
+        Primitive::Ball { shape, center } => {
+            sphere_points(*center, shape.radius, spacing, None, out)
+        }
         Primitive::Cone { shape, pose } => {
             let rings = ((2.0 * shape.half_height / spacing).ceil() as usize).max(1);
             for i in 0..rings {
@@ -132,7 +146,11 @@ fn sample_part(part: &Part, spacing: f32, out: &mut Vec<Vector>) {
                 let around = ((std::f32::consts::TAU * radius / spacing).ceil() as usize).max(3);
                 for k in 0..around {
                     let angle = std::f32::consts::TAU * k as f32 / around as f32;
-                    out.push(pose.transform_point(Vector::new(radius * angle.cos(), y, radius * angle.sin())));
+                    out.push(pose.transform_point(Vector::new(
+                        radius * angle.cos(),
+                        y,
+                        radius * angle.sin(),
+                    )));
                 }
             }
         }
@@ -141,7 +159,16 @@ fn sample_part(part: &Part, spacing: f32, out: &mut Vec<Vector>) {
 
 /// Cell centres of a `2hu × 2hv` rectangle at `center` spanned by unit vectors `u`, `v`.
 #[allow(clippy::too_many_arguments)]
-fn lattice_2d(pose: &ParryPose, center: Vector, u: Vector, v: Vector, hu: f32, hv: f32, spacing: f32, out: &mut Vec<Vector>) {
+fn lattice_2d(
+    pose: &ParryPose,
+    center: Vector,
+    u: Vector,
+    v: Vector,
+    hu: f32,
+    hv: f32,
+    spacing: f32,
+    out: &mut Vec<Vector>,
+) {
     let nu = ((2.0 * hu / spacing).ceil() as usize).max(1);
     let nv = ((2.0 * hv / spacing).ceil() as usize).max(1);
     for i in 0..nu {
@@ -154,7 +181,13 @@ fn lattice_2d(pose: &ParryPose, center: Vector, u: Vector, v: Vector, hu: f32, h
 }
 
 /// A Fibonacci lattice on a sphere (or, with `hemisphere`, on the half facing that direction).
-fn sphere_points(center: Vector, radius: f32, spacing: f32, hemisphere: Option<Vector>, out: &mut Vec<Vector>) {
+fn sphere_points(
+    center: Vector,
+    radius: f32,
+    spacing: f32,
+    hemisphere: Option<Vector>,
+    out: &mut Vec<Vector>,
+) {
     let area = 4.0 * std::f32::consts::PI * radius * radius;
     let count = ((area / (spacing * spacing)).ceil() as usize).max(8);
     let golden = std::f32::consts::PI * (3.0 - 5.0f32.sqrt());
@@ -172,7 +205,12 @@ fn sphere_points(center: Vector, radius: f32, spacing: f32, hemisphere: Option<V
 
 /// Whether the sensor at `world_from_lidar` sees `point` (in its field of view and range, with
 /// nothing static in between).
-fn visible_from(statics: &[&PartSet], sensor: &Hdl64e, world_from_lidar: &Pose, point: Vector) -> bool {
+fn visible_from(
+    statics: &[&PartSet],
+    sensor: &Hdl64e,
+    world_from_lidar: &Pose,
+    point: Vector,
+) -> bool {
     let origin = world_from_lidar.translation();
     let offset = Vector3::new(f64::from(point.x), f64::from(point.y), f64::from(point.z)) - origin;
     let distance = offset.norm();
@@ -181,7 +219,10 @@ fn visible_from(statics: &[&PartSet], sensor: &Hdl64e, world_from_lidar: &Pose, 
     }
     let local = world_from_lidar.rotation_matrix().transpose() * offset;
     let elevation = (local.z / distance).asin();
-    let (top, bottom) = (sensor.elevations[0], sensor.elevations[sensor.elevations.len() - 1]);
+    let (top, bottom) = (
+        sensor.elevations[0],
+        sensor.elevations[sensor.elevations.len() - 1],
+    );
     if elevation > top + 0.002 || elevation < bottom - 0.002 {
         return false;
     }
@@ -215,8 +256,10 @@ pub fn sample(
     } else {
         1.0
     };
-    // Viewpoints besides the nearest scan: 15 m and 30 m further along the drive each way.
-    let hop = ((15.0 / step).round() as usize).max(1);
+    // Viewpoints: the nearest scan, its neighbours (which see what falls just outside the nearest
+    // one's vertical field of view) and scans 15 m and 30 m further along the drive each way.
+    let hop = ((15.0 / step).round() as i64).max(4);
+    let offsets = [0, -1, 1, -3, 3, -hop, hop, -2 * hop, 2 * hop];
     let reach = Reach::new(positions, radius);
     let last = world_from_lidar.len() - 1;
     let parts: Vec<&Part> = statics.iter().flat_map(|set| set.parts()).collect();
@@ -228,22 +271,18 @@ pub fn sample(
             let mut kept = SensorScan::default();
             let intensity = (part.surface.albedo * 100.0).round() / 100.0;
             for point in candidates {
-                let Some(nearest) = reach.nearest_scan(point) else { continue };
+                let Some(nearest) = reach.nearest_scan(point) else {
+                    continue;
+                };
                 if solids.buries(point, 0.02) {
                     continue;
                 }
-                let viewpoints = [
-                    Some(nearest),
-                    nearest.checked_sub(hop),
-                    (nearest + hop <= last).then_some(nearest + hop),
-                    nearest.checked_sub(2 * hop),
-                    (nearest + 2 * hop <= last).then_some(nearest + 2 * hop),
-                ];
-                if viewpoints
-                    .into_iter()
-                    .flatten()
-                    .any(|view| visible_from(statics, sensor, &world_from_lidar[view], point))
-                {
+                let seen = offsets.iter().any(|&offset| {
+                    let view = nearest as i64 + offset;
+                    (0..=last as i64).contains(&view)
+                        && visible_from(statics, sensor, &world_from_lidar[view as usize], point)
+                });
+                if seen {
                     kept.points.push([point.x, point.y, point.z, intensity]);
                     kept.labels.push(part.surface.label_value());
                 }
@@ -269,20 +308,41 @@ mod tests {
     fn lattices_cover_surfaces_at_the_requested_spacing() {
         let surface = Surface::new(40, 0, 0.3);
         let triangle = Part::new(
-            Primitive::Triangle(Triangle::new(Vector::ZERO, Vector::new(1.0, 0.0, 0.0), Vector::new(0.0, 1.0, 0.0))),
+            Primitive::Triangle(Triangle::new(
+                Vector::ZERO,
+                Vector::new(1.0, 0.0, 0.0),
+                Vector::new(0.0, 1.0, 0.0),
+            )),
             surface,
         );
         let mut points = Vec::new();
         sample_part(&triangle, 0.1, &mut points);
         assert_eq!(points.len(), 100);
-        assert!(points.iter().all(|p| p.x > 0.0 && p.y > 0.0 && p.x + p.y < 1.0 && p.z == 0.0));
+        assert!(
+            points
+                .iter()
+                .all(|p| p.x > 0.0 && p.y > 0.0 && p.x + p.y < 1.0 && p.z == 0.0)
+        );
         let mut points = Vec::new();
-        let ball = Part::new(Primitive::Ball { shape: Ball::new(1.0), center: Vector::new(0.0, 0.0, 5.0) }, surface);
+        let ball = Part::new(
+            Primitive::Ball {
+                shape: Ball::new(1.0),
+                center: Vector::new(0.0, 0.0, 5.0),
+            },
+            surface,
+        );
         sample_part(&ball, 0.1, &mut points);
         assert!((points.len() as f32 - 4.0 * std::f32::consts::PI / 0.01).abs() < 2.0);
-        assert!(points.iter().all(|p| ((*p - Vector::new(0.0, 0.0, 5.0)).length() - 1.0).abs() < 1e-5));
+        assert!(
+            points
+                .iter()
+                .all(|p| ((*p - Vector::new(0.0, 0.0, 5.0)).length() - 1.0).abs() < 1e-5)
+        );
         let mut points = Vec::new();
-        let cuboid = Part::new(Primitive::oriented_box(Vector::ZERO, Vector::new(1.0, 0.5, 0.5), 0.7), surface);
+        let cuboid = Part::new(
+            Primitive::oriented_box(Vector::ZERO, Vector::new(1.0, 0.5, 0.5), 0.7),
+            surface,
+        );
         sample_part(&cuboid, 0.1, &mut points);
         // Five faces: 2 of 1×1 m, 2 of 2×1 m, a 2×1 m top: 800 samples of 1 cm².
         assert_eq!(points.len(), 800);
@@ -292,20 +352,38 @@ mod tests {
             surface,
         );
         sample_part(&capsule, 0.05, &mut points);
-        assert!(points.iter().all(|p| (p.x * p.x + p.y * p.y).sqrt() <= 0.1 + 1e-5));
+        assert!(
+            points
+                .iter()
+                .all(|p| (p.x * p.x + p.y * p.y).sqrt() <= 0.1 + 1e-5)
+        );
     }
 
     #[test]
     fn hidden_and_far_samples_are_dropped() {
         let surface = Surface::new(40, 0, 0.3);
-        let ground = |a: Vector, b: Vector, c: Vector| Part::new(Primitive::Triangle(Triangle::new(a, b, c)), surface);
+        let ground = |a: Vector, b: Vector, c: Vector| {
+            Part::new(Primitive::Triangle(Triangle::new(a, b, c)), surface)
+        };
         let wall = Part::new(
-            Primitive::oriented_box(Vector::new(10.0, 0.0, 1.0), Vector::new(0.2, 30.0, 3.0), 0.0),
+            Primitive::oriented_box(
+                Vector::new(10.0, 0.0, 1.0),
+                Vector::new(0.2, 30.0, 3.0),
+                0.0,
+            ),
             Surface::new(50, 0, 0.4),
         );
         let statics = PartSet::new(vec![
-            ground(Vector::new(-60.0, -60.0, 0.0), Vector::new(60.0, -60.0, 0.0), Vector::new(60.0, 60.0, 0.0)),
-            ground(Vector::new(-60.0, -60.0, 0.0), Vector::new(60.0, 60.0, 0.0), Vector::new(-60.0, 60.0, 0.0)),
+            ground(
+                Vector::new(-60.0, -60.0, 0.0),
+                Vector::new(60.0, -60.0, 0.0),
+                Vector::new(60.0, 60.0, 0.0),
+            ),
+            ground(
+                Vector::new(-60.0, -60.0, 0.0),
+                Vector::new(60.0, 60.0, 0.0),
+                Vector::new(-60.0, 60.0, 0.0),
+            ),
             wall,
         ]);
         let sensor = Hdl64e::kitti(360).unwrap();
@@ -319,7 +397,12 @@ mod tests {
             assert!(p[0] <= 10.2 + 1e-3, "{p:?}");
         }
         // The wall's face towards the sensor is there, but not above the +2° beam.
-        let wall_points: Vec<_> = cloud.points.iter().zip(&cloud.labels).filter(|(_, l)| **l == 50).collect();
+        let wall_points: Vec<_> = cloud
+            .points
+            .iter()
+            .zip(&cloud.labels)
+            .filter(|(_, l)| **l == 50)
+            .collect();
         assert!(!wall_points.is_empty());
         assert!(wall_points.iter().all(|(p, _)| {
             let horizontal = (p[0] * p[0] + p[1] * p[1]).sqrt();

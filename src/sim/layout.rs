@@ -17,10 +17,40 @@ use crate::geometry::Pose;
 
 /// KITTI odometry sequence 00's camera projection matrices `P0`..`P3` (row-major 3×4).
 pub const KITTI_PROJECTIONS: [[f64; 12]; 4] = [
-    [718.856, 0.0, 607.1928, 0.0, 0.0, 718.856, 185.2157, 0.0, 0.0, 0.0, 1.0, 0.0],
-    [718.856, 0.0, 607.1928, -386.1448, 0.0, 718.856, 185.2157, 0.0, 0.0, 0.0, 1.0, 0.0],
-    [718.856, 0.0, 607.1928, 45.38225, 0.0, 718.856, 185.2157, -0.1130887, 0.0, 0.0, 1.0, 0.003779761],
-    [718.856, 0.0, 607.1928, -337.2877, 0.0, 718.856, 185.2157, 2.369057, 0.0, 0.0, 1.0, 0.004915215],
+    [
+        718.856, 0.0, 607.1928, 0.0, 0.0, 718.856, 185.2157, 0.0, 0.0, 0.0, 1.0, 0.0,
+    ],
+    [
+        718.856, 0.0, 607.1928, -386.1448, 0.0, 718.856, 185.2157, 0.0, 0.0, 0.0, 1.0, 0.0,
+    ],
+    [
+        718.856,
+        0.0,
+        607.1928,
+        45.38225,
+        0.0,
+        718.856,
+        185.2157,
+        -0.1130887,
+        0.0,
+        0.0,
+        1.0,
+        0.003779761,
+    ],
+    [
+        718.856,
+        0.0,
+        607.1928,
+        -337.2877,
+        0.0,
+        718.856,
+        185.2157,
+        2.369057,
+        0.0,
+        0.0,
+        1.0,
+        0.004915215,
+    ],
 ];
 
 /// KITTI odometry sequence 00's `Tr` (velodyne → camera 0), row-major 3×4. Like the real one it
@@ -88,8 +118,12 @@ pub const KITTI360_POSE_FROM_CAMERAS: [[f64; 12]; 4] = [
         0.0983468786,
         -0.6445626907,
     ],
-    [1.0, 0.0, 0.0, 0.73, 0.0, 0.0, -1.0, -0.79, 0.0, 1.0, 0.0, -0.68],
-    [-1.0, 0.0, 0.0, 0.73, 0.0, 0.0, 1.0, 0.81, 0.0, 1.0, 0.0, -0.68],
+    [
+        1.0, 0.0, 0.0, 0.73, 0.0, 0.0, -1.0, -0.79, 0.0, 1.0, 0.0, -0.68,
+    ],
+    [
+        -1.0, 0.0, 0.0, 0.73, 0.0, 0.0, 1.0, 0.81, 0.0, 1.0, 0.0, -0.68,
+    ],
 ];
 
 /// Start time of the KITTI-360 drives' timestamps (sequence 0000's first scan).
@@ -123,7 +157,8 @@ pub fn kitti360_pose_omitted(frame: usize) -> bool {
 }
 
 fn invert(pose: &Pose, what: &str) -> Result<Pose> {
-    pose.inverse().ok_or_else(|| Error::invalid(format!("{what} is singular")))
+    pose.inverse()
+        .ok_or_else(|| Error::invalid(format!("{what} is singular")))
 }
 
 /// Formats like C's `%.*e` (`1.037359e-01`): Rust's `{:e}` writes `1.037359e-1`.
@@ -188,7 +223,10 @@ impl SemanticKittiWriter {
         let sequence_dir = out_dir.join("sequences").join(sequence);
         create_dir(&sequence_dir.join("velodyne"))?;
         create_dir(&sequence_dir.join("labels"))?;
-        Ok(Self { sequence_dir, files: Vec::new() })
+        Ok(Self {
+            sequence_dir,
+            files: Vec::new(),
+        })
     }
 
     pub fn sequence_dir(&self) -> &Path {
@@ -197,8 +235,14 @@ impl SemanticKittiWriter {
 
     /// Writes `velodyne/NNNNNN.bin` and `labels/NNNNNN.label`, one `write` each.
     pub fn write_scan(&mut self, index: usize, scan: &SensorScan) -> Result<()> {
-        let bin = self.sequence_dir.join("velodyne").join(format!("{index:06}.bin"));
-        let label = self.sequence_dir.join("labels").join(format!("{index:06}.label"));
+        let bin = self
+            .sequence_dir
+            .join("velodyne")
+            .join(format!("{index:06}.bin"));
+        let label = self
+            .sequence_dir
+            .join("labels")
+            .join(format!("{index:06}.label"));
         write_file(&bin, &encode_points(&scan.points))?;
         write_file(&label, &encode_labels(&scan.labels))?;
         self.files.push(bin);
@@ -219,7 +263,11 @@ impl SemanticKittiWriter {
 
     /// Writes `calib.txt`, `poses.txt` and `times.txt` for LiDAR poses given in any world frame
     /// (they are re-expressed relative to the first scan).
-    pub fn finish(mut self, world_from_lidar: &[Pose], timestamps_secs: &[f64]) -> Result<Vec<PathBuf>> {
+    pub fn finish(
+        mut self,
+        world_from_lidar: &[Pose],
+        timestamps_secs: &[f64],
+    ) -> Result<Vec<PathBuf>> {
         let camera_from_velodyne = kitti_camera_from_velodyne();
         let velodyne_from_camera = invert(&camera_from_velodyne, "Tr")?;
         let mut calib = String::new();
@@ -229,7 +277,9 @@ impl SemanticKittiWriter {
             calib.push('\n');
         }
         calib.push_str("Tr: ");
-        push_numbers(&mut calib, &KITTI_CAMERA_FROM_VELODYNE, |v| c_exponential(v, 12));
+        push_numbers(&mut calib, &KITTI_CAMERA_FROM_VELODYNE, |v| {
+            c_exponential(v, 12)
+        });
         calib.push('\n');
         let calib_path = self.sequence_dir.join("calib.txt");
         write_file(&calib_path, calib.as_bytes())?;
@@ -241,8 +291,12 @@ impl SemanticKittiWriter {
         let mut poses = String::with_capacity(world_from_lidar.len() * 200);
         for pose in world_from_lidar {
             let relative = first_from_world.compose(pose);
-            let camera = camera_from_velodyne.compose(&relative).compose(&velodyne_from_camera);
-            push_numbers(&mut poses, &camera.to_row_major_3x4(), |v| c_exponential(v, 9));
+            let camera = camera_from_velodyne
+                .compose(&relative)
+                .compose(&velodyne_from_camera);
+            push_numbers(&mut poses, &camera.to_row_major_3x4(), |v| {
+                c_exponential(v, 9)
+            });
             poses.push('\n');
         }
         let poses_path = self.sequence_dir.join("poses.txt");
@@ -282,7 +336,13 @@ impl Kitti360Writer {
         create_dir(&raw_dir.join("velodyne_points").join("data"))?;
         create_dir(&poses_dir)?;
         create_dir(&calibration_dir)?;
-        Ok(Self { raw_dir, poses_dir, calibration_dir, pose_gaps: true, files: Vec::new() })
+        Ok(Self {
+            raw_dir,
+            poses_dir,
+            calibration_dir,
+            pose_gaps: true,
+            files: Vec::new(),
+        })
     }
 
     /// Whether `poses.txt` leaves out the frames [`kitti360_pose_omitted`] names (the default).
@@ -293,7 +353,11 @@ impl Kitti360Writer {
 
     /// The frames of a `frames`-scan drive that `finish` writes without a pose.
     pub fn omitted_frames(&self, frames: usize) -> Vec<usize> {
-        if self.pose_gaps { (0..frames).filter(|&f| kitti360_pose_omitted(f)).collect() } else { Vec::new() }
+        if self.pose_gaps {
+            (0..frames).filter(|&f| kitti360_pose_omitted(f)).collect()
+        } else {
+            Vec::new()
+        }
     }
 
     /// `data_3d_raw/<drive>/`, where the dense ground truth goes.
@@ -303,7 +367,11 @@ impl Kitti360Writer {
 
     /// Writes `velodyne_points/data/FFFFFFFFFF.bin` (KITTI-360 raw scans have no labels).
     pub fn write_scan(&mut self, index: usize, scan: &SensorScan) -> Result<()> {
-        let bin = self.raw_dir.join("velodyne_points").join("data").join(format!("{index:010}.bin"));
+        let bin = self
+            .raw_dir
+            .join("velodyne_points")
+            .join("data")
+            .join(format!("{index:010}.bin"));
         write_file(&bin, &encode_points(&scan.points))?;
         self.files.push(bin);
         Ok(())
@@ -321,7 +389,11 @@ impl Kitti360Writer {
 
     /// Writes timestamps, vehicle poses (leaving out the frames `kitti360_pose_omitted` names),
     /// camera-0 poses and the calibration files. `world_from_lidar` is in the simulation's frame.
-    pub fn finish(mut self, world_from_lidar: &[Pose], timestamps_secs: &[f64]) -> Result<Vec<PathBuf>> {
+    pub fn finish(
+        mut self,
+        world_from_lidar: &[Pose],
+        timestamps_secs: &[f64],
+    ) -> Result<Vec<PathBuf>> {
         let (year, month, day, hour, minute, second, nanos) = KITTI360_START;
         let start = chrono::NaiveDate::from_ymd_opt(year, month, day)
             .and_then(|date| date.and_hms_nano_opt(hour, minute, second, nanos))
@@ -345,7 +417,9 @@ impl Kitti360Writer {
             }
             let vehicle = kitti_from_sim.compose(lidar).compose(&velodyne_from_pose);
             let _ = write!(poses, "{frame} ");
-            push_numbers(&mut poses, &vehicle.to_row_major_3x4(), |v| format!("{v:.9}"));
+            push_numbers(&mut poses, &vehicle.to_row_major_3x4(), |v| {
+                format!("{v:.9}")
+            });
             poses.push('\n');
             let camera: Matrix4<f64> = vehicle.compose(&pose_from_camera).matrix;
             let _ = write!(cameras, "{frame} ");
@@ -359,7 +433,9 @@ impl Kitti360Writer {
         write_file(&cameras_path, cameras.as_bytes())?;
 
         let mut to_velo = String::new();
-        push_numbers(&mut to_velo, &KITTI360_VELODYNE_FROM_CAMERA, |v| format!("{v}"));
+        push_numbers(&mut to_velo, &KITTI360_VELODYNE_FROM_CAMERA, |v| {
+            format!("{v}")
+        });
         to_velo.push('\n');
         let to_velo_path = self.calibration_dir.join("calib_cam_to_velo.txt");
         write_file(&to_velo_path, to_velo.as_bytes())?;
@@ -371,7 +447,13 @@ impl Kitti360Writer {
         }
         let to_pose_path = self.calibration_dir.join("calib_cam_to_pose.txt");
         write_file(&to_pose_path, to_pose.as_bytes())?;
-        self.files.extend([stamps_path, poses_path, cameras_path, to_velo_path, to_pose_path]);
+        self.files.extend([
+            stamps_path,
+            poses_path,
+            cameras_path,
+            to_velo_path,
+            to_pose_path,
+        ]);
         Ok(self.files)
     }
 }
@@ -397,7 +479,10 @@ mod tests {
         assert!(t.z < -0.7 && t.z > -1.0, "{t:?}");
         let r = pose_from_velodyne.rotation_matrix();
         // Velodyne x forward, y left, z up vs. pose x forward, y right, z down: a roll of 180°.
-        assert!(r[(0, 0)] > 0.99 && r[(1, 1)] < -0.99 && r[(2, 2)] < -0.99, "{r}");
+        assert!(
+            r[(0, 0)] > 0.99 && r[(1, 1)] < -0.99 && r[(2, 2)] < -0.99,
+            "{r}"
+        );
     }
 
     #[test]

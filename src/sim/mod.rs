@@ -161,21 +161,41 @@ pub struct Simulation {
 
 impl Simulation {
     /// Plans the drive and generates the scene along it.
-    pub fn new(seed: u64, frames: usize, azimuth_steps: usize, scan_period_secs: f64) -> Result<Self> {
+    pub fn new(
+        seed: u64,
+        frames: usize,
+        azimuth_steps: usize,
+        scan_period_secs: f64,
+    ) -> Result<Self> {
         if frames == 0 {
             return Err(Error::invalid("simulate needs at least one frame"));
         }
         if !(scan_period_secs > 0.001 && scan_period_secs < 10.0) {
-            return Err(Error::invalid(format!("scan period must be in 0.001..10 s, got {scan_period_secs}")));
+            return Err(Error::invalid(format!(
+                "scan period must be in 0.001..10 s, got {scan_period_secs}"
+            )));
         }
         let sensor = Hdl64e::kitti(azimuth_steps)?;
         let motion = EgoMotion::random(&mut ChaCha8Rng::seed_from_u64(stream_seed(seed, 100)));
-        let timestamps_secs =
-            trajectory::scan_timestamps(&mut ChaCha8Rng::seed_from_u64(stream_seed(seed, 101)), frames, scan_period_secs);
+        let timestamps_secs = trajectory::scan_timestamps(
+            &mut ChaCha8Rng::seed_from_u64(stream_seed(seed, 101)),
+            frames,
+            scan_period_secs,
+        );
         let duration = timestamps_secs.last().copied().unwrap_or(0.0);
         let scene = scene::generate(seed, motion.s_at(0.0), motion.s_at(duration), duration);
-        let world_from_lidar = timestamps_secs.iter().map(|&t| motion.world_from_lidar(&scene.street, t)).collect();
-        Ok(Self { scene, motion, sensor, seed, timestamps_secs, world_from_lidar })
+        let world_from_lidar = timestamps_secs
+            .iter()
+            .map(|&t| motion.world_from_lidar(&scene.street, t))
+            .collect();
+        Ok(Self {
+            scene,
+            motion,
+            sensor,
+            seed,
+            timestamps_secs,
+            world_from_lidar,
+        })
     }
 
     pub fn frames(&self) -> usize {
@@ -203,8 +223,14 @@ impl Simulation {
 
     /// Scan `index` in the sensor frame, with moving actors placed at its timestamp.
     pub fn scan(&self, index: usize) -> Result<SensorScan> {
-        let (Some(&time), Some(pose)) = (self.timestamps_secs.get(index), self.world_from_lidar.get(index)) else {
-            return Err(Error::invalid(format!("scan {index} is beyond the {} planned", self.frames())));
+        let (Some(&time), Some(pose)) = (
+            self.timestamps_secs.get(index),
+            self.world_from_lidar.get(index),
+        ) else {
+            return Err(Error::invalid(format!(
+                "scan {index} is beyond the {} planned",
+                self.frames()
+            )));
         };
         let position = pose.translation();
         let dynamics = actors::moving_parts(
@@ -215,18 +241,24 @@ impl Simulation {
             (position.x, position.y),
             f64::from(self.sensor.max_range) + 10.0,
         );
-        Ok(self
-            .sensor
-            .sweep(&[&dynamics, &self.scene.ground, &self.scene.objects], pose, stream_seed(self.seed, 1000 + index as u64)))
+        Ok(self.sensor.sweep(
+            &[&dynamics, &self.scene.objects, &self.scene.ground],
+            pose,
+            stream_seed(self.seed, 1000 + index as u64),
+        ))
     }
 
     /// The dense ground truth in the simulation's world frame.
     pub fn dense_truth(&self, spacing: f32, radius: f64) -> Result<SensorScan> {
         if !(spacing >= 0.005 && spacing <= 10.0) {
-            return Err(Error::invalid(format!("dense truth spacing must be in 0.005..10 m, got {spacing}")));
+            return Err(Error::invalid(format!(
+                "dense truth spacing must be in 0.005..10 m, got {spacing}"
+            )));
         }
         if !(radius > 0.0 && radius <= 1000.0) {
-            return Err(Error::invalid(format!("dense truth radius must be in 0..1000 m, got {radius}")));
+            return Err(Error::invalid(format!(
+                "dense truth radius must be in 0..1000 m, got {radius}"
+            )));
         }
         Ok(dense::sample(
             &[&self.scene.ground, &self.scene.objects],
@@ -241,7 +273,9 @@ impl Simulation {
 
 fn check_sequence(sequence: &str) -> Result<()> {
     if sequence.is_empty() || sequence.len() > 4 || !sequence.bytes().all(|b| b.is_ascii_digit()) {
-        return Err(Error::invalid(format!("sequence must be 1-4 digits (\"00\", \"0000\"), got {sequence:?}")));
+        return Err(Error::invalid(format!(
+            "sequence must be 1-4 digits (\"00\", \"0000\"), got {sequence:?}"
+        )));
     }
     Ok(())
 }
@@ -261,14 +295,26 @@ enum Writer {
 
 /// Simulates `opts.frames` scans and writes them in `opts.layout`, calling `on_scan(done, total)`
 /// after each scan.
-pub fn simulate(opts: &SimulateOptions, on_scan: &mut dyn FnMut(usize, usize)) -> Result<SimulateSummary> {
+pub fn simulate(
+    opts: &SimulateOptions,
+    on_scan: &mut dyn FnMut(usize, usize),
+) -> Result<SimulateSummary> {
     let start = Instant::now();
     check_sequence(&opts.sequence)?;
-    let simulation = Simulation::new(opts.seed, opts.frames, opts.azimuth_steps, opts.scan_period_secs)?;
+    let simulation = Simulation::new(
+        opts.seed,
+        opts.frames,
+        opts.azimuth_steps,
+        opts.scan_period_secs,
+    )?;
     let scene_secs = start.elapsed().as_secs_f64();
     let mut writer = match opts.layout {
-        Layout::SemanticKitti => Writer::SemanticKitti(SemanticKittiWriter::create(&opts.out_dir, &opts.sequence)?),
-        Layout::Kitti360 => Writer::Kitti360(Kitti360Writer::create(&opts.out_dir, &opts.sequence)?.with_pose_gaps(opts.pose_gaps)),
+        Layout::SemanticKitti => {
+            Writer::SemanticKitti(SemanticKittiWriter::create(&opts.out_dir, &opts.sequence)?)
+        }
+        Layout::Kitti360 => Writer::Kitti360(
+            Kitti360Writer::create(&opts.out_dir, &opts.sequence)?.with_pose_gaps(opts.pose_gaps),
+        ),
     };
     let loop_start = Instant::now();
     let (mut total_points, mut min_points, mut max_points) = (0usize, usize::MAX, 0usize);
@@ -286,7 +332,8 @@ pub fn simulate(opts: &SimulateOptions, on_scan: &mut dyn FnMut(usize, usize)) -
     let seconds_per_scan = loop_start.elapsed().as_secs_f64() / simulation.frames() as f64;
     let mut dense_truth_points = None;
     if opts.dense_truth {
-        let mut cloud = simulation.dense_truth(opts.dense_truth_spacing, opts.dense_truth_radius)?;
+        let mut cloud =
+            simulation.dense_truth(opts.dense_truth_spacing, opts.dense_truth_radius)?;
         dense_truth_points = Some(cloud.points.len());
         match &mut writer {
             Writer::SemanticKitti(w) => {
@@ -303,10 +350,16 @@ pub fn simulate(opts: &SimulateOptions, on_scan: &mut dyn FnMut(usize, usize)) -
         }
     }
     let (files, frames_without_pose) = match writer {
-        Writer::SemanticKitti(w) => (w.finish(&simulation.world_from_lidar, &simulation.timestamps_secs)?, Vec::new()),
+        Writer::SemanticKitti(w) => (
+            w.finish(&simulation.world_from_lidar, &simulation.timestamps_secs)?,
+            Vec::new(),
+        ),
         Writer::Kitti360(w) => {
             let omitted = w.omitted_frames(simulation.frames());
-            (w.finish(&simulation.world_from_lidar, &simulation.timestamps_secs)?, omitted)
+            (
+                w.finish(&simulation.world_from_lidar, &simulation.timestamps_secs)?,
+                omitted,
+            )
         }
     };
     Ok(SimulateSummary {
@@ -338,7 +391,9 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
     let runs = runs.max(1);
     let frames = 50;
     let mut rows = Vec::new();
-    let (scene_runs, simulation) = time_runs(runs.min(3), || Simulation::new(7, frames, DEFAULT_AZIMUTH_STEPS, 0.1));
+    let (scene_runs, simulation) = time_runs(runs.min(3), || {
+        Simulation::new(7, frames, DEFAULT_AZIMUTH_STEPS, 0.1)
+    });
     let simulation = simulation.ok_or_else(|| Error::invalid("no benchmark run"))??;
     rows.push(BenchRow::new(
         "sim: scene generation (50-frame street)",
@@ -359,14 +414,25 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
             format!("sim: one sweep, ray casting + sensor model, {threads} thread(s)"),
             "s",
             seconds,
-            format!("{} rays, {points} points; target <= 0.03 s on 2 threads", simulation.sensor().rays()),
+            format!(
+                "{} rays, {points} points; target <= 0.03 s on 2 threads",
+                simulation.sensor().rays()
+            ),
         ));
     }
-    let unique = format!("lidar-mcap-sim-bench-{}-{}", std::process::id(), start_nanos());
+    let unique = format!(
+        "lidar-mcap-sim-bench-{}-{}",
+        std::process::id(),
+        start_nanos()
+    );
     let out_dir = std::env::temp_dir().join(unique);
     for threads in [1, 2] {
         let pool = thread_pool(threads)?;
-        let options = SimulateOptions { out_dir: out_dir.clone(), frames: 20, ..SimulateOptions::default() };
+        let options = SimulateOptions {
+            out_dir: out_dir.clone(),
+            frames: 20,
+            ..SimulateOptions::default()
+        };
         let mut per_scan = Vec::new();
         let mut throughput = Vec::new();
         for _ in 0..runs.min(3) {
@@ -380,8 +446,16 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
             per_scan,
             "target <= 0.1 s on 1 thread (the sensor's 10 Hz)",
         ));
-        let note = format!("20 scans incl. scene generation; median {:.1} scans/s", median(&throughput));
-        rows.push(BenchRow::new(format!("sim: simulate throughput, {threads} thread(s)"), "scans/s", throughput, note));
+        let note = format!(
+            "20 scans incl. scene generation; median {:.1} scans/s",
+            median(&throughput)
+        );
+        rows.push(BenchRow::new(
+            format!("sim: simulate throughput, {threads} thread(s)"),
+            "scans/s",
+            throughput,
+            note,
+        ));
     }
     std::fs::remove_dir_all(&out_dir).map_err(|source| Error::io(&out_dir, source))?;
     Ok(rows)
@@ -401,7 +475,12 @@ mod tests;
 pub fn debug_profile() {
     fn cpu() -> f64 {
         let stat = std::fs::read_to_string("/proc/self/stat").unwrap();
-        let fields: Vec<&str> = stat.rsplit_once(')').unwrap().1.split_whitespace().collect();
+        let fields: Vec<&str> = stat
+            .rsplit_once(')')
+            .unwrap()
+            .1
+            .split_whitespace()
+            .collect();
         (fields[11].parse::<f64>().unwrap() + fields[12].parse::<f64>().unwrap()) / 100.0
     }
     let sim = Simulation::new(7, 50, DEFAULT_AZIMUTH_STEPS, 0.1).unwrap();
@@ -412,13 +491,31 @@ pub fn debug_profile() {
     let empty = world::PartSet::new(Vec::new());
     let pose = sim.world_from_lidar[0];
     let pool = thread_pool(1).unwrap();
-    let variants: Vec<(&str, Vec<&world::PartSet>)> = vec![("one bvh", vec![statics]), ("ground then objects", vec![&empty, g, o]), ("objects then ground", vec![o, g]), ("ground", vec![g]), ("objects", vec![o])];
+    let variants: Vec<(&str, Vec<&world::PartSet>)> = vec![
+        ("one bvh", vec![statics]),
+        ("ground then objects", vec![&empty, g, o]),
+        ("objects then ground", vec![o, g]),
+        ("ground", vec![g]),
+        ("objects", vec![o]),
+        ("nothing", vec![]),
+    ];
     for (name, set) in variants {
         let c0 = cpu();
         let w0 = Instant::now();
         let n = 20;
         let mut points = 0;
-        for _ in 0..n { points = pool.install(|| sim.sensor.sweep(&set, &pose, 1)).points.len(); }
-        eprintln!("{name}: {} parts, cpu {:.4} s/sweep, wall {:.4}, {} points", set.iter().map(|s| s.len()).sum::<usize>(), (cpu() - c0) / n as f64, w0.elapsed().as_secs_f64() / n as f64, points);
+        for _ in 0..n {
+            points = pool
+                .install(|| sim.sensor.sweep(&set, &pose, 1))
+                .points
+                .len();
+        }
+        eprintln!(
+            "{name}: {} parts, cpu {:.4} s/sweep, wall {:.4}, {} points",
+            set.iter().map(|s| s.len()).sum::<usize>(),
+            (cpu() - c0) / n as f64,
+            w0.elapsed().as_secs_f64() / n as f64,
+            points
+        );
     }
 }

@@ -16,7 +16,7 @@ use super::street::{GroundKind, PARKING_INNER, ROAD_HALF_WIDTH, SIDEWALK_OUTER, 
 use super::world::{Part, PartSet, Primitive, Surface};
 
 /// Length of a ground-mesh row along the street, metres.
-const GROUND_ROW: f64 = 2.0;
+const GROUND_ROW: f64 = 1.0;
 
 /// Derives an independent stream seed from the user's seed and a stream tag (SplitMix64).
 pub fn stream_seed(seed: u64, stream: u64) -> u64 {
@@ -67,11 +67,23 @@ impl Placer<'_> {
 
     /// A box aligned with the street at `s`: `along` × `across` × `height` metres, its centre
     /// at lateral offset `d`, its bottom at `bottom` (world z).
-    fn street_box(&mut self, s: f64, d: f64, along: f64, across: f64, bottom: f32, height: f32, surface: Surface) {
+    fn street_box(
+        &mut self,
+        s: f64,
+        d: f64,
+        along: f64,
+        across: f64,
+        bottom: f32,
+        height: f32,
+        surface: Surface,
+    ) {
         let base = self.ground(s, d);
         let center = Vector::new(base.x, base.y, bottom + 0.5 * height);
         let half = Vector::new(0.5 * along as f32, 0.5 * across as f32, 0.5 * height);
-        self.parts.push(Part::new(Primitive::oriented_box(center, half, self.heading(s)), surface));
+        self.parts.push(Part::new(
+            Primitive::oriented_box(center, half, self.heading(s)),
+            surface,
+        ));
     }
 
     fn vertical_capsule(&mut self, s: f64, d: f64, height: f32, radius: f32, surface: Surface) {
@@ -87,16 +99,28 @@ impl Placer<'_> {
     }
 
     fn ball(&mut self, center: Vector, radius: f32, surface: Surface) {
-        self.parts.push(Part::new(Primitive::Ball { shape: Ball::new(radius), center }, surface));
+        self.parts.push(Part::new(
+            Primitive::Ball {
+                shape: Ball::new(radius),
+                center,
+            },
+            surface,
+        ));
     }
 
     fn tree(&mut self, rng: &mut ChaCha8Rng, s: f64, d: f64) {
         let trunk_height = rng.random_range(2.0..3.6);
         let trunk_radius = rng.random_range(0.11..0.25);
-        self.vertical_capsule(s, d, trunk_height, trunk_radius, Surface::new(semantic::TRUNK, 0, 0.3));
+        self.vertical_capsule(
+            s,
+            d,
+            trunk_height,
+            trunk_radius,
+            Surface::new(semantic::TRUNK, 0, 0.4),
+        );
         let base = self.ground(s, d);
         let crown = rng.random_range(1.5..2.9);
-        let leaves = Surface::new(semantic::VEGETATION, 0, rng.random_range(0.38..0.55));
+        let leaves = Surface::new(semantic::VEGETATION, 0, rng.random_range(0.45..0.65));
         let top = base + Vector::new(0.0, 0.0, trunk_height + 0.7 * crown);
         self.ball(top, crown, leaves);
         for _ in 0..rng.random_range(0..3) {
@@ -112,7 +136,7 @@ impl Placer<'_> {
     fn bush(&mut self, rng: &mut ChaCha8Rng, s: f64, d: f64) {
         let radius = rng.random_range(0.5..1.3);
         let base = self.ground(s, d);
-        let leaves = Surface::new(semantic::VEGETATION, 0, rng.random_range(0.35..0.5));
+        let leaves = Surface::new(semantic::VEGETATION, 0, rng.random_range(0.45..0.6));
         self.ball(base + Vector::new(0.0, 0.0, 0.4 * radius), radius, leaves);
     }
 }
@@ -121,9 +145,13 @@ impl Placer<'_> {
 fn parking_stretches(rng: &mut ChaCha8Rng, s_lo: f64, s_hi: f64) -> Vec<(f64, f64)> {
     let mut stretches = Vec::new();
     let mut s = s_lo;
-    let mut parking = rng.random_bool(0.7);
+    let mut parking = rng.random_bool(0.5);
     while s < s_hi {
-        let length = if parking { rng.random_range(40.0..160.0) } else { rng.random_range(20.0..70.0) };
+        let length = if parking {
+            rng.random_range(30.0..100.0)
+        } else {
+            rng.random_range(30.0..120.0)
+        };
         if parking {
             stretches.push((s, s + length));
         }
@@ -152,14 +180,20 @@ fn ground(placer: &mut Placer<'_>, s_lo: f64, s_hi: f64, parking: [&[(f64, f64)]
             let side = usize::from(d_mid > 0.0);
             let kind = Street::ground_kind(d_mid, in_stretches(parking[side], s_mid));
             let surface = match kind {
-                GroundKind::Road => Surface::new(semantic::ROAD, 0, 0.24),
-                GroundKind::Parking => Surface::new(semantic::PARKING, 0, 0.27),
-                GroundKind::Sidewalk => Surface::new(semantic::SIDEWALK, 0, 0.34),
-                GroundKind::Terrain => Surface::new(semantic::TERRAIN, 0, 0.4),
+                GroundKind::Road => Surface::new(semantic::ROAD, 0, 0.36),
+                GroundKind::Parking => Surface::new(semantic::PARKING, 0, 0.38),
+                GroundKind::Sidewalk => Surface::new(semantic::SIDEWALK, 0, 0.42),
+                GroundKind::Terrain => Surface::new(semantic::TERRAIN, 0, 0.45),
             };
             let (a, b, c, e) = (previous[j], previous[j + 1], current[j], current[j + 1]);
-            placer.parts.push(Part::new(Primitive::Triangle(Triangle::new(a, c, e)), surface));
-            placer.parts.push(Part::new(Primitive::Triangle(Triangle::new(a, e, b)), surface));
+            placer.parts.push(Part::new(
+                Primitive::Triangle(Triangle::new(a, c, e)),
+                surface,
+            ));
+            placer.parts.push(Part::new(
+                Primitive::Triangle(Triangle::new(a, e, b)),
+                surface,
+            ));
         }
         previous = current;
     }
@@ -176,20 +210,35 @@ fn buildings(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s_lo: f64
             s += gap;
         }
         let width = rng.random_range(8.0..26.0);
-        let setback = if rng.random_bool(0.4) { 0.0 } else { rng.random_range(0.5..5.0) };
+        let setback = if rng.random_bool(0.4) {
+            0.0
+        } else {
+            rng.random_range(0.5..5.0)
+        };
         let depth = rng.random_range(8.0..16.0);
         let height: f32 = rng.random_range(5.0..19.0);
         let s_mid = s + 0.5 * width;
         let front = SIDEWALK_OUTER + setback;
-        let corners = [placer.ground(s, side * front).z, placer.ground(s + width, side * front).z];
+        let corners = [
+            placer.ground(s, side * front).z,
+            placer.ground(s + width, side * front).z,
+        ];
         let bottom = corners[0].min(corners[1]) - 0.8;
-        let wall = Surface::new(semantic::BUILDING, 0, rng.random_range(0.2..0.5));
+        let wall = Surface::new(semantic::BUILDING, 0, rng.random_range(0.3..0.6));
         if rng.random_bool(0.35) && height > 8.0 {
             // Upper storeys set back from the ground-floor façade.
             let lower: f32 = rng.random_range(3.5..6.0);
             let recess = rng.random_range(1.5..3.0);
             let ground_level = corners[0].max(corners[1]);
-            placer.street_box(s_mid, side * (front + 0.5 * depth), width, depth, bottom, ground_level - bottom + lower, wall);
+            placer.street_box(
+                s_mid,
+                side * (front + 0.5 * depth),
+                width,
+                depth,
+                bottom,
+                ground_level - bottom + lower,
+                wall,
+            );
             placer.street_box(
                 s_mid,
                 side * (front + recess + 0.5 * (depth - recess)),
@@ -200,25 +249,57 @@ fn buildings(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s_lo: f64
                 wall,
             );
         } else {
-            placer.street_box(s_mid, side * (front + 0.5 * depth), width, depth, bottom, height + 0.8, wall);
+            placer.street_box(
+                s_mid,
+                side * (front + 0.5 * depth),
+                width,
+                depth,
+                bottom,
+                height + 0.8,
+                wall,
+            );
         }
         if rng.random_bool(0.3) && height > 7.0 {
             let ground_level = corners[0].max(corners[1]);
             let mut floor = 3.2;
             while floor < height - 1.5 {
-                placer.street_box(s_mid, side * (front - 0.5), 0.6 * width, 1.0, ground_level + floor, 0.15, wall);
+                placer.street_box(
+                    s_mid,
+                    side * (front - 0.5),
+                    0.6 * width,
+                    1.0,
+                    ground_level + floor,
+                    0.15,
+                    wall,
+                );
                 floor += 3.0;
             }
         }
-        if setback >= 2.0 {
+        if setback >= 1.2 {
             let yard_front = side * (SIDEWALK_OUTER + 0.35);
             let base = placer.ground(s_mid, yard_front).z;
-            if rng.random_bool(0.5) {
+            if rng.random_bool(0.65) {
                 let hedge = Surface::new(semantic::VEGETATION, 0, rng.random_range(0.35..0.5));
-                placer.street_box(s_mid, yard_front, width - 0.5, 0.7, base - 0.3, rng.random_range(1.0..1.5), hedge);
+                placer.street_box(
+                    s_mid,
+                    yard_front,
+                    width - 0.5,
+                    0.7,
+                    base - 0.3,
+                    rng.random_range(1.0..1.5),
+                    hedge,
+                );
             } else {
-                let fence = Surface::new(semantic::FENCE, 0, rng.random_range(0.25..0.45));
-                placer.street_box(s_mid, yard_front, width - 0.5, 0.06, base - 0.3, rng.random_range(1.2..2.0), fence);
+                let fence = Surface::new(semantic::FENCE, 0, rng.random_range(0.35..0.5));
+                placer.street_box(
+                    s_mid,
+                    yard_front,
+                    width - 0.5,
+                    0.06,
+                    base - 0.3,
+                    rng.random_range(1.2..2.0),
+                    fence,
+                );
             }
         }
         s += width + rng.random_range(0.0..1.0);
@@ -227,9 +308,19 @@ fn buildings(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s_lo: f64
 
 fn gap_fill(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s0: f64, s1: f64) {
     if rng.random_bool(0.5) {
-        let base = placer.ground(0.5 * (s0 + s1), side * (SIDEWALK_OUTER + 0.1)).z;
-        let fence = Surface::new(semantic::FENCE, 0, rng.random_range(0.25..0.45));
-        placer.street_box(0.5 * (s0 + s1), side * (SIDEWALK_OUTER + 0.1), s1 - s0, 0.05, base - 0.3, 1.9, fence);
+        let base = placer
+            .ground(0.5 * (s0 + s1), side * (SIDEWALK_OUTER + 0.1))
+            .z;
+        let fence = Surface::new(semantic::FENCE, 0, rng.random_range(0.35..0.5));
+        placer.street_box(
+            0.5 * (s0 + s1),
+            side * (SIDEWALK_OUTER + 0.1),
+            s1 - s0,
+            0.05,
+            base - 0.3,
+            1.9,
+            fence,
+        );
     }
     for _ in 0..rng.random_range(1..4) {
         let s = rng.random_range(s0..s1);
@@ -245,13 +336,21 @@ fn gap_fill(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s0: f64, s
         let d = side * rng.random_range(26.0..36.0);
         let base = placer.ground(0.5 * (s0 + s1), d).z;
         let wall = Surface::new(semantic::BUILDING, 0, rng.random_range(0.2..0.5));
-        placer.street_box(0.5 * (s0 + s1), d, (s1 - s0) + 12.0, depth, base - 0.8, rng.random_range(8.0..22.0), wall);
+        placer.street_box(
+            0.5 * (s0 + s1),
+            d,
+            (s1 - s0) + 12.0,
+            depth,
+            base - 0.8,
+            rng.random_range(8.0..22.0),
+            wall,
+        );
     }
 }
 
 /// Street furniture on one sidewalk: lamp posts, traffic signs, tree rows, cones, standing people.
 fn furniture(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s_lo: f64, s_hi: f64) {
-    let pole = Surface::new(semantic::POLE, 0, 0.35);
+    let pole = Surface::new(semantic::POLE, 0, 0.45);
     let mut s = s_lo + rng.random_range(0.0..30.0);
     while s < s_hi {
         let d = side * 6.45;
@@ -271,7 +370,7 @@ fn furniture(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s_lo: f64
         s += rng.random_range(35.0..90.0);
     }
     let mut s = s_lo;
-    let mut trees = rng.random_bool(0.6);
+    let mut trees = rng.random_bool(0.7);
     while s < s_hi {
         let stretch = rng.random_range(40.0..120.0);
         if trees {
@@ -290,7 +389,10 @@ fn furniture(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s_lo: f64
         let cone = Surface::new(semantic::OTHER_OBJECT, 0, rng.random_range(0.6..0.8));
         for k in 0..rng.random_range(3..6) {
             let base = placer.ground(s + 1.5 * k as f64, side * (ROAD_HALF_WIDTH - 0.4));
-            placer.parts.push(Part::new(Primitive::upright_cone(base - Vector::new(0.0, 0.0, 0.02), 0.72, 0.17), cone));
+            placer.parts.push(Part::new(
+                Primitive::upright_cone(base - Vector::new(0.0, 0.0, 0.02), 0.72, 0.17),
+                cone,
+            ));
         }
         s += rng.random_range(120.0..260.0);
     }
@@ -315,10 +417,15 @@ fn parked_cars(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, stretch
             if s + length > end {
                 break;
             }
-            if rng.random_bool(0.82) {
+            if rng.random_bool(0.65) {
                 let s_mid = s + 0.5 * length;
                 let base = placer.ground(s_mid, d);
-                let heading = placer.heading(s_mid) + if side > 0.0 { std::f32::consts::PI } else { 0.0 };
+                let heading = placer.heading(s_mid)
+                    + if side > 0.0 {
+                        std::f32::consts::PI
+                    } else {
+                        0.0
+                    };
                 let yaw = heading + rng.random_range(-0.04..0.04);
                 let instance = placer.instance();
                 shape.parts(base, yaw, semantic::CAR, instance, &mut placer.parts);
@@ -334,9 +441,16 @@ pub fn generate(seed: u64, s_first: f64, s_last: f64, duration_secs: f64) -> Sce
     let margin = 130.0;
     let (s_lo, s_hi) = (s_first - margin, s_last + margin);
     let street = Street::generate(&mut stream(seed, 1), s_lo - 20.0, s_hi + 20.0);
-    let mut placer = Placer { street: &street, parts: Vec::new(), next_instance: 1 };
+    let mut placer = Placer {
+        street: &street,
+        parts: Vec::new(),
+        next_instance: 1,
+    };
     let mut layout = stream(seed, 2);
-    let parking = [parking_stretches(&mut layout, s_lo, s_hi), parking_stretches(&mut layout, s_lo, s_hi)];
+    let parking = [
+        parking_stretches(&mut layout, s_lo, s_hi),
+        parking_stretches(&mut layout, s_lo, s_hi),
+    ];
     ground(&mut placer, s_lo, s_hi, [&parking[0], &parking[1]]);
     for (k, side) in [-1.0, 1.0].into_iter().enumerate() {
         let tag = 10 * (k as u64 + 1);
@@ -348,8 +462,19 @@ pub fn generate(seed: u64, s_first: f64, s_last: f64, duration_secs: f64) -> Sce
     let (ground, objects): (Vec<Part>, Vec<Part>) = std::mem::take(&mut placer.parts)
         .into_iter()
         .partition(|part| matches!(part.primitive, Primitive::Triangle(_)));
-    let actors = actors::generate(&mut stream(seed, 3), s_lo, s_hi, duration_secs, first_moving);
-    Scene { ground: PartSet::new(ground), objects: PartSet::new(objects), street, actors }
+    let actors = actors::generate(
+        &mut stream(seed, 3),
+        s_lo,
+        s_hi,
+        duration_secs,
+        first_moving,
+    );
+    Scene {
+        ground: PartSet::new(ground),
+        objects: PartSet::new(objects),
+        street,
+        actors,
+    }
 }
 
 #[cfg(test)]
@@ -363,8 +488,13 @@ mod tests {
         let c = generate(8, 0.0, 50.0, 5.0);
         assert_eq!(a.objects.len(), b.objects.len());
         assert_ne!(a.objects.len(), c.objects.len());
-        let labels: std::collections::BTreeSet<u16> =
-            a.ground.parts().iter().chain(a.objects.parts()).map(|p| p.surface.label).collect();
+        let labels: std::collections::BTreeSet<u16> = a
+            .ground
+            .parts()
+            .iter()
+            .chain(a.objects.parts())
+            .map(|p| p.surface.label)
+            .collect();
         for label in [
             semantic::ROAD,
             semantic::SIDEWALK,

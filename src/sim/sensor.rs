@@ -54,7 +54,9 @@ impl Hdl64e {
     /// block's 32 from -8.83° to -24.8° (about 1/2° apart).
     pub fn kitti(azimuth_steps: usize) -> Result<Self> {
         if azimuth_steps == 0 || azimuth_steps > 100_000 {
-            return Err(Error::invalid(format!("azimuth steps must be in 1..=100000, got {azimuth_steps}")));
+            return Err(Error::invalid(format!(
+                "azimuth steps must be in 1..=100000, got {azimuth_steps}"
+            )));
         }
         let mut elevations = [0.0; BEAMS];
         for (i, elevation) in elevations.iter_mut().enumerate() {
@@ -98,9 +100,21 @@ impl Hdl64e {
     pub fn sweep(&self, sets: &[&PartSet], world_from_lidar: &Pose, seed: u64) -> SensorScan {
         let rotation: Matrix3<f64> = world_from_lidar.rotation_matrix();
         let r: [[f32; 3]; 3] = [
-            [rotation[(0, 0)] as f32, rotation[(0, 1)] as f32, rotation[(0, 2)] as f32],
-            [rotation[(1, 0)] as f32, rotation[(1, 1)] as f32, rotation[(1, 2)] as f32],
-            [rotation[(2, 0)] as f32, rotation[(2, 1)] as f32, rotation[(2, 2)] as f32],
+            [
+                rotation[(0, 0)] as f32,
+                rotation[(0, 1)] as f32,
+                rotation[(0, 2)] as f32,
+            ],
+            [
+                rotation[(1, 0)] as f32,
+                rotation[(1, 1)] as f32,
+                rotation[(1, 2)] as f32,
+            ],
+            [
+                rotation[(2, 0)] as f32,
+                rotation[(2, 1)] as f32,
+                rotation[(2, 2)] as f32,
+            ],
         ];
         let t: Vector3<f64> = world_from_lidar.translation();
         let origin = Vector::new(t.x as f32, t.y as f32, t.z as f32);
@@ -146,10 +160,16 @@ impl Hdl64e {
                     if range < self.min_range || range > self.max_range {
                         continue;
                     }
-                    let raw = albedo * (0.3 + 0.7 * cos_incidence) * (1.0 - 0.002 * hit.distance) + intensity_error;
+                    let raw = albedo * (0.5 + 0.5 * cos_incidence) * (1.0 - 0.0015 * hit.distance)
+                        + intensity_error;
                     // KITTI stores reflectance in steps of 0.01.
                     let intensity = (raw.clamp(0.0, 1.0) * 100.0).round() / 100.0;
-                    ring.points.push([local[0] * range, local[1] * range, local[2] * range, intensity]);
+                    ring.points.push([
+                        local[0] * range,
+                        local[1] * range,
+                        local[2] * range,
+                        intensity,
+                    ]);
                     ring.labels.push(hit.surface.label_value());
                 }
                 ring
@@ -200,7 +220,11 @@ mod tests {
         let scan = sensor.sweep(&[&ground], &pose, 1);
         assert_eq!(scan.points.len(), scan.labels.len());
         // Only downward beams reach the ground within 120 m: about 56 of 64, minus dropouts.
-        assert!(scan.points.len() > 50 * 360 && scan.points.len() < 58 * 360, "{}", scan.points.len());
+        assert!(
+            scan.points.len() > 50 * 360 && scan.points.len() < 58 * 360,
+            "{}",
+            scan.points.len()
+        );
         for p in &scan.points {
             assert!((p[2] + 1.73).abs() < 0.1, "z {}", p[2]);
             assert!((0.0..=1.0).contains(&p[3]));

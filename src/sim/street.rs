@@ -84,7 +84,10 @@ pub struct StreetFrame {
 impl StreetFrame {
     /// The world position `d` metres to the left of this centre-line point.
     pub fn offset(&self, d: f64) -> (f64, f64) {
-        (self.x - d * self.heading.sin(), self.y + d * self.heading.cos())
+        (
+            self.x - d * self.heading.sin(),
+            self.y + d * self.heading.cos(),
+        )
     }
 }
 
@@ -187,10 +190,7 @@ impl Street {
             Wave::random(rng, 0.035, 9.0),
             Wave::random(rng, 0.012, 3.3),
         ];
-        let terrain_waves = vec![
-            Wave::random(rng, 0.12, 7.0),
-            Wave::random(rng, 0.05, 2.3),
-        ];
+        let terrain_waves = vec![Wave::random(rng, 0.12, 7.0), Wave::random(rng, 0.05, 2.3)];
         Self {
             segments,
             grade: (grade * grade_direction.cos(), grade * grade_direction.sin()),
@@ -209,7 +209,10 @@ impl Street {
 
     /// The centre-line point at arc length `s` (extrapolated straight beyond the ends).
     pub fn frame_at(&self, s: f64) -> StreetFrame {
-        let index = self.segments.partition_point(|segment| segment.s0 <= s).saturating_sub(1);
+        let index = self
+            .segments
+            .partition_point(|segment| segment.s0 <= s)
+            .saturating_sub(1);
         let (x, y, heading) = self.segments[index.min(self.segments.len() - 1)].at(s);
         StreetFrame { x, y, heading }
     }
@@ -230,7 +233,11 @@ impl Street {
         if a < PARKING_INNER {
             GroundKind::Road
         } else if a < ROAD_HALF_WIDTH {
-            if parking { GroundKind::Parking } else { GroundKind::Road }
+            if parking {
+                GroundKind::Parking
+            } else {
+                GroundKind::Road
+            }
         } else if a < SIDEWALK_OUTER {
             GroundKind::Sidewalk
         } else {

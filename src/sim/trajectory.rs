@@ -49,7 +49,8 @@ impl EgoMotion {
     pub fn s_at(&self, time_secs: f64) -> f64 {
         let w = std::f64::consts::TAU / self.speed_period_secs;
         self.mean_speed * time_secs
-            - self.speed_amplitude / w * ((w * time_secs + self.speed_phase).cos() - self.speed_phase.cos())
+            - self.speed_amplitude / w
+                * ((w * time_secs + self.speed_phase).cos() - self.speed_phase.cos())
     }
 
     /// Speed along the street at `time_secs`, m/s.
@@ -74,14 +75,19 @@ impl EgoMotion {
         let s = self.s_at(time_secs);
         let d = self.d_at(time_secs);
         let frame = street.frame_at(s);
-        let yaw = frame.heading + self.d_rate_at(time_secs).atan2(self.speed_at(time_secs).max(0.1));
+        let yaw = frame.heading
+            + self
+                .d_rate_at(time_secs)
+                .atan2(self.speed_at(time_secs).max(0.1));
         let (x, y) = frame.offset(d);
         let z = street.surface_height(s, d);
         // Slopes of the ground along the body's forward and left axes, from central differences.
         let h = 0.75;
         let (cos_d, sin_d) = ((yaw - frame.heading).cos(), (yaw - frame.heading).sin());
-        let slope_s = (street.surface_height(s + h, d) - street.surface_height(s - h, d)) / (2.0 * h);
-        let slope_d = (street.surface_height(s, d + h) - street.surface_height(s, d - h)) / (2.0 * h);
+        let slope_s =
+            (street.surface_height(s + h, d) - street.surface_height(s - h, d)) / (2.0 * h);
+        let slope_d =
+            (street.surface_height(s, d + h) - street.surface_height(s, d - h)) / (2.0 * h);
         let slope_forward = slope_s * cos_d + slope_d * sin_d;
         let slope_left = -slope_s * sin_d + slope_d * cos_d;
         let forward = Vector3::new(yaw.cos(), yaw.sin(), slope_forward).normalize();
@@ -106,7 +112,11 @@ impl EgoMotion {
 pub fn scan_timestamps(rng: &mut ChaCha8Rng, frames: usize, period_secs: f64) -> Vec<f64> {
     let mut timestamps = Vec::with_capacity(frames);
     for i in 0..frames {
-        let jitter = if i == 0 { 0.0 } else { rng.random_range(-0.0005..0.0005) };
+        let jitter = if i == 0 {
+            0.0
+        } else {
+            rng.random_range(-0.0005..0.0005)
+        };
         timestamps.push((i as f64 * period_secs + jitter).max(0.0));
     }
     timestamps
@@ -143,6 +153,10 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let timestamps = scan_timestamps(&mut rng, 100, 0.1);
         assert_eq!(timestamps[0], 0.0);
-        assert!(timestamps.windows(2).all(|w| w[1] - w[0] > 0.098 && w[1] - w[0] < 0.102));
+        assert!(
+            timestamps
+                .windows(2)
+                .all(|w| w[1] - w[0] > 0.098 && w[1] - w[0] < 0.102)
+        );
     }
 }

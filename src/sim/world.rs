@@ -25,7 +25,11 @@ pub struct Surface {
 
 impl Surface {
     pub fn new(label: u16, instance: u16, albedo: f32) -> Self {
-        Self { label, instance, albedo }
+        Self {
+            label,
+            instance,
+            albedo,
+        }
     }
 
     /// The `.label` file value: semantic label in the low 16 bits, instance in the high 16.
@@ -102,14 +106,22 @@ impl Primitive {
             Primitive::Cuboid { shape, pose } => shape
                 .cast_ray_and_get_normal(pose, ray, reach, true)
                 .map(|hit| hit.normal),
-            Primitive::Capsule(c) => c.cast_local_ray_and_get_normal(ray, reach, true).map(|hit| hit.normal),
-            Primitive::Ball { center, .. } => Some((ray.point_at(distance) - *center).normalize_or_zero()),
+            Primitive::Capsule(c) => c
+                .cast_local_ray_and_get_normal(ray, reach, true)
+                .map(|hit| hit.normal),
+            Primitive::Ball { center, .. } => {
+                Some((ray.point_at(distance) - *center).normalize_or_zero())
+            }
             Primitive::Cone { shape, pose } => shape
                 .cast_ray_and_get_normal(pose, ray, reach, true)
                 .map(|hit| hit.normal),
         };
         let normal = normal.unwrap_or(-ray.dir);
-        if normal.dot(ray.dir) > 0.0 { -normal } else { normal }
+        if normal.dot(ray.dir) > 0.0 {
+            -normal
+        } else {
+            normal
+        }
     }
 }
 
@@ -173,7 +185,9 @@ impl PartSet {
             return None;
         }
         self.bvh
-            .cast_ray(ray, max_distance, |leaf, best| self.parts[leaf as usize].primitive.cast(ray, best))
+            .cast_ray(ray, max_distance, |leaf, best| {
+                self.parts[leaf as usize].primitive.cast(ray, best)
+            })
             .filter(|(_, distance)| *distance < max_distance)
     }
 
@@ -194,14 +208,19 @@ impl PartSet {
         let probe = Aabb::new(point - Vector::splat(margin), point + Vector::splat(margin));
         self.bvh.intersect_aabb(&probe).any(|leaf| {
             let primitive = &self.parts[leaf as usize].primitive;
-            let projection = match primitive {
+            let (projection, query) = match primitive {
                 Primitive::Triangle(_) => return false,
-                Primitive::Cuboid { shape, pose } => shape.project_point(pose, point, false),
-                Primitive::Capsule(c) => c.project_local_point(point, false),
-                Primitive::Ball { shape, center } => shape.project_local_point(point - *center, false),
-                Primitive::Cone { shape, pose } => shape.project_point(pose, point, false),
+                Primitive::Cuboid { shape, pose } => {
+                    (shape.project_point(pose, point, false), point)
+                }
+                Primitive::Capsule(c) => (c.project_local_point(point, false), point),
+                Primitive::Ball { shape, center } => (
+                    shape.project_local_point(point - *center, false),
+                    point - *center,
+                ),
+                Primitive::Cone { shape, pose } => (shape.project_point(pose, point, false), point),
             };
-            projection.is_inside && projection.point.distance(point) > margin
+            projection.is_inside && projection.point.distance(query) > margin
         })
     }
 }
@@ -218,7 +237,12 @@ pub type PartKey = (usize, u32);
 /// first gives a tight distance bound that prunes most of every hierarchy's traversal. The hint
 /// only speeds the search up; the nearest hit is found either way.
 #[inline]
-pub fn cast_scene(sets: &[&PartSet], ray: &Ray, max_distance: f32, hint: Option<PartKey>) -> Option<(PartKey, Hit)> {
+pub fn cast_scene(
+    sets: &[&PartSet],
+    ray: &Ray,
+    max_distance: f32,
+    hint: Option<PartKey>,
+) -> Option<(PartKey, Hit)> {
     let mut best: Option<(PartKey, f32)> = None;
     let mut limit = max_distance;
     if let Some((k, leaf)) = hint
@@ -249,15 +273,26 @@ mod tests {
     fn nearest_of_several_shapes_wins_with_facing_normal() {
         let parts = vec![
             Part::new(
-                Primitive::oriented_box(Vector::new(10.0, 0.0, 0.0), Vector::new(0.5, 2.0, 2.0), 0.3),
+                Primitive::oriented_box(
+                    Vector::new(10.0, 0.0, 0.0),
+                    Vector::new(0.5, 2.0, 2.0),
+                    0.3,
+                ),
                 surface(50),
             ),
             Part::new(
-                Primitive::Ball { shape: Ball::new(1.0), center: Vector::new(5.0, 0.0, 0.0) },
+                Primitive::Ball {
+                    shape: Ball::new(1.0),
+                    center: Vector::new(5.0, 0.0, 0.0),
+                },
                 surface(70),
             ),
             Part::new(
-                Primitive::Capsule(Capsule::new(Vector::new(3.0, 0.0, -1.0), Vector::new(3.0, 0.0, 1.0), 0.2)),
+                Primitive::Capsule(Capsule::new(
+                    Vector::new(3.0, 0.0, -1.0),
+                    Vector::new(3.0, 0.0, 1.0),
+                    0.2,
+                )),
                 surface(80),
             ),
             Part::new(
@@ -275,7 +310,8 @@ mod tests {
         let (key, hit) = cast_scene(&[&empty, &statics], &ray, 100.0, None).unwrap();
         // A hint at any part gives the same answer.
         for leaf in 0..4 {
-            let (hinted_key, hinted) = cast_scene(&[&empty, &statics], &ray, 100.0, Some((1, leaf))).unwrap();
+            let (hinted_key, hinted) =
+                cast_scene(&[&empty, &statics], &ray, 100.0, Some((1, leaf))).unwrap();
             assert_eq!(hinted_key, key);
             assert_eq!(hinted.distance, hit.distance);
         }
@@ -291,15 +327,35 @@ mod tests {
         assert!(cast_scene(&[&empty, &statics], &up, 100.0, Some((1, 1))).is_none());
         // A moving part in front of the static ones wins; one behind them does not.
         let dynamics = PartSet::new(vec![Part::new(
-            Primitive::Ball { shape: Ball::new(0.5), center: Vector::new(2.0, 0.0, 0.0) },
+            Primitive::Ball {
+                shape: Ball::new(0.5),
+                center: Vector::new(2.0, 0.0, 0.0),
+            },
             surface(254),
         )]);
-        assert_eq!(cast_scene(&[&dynamics, &statics], &ray, 100.0, None).unwrap().1.surface.label, 254);
+        assert_eq!(
+            cast_scene(&[&dynamics, &statics], &ray, 100.0, None)
+                .unwrap()
+                .1
+                .surface
+                .label,
+            254
+        );
         let far = PartSet::new(vec![Part::new(
-            Primitive::Ball { shape: Ball::new(0.5), center: Vector::new(30.0, 0.0, 0.0) },
+            Primitive::Ball {
+                shape: Ball::new(0.5),
+                center: Vector::new(30.0, 0.0, 0.0),
+            },
             surface(252),
         )]);
-        assert_eq!(cast_scene(&[&far, &statics], &ray, 100.0, Some((0, 0))).unwrap().1.surface.label, 80);
+        assert_eq!(
+            cast_scene(&[&far, &statics], &ray, 100.0, Some((0, 0)))
+                .unwrap()
+                .1
+                .surface
+                .label,
+            80
+        );
     }
 
     #[test]

@@ -1,5 +1,6 @@
 //! Stages: streaming transforms from input topics to output topics.
 
+pub mod complete;
 pub mod copy;
 pub mod info;
 pub mod ingest;

@@ -1,0 +1,106 @@
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Args, ValueEnum};
+
+use lidar_mcap::model::Solver;
+use lidar_mcap::stages::complete::{CompleteOptions, NamedModel, run_complete};
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum SolverArg {
+    /// DPM-Solver++(2M) on the reverse SDE (LiDiff's sampler).
+    Sde,
+    /// Deterministic DPM-Solver++(2M) on the probability-flow ODE.
+    Ode,
+}
+
+/// Complete every scan of an MCAP file into a dense scene.
+///
+/// Copies every input record unchanged (schemas, channels, messages with their times and
+/// sequence numbers, attachments, metadata) and adds /completion/points per scan (same frame and
+/// timestamp as the scan, red/green/blue by height) and a "lidar-mcap.completion" metadata record
+/// (model name and sha256, preset, steps, CFG weight, seed, timing). Without --model the model
+/// compiled into the binary is used.
+///
+/// Example: lidar-mcap complete 00-map.mcap 00-completed.mcap --steps 8 --seed 0
+#[derive(Debug, Args)]
+pub struct CompleteArgs {
+    /// Input MCAP with foxglove.PointCloud scans.
+    pub input: PathBuf,
+    /// Output MCAP.
+    pub output: PathBuf,
+    /// Topic of the scans to complete.
+    #[arg(long, default_value = "/velodyne/points")]
+    pub topic: String,
+    /// A teacher or student checkpoint (X.safetensors with its X.json sidecar).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Sampling steps: 1, 2, 4 or 8 for a student (the paper's schedules); any count for a teacher.
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Classifier-free guidance weight w in ε_u + w·(ε_c − ε_u); 1 disables guidance.
+    #[arg(long, default_value_t = 2.0)]
+    pub cfg: f32,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, value_enum, default_value_t = SolverArg::Sde)]
+    pub solver: SolverArg,
+}
+
+pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
+    let model = match &a.model {
+        Some(path) => NamedModel::load(path).with_context(|| format!("loading model {}", path.display()))?,
+        None => NamedModel::embedded()?.ok_or_else(|| {
+            anyhow::anyhow!("this binary was built without an embedded model (models/lite-*.safetensors); pass --model")
+        })?,
+    };
+    let steps = a.steps.unwrap_or(match model.model.role() {
+        lidar_mcap::model::ModelRole::Student => 8,
+        lidar_mcap::model::ModelRole::Teacher => 50,
+    });
+    let options = CompleteOptions {
+        topic: a.topic,
+        steps,
+        cfg_weight: a.cfg,
+        seed: a.seed,
+        solver: match a.solver {
+            SolverArg::Sde => Solver::DpmSolverPp2MSde,
+            SolverArg::Ode => Solver::DpmSolverPp2M,
+        },
+        ..Default::default()
+    };
+    let total = lidar_mcap::stages::info::summarize(&a.input)
+        .ok()
+        .and_then(|s| {
+            s.channels
+                .iter()
+                .find(|c| c.topic == options.topic)
+                .map(|c| c.messages as usize)
+        })
+        .unwrap_or(0);
+    let pb = super::progress::bar(total, "complete", "scans");
+    let summary = run_complete(&a.input, &a.output, &model, &options, &mut |done, secs| {
+        pb.set_position(done as u64);
+        pb.set_message(format!("{secs:.2} s/scan"));
+    })
+    .with_context(|| {
+        format!(
+            "complete {} → {} failed; no output written",
+            a.input.display(),
+            a.output.display()
+        )
+    })?;
+    pb.finish_and_clear();
+    eprintln!(
+        "completed {} scans with {} ({} steps, cfg {}): {:.2} s/scan median, {:.1} s total; wrote {} ({:.2} MB)",
+        summary.scans,
+        model.name,
+        steps,
+        a.cfg,
+        summary.seconds_per_scan_median,
+        summary.seconds,
+        a.output.display(),
+        summary.output_bytes as f64 / 1e6
+    );
+    Ok(())
+}

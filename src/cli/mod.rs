@@ -8,6 +8,7 @@ mod ingest;
 mod map;
 mod progress;
 mod train;
+mod view;
 
 use clap::{Parser, Subcommand};
 
@@ -45,6 +46,8 @@ pub enum Command {
     Train(train::TrainArgs),
     /// Complete every scan of an MCAP into a dense scene (/completion/points).
     Complete(complete::CompleteArgs),
+    /// Open an MCAP in rerun with the lidar-mcap blueprint (target frame `world`).
+    View(view::ViewArgs),
 }
 
 /// Runs the parsed command.
@@ -56,5 +59,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(args) => bench::run(args),
         Command::Train(args) => train::run(args),
         Command::Complete(args) => complete::run(args),
+        Command::View(args) => view::run(args),
     }
 }

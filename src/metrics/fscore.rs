@@ -46,13 +46,13 @@ pub fn simpson_weights(n: usize) -> Vec<f64> {
         }
         _ => {
             // Simpson panels over samples 0..=last_odd_end.
-            let end = if n % 2 == 1 { n - 1 } else { n - 2 };
+            let end = if n.is_multiple_of(2) { n - 2 } else { n - 1 };
             for panel in (0..end).step_by(2) {
                 w[panel] += 1.0 / 3.0;
                 w[panel + 1] += 4.0 / 3.0;
                 w[panel + 2] += 1.0 / 3.0;
             }
-            if n % 2 == 0 {
+            if n.is_multiple_of(2) {
                 w[n - 1] += 5.0 / 12.0;
                 w[n - 2] += 2.0 / 3.0;
                 w[n - 3] -= 1.0 / 12.0;

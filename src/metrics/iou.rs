@@ -41,21 +41,24 @@ impl std::ops::AddAssign for VoxelCounts {
     }
 }
 
-/// Bits per axis of a packed voxel key.
-const KEY_BITS: u32 = 21;
+/// Most bits per axis of a packed voxel key (three axes in a `u64`).
+const MAX_KEY_BITS: u32 = 21;
 
-/// Sorted, unique packed keys of the voxels `cloud` occupies within `[-range, range]`.
+/// Sorted, unique packed keys of the voxels `cloud` occupies within `[-range, range]`. Keys
+/// are only comparable between calls with the same `voxel_size` and `range`.
 pub fn occupied_voxels(cloud: &[Point], voxel_size: f32, range: f32) -> Result<Vec<u64>> {
-    if !(voxel_size > 0.0 && voxel_size.is_finite()) || !(range > 0.0 && range.is_finite()) {
+    if !(voxel_size > 0.0 && voxel_size.is_finite() && range > 0.0 && range.is_finite()) {
         return Err(Error::invalid(format!(
             "IoU voxel size {voxel_size} and range {range} must be positive and finite"
         )));
     }
-    // Keys lie in [-range/v - 1, range/v + 1]; shift them to non-negative and pack 21 bits each.
+    // Keys lie in [-range/v - 1, range/v + 1]; shift them to non-negative and pack each axis in
+    // as few bits as the range needs, so that the radix sort makes as few passes as possible.
     let offset = (range / voxel_size).ceil() as i64 + 2;
-    if 2 * offset >= 1 << KEY_BITS {
+    let bits = 64 - ((2 * offset) as u64).leading_zeros();
+    if bits > MAX_KEY_BITS {
         return Err(Error::invalid(format!(
-            "IoU voxel size {voxel_size} m is too small for range ±{range} m (more than 2^{KEY_BITS} voxels per axis)"
+            "IoU voxel size {voxel_size} m is too small for range ±{range} m (more than 2^{MAX_KEY_BITS} voxels per axis)"
         )));
     }
     let mut keys: Vec<u64> = cloud
@@ -64,10 +67,10 @@ pub fn occupied_voxels(cloud: &[Point], voxel_size: f32, range: f32) -> Result<V
         .map(|&p| {
             let v = voxel_at_point(p, voxel_size);
             let axis = |a: usize| (v[a] as i64 + offset) as u64;
-            (axis(0) << (2 * KEY_BITS)) | (axis(1) << KEY_BITS) | axis(2)
+            (axis(0) << (2 * bits)) | (axis(1) << bits) | axis(2)
         })
         .collect();
-    radix::sort_unique(&mut keys, 3 * KEY_BITS);
+    radix::sort_unique(&mut keys, 3 * bits);
     Ok(keys)
 }
 

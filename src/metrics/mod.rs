@@ -33,6 +33,7 @@ mod radix;
 use std::io::Write;
 use std::path::Path;
 
+use rayon::prelude::*;
 use serde_json::{Map, Value, json};
 
 use crate::error::{Error, Result};
@@ -160,14 +161,34 @@ pub fn evaluate_frame(
             }
         },
         || -> Result<_> {
-            let distances = chamfer_distances(pred, gt)?;
-            let pred_histogram = VoxelHistogram::new(pred, "prediction")?;
-            let gt_histogram = VoxelHistogram::new(gt, "ground truth")?;
-            let mut counts = [VoxelCounts::default(); 3];
-            for (slot, &voxel) in counts.iter_mut().zip(&config.iou_voxels) {
-                *slot = iou_counts(pred, gt, voxel, config.range)?;
-            }
-            Ok((distances, pred_histogram, gt_histogram, counts))
+            let (distances, (histograms, counts)) = rayon::join(
+                || chamfer_distances(pred, gt),
+                || {
+                    rayon::join(
+                        || -> Result<_> {
+                            Ok((
+                                VoxelHistogram::new(pred, "prediction")?,
+                                VoxelHistogram::new(gt, "ground truth")?,
+                            ))
+                        },
+                        || -> Result<Vec<VoxelCounts>> {
+                            config
+                                .iou_voxels
+                                .par_iter()
+                                .map(|&v| iou_counts(pred, gt, v, config.range))
+                                .collect()
+                        },
+                    )
+                },
+            );
+            let (pred_histogram, gt_histogram) = histograms?;
+            let counts = counts?;
+            Ok((
+                distances?,
+                pred_histogram,
+                gt_histogram,
+                [counts[0], counts[1], counts[2]],
+            ))
         },
     );
     let (distances, pred_histogram, gt_histogram, voxel_counts) = rest?;

@@ -174,6 +174,8 @@ impl NeighbourIndex {
 
     /// Lowers the block's best squared distances with the points of leaf `leaf_id`: a 16-lane
     /// kernel over the block's queries, which the compiler vectorises.
+    // The lanes index four arrays in lockstep; plain indices keep the vectorised loop obvious.
+    #[allow(clippy::needless_range_loop)]
     #[inline(always)]
     fn scan_leaf<const LANES: usize>(&self, block: &mut QueryBlock, leaf_id: u32) {
         let leaf = &self.nodes[leaf_id as usize];
@@ -382,20 +384,22 @@ impl QueryBlock {
     /// Whether the box of `node` is nearer to some query than that query's best so far. The
     /// block's bound prunes by the block's box; this per-lane test skips most leaves the bound
     /// lets through, at the cost of one box distance per lane instead of one per point.
+    #[allow(clippy::needless_range_loop)]
     #[inline(always)]
     fn can_improve<const LANES: usize>(&self, node: &Node) -> bool {
-        let mut any = false;
-        for i in 0..LANES {
-            let q = [self.x[i], self.y[i], self.z[i]];
-            let mut d = 0.0f32;
-            for a in 0..3 {
-                let below = node.lo[a] - q[a];
-                let above = q[a] - node.hi[a];
+        let mut d = [0.0f32; LANES];
+        for (axis, q) in [&self.x, &self.y, &self.z].into_iter().enumerate() {
+            let (lo, hi) = (node.lo[axis], node.hi[axis]);
+            for i in 0..LANES {
+                let (below, above) = (lo - q[i], q[i] - hi);
                 let t = if below > above { below } else { above };
                 let t = if t > 0.0 { t } else { 0.0 };
-                d += t * t;
+                d[i] += t * t;
             }
-            any |= d < self.best[i];
+        }
+        let mut any = false;
+        for i in 0..LANES {
+            any |= d[i] < self.best[i];
         }
         any
     }
@@ -406,13 +410,10 @@ impl QueryBlock {
 fn box_box_distance2(lo: [f32; 3], hi: [f32; 3], node: &Node) -> f32 {
     let mut d = 0.0f32;
     for a in 0..3 {
-        let t = if node.lo[a] > hi[a] {
-            node.lo[a] - hi[a]
-        } else if lo[a] > node.hi[a] {
-            lo[a] - node.hi[a]
-        } else {
-            0.0
-        };
+        // The gap between the intervals, or 0 where they overlap (both differences <= 0).
+        let (above, below) = (node.lo[a] - hi[a], lo[a] - node.hi[a]);
+        let t = if above > below { above } else { below };
+        let t = if t > 0.0 { t } else { 0.0 };
         d += t * t;
     }
     d

@@ -250,7 +250,7 @@ impl Simulation {
 
     /// The dense ground truth in the simulation's world frame.
     pub fn dense_truth(&self, spacing: f32, radius: f64) -> Result<SensorScan> {
-        if !(spacing >= 0.005 && spacing <= 10.0) {
+        if !(0.005..=10.0).contains(&spacing) {
             return Err(Error::invalid(format!(
                 "dense truth spacing must be in 0.005..10 m, got {spacing}"
             )));

@@ -31,14 +31,51 @@ fn stream(seed: u64, tag: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(stream_seed(seed, tag))
 }
 
+/// Static parts sorted by the arc length of the object they belong to, so that the parts near a
+/// stretch of the street are one contiguous slice.
+#[derive(Debug, Clone, Default)]
+pub struct PartsAlong {
+    parts: Vec<Part>,
+    s: Vec<f32>,
+}
+
+impl PartsAlong {
+    fn new(tagged: Vec<(f32, Part)>) -> Self {
+        let mut tagged = tagged;
+        tagged.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let (s, parts) = tagged.into_iter().unzip();
+        Self { parts, s }
+    }
+
+    pub fn parts(&self) -> &[Part] {
+        &self.parts
+    }
+
+    pub fn len(&self) -> usize {
+        self.parts.len()
+    }
+
+    /// A hierarchy over the parts of objects placed at arc lengths `s_lo..s_hi`.
+    pub fn window(&self, s_lo: f64, s_hi: f64) -> PartSet {
+        let start = self.s.partition_point(|&s| f64::from(s) < s_lo);
+        let end = self.s.partition_point(|&s| f64::from(s) < s_hi);
+        PartSet::new(self.parts[start..end].to_vec())
+    }
+
+    /// A hierarchy over every part.
+    pub fn all(&self) -> PartSet {
+        PartSet::new(self.parts.clone())
+    }
+}
+
 /// The generated world: the street, its static parts and the moving actors.
 #[derive(Debug, Clone)]
 pub struct Scene {
     pub street: Street,
     /// The ground mesh's triangles.
-    pub ground: PartSet,
+    pub ground: PartsAlong,
     /// Every other static part.
-    pub objects: PartSet,
+    pub objects: PartsAlong,
     pub actors: Vec<Actor>,
 }
 
@@ -46,6 +83,8 @@ pub struct Scene {
 struct Placer<'a> {
     street: &'a Street,
     parts: Vec<Part>,
+    /// Arc length of the object each part belongs to (filled by `mark`).
+    part_s: Vec<f32>,
     next_instance: u16,
 }
 
@@ -59,24 +98,28 @@ impl Placer<'_> {
         self.street.frame_at(s).heading as f32
     }
 
+    /// Records that the parts added since the last mark belong to an object at arc length `s`.
+    fn mark(&mut self, s: f64) {
+        self.part_s.resize(self.parts.len(), s as f32);
+    }
+
     fn instance(&mut self) -> u16 {
         let id = self.next_instance;
         self.next_instance = if id == u16::MAX { 1 } else { id + 1 };
         id
     }
 
-    /// A box aligned with the street at `s`: `along` × `across` × `height` metres, its centre
-    /// at lateral offset `d`, its bottom at `bottom` (world z).
+    /// A box aligned with the street, centred at street coordinates `at = (s, d)`, `size =
+    /// (along, across)` metres wide and `height` tall, its bottom at world height `bottom`.
     fn street_box(
         &mut self,
-        s: f64,
-        d: f64,
-        along: f64,
-        across: f64,
+        at: (f64, f64),
+        size: (f64, f64),
         bottom: f32,
         height: f32,
         surface: Surface,
     ) {
+        let ((s, d), (along, across)) = (at, size);
         let base = self.ground(s, d);
         let center = Vector::new(base.x, base.y, bottom + 0.5 * height);
         let half = Vector::new(0.5 * along as f32, 0.5 * across as f32, 0.5 * height);
@@ -84,6 +127,7 @@ impl Placer<'_> {
             Primitive::oriented_box(center, half, self.heading(s)),
             surface,
         ));
+        self.mark(s);
     }
 
     fn vertical_capsule(&mut self, s: f64, d: f64, height: f32, radius: f32, surface: Surface) {
@@ -96,6 +140,7 @@ impl Placer<'_> {
             )),
             surface,
         ));
+        self.mark(s);
     }
 
     fn ball(&mut self, center: Vector, radius: f32, surface: Surface) {
@@ -131,6 +176,7 @@ impl Placer<'_> {
             );
             self.ball(top + offset, crown * rng.random_range(0.55..0.8), leaves);
         }
+        self.mark(s);
     }
 
     fn bush(&mut self, rng: &mut ChaCha8Rng, s: f64, d: f64) {
@@ -138,6 +184,7 @@ impl Placer<'_> {
         let base = self.ground(s, d);
         let leaves = Surface::new(semantic::VEGETATION, 0, rng.random_range(0.45..0.6));
         self.ball(base + Vector::new(0.0, 0.0, 0.4 * radius), radius, leaves);
+        self.mark(s);
     }
 }
 
@@ -194,6 +241,7 @@ fn ground(placer: &mut Placer<'_>, s_lo: f64, s_hi: f64, parking: [&[(f64, f64)]
                 Primitive::Triangle(Triangle::new(a, e, b)),
                 surface,
             ));
+            placer.mark(s_mid);
         }
         previous = current;
     }
@@ -231,29 +279,23 @@ fn buildings(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s_lo: f64
             let recess = rng.random_range(1.5..3.0);
             let ground_level = corners[0].max(corners[1]);
             placer.street_box(
-                s_mid,
-                side * (front + 0.5 * depth),
-                width,
-                depth,
+                (s_mid, side * (front + 0.5 * depth)),
+                (width, depth),
                 bottom,
                 ground_level - bottom + lower,
                 wall,
             );
             placer.street_box(
-                s_mid,
-                side * (front + recess + 0.5 * (depth - recess)),
-                width,
-                depth - recess,
+                (s_mid, side * (front + recess + 0.5 * (depth - recess))),
+                (width, depth - recess),
                 bottom,
                 ground_level - bottom + height,
                 wall,
             );
         } else {
             placer.street_box(
-                s_mid,
-                side * (front + 0.5 * depth),
-                width,
-                depth,
+                (s_mid, side * (front + 0.5 * depth)),
+                (width, depth),
                 bottom,
                 height + 0.8,
                 wall,
@@ -264,10 +306,8 @@ fn buildings(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s_lo: f64
             let mut floor = 3.2;
             while floor < height - 1.5 {
                 placer.street_box(
-                    s_mid,
-                    side * (front - 0.5),
-                    0.6 * width,
-                    1.0,
+                    (s_mid, side * (front - 0.5)),
+                    (0.6 * width, 1.0),
                     ground_level + floor,
                     0.15,
                     wall,
@@ -281,10 +321,8 @@ fn buildings(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s_lo: f64
             if rng.random_bool(0.65) {
                 let hedge = Surface::new(semantic::VEGETATION, 0, rng.random_range(0.35..0.5));
                 placer.street_box(
-                    s_mid,
-                    yard_front,
-                    width - 0.5,
-                    0.7,
+                    (s_mid, yard_front),
+                    (width - 0.5, 0.7),
                     base - 0.3,
                     rng.random_range(1.0..1.5),
                     hedge,
@@ -292,10 +330,8 @@ fn buildings(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s_lo: f64
             } else {
                 let fence = Surface::new(semantic::FENCE, 0, rng.random_range(0.35..0.5));
                 placer.street_box(
-                    s_mid,
-                    yard_front,
-                    width - 0.5,
-                    0.06,
+                    (s_mid, yard_front),
+                    (width - 0.5, 0.06),
                     base - 0.3,
                     rng.random_range(1.2..2.0),
                     fence,
@@ -313,10 +349,8 @@ fn gap_fill(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s0: f64, s
             .z;
         let fence = Surface::new(semantic::FENCE, 0, rng.random_range(0.35..0.5));
         placer.street_box(
-            0.5 * (s0 + s1),
-            side * (SIDEWALK_OUTER + 0.1),
-            s1 - s0,
-            0.05,
+            (0.5 * (s0 + s1), side * (SIDEWALK_OUTER + 0.1)),
+            (s1 - s0, 0.05),
             base - 0.3,
             1.9,
             fence,
@@ -337,10 +371,8 @@ fn gap_fill(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s0: f64, s
         let base = placer.ground(0.5 * (s0 + s1), d).z;
         let wall = Surface::new(semantic::BUILDING, 0, rng.random_range(0.2..0.5));
         placer.street_box(
-            0.5 * (s0 + s1),
-            d,
-            (s1 - s0) + 12.0,
-            depth,
+            (0.5 * (s0 + s1), d),
+            ((s1 - s0) + 12.0, depth),
             base - 0.8,
             rng.random_range(8.0..22.0),
             wall,
@@ -357,7 +389,7 @@ fn furniture(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s_lo: f64
         let height = rng.random_range(6.0..8.5);
         placer.vertical_capsule(s, d, height, 0.1, pole);
         let top = placer.ground(s, d).z + height - 0.15;
-        placer.street_box(s, side * 5.55, 0.1, 1.8, top - 0.05, 0.1, pole);
+        placer.street_box((s, side * 5.55), (0.1, 1.8), top - 0.05, 0.1, pole);
         s += rng.random_range(25.0..40.0);
     }
     let mut s = s_lo + rng.random_range(0.0..60.0);
@@ -366,7 +398,7 @@ fn furniture(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s_lo: f64
         placer.vertical_capsule(s, d, 2.7, 0.035, pole);
         let base = placer.ground(s, d).z;
         let sign = Surface::new(semantic::TRAFFIC_SIGN, 0, rng.random_range(0.75..0.95));
-        placer.street_box(s, d, 0.03, 0.64, base + 2.0, 0.64, sign);
+        placer.street_box((s, d), (0.03, 0.64), base + 2.0, 0.64, sign);
         s += rng.random_range(35.0..90.0);
     }
     let mut s = s_lo;
@@ -394,6 +426,7 @@ fn furniture(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s_lo: f64
                 cone,
             ));
         }
+        placer.mark(s);
         s += rng.random_range(120.0..260.0);
     }
     let mut s = s_lo + rng.random_range(30.0..200.0);
@@ -402,6 +435,7 @@ fn furniture(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, s_lo: f64
         let base = placer.ground(s, side * rng.random_range(7.0..9.0));
         let person = Surface::new(semantic::PERSON, instance, rng.random_range(0.15..0.45));
         person_parts(base, rng.random_range(1.55..1.9), person, &mut placer.parts);
+        placer.mark(s);
         s += rng.random_range(80.0..220.0);
     }
 }
@@ -429,6 +463,7 @@ fn parked_cars(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, stretch
                 let yaw = heading + rng.random_range(-0.04..0.04);
                 let instance = placer.instance();
                 shape.parts(base, yaw, semantic::CAR, instance, &mut placer.parts);
+                placer.mark(s_mid);
             }
             s += length + rng.random_range(0.8..3.5);
         }
@@ -444,6 +479,7 @@ pub fn generate(seed: u64, s_first: f64, s_last: f64, duration_secs: f64) -> Sce
     let mut placer = Placer {
         street: &street,
         parts: Vec::new(),
+        part_s: Vec::new(),
         next_instance: 1,
     };
     let mut layout = stream(seed, 2);
@@ -459,9 +495,11 @@ pub fn generate(seed: u64, s_first: f64, s_last: f64, duration_secs: f64) -> Sce
         parked_cars(&mut placer, &mut stream(seed, tag + 3), side, &parking[k]);
     }
     let first_moving = placer.next_instance;
-    let (ground, objects): (Vec<Part>, Vec<Part>) = std::mem::take(&mut placer.parts)
-        .into_iter()
-        .partition(|part| matches!(part.primitive, Primitive::Triangle(_)));
+    // Every placement marks its parts; this only guards against a placement that forgot to.
+    placer.mark(s_hi);
+    let tagged = std::mem::take(&mut placer.part_s).into_iter().zip(std::mem::take(&mut placer.parts));
+    let (ground, objects): (Vec<(f32, Part)>, Vec<(f32, Part)>) =
+        tagged.partition(|(_, part)| matches!(part.primitive, Primitive::Triangle(_)));
     let actors = actors::generate(
         &mut stream(seed, 3),
         s_lo,

@@ -1,0 +1,33 @@
+#!/usr/bin/env python3
+"""Writes viewer/lidar-mcap.rbl: the rerun blueprint `lidar-mcap view` opens recordings with.
+
+One 3D view whose target frame is `world` (rerun's MCAP importer attaches each PointCloud to its
+`frame_id`, and /tf places `velodyne` in `world`), showing scans, ground truth, completion and map.
+usage: python viewer/make_blueprint.py   (needs rerun-sdk 0.41)
+"""
+import pathlib
+
+import rerun.blueprint as rrb
+from rerun.blueprint.archetypes import SpatialInformation
+
+APPLICATION_ID = "lidar-mcap"
+
+blueprint = rrb.Blueprint(
+    rrb.Horizontal(
+        rrb.Spatial3DView(
+            name="world",
+            origin="/",
+            contents=["/velodyne/points", "/ground_truth/points", "/completion/points", "/completion/refined", "/map/points", "/tf"],
+            spatial_information=SpatialInformation(target_frame="world", show_axes=True),
+        ),
+        rrb.Spatial3DView(
+            name="completion (sensor frame)",
+            origin="/",
+            contents=["/velodyne/points", "/completion/points"],
+            spatial_information=SpatialInformation(target_frame="velodyne"),
+        ),
+        column_shares=[2, 1],
+    ),
+    collapse_panels=True,
+)
+blueprint.save(APPLICATION_ID, str(pathlib.Path(__file__).with_name("lidar-mcap.rbl")))

@@ -21,7 +21,9 @@ pub mod geometry;
 pub mod labels;
 pub mod map;
 pub mod mcap_io;
+pub mod metrics;
 pub mod model;
+pub mod sim;
 pub mod stages;
 
 pub use error::{Error, Result};

@@ -30,6 +30,10 @@ pub enum BenchCommand {
         #[arg(long, default_value = "00")]
         sequence: String,
     },
+    /// Simulator: seconds per full-resolution sweep (1 and 2 threads) and scans/s including writing.
+    ///
+    /// Example: lidar-mcap bench simulate
+    Simulate,
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
@@ -47,6 +51,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
                 .collect();
             lidar_mcap::stages::ingest::benchmark(&seq, &files, args.runs)?
         }
+        BenchCommand::Simulate => lidar_mcap::sim::benchmark(args.runs)?,
     };
     print_rows(&rows, args.json)
 }

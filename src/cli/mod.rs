@@ -3,10 +3,12 @@
 
 mod bench;
 mod complete;
+mod eval;
 mod info;
 mod ingest;
 mod map;
 mod progress;
+mod simulate;
 mod train;
 mod view;
 
@@ -40,12 +42,18 @@ pub enum Command {
     Info(info::InfoArgs),
     /// Build the static ground-truth map and per-scan ground truth from an ingested MCAP.
     Map(map::MapArgs),
+    /// Simulate a LiDAR drive in the SemanticKITTI or KITTI-360 layout (parry3d ray casting).
+    Simulate(simulate::SimulateArgs),
     /// Benchmarks with same-run baselines (ingest, map, eval, simulate, model).
     Bench(bench::BenchArgs),
     /// Train the diffusion teacher on scans + ground truth from `map` outputs.
     Train(train::TrainArgs),
     /// Complete every scan of an MCAP into a dense scene (/completion/points).
     Complete(complete::CompleteArgs),
+    /// Evaluate completions against ground truth: CD, JSD, EMD, IoU, precision/recall/F-score.
+    Eval(eval::EvalArgs),
+    /// Metrics between two KITTI .bin clouds (prediction, ground truth).
+    Metrics(eval::MetricsArgs),
     /// Open an MCAP in rerun with the lidar-mcap blueprint (target frame `world`).
     View(view::ViewArgs),
 }
@@ -56,9 +64,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Ingest(cmd) => ingest::run(cmd),
         Command::Info(args) => info::run(args),
         Command::Map(args) => map::run(args),
+        Command::Simulate(args) => simulate::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Train(args) => train::run(args),
         Command::Complete(args) => complete::run(args),
+        Command::Eval(args) => eval::run(args),
+        Command::Metrics(args) => eval::run_metrics(args),
         Command::View(args) => view::run(args),
     }
 }

@@ -113,6 +113,13 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         let s = smoothed.map_or(p.loss, |s| 0.98 * s + 0.02 * p.loss);
         smoothed = Some(s);
         pb.set_position(p.step as u64);
+        // Logs (nohup, CI) get a line every 50 steps since the bar is hidden there.
+        if pb.is_hidden() && (p.step % 50 == 0 || p.step == p.total) {
+            eprintln!(
+                "step {}/{}: loss {:.4} (avg {s:.4}) lr {:.1e} {:.2} s/step",
+                p.step, p.total, p.loss, p.learning_rate, p.seconds_per_step
+            );
+        }
         pb.set_message(format!(
             "loss {:.4} (avg {s:.4}) lr {:.1e} {:.2} s/step",
             p.loss, p.learning_rate, p.seconds_per_step

@@ -37,12 +37,16 @@ fn on_path(exe: &str) -> bool {
     if exe.contains('/') {
         return Path::new(exe).is_file();
     }
-    std::env::var_os("PATH").is_some_and(|paths| std::env::split_paths(&paths).any(|d| d.join(exe).is_file()))
+    std::env::var_os("PATH")
+        .is_some_and(|paths| std::env::split_paths(&paths).any(|d| d.join(exe).is_file()))
 }
 
 pub fn run(a: ViewArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.file.is_file(), "{}: no such file", a.file.display());
-    let rrd = a.rrd.clone().unwrap_or_else(|| a.file.with_extension("rrd"));
+    let rrd = a
+        .rrd
+        .clone()
+        .unwrap_or_else(|| a.file.with_extension("rrd"));
     let rbl = rrd.with_extension("rbl");
     let convert = format!(
         "{} mcap convert {} --application-id {APPLICATION_ID} -o {}",
@@ -53,7 +57,9 @@ pub fn run(a: ViewArgs) -> anyhow::Result<()> {
     let open = format!("{} {} {}", a.rerun, rrd.display(), rbl.display());
     std::fs::write(&rbl, BLUEPRINT).with_context(|| format!("writing {}", rbl.display()))?;
     if !on_path(&a.rerun) {
-        println!("rerun is not installed; with `pip install rerun-sdk==0.41.0`, run:\n  {convert}\n  {open}");
+        println!(
+            "rerun is not installed; with `pip install rerun-sdk==0.41.0`, run:\n  {convert}\n  {open}"
+        );
         println!("(blueprint written to {})", rbl.display());
         return Ok(());
     }
@@ -70,7 +76,11 @@ pub fn run(a: ViewArgs) -> anyhow::Result<()> {
         println!("{open}");
         return Ok(());
     }
-    let status = Command::new(&a.rerun).arg(&rrd).arg(&rbl).status().with_context(|| format!("running {open}"))?;
+    let status = Command::new(&a.rerun)
+        .arg(&rrd)
+        .arg(&rbl)
+        .status()
+        .with_context(|| format!("running {open}"))?;
     anyhow::ensure!(status.success(), "`{open}` exited with {status}");
     Ok(())
 }

@@ -11,7 +11,7 @@
 //! | JSD (3-D) | the same histogram unclipped, per voxel (the reference's `bev=False`) | [`histogram`] |
 //! | IoU @ 0.5/0.2/0.1 m | occupied `floor(p / v)` voxels of points within ±50 m (metric); TP/FP/FN summed over the sequence | [`iou`] |
 //! | precision / recall / F-score | fraction of points with a NN closer than `t`, `t` in `linspace(0.05, 0.1, 100)`; Simpson area under the curve over the area of a perfect curve, in [0, 1] (LiDiff prints ×100) | [`fscore`] |
-//! | EMD | mean distance of the optimal one-to-one matching between seeded random subsamples of at most N points (default 1024), exact; a cloud of at most N points is used whole | [`emd`] |
+//! | EMD | mean distance of the optimal one-to-one matching between seeded random subsamples of at most N points (default 1024), exact; a cloud of at most N points is used whole | [`mod@emd`] |
 //!
 //! Sequence values ([`SequenceMetrics`]) are means of the per-scan values, except IoU, which is
 //! computed from TP/FP/FN summed over the scans.
@@ -52,7 +52,7 @@ pub use plot::{DistanceHistogram, RunPoint, plot_frames, plot_runs};
 /// Settings of an evaluation. `Default` gives the reference's choices.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MetricsConfig {
-    /// Points per cloud for EMD (see [`emd`]); larger is less noisy and cubically slower.
+    /// Points per cloud for EMD (see [`mod@emd`]); larger is less noisy and cubically slower.
     pub emd_points: usize,
     /// Seed of the EMD subsampling.
     pub emd_seed: u64,
@@ -142,6 +142,36 @@ impl FrameMetrics {
     }
 }
 
+/// The voxel statistics of a scan pair: both JSD histograms and the IoU counts per voxel size,
+/// computed in parallel.
+fn occupancy(
+    pred: &[Point],
+    gt: &[Point],
+    config: &MetricsConfig,
+) -> Result<(VoxelHistogram, VoxelHistogram, [VoxelCounts; 3])> {
+    let (histograms, counts) = rayon::join(
+        || {
+            rayon::join(
+                || VoxelHistogram::new(pred, "prediction"),
+                || VoxelHistogram::new(gt, "ground truth"),
+            )
+        },
+        || -> Result<Vec<VoxelCounts>> {
+            config
+                .iou_voxels
+                .par_iter()
+                .map(|&v| iou_counts(pred, gt, v, config.range))
+                .collect()
+        },
+    );
+    let counts = counts?;
+    Ok((
+        histograms.0?,
+        histograms.1?,
+        [counts[0], counts[1], counts[2]],
+    ))
+}
+
 /// Evaluates one predicted scan against its ground truth. Errors on an empty cloud, a
 /// non-finite coordinate, a cloud with no point within ±50 m, or an invalid configuration.
 pub fn evaluate_frame(
@@ -160,38 +190,15 @@ pub fn evaluate_frame(
                 emd(pred, gt, config.emd_points, config.emd_seed)
             }
         },
-        || -> Result<_> {
-            let (distances, (histograms, counts)) = rayon::join(
+        || {
+            rayon::join(
                 || chamfer_distances(pred, gt),
-                || {
-                    rayon::join(
-                        || -> Result<_> {
-                            Ok((
-                                VoxelHistogram::new(pred, "prediction")?,
-                                VoxelHistogram::new(gt, "ground truth")?,
-                            ))
-                        },
-                        || -> Result<Vec<VoxelCounts>> {
-                            config
-                                .iou_voxels
-                                .par_iter()
-                                .map(|&v| iou_counts(pred, gt, v, config.range))
-                                .collect()
-                        },
-                    )
-                },
-            );
-            let (pred_histogram, gt_histogram) = histograms?;
-            let counts = counts?;
-            Ok((
-                distances?,
-                pred_histogram,
-                gt_histogram,
-                [counts[0], counts[1], counts[2]],
-            ))
+                || occupancy(pred, gt, config),
+            )
         },
     );
-    let (distances, pred_histogram, gt_histogram, voxel_counts) = rest?;
+    let (distances, occupancy) = rest;
+    let (distances, (pred_histogram, gt_histogram, voxel_counts)) = (distances?, occupancy?);
     let mut iou = [0.0; 3];
     for (k, counts) in voxel_counts.iter().enumerate() {
         iou[k] = counts.iou().ok_or_else(|| {

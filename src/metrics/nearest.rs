@@ -9,15 +9,20 @@
 //!   radix-sorted by Morton (Z-order) code. The tree is the binary radix tree of the sorted codes:
 //!   a node splits where the highest differing code bit flips, so every node is an octree-aligned
 //!   region and its tight bounding box is compact. No median selection, no per-level passes.
-//! * **Queries in Morton order with a warm start.** The query cloud is put in the same order, so
-//!   consecutive queries are neighbours in space. Each query first scans the leaf that held the
-//!   previous query's nearest neighbour; that gives a tight upper bound before the descent, and
-//!   the descent prunes almost everything else by box distance.
+//! * **Queries in blocks.** The query cloud gets the same index, and each of its leaves (at most
+//!   16 points, close together) is searched as one block: a single traversal of the target tree,
+//!   pruned by the distance between the block's box and each node's box against the block's
+//!   worst best-so-far, and a 16-lane kernel that scans a target leaf for all queries at once
+//!   (compiled for AVX2 when the CPU has it). A target leaf is scanned only if its box is nearer
+//!   than the best-so-far of at least one lane.
+//! * **Warm start.** Blocks are taken in Morton order, so each block first scans the target leaf
+//!   that held the previous block's last answer; the traversal starts with a tight bound.
 //! * **Both directions share the work.** [`chamfer_distances`] builds one index per cloud (the two
 //!   builds run in parallel) and each index serves as the query order of the other direction.
 //!
 //! Exactness: squared distances are computed in `f32` from the stored `f32` coordinates, and a box
-//! is pruned only when its computed distance is not smaller than the best computed point distance.
+//! is pruned only when its computed distance is not smaller than the best computed point distance
+//! of every query it could serve.
 //! IEEE rounding is monotone, so a box's computed distance never exceeds the computed distance of
 //! a point inside it; the result is exactly the minimum over all points of the computed `f32`
 //! squared distance, whatever the traversal order (so results do not depend on thread count).
@@ -30,8 +35,8 @@ use super::radix;
 use crate::error::{Error, Result};
 use crate::geometry::Point;
 
-/// Points per leaf at most. 16 keeps a leaf scan inside two cache lines per axis and gave the
-/// best time on the real 124k-point scans (8 and 32 were 10-20% slower).
+/// Points per leaf at most, and lanes of a query block. On the real 124k-point scans 16 was
+/// fastest: 8 and 12 were 40% and 15% slower, 24 and 32 no faster.
 const LEAF_SIZE: usize = 16;
 
 /// Quantisation bits per axis of the Morton code (48-bit codes, four 12-bit radix passes).
@@ -203,6 +208,7 @@ impl NeighbourIndex {
 
     /// The `f64` distance from `q` to the point of leaf `leaf_id` with the smallest computed
     /// `f32` distance: the search's answer, measured again in `f64`.
+    #[inline(always)]
     fn leaf_min_f64(&self, q: Point, leaf_id: u32) -> f64 {
         let leaf = &self.nodes[leaf_id as usize];
         let range = leaf.first as usize..(leaf.first + leaf.count) as usize;
@@ -231,6 +237,7 @@ impl NeighbourIndex {
 
     /// Exact nearest-neighbour search for every query of `block` (whose box is `lo..hi`). `warm`
     /// is a leaf likely to be near (the previous block's answer), scanned first for a bound.
+    #[inline(always)]
     fn search_block<const LANES: usize>(
         &self,
         block: &mut QueryBlock,
@@ -285,6 +292,51 @@ impl NeighbourIndex {
         }
     }
 
+    /// [`Self::search_leaves`] compiled for AVX2: the 16-lane kernels become two 8-lane
+    /// vectors instead of four 4-lane ones. Same results bit for bit (no fused multiply-add).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn search_leaves_avx2(&self, queries: &NeighbourIndex, leaves: &[u32], slots: &mut [f64]) {
+        self.search_leaves(queries, leaves, slots);
+    }
+
+    /// Searches the query leaves `leaves` of `queries` (consecutive in Morton order) and writes
+    /// their distances to `slots`, which covers exactly their points. Each block starts from the
+    /// leaf that held the previous block's last answer.
+    #[inline(always)]
+    fn search_leaves(&self, queries: &NeighbourIndex, leaves: &[u32], slots: &mut [f64]) {
+        let mut block = QueryBlock::default();
+        let mut stack = Vec::with_capacity(128);
+        let mut warm = u32::MAX;
+        let mut offset = 0;
+        for &leaf_id in leaves {
+            let leaf = &queries.nodes[leaf_id as usize];
+            let first = leaf.first as usize;
+            let count = leaf.count as usize;
+            for i in 0..LEAF_SIZE {
+                // Padding lanes repeat the first query so that they never loosen the bound.
+                let k = first + if i < count { i } else { 0 };
+                block.x[i] = queries.xs[k];
+                block.y[i] = queries.ys[k];
+                block.z[i] = queries.zs[k];
+            }
+            // Half-empty leaves take the 8-lane kernel: half the work for a third of them.
+            if count <= LEAF_SIZE / 2 {
+                self.search_block::<{ LEAF_SIZE / 2 }>(
+                    &mut block, leaf.lo, leaf.hi, warm, &mut stack,
+                );
+            } else {
+                self.search_block::<LEAF_SIZE>(&mut block, leaf.lo, leaf.hi, warm, &mut stack);
+            }
+            for i in 0..count {
+                let q = [block.x[i], block.y[i], block.z[i]];
+                slots[offset + i] = self.leaf_min_f64(q, block.best_leaf[i]);
+            }
+            warm = block.best_leaf[count - 1];
+            offset += count;
+        }
+    }
+
     /// Nearest-neighbour distances in `self` of the points of `queries`, in the sorted order of
     /// `queries`: one block search per leaf of `queries`, in parallel over runs of leaves.
     fn distances_in_query_order(&self, queries: &NeighbourIndex) -> Vec<f64> {
@@ -302,36 +354,13 @@ impl NeighbourIndex {
             rest = tail;
         }
         tasks.into_par_iter().for_each(|(leaves, slots)| {
-            let mut block = QueryBlock::default();
-            let mut stack = Vec::with_capacity(128);
-            let mut warm = u32::MAX;
-            let mut offset = 0;
-            for &leaf_id in leaves {
-                let leaf = &queries.nodes[leaf_id as usize];
-                let first = leaf.first as usize;
-                let count = leaf.count as usize;
-                for i in 0..LEAF_SIZE {
-                    // Padding lanes repeat the first query so that they never loosen the bound.
-                    let k = first + if i < count { i } else { 0 };
-                    block.x[i] = queries.xs[k];
-                    block.y[i] = queries.ys[k];
-                    block.z[i] = queries.zs[k];
-                }
-                // Half-empty leaves take the 8-lane kernel: half the work for a third of them.
-                if count <= LEAF_SIZE / 2 {
-                    self.search_block::<{ LEAF_SIZE / 2 }>(
-                        &mut block, leaf.lo, leaf.hi, warm, &mut stack,
-                    );
-                } else {
-                    self.search_block::<LEAF_SIZE>(&mut block, leaf.lo, leaf.hi, warm, &mut stack);
-                }
-                for i in 0..count {
-                    let q = [block.x[i], block.y[i], block.z[i]];
-                    slots[offset + i] = self.leaf_min_f64(q, block.best_leaf[i]);
-                }
-                warm = block.best_leaf[count - 1];
-                offset += count;
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2, checked just above.
+                unsafe { self.search_leaves_avx2(queries, leaves, slots) };
+                return;
             }
+            self.search_leaves(queries, leaves, slots);
         });
         out
     }
@@ -633,6 +662,28 @@ mod tests {
         let both = chamfer_distances(&a, &b).unwrap();
         assert_close(&both.a_to_b, &brute_force(&a, &b));
         assert_close(&both.b_to_a, &brute_force(&b, &a));
+    }
+
+    #[test]
+    fn results_do_not_depend_on_threads_or_instruction_set() {
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        let a = random_cloud(&mut rng, 20000, 30.0);
+        let b = random_cloud(&mut rng, 7000, 30.0);
+        let (ia, ib) = (
+            NeighbourIndex::new(&a).unwrap(),
+            NeighbourIndex::new(&b).unwrap(),
+        );
+        let parallel = ib.distances_in_query_order(&ia);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let serial = pool.install(|| ib.distances_in_query_order(&ia));
+        assert_eq!(parallel, serial);
+        // The portable kernel, called directly, against whatever the dispatch picked.
+        let mut portable = vec![0.0; ia.len()];
+        ib.search_leaves(&ia, &ia.leaves, &mut portable);
+        assert_eq!(parallel, portable);
     }
 
     #[test]

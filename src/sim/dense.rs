@@ -1,10 +1,10 @@
 //! Dense ground truth: the static scene's surfaces sampled directly from the shapes, an oracle for
 //! the map builder ("what a perfect sensor driving this trajectory could have seen").
 //!
-//! A sample is kept when it lies within `radius` (horizontally) of some scan position, is not
-//! buried inside another solid (ground under a building, a trunk inside its canopy), and has a
+//! A sample is kept when it lies within `radius` (horizontally) of some scan position and has a
 //! clear line of sight, within the HDL-64E's field of view and range, from at least one of a few
-//! scan poses near it. Sampling is a fixed lattice per surface, so no randomness is involved.
+//! scan poses near it. The line-of-sight test also drops samples buried inside another solid
+//! (ground under a building, a trunk inside its canopy): their ray meets the solid's surface first. Sampling is a fixed lattice per surface, so no randomness is involved.
 
 use nalgebra::Vector3;
 use parry3d::math::{Pose as ParryPose, Vector};
@@ -204,12 +204,15 @@ fn sphere_points(
 }
 
 /// Whether the sensor at `world_from_lidar` sees `point` (in its field of view and range, with
-/// nothing static in between).
+/// nothing static in between). `occluder` is the part that hid the previous sample of the same
+/// surface from this viewpoint: neighbouring samples are usually hidden by the same part, so
+/// testing it first settles most hidden samples without a traversal.
 fn visible_from(
     statics: &[&PartSet],
     sensor: &Hdl64e,
     world_from_lidar: &Pose,
     point: Vector,
+    occluder: &mut Option<(usize, u32)>,
 ) -> bool {
     let origin = world_from_lidar.translation();
     let offset = Vector3::new(f64::from(point.x), f64::from(point.y), f64::from(point.z)) - origin;
@@ -217,13 +220,11 @@ fn visible_from(
     if distance < f64::from(sensor.min_range) || distance > f64::from(sensor.max_range) {
         return false;
     }
-    let local = world_from_lidar.rotation_matrix().transpose() * offset;
-    let elevation = (local.z / distance).asin();
-    let (top, bottom) = (
-        sensor.elevations[0],
-        sensor.elevations[sensor.elevations.len() - 1],
-    );
-    if elevation > top + 0.002 || elevation < bottom - 0.002 {
+    // Elevation in the sensor frame against the top and bottom beams (compared as sines).
+    let sin_elevation = world_from_lidar.rotation_matrix().column(2).dot(&offset) / distance;
+    let top = sensor.elevations[0] + 0.002;
+    let bottom = sensor.elevations[sensor.elevations.len() - 1] - 0.002;
+    if sin_elevation > top.sin() || sin_elevation < bottom.sin() {
         return false;
     }
     let direction = offset / distance;
@@ -232,15 +233,27 @@ fn visible_from(
         Vector::new(direction.x as f32, direction.y as f32, direction.z as f32),
     );
     let limit = distance as f32 - 0.03;
-    statics.iter().all(|set| set.cast(&ray, limit).is_none())
+    if let Some((k, leaf)) = *occluder
+        && let Some(part) = statics
+            .get(k)
+            .and_then(|set| set.parts().get(leaf as usize))
+        && part.primitive.cast(&ray, limit).is_some()
+    {
+        return false;
+    }
+    for (k, set) in statics.iter().enumerate() {
+        if let Some((leaf, _)) = set.cast(&ray, limit) {
+            *occluder = Some((k, leaf));
+            return false;
+        }
+    }
+    true
 }
 
 /// The dense ground truth in the simulation's world frame; intensity is the surface's albedo.
-/// `statics` are the hierarchies whose surfaces are sampled and which occlude; `solids` is the one
-/// whose insides bury samples (the ground mesh has no inside).
+/// `statics` are the hierarchies whose surfaces are sampled and which occlude.
 pub fn sample(
     statics: &[&PartSet],
-    solids: &PartSet,
     sensor: &Hdl64e,
     world_from_lidar: &[Pose],
     spacing: f32,
@@ -270,18 +283,25 @@ pub fn sample(
             sample_part(part, spacing, &mut candidates);
             let mut kept = SensorScan::default();
             let intensity = (part.surface.albedo * 100.0).round() / 100.0;
+            let mut occluders = [None; 9];
             for point in candidates {
                 let Some(nearest) = reach.nearest_scan(point) else {
                     continue;
                 };
-                if solids.buries(point, 0.02) {
-                    continue;
-                }
-                let seen = offsets.iter().any(|&offset| {
-                    let view = nearest as i64 + offset;
-                    (0..=last as i64).contains(&view)
-                        && visible_from(statics, sensor, &world_from_lidar[view as usize], point)
-                });
+                let seen = offsets
+                    .iter()
+                    .zip(occluders.iter_mut())
+                    .any(|(&offset, occluder)| {
+                        let view = nearest as i64 + offset;
+                        (0..=last as i64).contains(&view)
+                            && visible_from(
+                                statics,
+                                sensor,
+                                &world_from_lidar[view as usize],
+                                point,
+                                occluder,
+                            )
+                    });
                 if seen {
                     kept.points.push([point.x, point.y, point.z, intensity]);
                     kept.labels.push(part.surface.label_value());
@@ -389,7 +409,7 @@ mod tests {
         let sensor = Hdl64e::kitti(360).unwrap();
         let mut pose = Pose::identity();
         pose.matrix[(2, 3)] = 1.73;
-        let cloud = sample(&[&statics], &statics, &sensor, &[pose], 0.25, 30.0);
+        let cloud = sample(&[&statics], &sensor, &[pose], 0.25, 30.0);
         assert!(!cloud.points.is_empty());
         for p in &cloud.points {
             assert!((p[0] * p[0] + p[1] * p[1]).sqrt() <= 30.0 + 2.0);

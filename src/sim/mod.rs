@@ -1,17 +1,23 @@
 //! A synthetic driving world whose output has the *format* of the real datasets, so the same
 //! ingest path, map builder and model consume it: our training set, fixtures and test oracle.
 //!
-//! Data flow: [`scene`] generates a seeded street along the whole drive (ground mesh, façades,
-//! parked cars, poles, signs, trees, fences, cones; moving cars and pedestrians in [`actors`]);
-//! [`trajectory`] drives the ego vehicle along it; [`sensor`] casts an HDL-64E sweep per scan
-//! against a parry3d `Bvh` of all parts ([`world`]); [`layout`] writes the SemanticKITTI or
-//! KITTI-360 folder tree; [`dense`] optionally samples the static surfaces as an oracle map.
+//! Data flow: `scene` generates a seeded street along the whole drive (ground mesh, façades,
+//! parked cars, poles, signs, trees, fences, cones; moving cars and pedestrians in `actors`);
+//! `trajectory` drives the ego vehicle along it; [`sensor`] casts an HDL-64E sweep per scan
+//! against parry3d `Bvh`s of all parts (`world`); [`layout`] writes the SemanticKITTI or
+//! KITTI-360 folder tree; `dense` optionally samples the static surfaces as an oracle map.
 //!
 //! ```no_run
-//! use lidar_mcap::sim::{simulate, Layout, SimulateOptions};
-//! let options = SimulateOptions { out_dir: "out".into(), layout: Layout::SemanticKitti, frames: 50, seed: 7, ..Default::default() };
+//! use lidar_mcap::sim::{Layout, SimulateOptions, simulate};
+//! let options = SimulateOptions {
+//!     out_dir: "out".into(),
+//!     layout: Layout::SemanticKitti,
+//!     frames: 50,
+//!     seed: 7,
+//!     ..Default::default()
+//! };
 //! let summary = simulate(&options, &mut |done, total| eprintln!("{done}/{total}"))?;
-//! println!("{} scans, {:.0} points per scan", summary.frames, summary.points_per_scan_mean);
+//! println!("{}", summary.line());
 //! # Ok::<(), lidar_mcap::Error>(())
 //! ```
 
@@ -30,7 +36,7 @@ use std::time::Instant;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::bench::{BenchRow, median, time_runs};
+use crate::bench::{BenchRow, time_runs};
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
 use layout::{Kitti360Writer, SemanticKittiWriter};
@@ -38,6 +44,7 @@ use scene::{Scene, stream_seed};
 pub use sensor::{DEFAULT_AZIMUTH_STEPS, Hdl64e, SensorScan};
 use trajectory::EgoMotion;
 pub use trajectory::MOUNTING_HEIGHT;
+use world::PartSet;
 
 /// SemanticKITTI label ids of the classes the simulator produces.
 pub mod semantic {
@@ -148,10 +155,29 @@ impl SimulateSummary {
     }
 }
 
+/// Static hierarchies over the parts near one stretch of the street (see [`Simulation::scan`]).
+#[derive(Debug)]
+struct StaticWindow {
+    key: i64,
+    objects: PartSet,
+    ground: PartSet,
+}
+
+/// Length of street between two rebuilds of the static hierarchies, metres of arc length.
+const WINDOW_STEP: f64 = 50.0;
+/// How far beyond its stretch a window reaches along the street. The street turns by at most 0.7
+/// rad either way, so a point 200 m further along it (plus the ground's 45 m half width) is more
+/// than the sensor's 120 m away.
+const WINDOW_MARGIN: f64 = 200.0;
+
 /// A planned drive through a generated scene: everything needed to produce any scan on demand.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Simulation {
     scene: Scene,
+    /// The static hierarchies of the stretch the last scan was in. A long drive's scene has
+    /// hundreds of thousands of parts; casting against only those near the ego vehicle keeps a
+    /// sweep's cost independent of the sequence length.
+    window: std::sync::Mutex<Option<std::sync::Arc<StaticWindow>>>,
     motion: EgoMotion,
     sensor: Hdl64e,
     seed: u64,
@@ -190,6 +216,7 @@ impl Simulation {
             .collect();
         Ok(Self {
             scene,
+            window: std::sync::Mutex::new(None),
             motion,
             sensor,
             seed,
@@ -221,6 +248,30 @@ impl Simulation {
         self.scene.ground.len() + self.scene.objects.len()
     }
 
+    /// The static hierarchies for an ego vehicle at arc length `s`, rebuilt when it enters a new
+    /// `WINDOW_STEP` stretch (a few milliseconds every ~50 scans).
+    fn static_window(&self, s: f64) -> std::sync::Arc<StaticWindow> {
+        let key = (s / WINDOW_STEP).floor() as i64;
+        let mut cached = self
+            .window
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if let Some(window) = cached.as_ref().filter(|w| w.key == key) {
+            return window.clone();
+        }
+        let (lo, hi) = (
+            key as f64 * WINDOW_STEP - WINDOW_MARGIN,
+            (key + 1) as f64 * WINDOW_STEP + WINDOW_MARGIN,
+        );
+        let window = std::sync::Arc::new(StaticWindow {
+            key,
+            objects: self.scene.objects.window(lo, hi),
+            ground: self.scene.ground.window(lo, hi),
+        });
+        *cached = Some(window.clone());
+        window
+    }
+
     /// Scan `index` in the sensor frame, with moving actors placed at its timestamp.
     pub fn scan(&self, index: usize) -> Result<SensorScan> {
         let (Some(&time), Some(pose)) = (
@@ -233,6 +284,7 @@ impl Simulation {
             )));
         };
         let position = pose.translation();
+        let window = self.static_window(self.motion.s_at(time));
         let dynamics = actors::moving_parts(
             &self.scene.actors,
             &self.scene.street,
@@ -242,7 +294,7 @@ impl Simulation {
             f64::from(self.sensor.max_range) + 10.0,
         );
         Ok(self.sensor.sweep(
-            &[&dynamics, &self.scene.objects, &self.scene.ground],
+            &[&dynamics, &window.objects, &window.ground],
             pose,
             stream_seed(self.seed, 1000 + index as u64),
         ))
@@ -260,9 +312,9 @@ impl Simulation {
                 "dense truth radius must be in 0..1000 m, got {radius}"
             )));
         }
+        let (ground, objects) = (self.scene.ground.all(), self.scene.objects.all());
         Ok(dense::sample(
-            &[&self.scene.ground, &self.scene.objects],
-            &self.scene.objects,
+            &[&ground, &objects],
             &self.sensor,
             &self.world_from_lidar,
             spacing,
@@ -384,9 +436,27 @@ fn thread_pool(threads: usize) -> Result<rayon::ThreadPool> {
         .map_err(|e| Error::invalid(format!("cannot start a {threads}-thread pool: {e}")))
 }
 
+/// CPU seconds this process has used (user + system, all threads), from `/proc/self/stat`
+/// (Linux, 100 ticks per second). The benchmark machines are shared: CPU time says what a run
+/// cost even when other processes stretch its wall-clock time.
+fn process_cpu_secs() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+    let user: f64 = fields.get(11)?.parse().ok()?;
+    let system: f64 = fields.get(12)?.parse().ok()?;
+    Some((user + system) / 100.0)
+}
+
+fn cpu_note(cpu_secs: Option<f64>, per: usize) -> String {
+    match cpu_secs {
+        Some(cpu) => format!("CPU {:.4} s each (all threads)", cpu / per.max(1) as f64),
+        None => "CPU time not available".to_string(),
+    }
+}
+
 /// Benchmarks the simulator at full resolution (64 × 2083 rays): scene generation, one sweep on
 /// one and two threads, and `simulate` end to end (writing SemanticKITTI files to a temporary
-/// folder) on one and two threads.
+/// folder) on one and two threads. Wall-clock medians; the notes add CPU time per sweep.
 pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
     let runs = runs.max(1);
     let frames = 50;
@@ -399,123 +469,73 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
         "sim: scene generation (50-frame street)",
         "s",
         scene_runs,
-        format!("{} primitives in the static Bvh", simulation.scene_parts()),
+        format!("{} primitives in the static Bvhs", simulation.scene_parts()),
     ));
+    // The first scan of a stretch builds its static hierarchies; keep that out of the timings.
+    simulation.scan(0)?;
     for threads in [1, 2] {
         let pool = thread_pool(threads)?;
         let mut points = 0;
         let mut index = 0;
+        let cpu_start = process_cpu_secs();
         let (seconds, _) = time_runs(runs, || {
             let scan = pool.install(|| simulation.scan(index % frames));
             index += 1;
             points = scan.map(|s| s.points.len()).unwrap_or(0);
         });
+        let cpu = process_cpu_secs()
+            .zip(cpu_start)
+            .map(|(end, start)| end - start);
         rows.push(BenchRow::new(
-            format!("sim: one sweep, ray casting + sensor model, {threads} thread(s)"),
+            format!("sim: one sweep (ray casting + sensor model), {threads} thread(s)"),
             "s",
             seconds,
             format!(
-                "{} rays, {points} points; target <= 0.03 s on 2 threads",
-                simulation.sensor().rays()
+                "{} rays, {points} points; {}; target <= 0.03 s on 2 threads",
+                simulation.sensor().rays(),
+                cpu_note(cpu, runs)
             ),
         ));
     }
-    let unique = format!(
-        "lidar-mcap-sim-bench-{}-{}",
-        std::process::id(),
-        start_nanos()
-    );
-    let out_dir = std::env::temp_dir().join(unique);
+    let out_dir = tempfile::tempdir().map_err(|source| Error::io(std::env::temp_dir(), source))?;
+    let scans = 20;
     for threads in [1, 2] {
         let pool = thread_pool(threads)?;
         let options = SimulateOptions {
-            out_dir: out_dir.clone(),
-            frames: 20,
+            out_dir: out_dir.path().to_path_buf(),
+            frames: scans,
             ..SimulateOptions::default()
         };
         let mut per_scan = Vec::new();
         let mut throughput = Vec::new();
-        for _ in 0..runs.min(3) {
+        let cpu_start = process_cpu_secs();
+        let repeats = runs.min(3);
+        for _ in 0..repeats {
             let summary = pool.install(|| simulate(&options, &mut |_, _| {}))?;
             per_scan.push(summary.seconds_per_scan);
             throughput.push(summary.frames as f64 / summary.total_secs);
         }
+        let cpu = process_cpu_secs()
+            .zip(cpu_start)
+            .map(|(end, start)| end - start);
         rows.push(BenchRow::new(
             format!("sim: end to end per scan (sweep + write .bin/.label), {threads} thread(s)"),
             "s",
             per_scan,
-            "target <= 0.1 s on 1 thread (the sensor's 10 Hz)",
+            format!(
+                "{} incl. scene generation; target <= 0.1 s on 1 thread (the sensor's 10 Hz)",
+                cpu_note(cpu, repeats * scans)
+            ),
         ));
-        let note = format!(
-            "20 scans incl. scene generation; median {:.1} scans/s",
-            median(&throughput)
-        );
         rows.push(BenchRow::new(
-            format!("sim: simulate throughput, {threads} thread(s)"),
+            format!("sim: simulate throughput incl. scene generation, {threads} thread(s)"),
             "scans/s",
             throughput,
-            note,
+            format!("{scans} scans per run, SemanticKITTI layout"),
         ));
     }
-    std::fs::remove_dir_all(&out_dir).map_err(|source| Error::io(&out_dir, source))?;
     Ok(rows)
-}
-
-fn start_nanos() -> u128 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos())
-        .unwrap_or(0)
 }
 
 #[cfg(test)]
 mod tests;
-
-/// TEMPORARY profiling hook.
-pub fn debug_profile() {
-    fn cpu() -> f64 {
-        let stat = std::fs::read_to_string("/proc/self/stat").unwrap();
-        let fields: Vec<&str> = stat
-            .rsplit_once(')')
-            .unwrap()
-            .1
-            .split_whitespace()
-            .collect();
-        (fields[11].parse::<f64>().unwrap() + fields[12].parse::<f64>().unwrap()) / 100.0
-    }
-    let sim = Simulation::new(7, 50, DEFAULT_AZIMUTH_STEPS, 0.1).unwrap();
-    let g = &sim.scene.ground;
-    let o = &sim.scene.objects;
-    let all: Vec<world::Part> = g.parts().iter().chain(o.parts()).cloned().collect();
-    let statics = &world::PartSet::new(all);
-    let empty = world::PartSet::new(Vec::new());
-    let pose = sim.world_from_lidar[0];
-    let pool = thread_pool(1).unwrap();
-    let variants: Vec<(&str, Vec<&world::PartSet>)> = vec![
-        ("one bvh", vec![statics]),
-        ("ground then objects", vec![&empty, g, o]),
-        ("objects then ground", vec![o, g]),
-        ("ground", vec![g]),
-        ("objects", vec![o]),
-        ("nothing", vec![]),
-    ];
-    for (name, set) in variants {
-        let c0 = cpu();
-        let w0 = Instant::now();
-        let n = 20;
-        let mut points = 0;
-        for _ in 0..n {
-            points = pool
-                .install(|| sim.sensor.sweep(&set, &pose, 1))
-                .points
-                .len();
-        }
-        eprintln!(
-            "{name}: {} parts, cpu {:.4} s/sweep, wall {:.4}, {} points",
-            set.iter().map(|s| s.len()).sum::<usize>(),
-            (cpu() - c0) / n as f64,
-            w0.elapsed().as_secs_f64() / n as f64,
-            points
-        );
-    }
-}

@@ -31,6 +31,9 @@ fn stream(seed: u64, tag: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(stream_seed(seed, tag))
 }
 
+/// A part and the arc length of the object it belongs to.
+type TaggedPart = (f32, Part);
+
 /// Static parts sorted by the arc length of the object they belong to, so that the parts near a
 /// stretch of the street are one contiguous slice.
 #[derive(Debug, Clone, Default)]
@@ -40,13 +43,14 @@ pub struct PartsAlong {
 }
 
 impl PartsAlong {
-    fn new(tagged: Vec<(f32, Part)>) -> Self {
+    fn new(tagged: Vec<TaggedPart>) -> Self {
         let mut tagged = tagged;
         tagged.sort_by(|a, b| a.0.total_cmp(&b.0));
         let (s, parts) = tagged.into_iter().unzip();
         Self { parts, s }
     }
 
+    #[cfg(test)]
     pub fn parts(&self) -> &[Part] {
         &self.parts
     }
@@ -497,8 +501,10 @@ pub fn generate(seed: u64, s_first: f64, s_last: f64, duration_secs: f64) -> Sce
     let first_moving = placer.next_instance;
     // Every placement marks its parts; this only guards against a placement that forgot to.
     placer.mark(s_hi);
-    let tagged = std::mem::take(&mut placer.part_s).into_iter().zip(std::mem::take(&mut placer.parts));
-    let (ground, objects): (Vec<(f32, Part)>, Vec<(f32, Part)>) =
+    let tagged = std::mem::take(&mut placer.part_s)
+        .into_iter()
+        .zip(std::mem::take(&mut placer.parts));
+    let (ground, objects): (Vec<TaggedPart>, Vec<TaggedPart>) =
         tagged.partition(|(_, part)| matches!(part.primitive, Primitive::Triangle(_)));
     let actors = actors::generate(
         &mut stream(seed, 3),
@@ -508,8 +514,8 @@ pub fn generate(seed: u64, s_first: f64, s_last: f64, duration_secs: f64) -> Sce
         first_moving,
     );
     Scene {
-        ground: PartSet::new(ground),
-        objects: PartSet::new(objects),
+        ground: PartsAlong::new(ground),
+        objects: PartsAlong::new(objects),
         street,
         actors,
     }

@@ -94,7 +94,7 @@ impl Hdl64e {
     }
 
     /// Casts one sweep from `world_from_lidar` against the given hierarchies (ground, static
-    /// objects, moving parts: see [`cast_scene`]). The random
+    /// objects, moving parts: see `world::cast_scene`). The random
     /// draws of each beam come from their own stream seeded by `(seed, beam)`, so the result does
     /// not depend on how rayon splits the beams over threads.
     pub fn sweep(&self, sets: &[&PartSet], world_from_lidar: &Pose, seed: u64) -> SensorScan {

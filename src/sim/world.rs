@@ -7,8 +7,9 @@
 //! gives its own label (road, parking, sidewalk, terrain) without a second lookup.
 
 use parry3d::bounding_volume::Aabb;
+use parry3d::math::Vec3A;
 use parry3d::math::{Pose as ParryPose, Vector};
-use parry3d::partitioning::{Bvh, BvhBuildStrategy};
+use parry3d::partitioning::{Bvh, BvhBuildStrategy, BvhNode};
 use parry3d::query::{Ray, RayCast};
 use parry3d::shape::{Ball, Capsule, Cone, Cuboid, Triangle};
 
@@ -179,15 +180,38 @@ impl PartSet {
     }
 
     /// Nearest hit closer than `max_distance`: the leaf index and distance, without a normal.
+    ///
+    /// This is `Bvh::cast_ray` with the node test written out here so that it inlines into the
+    /// traversal (parry's own node test is an out-of-line call, a quarter of a sweep's time).
     #[inline]
     pub fn cast(&self, ray: &Ray, max_distance: f32) -> Option<(u32, f32)> {
         if self.parts.is_empty() {
             return None;
         }
+        let origin = Vec3A::from(ray.origin);
+        let inverse = Vec3A::from(ray.dir.map(|v| {
+            if v.abs() < f32::EPSILON {
+                v.signum() / f32::EPSILON
+            } else {
+                1.0 / v
+            }
+        }));
         self.bvh
-            .cast_ray(ray, max_distance, |leaf, best| {
-                self.parts[leaf as usize].primitive.cast(ray, best)
-            })
+            .find_best(
+                max_distance,
+                |node: &BvhNode, _| {
+                    let t1 = (Vec3A::from(node.mins()) - origin) * inverse;
+                    let t2 = (Vec3A::from(node.maxs()) - origin) * inverse;
+                    let near = t1.min(t2).max_element();
+                    let far = t1.max(t2).min_element();
+                    if far >= near && far >= 0.0 {
+                        near
+                    } else {
+                        f32::MAX
+                    }
+                },
+                |leaf, best| self.parts[leaf as usize].primitive.cast(ray, best),
+            )
             .filter(|(_, distance)| *distance < max_distance)
     }
 
@@ -199,29 +223,6 @@ impl PartSet {
             normal: part.primitive.normal_at_hit(ray, distance),
             surface: part.surface,
         }
-    }
-
-    /// Whether `point` is strictly inside a solid part by more than `margin` (used to drop dense
-    /// ground-truth samples buried in other objects). Triangles have no inside.
-    pub fn buries(&self, point: Vector, margin: f32) -> bool {
-        use parry3d::query::PointQuery;
-        let probe = Aabb::new(point - Vector::splat(margin), point + Vector::splat(margin));
-        self.bvh.intersect_aabb(&probe).any(|leaf| {
-            let primitive = &self.parts[leaf as usize].primitive;
-            let (projection, query) = match primitive {
-                Primitive::Triangle(_) => return false,
-                Primitive::Cuboid { shape, pose } => {
-                    (shape.project_point(pose, point, false), point)
-                }
-                Primitive::Capsule(c) => (c.project_local_point(point, false), point),
-                Primitive::Ball { shape, center } => (
-                    shape.project_local_point(point - *center, false),
-                    point - *center,
-                ),
-                Primitive::Cone { shape, pose } => (shape.project_point(pose, point, false), point),
-            };
-            projection.is_inside && projection.point.distance(query) > margin
-        })
     }
 }
 
@@ -356,16 +357,5 @@ mod tests {
                 .label,
             80
         );
-    }
-
-    #[test]
-    fn buried_points_are_detected() {
-        let set = PartSet::new(vec![Part::new(
-            Primitive::oriented_box(Vector::ZERO, Vector::splat(1.0), 0.0),
-            surface(50),
-        )]);
-        assert!(set.buries(Vector::new(0.5, 0.0, 0.0), 0.01));
-        assert!(!set.buries(Vector::new(0.995, 0.0, 0.0), 0.01));
-        assert!(!set.buries(Vector::new(1.5, 0.0, 0.0), 0.01));
     }
 }

@@ -1,0 +1,210 @@
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use clap::Args;
+
+use lidar_mcap::metrics::{MetricsConfig, RunPoint, evaluate_frame, plot_runs};
+use lidar_mcap::stages::eval::{EvalOptions, run_eval};
+
+#[derive(Debug, Args)]
+pub struct MetricArgs {
+    /// EMD: points per cloud (seeded random subsample; clouds with fewer are used whole).
+    #[arg(long, default_value_t = lidar_mcap::metrics::DEFAULT_EMD_POINTS)]
+    pub emd_points: usize,
+    #[arg(long, default_value_t = 0)]
+    pub emd_seed: u64,
+    /// EMD by the auction algorithm (within 0.1 mm of exact) instead of the exact assignment.
+    #[arg(long)]
+    pub emd_approximate: bool,
+}
+
+impl MetricArgs {
+    fn config(&self) -> MetricsConfig {
+        MetricsConfig {
+            emd_points: self.emd_points,
+            emd_seed: self.emd_seed,
+            emd_approximate: self.emd_approximate,
+            ..Default::default()
+        }
+    }
+}
+
+/// Evaluate completions: CD, JSD (BEV and 3-D), EMD, IoU, precision/recall/F-score.
+///
+/// Pairs --prediction and --ground-truth clouds by timestamp. Per-scan metrics and the sequence
+/// summary (means over scans; IoU from TP/FP/FN summed over the sequence) go to stdout as a table
+/// or, with --json, as {"summary": {...}, "frames": [{"timestamp_ns", "cd", ...}], "skipped": [...]}.
+/// Scans whose prediction or ground truth is missing or empty are skipped and listed, never
+/// counted as zero. `--prediction /velodyne/points` evaluates the raw scan: the do-nothing
+/// baseline every completion must beat. With several inputs (e.g. one per step count) each is
+/// summarised and --plot-runs draws CD against seconds per scan (from lidar-mcap.completion).
+///
+/// Example: lidar-mcap eval completed.mcap --json --plot cd.png
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// MCAP files with predictions and ground truth.
+    #[arg(required = true, num_args = 1..)]
+    pub inputs: Vec<PathBuf>,
+    #[arg(long, default_value = "/completion/points")]
+    pub prediction: String,
+    #[arg(long, default_value = "/ground_truth/points")]
+    pub ground_truth: String,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Per-scan metrics as CSV.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+    /// PNG: per-scan CD over time and the nearest-neighbour distance histogram.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// PNG comparing the inputs: CD against seconds per scan.
+    #[arg(long)]
+    pub plot_runs: Option<PathBuf>,
+    /// Copy the (single) input with a per-scan /eval/metrics JSON channel added.
+    #[arg(long)]
+    pub write: Option<PathBuf>,
+    #[command(flatten)]
+    pub metric: MetricArgs,
+}
+
+fn seconds_per_scan(path: &Path) -> Option<(String, f64)> {
+    let meta = lidar_mcap::mcap_io::read::read_metadata(path).ok()?;
+    let m = meta
+        .into_iter()
+        .find(|m| m.name == lidar_mcap::mcap_io::topics::COMPLETION_METADATA)?;
+    let secs = m.metadata.get("seconds_per_scan_median")?.parse().ok()?;
+    let label = format!(
+        "{} {} steps",
+        m.metadata.get("role")?,
+        m.metadata.get("steps")?
+    );
+    Some((label, secs))
+}
+
+pub fn run(a: EvalArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        a.inputs.len() == 1 || (a.write.is_none() && a.csv.is_none() && a.plot.is_none()),
+        "--write, --csv and --plot take a single input"
+    );
+    let options = EvalOptions {
+        prediction_topic: a.prediction.clone(),
+        ground_truth_topic: a.ground_truth.clone(),
+        metrics: a.metric.config(),
+    };
+    let mut json_out = Vec::new();
+    let mut runs = Vec::new();
+    for input in &a.inputs {
+        let pb = super::progress::bar(0, "eval", "scans");
+        let metrics = run_eval(input, &options, a.write.as_deref(), &mut |n| {
+            pb.set_position(n as u64)
+        })
+        .with_context(|| format!("evaluating {}", input.display()))?;
+        pb.finish_and_clear();
+        let summary = metrics
+            .summary()
+            .with_context(|| format!("{}: nothing to evaluate", input.display()))?;
+        if let Some(csv) = &a.csv {
+            let file = std::fs::File::create(csv)
+                .with_context(|| format!("creating {}", csv.display()))?;
+            metrics.write_csv(std::io::BufWriter::new(file), csv)?;
+        }
+        if let Some(plot) = &a.plot {
+            metrics.plot(plot)?;
+        }
+        if let Some((label, secs)) = seconds_per_scan(input) {
+            runs.push(RunPoint {
+                series: label.split(' ').next().unwrap_or("run").to_string(),
+                label,
+                seconds_per_scan: secs,
+                cd: summary.cd,
+            });
+        }
+        if a.json {
+            let mut v = metrics.to_json()?;
+            if a.inputs.len() > 1 {
+                v["file"] = serde_json::json!(input.display().to_string());
+            }
+            json_out.push(v);
+        } else {
+            println!(
+                "{} ({} vs {}):",
+                input.display(),
+                a.prediction,
+                a.ground_truth
+            );
+            println!("| metric | value |\n| --- | ---: |");
+            for (k, v) in summary.to_json() {
+                println!("| {k} | {v} |");
+            }
+            for s in metrics.skipped() {
+                println!("skipped {} ns: {}", s.timestamp_nanos, s.reason);
+            }
+        }
+    }
+    if a.json {
+        let v = if json_out.len() == 1 {
+            json_out.remove(0)
+        } else {
+            serde_json::Value::Array(json_out)
+        };
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    }
+    if let Some(path) = &a.plot_runs {
+        anyhow::ensure!(
+            !runs.is_empty(),
+            "--plot-runs needs inputs written by `lidar-mcap complete`"
+        );
+        plot_runs(path, &runs)?;
+    }
+    Ok(())
+}
+
+/// Metrics between two KITTI .bin clouds (float32 x, y, z, intensity).
+///
+/// Example: lidar-mcap metrics prediction.bin ground_truth.bin --json
+#[derive(Debug, Args)]
+pub struct MetricsArgs {
+    /// Prediction cloud (.bin).
+    pub prediction: PathBuf,
+    /// Ground-truth cloud (.bin).
+    pub ground_truth: PathBuf,
+    /// Print JSON (the default output is a table).
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub metric: MetricArgs,
+}
+
+fn load_bin(path: &Path) -> anyhow::Result<Vec<[f32; 3]>> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    anyhow::ensure!(
+        bytes.len() % 16 == 0,
+        "{}: {} bytes is not a multiple of 16",
+        path.display(),
+        bytes.len()
+    );
+    Ok(bytes
+        .chunks_exact(16)
+        .map(|c| {
+            let f =
+                |i: usize| f32::from_le_bytes([c[4 * i], c[4 * i + 1], c[4 * i + 2], c[4 * i + 3]]);
+            [f(0), f(1), f(2)]
+        })
+        .collect())
+}
+
+pub fn run_metrics(a: MetricsArgs) -> anyhow::Result<()> {
+    let pred = load_bin(&a.prediction)?;
+    let gt = load_bin(&a.ground_truth)?;
+    let frame = evaluate_frame(&pred, &gt, &a.metric.config())?;
+    if a.json {
+        println!("{}", serde_json::Value::Object(frame.to_json()));
+    } else {
+        println!("| metric | value |\n| --- | ---: |");
+        for (k, v) in frame.to_json() {
+            println!("| {k} | {v} |");
+        }
+    }
+    Ok(())
+}

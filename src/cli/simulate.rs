@@ -1,0 +1,107 @@
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Args, ValueEnum};
+
+use lidar_mcap::sim::{DEFAULT_AZIMUTH_STEPS, Layout, SimulateOptions, simulate};
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum LayoutArg {
+    /// sequences/NN/{velodyne,labels,calib.txt,poses.txt,times.txt}
+    Semantickitti,
+    /// data_3d_raw/…/velodyne_points, data_poses/…/poses.txt, calibration/
+    Kitti360,
+}
+
+/// Simulate a LiDAR drive through a procedural street, written in a dataset's own layout.
+///
+/// A seeded street (road, sidewalks, façades, parked and moving cars, pedestrians, poles, signs,
+/// trees, fences, terrain, cones) is ray cast with an HDL-64E model (64 beams, +2° to −24.8°,
+/// 120 m, range noise, incidence-angle intensity, dropout) along an ego trajectory, one scan every
+/// 0.1 s. SemanticKITTI output has labels (moving objects as 252/254) and KITTI's calib/poses
+/// conventions; KITTI-360 output leaves some frames without a pose, as the real data does. The
+/// same seed gives byte-identical files.
+///
+/// Example: lidar-mcap simulate sim --layout semantickitti --sequence 00 --frames 50 --seed 7
+#[derive(Debug, Args)]
+pub struct SimulateArgs {
+    /// Output dataset root.
+    pub out_dir: PathBuf,
+    #[arg(long, value_enum, default_value_t = LayoutArg::Semantickitti)]
+    pub layout: LayoutArg,
+    /// Sequence number (default 00 for SemanticKITTI, 0000 for KITTI-360).
+    #[arg(long)]
+    pub sequence: Option<String>,
+    #[arg(long, default_value_t = 50)]
+    pub frames: usize,
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+    /// Firings per laser per revolution (2083 ≈ the HDL-64E at 10 Hz; small values for fixtures).
+    #[arg(long, default_value_t = DEFAULT_AZIMUTH_STEPS)]
+    pub azimuth_steps: usize,
+    /// Also write the static scene's surfaces sampled directly (dense_truth.bin + .label, world frame).
+    #[arg(long)]
+    pub dense_truth: bool,
+    /// Dense truth lattice spacing, metres.
+    #[arg(long, default_value_t = 0.05)]
+    pub dense_truth_spacing: f32,
+    /// KITTI-360: give every frame a pose (the default leaves some out, as the real data does).
+    #[arg(long)]
+    pub no_pose_gaps: bool,
+    /// Write into a sequence folder that already has files (they may be left over otherwise).
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+pub fn run(a: SimulateArgs) -> anyhow::Result<()> {
+    let (layout, sequence) = match a.layout {
+        LayoutArg::Semantickitti => (
+            Layout::SemanticKitti,
+            a.sequence.unwrap_or_else(|| "00".into()),
+        ),
+        LayoutArg::Kitti360 => (
+            Layout::Kitti360,
+            a.sequence.unwrap_or_else(|| "0000".into()),
+        ),
+    };
+    let target = match layout {
+        Layout::SemanticKitti => a.out_dir.join("sequences").join(&sequence),
+        Layout::Kitti360 => a
+            .out_dir
+            .join("data_3d_raw")
+            .join(lidar_mcap::dataset::kitti360::drive_name(&sequence)),
+    };
+    if !a.overwrite && target.read_dir().is_ok_and(|mut d| d.next().is_some()) {
+        anyhow::bail!(
+            "{} already has files (an earlier run's scans would stay behind); remove it or pass --overwrite",
+            target.display()
+        );
+    }
+    let options = SimulateOptions {
+        out_dir: a.out_dir.clone(),
+        layout,
+        sequence,
+        frames: a.frames,
+        seed: a.seed,
+        azimuth_steps: a.azimuth_steps,
+        dense_truth: a.dense_truth,
+        dense_truth_spacing: a.dense_truth_spacing,
+        pose_gaps: !a.no_pose_gaps,
+        ..Default::default()
+    };
+    let pb = super::progress::bar(a.frames, "simulate", "scans");
+    let summary = simulate(&options, &mut |done, _| pb.set_position(done as u64))
+        .with_context(|| format!("simulate into {} failed", a.out_dir.display()))?;
+    pb.finish_and_clear();
+    eprintln!("simulated {}", summary.line());
+    if !summary.frames_without_pose.is_empty() {
+        eprintln!(
+            "frames without a pose (as in real KITTI-360): {:?}",
+            summary.frames_without_pose
+        );
+    }
+    if let Some(n) = summary.dense_truth_points {
+        eprintln!("dense truth: {n} points");
+    }
+    Ok(())
+}

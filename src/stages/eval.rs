@@ -1,0 +1,137 @@
+//! `eval`: pairs prediction and ground-truth clouds by timestamp and computes the completion
+//! metrics per scan and over the sequence. Optionally copies the input with a per-scan
+//! `/eval/metrics` JSON channel added, so Foxglove's plot panel can show them.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use crate::error::{Error, Result};
+use crate::mcap_io::McapOptions;
+use crate::mcap_io::topics::{EVAL_METADATA, EVAL_METRICS};
+use crate::metrics::{MetricsConfig, SequenceMetrics, evaluate_frame};
+use crate::stages::copy::{StageOutput, for_each_event};
+use crate::stages::pairs::TopicPairer;
+
+/// JSON Schema of the `/eval/metrics` messages.
+pub const METRICS_JSON_SCHEMA: &str = r#"{"type":"object","title":"lidar-mcap.FrameMetrics","properties":{"timestamp_ns":{"type":"integer"},"cd":{"type":"number"},"jsd_bev":{"type":"number"},"jsd_3d":{"type":"number"},"emd":{"type":"number"},"iou_0.5":{"type":"number"},"iou_0.2":{"type":"number"},"iou_0.1":{"type":"number"},"precision":{"type":"number"},"recall":{"type":"number"},"fscore":{"type":"number"},"pred_points":{"type":"integer"},"gt_points":{"type":"integer"}}}"#;
+
+/// Options of the stage.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    pub prediction_topic: String,
+    pub ground_truth_topic: String,
+    pub metrics: MetricsConfig,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        Self {
+            prediction_topic: crate::mcap_io::topics::COMPLETION_POINTS.to_string(),
+            ground_truth_topic: crate::mcap_io::topics::GROUND_TRUTH_POINTS.to_string(),
+            metrics: MetricsConfig::default(),
+        }
+    }
+}
+
+/// Evaluates `input`; with `write`, also writes a copy with `/eval/metrics` added.
+/// Frames where either cloud is empty, or that have no partner on the other topic, are skipped
+/// with the reason recorded (never counted as zero); a NaN point is an error.
+pub fn run_eval(
+    input: &Path,
+    options: &EvalOptions,
+    write: Option<&Path>,
+    on_frame: &mut dyn FnMut(usize),
+) -> Result<SequenceMetrics> {
+    let mut metrics = SequenceMetrics::new();
+    let mut pairer = TopicPairer::new(&options.prediction_topic, &options.ground_truth_topic);
+    let mut out = match write {
+        Some(path) => Some(StageOutput::create(input, path, &McapOptions::default())?),
+        None => None,
+    };
+    let channel = match out.as_mut() {
+        Some(o) => Some(o.add_json_channel(
+            EVAL_METRICS,
+            "lidar-mcap.FrameMetrics",
+            METRICS_JSON_SCHEMA,
+        )?),
+        None => None,
+    };
+    let mut done = 0usize;
+    for_each_event(input, |event| {
+        if let Some(o) = out.as_mut() {
+            o.copy(&event)?;
+        }
+        let Some(pair) = pairer.offer(&event)? else {
+            return Ok(());
+        };
+        let stamp = pair.timestamp_nanos;
+        if pair.first.is_empty() || pair.second.is_empty() {
+            let which = if pair.first.is_empty() {
+                &options.prediction_topic
+            } else {
+                &options.ground_truth_topic
+            };
+            metrics.skip(stamp, format!("{which} is empty"));
+            return Ok(());
+        }
+        let frame = evaluate_frame(&pair.first.points, &pair.second.points, &options.metrics)
+            .map_err(|e| Error::invalid(format!("frame at {stamp} ns: {e}")))?;
+        if let (Some(o), Some(ch)) = (out.as_mut(), channel) {
+            let mut json = frame.to_json();
+            json.insert("timestamp_ns".into(), serde_json::json!(stamp));
+            let bytes = serde_json::to_vec(&json).map_err(|e| Error::invalid(e.to_string()))?;
+            o.write_raw(
+                &mcap::records::MessageHeader {
+                    channel_id: ch,
+                    sequence: done as u32,
+                    log_time: stamp,
+                    publish_time: stamp,
+                },
+                &bytes,
+            )?;
+        }
+        metrics.add(stamp, frame);
+        done += 1;
+        on_frame(done);
+        Ok(())
+    })?;
+    let unpaired = pairer.finish()?;
+    for stamp in unpaired.first_only {
+        metrics.skip(
+            stamp,
+            format!(
+                "no {} message with this timestamp",
+                options.ground_truth_topic
+            ),
+        );
+    }
+    for stamp in unpaired.second_only {
+        metrics.skip(
+            stamp,
+            format!(
+                "no {} message with this timestamp",
+                options.prediction_topic
+            ),
+        );
+    }
+    if let Some(mut o) = out {
+        let summary = metrics.summary()?;
+        let mut meta = BTreeMap::new();
+        meta.insert("prediction_topic".into(), options.prediction_topic.clone());
+        meta.insert(
+            "ground_truth_topic".into(),
+            options.ground_truth_topic.clone(),
+        );
+        for (k, v) in summary.to_json() {
+            meta.insert(k, v.to_string());
+        }
+        meta.insert("emd_points".into(), options.metrics.emd_points.to_string());
+        meta.insert(
+            "tool_version".into(),
+            format!("lidar-mcap {}", env!("CARGO_PKG_VERSION")),
+        );
+        o.write_metadata(EVAL_METADATA, meta)?;
+        o.finish()?;
+    }
+    Ok(metrics)
+}

@@ -13,6 +13,7 @@ use crate::cloud::Scan;
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
 
+pub use kitti_files::{read_labels, read_scan_bin};
 pub use kitti360::Kitti360Sequence;
 pub use semantickitti::SemanticKittiSequence;
 

@@ -207,6 +207,171 @@ fn ingest_kitti360(
     ingest_sequence(py, &seq, out)
 }
 
+/// Points from a float32 or float64 numpy array of shape (N, 3) or (N, 4) (x, y, z, intensity).
+fn points_from(array: &Bound<'_, PyAny>, what: &str) -> PyResult<Vec<crate::geometry::Point>> {
+    use numpy::PyReadonlyArray2;
+    fn rows<T: Copy + Into<f64> + numpy::Element>(
+        a: PyReadonlyArray2<'_, T>,
+        what: &str,
+    ) -> PyResult<Vec<crate::geometry::Point>> {
+        let view = a.as_array();
+        if view.ncols() != 3 && view.ncols() != 4 {
+            return Err(PyValueError::new_err(format!(
+                "{what}: expected an (N, 3) or (N, 4) array, got (N, {})",
+                view.ncols()
+            )));
+        }
+        Ok(view
+            .rows()
+            .into_iter()
+            .map(|r| [r[0].into() as f32, r[1].into() as f32, r[2].into() as f32])
+            .collect())
+    }
+    if let Ok(a) = array.extract::<PyReadonlyArray2<'_, f32>>() {
+        return rows(a, what);
+    }
+    if let Ok(a) = array.extract::<PyReadonlyArray2<'_, f64>>() {
+        return rows(a, what);
+    }
+    Err(PyValueError::new_err(format!(
+        "{what}: expected a float32 or float64 numpy array of shape (N, 3) or (N, 4)"
+    )))
+}
+
+/// Chamfer distance `(mean NN pred→gt + mean NN gt→pred) / 2`, metres.
+#[pyfunction]
+fn chamfer(py: Python<'_>, a: &Bound<'_, PyAny>, b: &Bound<'_, PyAny>) -> PyResult<f64> {
+    let (a, b) = (points_from(a, "a")?, points_from(b, "b")?);
+    py.detach(|| crate::metrics::chamfer(&a, &b))
+        .map_err(py_err)
+}
+
+/// Jensen-Shannon distance of the bird's-eye-view occupancy histograms (0.5 m bins over ±50 m).
+#[pyfunction]
+fn jsd_bev(py: Python<'_>, a: &Bound<'_, PyAny>, b: &Bound<'_, PyAny>) -> PyResult<f64> {
+    let (a, b) = (points_from(a, "a")?, points_from(b, "b")?);
+    py.detach(|| crate::metrics::jsd_bev(&a, &b))
+        .map_err(py_err)
+}
+
+/// The 3-D histogram variant of `jsd_bev`.
+#[pyfunction]
+fn jsd_3d(py: Python<'_>, a: &Bound<'_, PyAny>, b: &Bound<'_, PyAny>) -> PyResult<f64> {
+    let (a, b) = (points_from(a, "a")?, points_from(b, "b")?);
+    py.detach(|| crate::metrics::jsd_3d(&a, &b)).map_err(py_err)
+}
+
+/// Earth mover's distance between seeded random subsamples of `points` points per cloud.
+#[pyfunction]
+#[pyo3(signature = (a, b, points = crate::metrics::DEFAULT_EMD_POINTS, seed = 0, approximate = false))]
+fn emd(
+    py: Python<'_>,
+    a: &Bound<'_, PyAny>,
+    b: &Bound<'_, PyAny>,
+    points: usize,
+    seed: u64,
+    approximate: bool,
+) -> PyResult<f64> {
+    let (a, b) = (points_from(a, "a")?, points_from(b, "b")?);
+    py.detach(|| {
+        if approximate {
+            crate::metrics::emd_approximate(&a, &b, points, seed)
+        } else {
+            crate::metrics::emd(&a, &b, points, seed)
+        }
+    })
+    .map_err(py_err)
+}
+
+/// Voxel IoU of prediction `a` against ground truth `b` at `voxel` metres over ±`range`.
+#[pyfunction]
+#[pyo3(signature = (a, b, voxel, range = 50.0))]
+fn iou(
+    py: Python<'_>,
+    a: &Bound<'_, PyAny>,
+    b: &Bound<'_, PyAny>,
+    voxel: f32,
+    range: f32,
+) -> PyResult<f64> {
+    let (a, b) = (points_from(a, "a")?, points_from(b, "b")?);
+    let counts = py
+        .detach(|| crate::metrics::iou_counts(&a, &b, voxel, range))
+        .map_err(py_err)?;
+    counts.iou().ok_or_else(|| {
+        LidarMcapError::new_err(format!(
+            "IoU at {voxel} m is undefined: neither cloud has a point within ±{range} m"
+        ))
+    })
+}
+
+/// Every metric of one frame (prediction, ground truth) as a dict, like `lidar-mcap metrics --json`.
+#[pyfunction]
+#[pyo3(signature = (prediction, ground_truth, emd_points = crate::metrics::DEFAULT_EMD_POINTS, emd_seed = 0))]
+fn evaluate(
+    py: Python<'_>,
+    prediction: &Bound<'_, PyAny>,
+    ground_truth: &Bound<'_, PyAny>,
+    emd_points: usize,
+    emd_seed: u64,
+) -> PyResult<Py<PyAny>> {
+    let (a, b) = (
+        points_from(prediction, "prediction")?,
+        points_from(ground_truth, "ground_truth")?,
+    );
+    let config = crate::metrics::MetricsConfig {
+        emd_points,
+        emd_seed,
+        ..Default::default()
+    };
+    let frame = py
+        .detach(|| crate::metrics::evaluate_frame(&a, &b, &config))
+        .map_err(py_err)?;
+    let json = serde_json::Value::Object(frame.to_json()).to_string();
+    Ok(py.import("json")?.call_method1("loads", (json,))?.unbind())
+}
+
+/// Completes one scan (sensor frame) into a dense scene: float32 (M, 3). `model` is a checkpoint
+/// path (X.safetensors with X.json); None uses the model compiled into the library.
+#[pyfunction]
+#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = 2.0))]
+fn complete(
+    py: Python<'_>,
+    points: &Bound<'_, PyAny>,
+    steps: Option<usize>,
+    seed: u64,
+    model: Option<PathBuf>,
+    cfg: f32,
+) -> PyResult<Py<PyArray2<f32>>> {
+    use crate::stages::complete::{NamedModel, timesteps_for};
+    let scan = points_from(points, "points")?;
+    let completed = py
+        .detach(|| -> crate::Result<Vec<crate::geometry::Point>> {
+            let named = match &model {
+                Some(path) => NamedModel::load(path)?,
+                None => NamedModel::embedded()?.ok_or_else(|| {
+                    crate::Error::invalid("no model is embedded in this build; pass model=PATH")
+                })?,
+            };
+            let steps = steps.unwrap_or(match named.model.role() {
+                crate::model::ModelRole::Student => 8,
+                crate::model::ModelRole::Teacher => 50,
+            });
+            let sample = crate::model::SampleOptions {
+                timesteps: timesteps_for(&named.model, steps)?,
+                cfg_weight: cfg,
+                seed,
+                solver: crate::model::Solver::DpmSolverPp2MSde,
+            };
+            named.model.complete(&scan, &sample)
+        })
+        .map_err(py_err)?;
+    let n = completed.len();
+    let flat: Vec<f32> = completed.into_iter().flatten().collect();
+    let array =
+        Array2::from_shape_vec((n, 3), flat).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(array.into_pyarray(py).unbind())
+}
+
 /// Adds every binding to the extension module (`lidar_mcap._native`, built by `python/`).
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("LidarMcapError", m.py().get_type::<LidarMcapError>())?;
@@ -216,5 +381,16 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(read_scans, m)?)?;
     m.add_function(wrap_pyfunction!(ingest_semantickitti, m)?)?;
     m.add_function(wrap_pyfunction!(ingest_kitti360, m)?)?;
+    m.add_function(wrap_pyfunction!(complete, m)?)?;
+    for (name, f) in [
+        ("chamfer", wrap_pyfunction!(chamfer, m)?),
+        ("jsd_bev", wrap_pyfunction!(jsd_bev, m)?),
+        ("jsd_3d", wrap_pyfunction!(jsd_3d, m)?),
+        ("emd", wrap_pyfunction!(emd, m)?),
+        ("iou", wrap_pyfunction!(iou, m)?),
+        ("evaluate", wrap_pyfunction!(evaluate, m)?),
+    ] {
+        m.add(format!("metrics_{name}"), f)?;
+    }
     Ok(())
 }

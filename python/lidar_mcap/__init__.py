@@ -9,6 +9,7 @@ from ._native import (  # noqa: F401
     Scan,
     ScanIterator,
     __version__,
+    complete,
     ingest_kitti360,
     ingest_semantickitti,
     read_scans,

@@ -34,6 +34,19 @@ pub enum BenchCommand {
     ///
     /// Example: lidar-mcap bench simulate
     Simulate,
+    /// Metrics: Chamfer distance (ours vs a kiddo k-d tree, same run), JSD, IoU, EMD on two clouds.
+    ///
+    /// Example: lidar-mcap bench eval ../shared/data/semantickitti-real/sequences/00/velodyne/00000{0,1}.bin
+    Eval {
+        /// First cloud (.bin).
+        a: PathBuf,
+        /// Second cloud (.bin).
+        b: PathBuf,
+    },
+    /// Model: forward at 20k / 100k points, training step, peak RSS, sparse-conv FLOP/s vs dense matmul.
+    ///
+    /// Example: lidar-mcap bench model
+    Model,
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
@@ -52,6 +65,12 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             lidar_mcap::stages::ingest::benchmark(&seq, &files, args.runs)?
         }
         BenchCommand::Simulate => lidar_mcap::sim::benchmark(args.runs)?,
+        BenchCommand::Eval { a, b } => {
+            let a = lidar_mcap::dataset::read_scan_bin(&a)?.points;
+            let b = lidar_mcap::dataset::read_scan_bin(&b)?.points;
+            lidar_mcap::metrics::benchmark(&a, &b, args.runs)?
+        }
+        BenchCommand::Model => lidar_mcap::model::benchmark(args.runs)?,
     };
     print_rows(&rows, args.json)
 }

@@ -35,3 +35,28 @@ def test_ingest_from_python_and_errors(real_root, tmp_path):
     assert not (tmp_path / "x.mcap").exists()
     with pytest.raises(lidar_mcap.LidarMcapError, match="No such file"):
         list(lidar_mcap.read_scans(str(tmp_path / "missing.mcap")))
+
+
+def test_metrics_equal_the_cli(real_root, tmp_path):
+    import json
+
+    from conftest import run
+
+    a = np.fromfile(real_root / SEQ / "velodyne/000000.bin", dtype="<f4").reshape(-1, 4)[::7]
+    b = np.fromfile(real_root / SEQ / "velodyne/000001.bin", dtype="<f4").reshape(-1, 4)[::5]
+    pa, pb = tmp_path / "a.bin", tmp_path / "b.bin"
+    a.tofile(pa)
+    b.tofile(pb)
+    cli = json.loads(run("metrics", pa, pb, "--json", "--emd-points", "512").stdout)
+    py = lidar_mcap.metrics.evaluate(a, b, emd_points=512)
+    assert py == cli
+    assert lidar_mcap.metrics.chamfer(a, b) == cli["cd"]
+    assert lidar_mcap.metrics.chamfer(a[:, :3].astype(np.float64), b[:, :3]) == cli["cd"]
+    assert lidar_mcap.metrics.jsd_bev(a, b) == cli["jsd_bev"]
+    assert lidar_mcap.metrics.jsd_3d(a, b) == cli["jsd_3d"]
+    assert lidar_mcap.metrics.emd(a, b, points=512) == cli["emd"]
+    assert lidar_mcap.metrics.iou(a, b, 0.2) == cli["iou_0.2"]
+    with pytest.raises(lidar_mcap.LidarMcapError, match="empty"):
+        lidar_mcap.metrics.chamfer(a[:0], b)
+    with pytest.raises(ValueError, match=r"\(N, 3\) or \(N, 4\)"):
+        lidar_mcap.metrics.chamfer(a[:, :2], b)

@@ -2,6 +2,7 @@
 
 mod util;
 
+mod eval;
 mod ingest;
 mod map;
 mod simulate;

@@ -173,6 +173,23 @@ pub fn param_ids<M: Module>(module: &M) -> Vec<u64> {
     collector.0
 }
 
+struct ValueCollector(Vec<f32>);
+
+impl ModuleVisitor for ValueCollector {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Ok(values) = param.val().into_data().try_into_vec_as::<f32>() {
+            self.0.extend(values);
+        }
+    }
+}
+
+/// Every parameter value in visiting order (to compare two networks).
+pub fn parameter_values<M: Module>(module: &M) -> Vec<f32> {
+    let mut collector = ValueCollector(Vec::new());
+    module.visit(&mut collector);
+    collector.0
+}
+
 struct IdAssigner<'a> {
     ids: &'a [u64],
     next: usize,

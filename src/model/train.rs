@@ -702,10 +702,16 @@ mod tests {
         let b = CompletionModel::load(&resumed.output).unwrap();
         assert_eq!(b.sidecar().training.as_ref().unwrap().step, 6);
         // Same seed and steps, with the Adam state carried over: identical weights.
-        assert_eq!(
-            checkpoint::weights_to_bytes(a.network()).unwrap(),
-            checkpoint::weights_to_bytes(b.network()).unwrap()
+        let (wa, wb) = (
+            checkpoint::parameter_values(a.network()),
+            checkpoint::parameter_values(b.network()),
         );
+        assert_eq!(wa.len(), wb.len());
+        let initial = checkpoint::parameter_values(
+            &DiffusionNetwork::new(&config, 0, &Device::flex()).unwrap(),
+        );
+        assert_ne!(wa, initial, "training must change the weights");
+        assert_eq!(wa, wb);
         // Resuming a finished run is refused.
         let mut again = resumed.clone();
         again.resume = Some(resumed.output.clone());

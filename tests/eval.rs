@@ -1,0 +1,114 @@
+//! `lidar-mcap eval` and `metrics` through the binary.
+
+use crate::map::real_map;
+use crate::util::*;
+
+#[test]
+fn eval_raw_scan_baseline_json_csv_plot_and_channel() {
+    let (dir, _ingest, map) = real_map();
+    let plot = dir.path().join("cd.png");
+    let csv = dir.path().join("cd.csv");
+    let written = dir.path().join("eval.mcap");
+    let out = run_ok(&[
+        "eval",
+        s(&map),
+        "--prediction",
+        "/velodyne/points",
+        "--json",
+        "--plot",
+        s(&plot),
+        "--csv",
+        s(&csv),
+        "--write",
+        s(&written),
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let summary = &v["summary"];
+    for key in [
+        "cd",
+        "jsd_bev",
+        "jsd_3d",
+        "emd",
+        "iou_0.5",
+        "iou_0.2",
+        "iou_0.1",
+        "precision",
+        "recall",
+        "fscore",
+        "frames",
+    ] {
+        assert!(summary[key].is_number(), "summary.{key} missing: {summary}");
+    }
+    assert_eq!(summary["frames"], 6);
+    let frames = v["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 6);
+    assert_eq!(frames[0]["timestamp_ns"], 1_317_600_000_000_000_000u64);
+    let cd = summary["cd"].as_f64().unwrap();
+    assert!(cd > 0.05 && cd < 1.0, "raw-scan baseline CD {cd}");
+    let mean: f64 = frames
+        .iter()
+        .map(|f| f["cd"].as_f64().unwrap())
+        .sum::<f64>()
+        / 6.0;
+    assert!(
+        (mean - cd).abs() < 1e-12,
+        "summary CD is the mean over scans"
+    );
+    assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 7);
+
+    // The PNG decodes and is not blank.
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&plot).unwrap()));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    let px = &buf[..info.buffer_size()];
+    let mut colours = std::collections::HashSet::new();
+    for c in px.chunks(info.color_type.samples()) {
+        colours.insert(c.to_vec());
+    }
+    assert!(
+        info.width >= 800 && colours.len() > 20,
+        "{}x{} with {} colours",
+        info.width,
+        info.height,
+        colours.len()
+    );
+
+    // /eval/metrics: one JSON message per scan, at the scan's time.
+    let msgs = messages(&written);
+    let evals: Vec<_> = msgs.iter().filter(|m| m.0 == "/eval/metrics").collect();
+    assert_eq!(evals.len(), 6);
+    let first: serde_json::Value = serde_json::from_slice(&evals[0].5).unwrap();
+    assert_eq!(first["cd"], frames[0]["cd"]);
+    assert_eq!(evals[0].2, 1_317_600_000_000_000_000);
+}
+
+#[test]
+fn eval_reports_missing_topics_and_metrics_rejects_bad_clouds() {
+    let (dir, ingest, _map) = real_map();
+    // An ingest has no ground truth: a clear error, not a zero.
+    let err = run_err(&["eval", s(&ingest), "--prediction", "/velodyne/points"]);
+    assert!(err.contains("no messages on /ground_truth/points"), "{err}");
+
+    let a = dir.path().join("a.bin");
+    let empty = dir.path().join("empty.bin");
+    let nan = dir.path().join("nan.bin");
+    let mut bytes = Vec::new();
+    for i in 0..10 {
+        for v in [i as f32, 1.0, 0.5, 0.0] {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    std::fs::write(&a, &bytes).unwrap();
+    std::fs::write(&empty, b"").unwrap();
+    bytes[16 * 3..16 * 3 + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    std::fs::write(&nan, &bytes).unwrap();
+    let v: serde_json::Value =
+        serde_json::from_str(&run_ok(&["metrics", s(&a), s(&a), "--json"])).unwrap();
+    assert_eq!(v["cd"], 0.0);
+    assert_eq!(v["iou_0.1"], 1.0);
+    let err = run_err(&["metrics", s(&empty), s(&a), "--json"]);
+    assert!(err.contains("empty"), "{err}");
+    let err = run_err(&["metrics", s(&a), s(&nan), "--json"]);
+    assert!(err.contains("point 3"), "{err}");
+}

@@ -108,10 +108,33 @@ pub fn learning_rate_at(step: usize, total: usize, peak: f64, warmup: usize) -> 
     peak * (floor + (1.0 - floor) * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos()))
 }
 
-/// A training pair after cropping, with its farthest-point-sampled scan cached on first use.
+/// A training pair with its cropped, farthest-point-sampled scan cached on first use.
 struct PreparedPair<'a> {
     pair: &'a TrainingPair,
     scan: Option<Vec<Point>>,
+}
+
+/// Draws the training examples of a run: step `s` always gets the same pair, augmentation,
+/// timestep, noise and condition dropout for the same seed, whatever ran before it.
+pub struct TrainingSampler<'a> {
+    pairs: Vec<PreparedPair<'a>>,
+    config: ModelConfig,
+    seed: u64,
+}
+
+impl<'a> TrainingSampler<'a> {
+    pub fn new(pairs: &'a [TrainingPair], config: &ModelConfig, seed: u64) -> Self {
+        Self {
+            pairs: pairs.iter().map(|pair| PreparedPair { pair, scan: None }).collect(),
+            config: config.clone(),
+            seed,
+        }
+    }
+
+    /// The example of step `step`.
+    pub fn draw(&mut self, step: usize) -> Result<TrainingExample> {
+        draw_example(&mut self.pairs, &self.config, self.seed, step)
+    }
 }
 
 /// One drawn training example.
@@ -300,7 +323,7 @@ pub fn train(
     for step in first_step..opts.steps {
         let start = Instant::now();
         let lr = learning_rate_at(step, opts.steps, opts.learning_rate, opts.warmup_steps);
-        let example = draw_example(&mut prepared, config, opts.seed, step)?;
+        let example = sampler.draw(step)?;
         let loss = example_loss(&network, &example, config, &schedule, &device)?;
         let loss_value = loss.clone().into_scalar::<f32>() as f64;
         if !loss_value.is_finite() {

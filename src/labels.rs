@@ -126,7 +126,7 @@ mod tests {
             let cols: Vec<&str> = row.split('\t').collect();
             let id: u16 = cols[0].parse().unwrap();
             assert_eq!(name(id), Some(cols[1]));
-            let rgb = [
+            let rgb: [u8; 3] = [
                 cols[2].parse().unwrap(),
                 cols[3].parse().unwrap(),
                 cols[4].parse().unwrap(),

@@ -53,14 +53,14 @@ impl Default for MapConfig {
     }
 }
 
+/// 28 bytes per voxel: the map is the one thing whose memory grows with the sequence.
 #[derive(Debug, Clone, Copy)]
 struct Voxel {
-    sum: [f64; 3],
     first: Point,
-    count: u32,
     label: u32,
     scans: u32,
     last_scan: u32,
+    count: u32,
 }
 
 /// Edge of the square world tiles that index the finished map for crops.
@@ -70,6 +70,8 @@ const TILE_SIZE: f32 = 10.0;
 #[derive(Debug, Default)]
 pub struct GroundTruthMap {
     voxels: HashMap<VoxelKey, Voxel>,
+    /// Coordinate sums per voxel, kept only in centroid mode.
+    sums: HashMap<VoxelKey, [f64; 3]>,
     scans: u32,
     points_in: u64,
     points_kept: u64,
@@ -112,7 +114,6 @@ impl GroundTruthMap {
             let w = world_from_lidar.transform_point(*p);
             let key = voxel_at_point(w, config.voxel_size);
             let v = self.voxels.entry(key).or_insert(Voxel {
-                sum: [0.0; 3],
                 first: w,
                 count: 0,
                 label: raw_label.unwrap_or(0),
@@ -120,14 +121,15 @@ impl GroundTruthMap {
                 last_scan: u32::MAX,
             });
             v.count += 1;
-            if config.voxel_mode == VoxelMode::Centroid {
-                v.sum[0] += w[0] as f64;
-                v.sum[1] += w[1] as f64;
-                v.sum[2] += w[2] as f64;
-            }
             if v.last_scan != scan_index {
                 v.last_scan = scan_index;
                 v.scans += 1;
+            }
+            if config.voxel_mode == VoxelMode::Centroid {
+                let sum = self.sums.entry(key).or_insert([0.0; 3]);
+                sum[0] += w[0] as f64;
+                sum[1] += w[1] as f64;
+                sum[2] += w[2] as f64;
             }
         }
     }
@@ -153,6 +155,7 @@ impl GroundTruthMap {
         } else {
             config.min_scans_per_voxel.max(1)
         };
+        let sums = self.sums;
         let mut entries: Vec<(VoxelKey, Voxel)> = self
             .voxels
             .into_iter()
@@ -162,17 +165,17 @@ impl GroundTruthMap {
         let mut points = Vec::with_capacity(entries.len());
         let mut labels = Vec::with_capacity(entries.len());
         let mut tiles: HashMap<(i32, i32), Vec<u32>> = HashMap::new();
-        for (_, v) in entries {
-            let p = match config.voxel_mode {
-                VoxelMode::First => v.first,
-                VoxelMode::Centroid => {
+        for (key, v) in entries {
+            let p = match (config.voxel_mode, sums.get(&key)) {
+                (VoxelMode::Centroid, Some(sum)) => {
                     let n = v.count as f64;
                     [
-                        (v.sum[0] / n) as f32,
-                        (v.sum[1] / n) as f32,
-                        (v.sum[2] / n) as f32,
+                        (sum[0] / n) as f32,
+                        (sum[1] / n) as f32,
+                        (sum[2] / n) as f32,
                     ]
                 }
+                _ => v.first,
             };
             let tile = (
                 (p[0] / TILE_SIZE).floor() as i32,

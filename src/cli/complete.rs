@@ -45,6 +45,9 @@ pub struct CompleteArgs {
     pub seed: u64,
     #[arg(long, value_enum, default_value_t = SolverArg::Sde)]
     pub solver: SolverArg,
+    /// Complete only the first N scans (the others are still copied), e.g. for a quick look.
+    #[arg(long)]
+    pub limit: Option<usize>,
 }
 
 pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
@@ -67,6 +70,7 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
             SolverArg::Sde => Solver::DpmSolverPp2MSde,
             SolverArg::Ode => Solver::DpmSolverPp2M,
         },
+        limit: a.limit,
         ..Default::default()
     };
     let total = lidar_mcap::stages::info::summarize(&a.input)

@@ -110,7 +110,7 @@ impl ModelConfig {
     /// Checks the invariants the network relies on, so that a hand-edited sidecar fails early.
     pub fn validate(&self) -> Result<()> {
         let fail = |message: String| Err(Error::invalid(format!("model config: {message}")));
-        if self.channels.len() < 3 || self.channels.len() % 2 == 0 {
+        if self.channels.len() < 3 || self.channels.len().is_multiple_of(2) {
             return fail(format!(
                 "channels needs 2 * stages + 1 >= 3 entries, got {}",
                 self.channels.len()
@@ -131,7 +131,7 @@ impl ModelConfig {
                 self.scan_points, self.scene_points
             ));
         }
-        if self.timestep_embedding < 2 || self.timestep_embedding % 2 != 0 {
+        if self.timestep_embedding < 2 || !self.timestep_embedding.is_multiple_of(2) {
             return fail(format!(
                 "timestep_embedding must be even and >= 2, got {}",
                 self.timestep_embedding

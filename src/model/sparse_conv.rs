@@ -289,7 +289,7 @@ impl SparseConv {
         let weight = self.weight.val();
         let [offsets, cin, cout] = weight.dims();
         debug_assert_eq!(offsets, map.offsets);
-        let offset_weight = |k: usize| weight.clone().slice([k..k + 1]).reshape([cin, cout]);
+        let offset_weight = |k: usize| weight.clone().narrow(0, k, 1).reshape([cin, cout]);
         if let Some(table) = &map.table {
             let zero = Tensor::zeros([1, cin], &features.device());
             let padded = Tensor::cat(vec![features, zero], 0);

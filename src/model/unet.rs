@@ -24,8 +24,8 @@ pub const INPUT_FEATURES: usize = 7;
 /// The voxel hierarchy of one cloud and everything the layers need to run on it.
 #[derive(Debug, Clone)]
 pub struct SparseHierarchy {
-    /// Points of the cloud.
-    pub points: usize,
+    /// The cloud itself.
+    pub cloud: Vec<Point>,
     /// Voxels per level (`stages + 1` levels, finest first).
     pub voxels: Vec<usize>,
     /// Mean point position of each voxel, per level.
@@ -92,9 +92,7 @@ impl SparseHierarchy {
         let mut features = Vec::with_capacity(levels[0].len() * INPUT_FEATURES);
         for (v, key) in levels[0].keys.iter().enumerate() {
             let m = centers[0][v];
-            for a in 0..3 {
-                features.push(m[a] / config.max_range);
-            }
+            features.extend(m.iter().map(|v| v / config.max_range));
             for a in 0..3 {
                 features.push(m[a] / vs - (key[a] as f32 + 0.5));
             }
@@ -120,7 +118,7 @@ impl SparseHierarchy {
             .collect();
         let n0 = levels[0].len();
         Ok(Self {
-            points: points.len(),
+            cloud: points.to_vec(),
             voxels: levels.iter().map(VoxelSet::len).collect(),
             centers,
             submanifold,
@@ -206,27 +204,81 @@ fn build_tree(centers: &[Point], order: &mut [usize], axis: usize) {
 pub struct Condition {
     /// `[voxels, condition_channels]`.
     pub features: Tensor<2>,
-    pub index: CenterIndex,
+    /// The condition voxels' mean positions; `None` for the dropped condition.
+    pub centers: Option<CenterIndex>,
+    /// The scan points themselves; `None` for the dropped condition.
+    pub points: Option<CenterIndex>,
+    /// Edge of the condition voxels, metres: the unit of the offsets handed to the network.
+    pub cell: f32,
 }
+
+/// Offsets to the condition are divided by the condition voxel edge and clipped to this.
+const OFFSET_CLIP: f32 = 4.0;
 
 impl Condition {
     /// The dropped condition of classifier-free guidance: one all-zero feature vector that every
-    /// voxel finds as its nearest.
+    /// voxel reads, and zero offsets.
     pub fn unconditional(config: &ModelConfig, device: &Device) -> Self {
         Self {
             features: Tensor::zeros([1, config.condition_channels()], device),
-            index: CenterIndex::new(vec![[0.0; 3]]),
+            centers: None,
+            points: None,
+            cell: condition_cell(config),
         }
     }
 
-    /// For each point of `queries`, the row of its nearest condition voxel.
-    pub fn nearest_rows(&self, queries: &[Point], device: &Device) -> Tensor<1, Int> {
-        let rows: Vec<usize> = queries
-            .par_iter()
-            .map(|&q| self.index.nearest(q).unwrap_or(0))
-            .collect();
-        index_tensor(&rows, device)
+    /// For each query, the row of its nearest condition voxel and the offset from that voxel's
+    /// centre to the query (in condition voxels, clipped), as `([n], [n, 3])`.
+    pub fn nearest_rows(&self, queries: &[Point], device: &Device) -> (Tensor<1, Int>, Tensor<2>) {
+        let Some(index) = &self.centers else {
+            return (
+                index_tensor(&vec![0; queries.len()], device),
+                Tensor::zeros([queries.len(), 3], device),
+            );
+        };
+        let (rows, offsets) = nearest_with_offsets(index, queries, self.cell);
+        (index_tensor(&rows, device), offsets_tensor(offsets, device))
     }
+
+    /// For each query, the offset from its nearest scan point, `[n, 3]` (zeros without a
+    /// condition). At high noise it points away from the nearest observed surface.
+    pub fn scan_offsets(&self, queries: &[Point], device: &Device) -> Tensor<2> {
+        match &self.points {
+            Some(index) => {
+                offsets_tensor(nearest_with_offsets(index, queries, self.cell).1, device)
+            }
+            None => Tensor::zeros([queries.len(), 3], device),
+        }
+    }
+}
+
+/// Edge of the coarsest voxels (the condition encoder's output), metres.
+pub fn condition_cell(config: &ModelConfig) -> f32 {
+    config.voxel_size * (1u32 << config.stages()) as f32
+}
+
+fn nearest_with_offsets(
+    index: &CenterIndex,
+    queries: &[Point],
+    cell: f32,
+) -> (Vec<usize>, Vec<f32>) {
+    let found: Vec<(usize, [f32; 3])> = queries
+        .par_iter()
+        .map(|&q| {
+            let row = index.nearest(q).unwrap_or(0);
+            let c = index.centers.get(row).copied().unwrap_or([0.0; 3]);
+            let offset = [0, 1, 2].map(|a| ((q[a] - c[a]) / cell).clamp(-OFFSET_CLIP, OFFSET_CLIP));
+            (row, offset)
+        })
+        .collect();
+    let rows = found.iter().map(|f| f.0).collect();
+    let offsets = found.iter().flat_map(|f| f.1).collect();
+    (rows, offsets)
+}
+
+fn offsets_tensor(offsets: Vec<f32>, device: &Device) -> Tensor<2> {
+    let n = offsets.len() / 3;
+    Tensor::from_data(TensorData::new(offsets, [n, 3]), device)
 }
 
 /// A down stage: k=2 stride-2 conv, then residual blocks widening to the stage's width.
@@ -323,17 +375,22 @@ impl ConditionEncoder {
         }
         Ok(Condition {
             features: x,
-            index: CenterIndex::new(h.centers[config.stages()].clone()),
+            centers: Some(CenterIndex::new(h.centers[config.stages()].clone())),
+            points: Some(CenterIndex::new(scan.to_vec())),
+            cell: condition_cell(config),
         })
     }
 }
 
-/// Per-channel weights for one level from its nearest condition feature and the timestep:
-/// `w = out(LeakyReLU(cond(c) + time(τ)))`, multiplied into the features. `cond(c)` runs on
-/// the few condition voxels before the gather, which equals LiDiff's concatenation MLP.
+/// Per-channel weights for one level from its nearest condition feature, the offset to that
+/// condition voxel and the timestep: `w = out(LeakyReLU(cond(c) + offset(δ) + time(τ)))`,
+/// multiplied into the features. `cond(c)` runs on the few condition voxels before the
+/// gather, which equals LiDiff's concatenation MLP; the offset tells each voxel where it is
+/// relative to the condition feature it reads (LiDiff leaves that to absolute coordinates).
 #[derive(Module, Debug)]
 pub struct Modulation {
     pub condition: Dense,
+    pub offset: Dense,
     pub timestep: Dense,
     pub out: Dense,
 }
@@ -359,6 +416,7 @@ impl Modulation {
         };
         Self {
             condition: Dense::new(condition_channels, hidden, rng, device),
+            offset: Dense::new(3, hidden, rng, device),
             timestep: Dense::new(timestep_channels, hidden, rng, device),
             out,
         }
@@ -368,7 +426,7 @@ impl Modulation {
         &self,
         x: Tensor<2>,
         condition: &Condition,
-        rows: Tensor<1, Int>,
+        (rows, offsets): (Tensor<1, Int>, Tensor<2>),
         timestep: Tensor<2>,
     ) -> Tensor<2> {
         let c = self
@@ -376,7 +434,8 @@ impl Modulation {
             .forward(condition.features.clone())
             .select(0, rows);
         let t = self.timestep.forward(timestep);
-        let weights = self.out.forward(leaky_relu(c + t, 0.1));
+        let d = self.offset.forward(offsets);
+        let weights = self.out.forward(leaky_relu(c + d + t, 0.1));
         x * weights
     }
 }
@@ -421,7 +480,7 @@ impl Denoiser {
             modulations,
             timestep_hidden: Dense::new(dt, dt, rng, device),
             timestep_out: Dense::new(dt, dt, rng, device),
-            head_hidden: Dense::new(c[2 * k] + 3, config.head_hidden, rng, device),
+            head_hidden: Dense::new(c[2 * k] + 6, config.head_hidden, rng, device),
             head_out: Dense::new(config.head_hidden, 3, rng, device),
         }
     }
@@ -453,7 +512,7 @@ impl Denoiser {
         let tau = self
             .timestep_out
             .forward(leaky_relu(self.timestep_hidden.forward(embedding), 0.1));
-        let rows: Vec<Tensor<1, Int>> = h
+        let rows: Vec<(Tensor<1, Int>, Tensor<2>)> = h
             .centers
             .iter()
             .map(|c| condition.nearest_rows(c, &device))
@@ -461,9 +520,10 @@ impl Denoiser {
 
         let mut x = self.encoder.forward_stem(h);
         let mut skips = Vec::with_capacity(k);
-        for l in 0..k {
+        for (l, (modulation, level_rows)) in self.modulations.iter().zip(&rows).take(k).enumerate()
+        {
             skips.push(x.clone());
-            x = self.modulations[l].forward(x, condition, rows[l].clone(), tau.clone());
+            x = modulation.forward(x, condition, level_rows.clone(), tau.clone());
             x = self.encoder.forward_stage(l, x, h);
         }
         for j in 0..k {
@@ -477,7 +537,8 @@ impl Denoiser {
             }
         }
         let per_point = x.select(0, h.point_voxel.clone());
-        let head_input = Tensor::cat(vec![per_point, h.point_offsets.clone()], 1);
+        let scan_offsets = condition.scan_offsets(&h.cloud, &device);
+        let head_input = Tensor::cat(vec![per_point, h.point_offsets.clone(), scan_offsets], 1);
         self.head_out
             .forward(leaky_relu(self.head_hidden.forward(head_input), 0.1))
     }
@@ -637,8 +698,8 @@ mod tests {
         // Normalisation: scale and shift as parameters.
         check_gradients(6, n * 3, 3, |p, x| {
             let norm = VoxelNorm {
-                gamma: Param::initialized(ParamId::new(), p.clone().slice([0..3])),
-                beta: Param::initialized(ParamId::new(), p.slice([3..6])),
+                gamma: Param::initialized(ParamId::new(), p.clone().narrow(0, 0, 3)),
+                beta: Param::initialized(ParamId::new(), p.narrow(0, 3, 3)),
             };
             weighted_sum(norm.forward(x.reshape([n, 3])))
         });
@@ -647,9 +708,9 @@ mod tests {
             let dense = Dense {
                 weight: Param::initialized(
                     ParamId::new(),
-                    p.clone().slice([0..12]).reshape([3, 4]),
+                    p.clone().narrow(0, 0, 12).reshape([3, 4]),
                 ),
-                bias: Param::initialized(ParamId::new(), p.slice([12..16])),
+                bias: Param::initialized(ParamId::new(), p.narrow(0, 12, 4)),
             };
             weighted_sum(dense.forward(x.reshape([n, 3])))
         });

@@ -95,6 +95,8 @@ pub struct CompleteOptions {
     pub cfg_weight: f32,
     pub seed: u64,
     pub solver: Solver,
+    /// Complete only the first N scans (the rest are still copied); `None` completes all.
+    pub limit: Option<usize>,
     pub mcap: McapOptions,
 }
 
@@ -106,6 +108,7 @@ impl Default for CompleteOptions {
             cfg_weight: 2.0,
             seed: 0,
             solver: Solver::DpmSolverPp2MSde,
+            limit: None,
             mcap: McapOptions::default(),
         }
     }
@@ -148,6 +151,9 @@ pub fn run_complete(
             return Ok(());
         }
         seen_topic = true;
+        if options.limit.is_some_and(|n| scans >= n) {
+            return Ok(());
+        }
         if ch.schema_name() != POINT_CLOUD_SCHEMA || ch.message_encoding != "protobuf" {
             return Err(Error::invalid(format!(
                 "{}: schema {:?} ({}) is not a protobuf foxglove.PointCloud",

@@ -77,8 +77,12 @@ pub fn dpm_solver_pp(
                 y.len()
             )));
         }
-        let (alpha_t, sigma_t, lambda_t) =
-            (schedule.alpha(t), schedule.sigma(t), schedule.lambda(t));
+        // Training adds unscaled noise, y_t = y_0 + σ_t ε (LiDiff's local offsets): a
+        // variance-exploding process in σ_t = √(1 − ᾱ_t). Solving it as variance preserving (α_t =
+        // √ᾱ_t) would scale the clean offsets by α_s/α_t at every step, 1/α_999 ≈ 5.8× in all, and
+        // throw points metres off the surfaces. So α ≡ 1 and λ = −ln σ here.
+        let (alpha_t, sigma_t) = (1.0, schedule.sigma(t));
+        let lambda_t = -sigma_t.ln();
         let data: Vec<f32> = y
             .iter()
             .zip(&eps)
@@ -88,8 +92,8 @@ pub fn dpm_solver_pp(
             // Last step to σ = 0: both variants reduce to the data prediction (α = 1, e^{-h} = 0).
             return Ok(data);
         };
-        let (alpha_s, sigma_s, lambda_s) =
-            (schedule.alpha(s), schedule.sigma(s), schedule.lambda(s));
+        let (alpha_s, sigma_s) = (1.0, schedule.sigma(s));
+        let lambda_s = -sigma_s.ln();
         let h = lambda_s - lambda_t;
         // D = D0 + ½ D1 with D1 = (D0 − D_prev) / r, r = h_prev / h (diffusers' "midpoint").
         let correction = previous.as_ref().map(|(prev, lambda_prev)| {
@@ -130,17 +134,17 @@ pub fn dpm_solver_pp(
 mod tests {
     use super::*;
 
-    /// Exact ε-predictor of the variance-preserving process for 1-D data N(μ, s²):
-    /// `E[ε | y_t] = σ (y − α μ) / (α² s² + σ²)`.
+    /// Exact ε-predictor of the training process `y_t = y_0 + σ_t ε` for 1-D data N(μ, s²):
+    /// `E[ε | y_t] = σ (y − μ) / (s² + σ²)`.
     fn exact_epsilon(
         schedule: &NoiseSchedule,
         mu: f64,
         s: f64,
     ) -> impl Fn(&[f32], usize) -> Result<Vec<f32>> + '_ {
         move |y, t| {
-            let (a, sg) = (schedule.alpha(t), schedule.sigma(t));
+            let sg = schedule.sigma(t);
             Ok(y.iter()
-                .map(|&v| (sg * (v as f64 - a * mu) / (a * a * s * s + sg * sg)) as f32)
+                .map(|&v| (sg * (v as f64 - mu) / (s * s + sg * sg)) as f32)
                 .collect())
         }
     }
@@ -163,14 +167,14 @@ mod tests {
 
     #[test]
     fn ode_solver_lands_on_the_exact_flow_map_of_a_gaussian() {
-        // The probability-flow ODE maps y_T to μ + s (y_T − α_T μ) / √(α_T² s² + σ_T²).
+        // The probability-flow ODE maps y_T to μ + s (y_T − μ) / √(s² + σ_T²).
         let schedule = NoiseSchedule::linear(3.5e-5, 0.007, 1000);
         let (mu, s) = (0.7, 0.3);
         let starts: Vec<f32> = vec![-2.0, -0.5, 0.0, 0.4, 1.5];
-        let (a, sg) = (schedule.alpha(999), schedule.sigma(999));
+        let sg = schedule.sigma(999);
         let exact: Vec<f64> = starts
             .iter()
-            .map(|&y| mu + s * (y as f64 - a * mu) / (a * a * s * s + sg * sg).sqrt())
+            .map(|&y| mu + s * (y as f64 - mu) / (s * s + sg * sg).sqrt())
             .collect();
         let error = |count: usize| {
             let out = dpm_solver_pp(
@@ -197,14 +201,14 @@ mod tests {
 
     #[test]
     fn sde_solver_samples_have_the_exact_posterior_mean() {
-        // Reverse-SDE samples from y_T follow q(x0 | y_T), whose mean is
-        // μ + α_T s² (y_T − α_T μ) / (α_T² s² + σ_T²).
+        // Reverse-SDE samples from y_T follow q(y_0 | y_T), whose mean is
+        // μ + s² (y_T − μ) / (s² + σ_T²).
         let schedule = NoiseSchedule::linear(3.5e-5, 0.007, 1000);
         let (mu, s) = (-0.4, 0.5);
         let y_t = 1.2f64;
-        let (a, sg) = (schedule.alpha(999), schedule.sigma(999));
-        let posterior_mean = mu + a * s * s * (y_t - a * mu) / (a * a * s * s + sg * sg);
-        let posterior_std = (s * s * sg * sg / (a * a * s * s + sg * sg)).sqrt();
+        let sg = schedule.sigma(999);
+        let posterior_mean = mu + s * s * (y_t - mu) / (s * s + sg * sg);
+        let posterior_std = (s * s * sg * sg / (s * s + sg * sg)).sqrt();
         let n = 20_000;
         let out = dpm_solver_pp(
             &schedule,

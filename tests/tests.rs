@@ -2,6 +2,7 @@
 
 mod util;
 
+mod complete;
 mod eval;
 mod ingest;
 mod map;

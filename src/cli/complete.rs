@@ -19,7 +19,7 @@ pub enum SolverArg {
 /// Copies every input record unchanged (schemas, channels, messages with their times and
 /// sequence numbers, attachments, metadata) and adds /completion/points per scan (same frame and
 /// timestamp as the scan, red/green/blue by height) and a "lidar-mcap.completion" metadata record
-/// (model name and sha256, preset, steps, CFG weight, seed, timing). Without --model the model
+/// (model name and sha256, preset, steps, CFG weight, seed; timing with --record-timing). Without --model the model
 /// compiled into the binary is used.
 ///
 /// Example: lidar-mcap complete 00-map.mcap 00-completed.mcap --steps 8 --seed 0
@@ -48,6 +48,10 @@ pub struct CompleteArgs {
     /// Complete only the first N scans (the others are still copied), e.g. for a quick look.
     #[arg(long)]
     pub limit: Option<usize>,
+    /// Record seconds per scan in the lidar-mcap.completion metadata (what `eval --plot-runs`
+    /// reads). Off by default so that the same input and seed give byte-identical files.
+    #[arg(long)]
+    pub record_timing: bool,
 }
 
 pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
@@ -71,6 +75,7 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
             SolverArg::Ode => Solver::DpmSolverPp2M,
         },
         limit: a.limit,
+        record_timing: a.record_timing,
         ..Default::default()
     };
     let total = lidar_mcap::stages::info::summarize(&a.input)

@@ -194,16 +194,32 @@ pub fn cloud_from_message(msg: &PointCloud, what: &str) -> Result<DecodedCloud> 
     let label_field = find("label")?;
     let instance_field = find("instance")?;
     let data = &msg.data[..];
-    let mut points = Vec::with_capacity(n);
-    for i in 0..n {
-        let rec = &data[i * stride..(i + 1) * stride];
-        let p = [
-            (x.1)(&rec[x.0..]) as f32,
-            (y.1)(&rec[y.0..]) as f32,
-            z.map(|(o, r)| r(&rec[o..]) as f32).unwrap_or(0.0),
-        ];
-        points.push(p);
-    }
+    let is_f32 = |name: &str| {
+        msg.fields
+            .iter()
+            .any(|f| f.name == name && f.r#type == NumericType::Float32 as i32)
+    };
+    let points: Vec<Point> = match z {
+        // The common layout (every producer we know): packed FLOAT32 x, y, z.
+        Some(z) if is_f32("x") && is_f32("y") && is_f32("z") => {
+            let f = |rec: &[u8], o: usize| {
+                f32::from_le_bytes([rec[o], rec[o + 1], rec[o + 2], rec[o + 3]])
+            };
+            data.chunks_exact(stride)
+                .map(|rec| [f(rec, x.0), f(rec, y.0), f(rec, z.0)])
+                .collect()
+        }
+        _ => data
+            .chunks_exact(stride)
+            .map(|rec| {
+                [
+                    (x.1)(&rec[x.0..]) as f32,
+                    (y.1)(&rec[y.0..]) as f32,
+                    z.map(|(o, r)| r(&rec[o..]) as f32).unwrap_or(0.0),
+                ]
+            })
+            .collect(),
+    };
     let intensity =
         intensity_field.map(|(o, r)| (0..n).map(|i| r(&data[i * stride + o..]) as f32).collect());
     let labels = label_field.map(|(o, r)| {

@@ -2,15 +2,19 @@
 //!
 //! burn stays inside this module: the public API exchanges points (`&[Point]`, `Vec<Point>`).
 //! [`train`] fits a teacher; [`CompletionModel`] loads one and completes raw scans with
-//! DPM-Solver++. Every random choice is seeded, and inference never builds an autodiff graph.
+//! DPM-Solver++; [`Distiller`] distils a teacher into a few-step student (ScoreLiDAR). Every
+//! random choice is seeded, and inference never builds an autodiff graph.
 
 pub mod benchmark;
 pub mod checkpoint;
 pub mod config;
 pub mod diffusion;
+pub mod distill;
+pub mod kdtree;
 pub mod preprocess;
 pub mod sampler;
 pub mod sparse_conv;
+pub mod structural;
 pub mod synthetic;
 pub mod train;
 pub mod unet;
@@ -30,7 +34,9 @@ pub use benchmark::benchmark;
 pub use checkpoint::{ModelRole, Sidecar, TrainingState};
 pub use config::ModelConfig;
 pub use diffusion::NoiseSchedule;
+pub use distill::{DistillConfig, DistillLosses, Distiller};
 pub use sampler::{Solver, evenly_spaced_timesteps};
+pub use structural::{KeypointMode, KeypointSelection};
 pub use train::{TrainOptions, TrainProgress, TrainSummary, TrainingPair, train};
 pub use unet::{Condition, DiffusionNetwork};
 

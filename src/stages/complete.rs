@@ -97,6 +97,9 @@ pub struct CompleteOptions {
     pub solver: Solver,
     /// Complete only the first N scans (the rest are still copied); `None` completes all.
     pub limit: Option<usize>,
+    /// Write wall-clock timing into the metadata. Off by default: the same input and seed must
+    /// give byte-identical files, and timings differ from run to run.
+    pub record_timing: bool,
     pub mcap: McapOptions,
 }
 
@@ -109,6 +112,7 @@ impl Default for CompleteOptions {
             seed: 0,
             solver: Solver::DpmSolverPp2MSde,
             limit: None,
+            record_timing: false,
             mcap: McapOptions::default(),
         }
     }
@@ -232,7 +236,13 @@ pub fn run_complete(
     meta.insert("scan_points".into(), config.scan_points.to_string());
     meta.insert("scene_points".into(), config.scene_points.to_string());
     meta.insert("scans".into(), scans.to_string());
-    meta.insert("seconds_per_scan_median".into(), format!("{median:.3}"));
+    if options.record_timing {
+        meta.insert("seconds_per_scan_median".into(), format!("{median:.3}"));
+        meta.insert(
+            "seconds_total".into(),
+            format!("{:.3}", start.elapsed().as_secs_f64()),
+        );
+    }
     meta.insert(
         "tool_version".into(),
         format!("lidar-mcap {}", env!("CARGO_PKG_VERSION")),

@@ -6,4 +6,5 @@ mod complete;
 mod eval;
 mod ingest;
 mod map;
+mod model;
 mod simulate;

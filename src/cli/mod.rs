@@ -3,6 +3,7 @@
 
 mod bench;
 mod complete;
+mod distill;
 mod eval;
 mod info;
 mod ingest;
@@ -50,6 +51,8 @@ pub enum Command {
     Train(train::TrainArgs),
     /// Complete every scan of an MCAP into a dense scene (/completion/points).
     Complete(complete::CompleteArgs),
+    /// Distil a teacher into a few-step student (ScoreLiDAR), with an optional MCAP trace.
+    Distill(distill::DistillArgs),
     /// Evaluate completions against ground truth: CD, JSD, EMD, IoU, precision/recall/F-score.
     Eval(eval::EvalArgs),
     /// Metrics between two KITTI .bin clouds (prediction, ground truth).
@@ -68,6 +71,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(args) => bench::run(args),
         Command::Train(args) => train::run(args),
         Command::Complete(args) => complete::run(args),
+        Command::Distill(args) => distill::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Metrics(args) => eval::run_metrics(args),
         Command::View(args) => view::run(args),

@@ -991,7 +991,6 @@ mod tests {
             .zip(&completed)
             .flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs()))
             .fold(0.0f32, f32::max);
-        eprintln!("largest difference {worst} m");
         assert!(worst < 1e-4, "largest difference {worst} m");
     }
 

@@ -2,6 +2,7 @@
 
 pub mod complete;
 pub mod copy;
+pub mod distill;
 pub mod eval;
 pub mod info;
 pub mod ingest;

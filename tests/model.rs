@@ -1,0 +1,129 @@
+//! `train`, `distill` and `complete --model` through the binary, on the tiny preset.
+
+use crate::util::*;
+
+#[test]
+fn train_resume_distill_and_complete_with_the_student() {
+    let dir = tempdir();
+    let ingest = dir.path().join("sim.mcap");
+    let map = dir.path().join("map.mcap");
+    let root = fixtures().join("semantickitti-sim");
+    run_ok(&["ingest", "semantickitti", s(&root), "-o", s(&ingest)]);
+    run_ok(&["map", s(&ingest), s(&map)]);
+
+    let teacher = dir.path().join("teacher.safetensors");
+    run_ok(&[
+        "train",
+        "--data",
+        s(&map),
+        "--preset",
+        "tiny",
+        "--steps",
+        "4",
+        "--checkpoint-every",
+        "2",
+        "-o",
+        s(&teacher),
+    ]);
+    let csv = std::fs::read_to_string(dir.path().join("teacher.loss.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 5, "{csv}");
+    // Resume to 6 steps: the log continues where it stopped.
+    run_ok(&[
+        "train",
+        "--data",
+        s(&map),
+        "--preset",
+        "tiny",
+        "--steps",
+        "6",
+        "--resume",
+        s(&teacher),
+        "-o",
+        s(&teacher),
+    ]);
+    let sidecar: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("teacher.json")).unwrap())
+            .unwrap();
+    assert_eq!(sidecar["role"], "teacher");
+    assert_eq!(sidecar["training"]["step"], 6);
+    let err = run_err(&[
+        "train",
+        "--data",
+        s(&map),
+        "--preset",
+        "lite",
+        "--steps",
+        "8",
+        "--resume",
+        s(&teacher),
+        "-o",
+        s(&teacher),
+    ]);
+    assert!(err.contains("different configuration"), "{err}");
+
+    let student = dir.path().join("student.safetensors");
+    let trace = dir.path().join("trace.mcap");
+    run_ok(&[
+        "distill",
+        s(&map),
+        "--teacher",
+        s(&teacher),
+        "-o",
+        s(&student),
+        "--steps",
+        "3",
+        "--trace",
+        s(&trace),
+        "--trace-every",
+        "2",
+    ]);
+    let sidecar: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("student.json")).unwrap())
+            .unwrap();
+    assert_eq!(sidecar["role"], "student");
+    let msgs = messages(&trace);
+    let losses: Vec<_> = msgs.iter().filter(|m| m.0 == "/distill/losses").collect();
+    assert_eq!(losses.len(), 3);
+    let first: serde_json::Value = serde_json::from_slice(&losses[0].5).unwrap();
+    assert!(
+        first["kl"].is_number() && first["scene_wise"].as_f64().unwrap() > 0.0,
+        "{first}"
+    );
+    assert_eq!(
+        msgs.iter()
+            .filter(|m| m.0 == "/distill/student_points")
+            .count(),
+        2,
+        "iterations 0 and 2"
+    );
+
+    let out = dir.path().join("completed.mcap");
+    let err = run_err(&[
+        "complete",
+        s(&map),
+        s(&out),
+        "--model",
+        s(&student),
+        "--steps",
+        "3",
+    ]);
+    assert!(err.contains("1, 2, 4 or 8 steps"), "{err}");
+    run_ok(&[
+        "complete",
+        s(&map),
+        s(&out),
+        "--model",
+        s(&student),
+        "--steps",
+        "1",
+        "--cfg",
+        "1",
+    ]);
+    let json: serde_json::Value =
+        serde_json::from_str(&run_ok(&["info", s(&out), "--json"])).unwrap();
+    assert_eq!(json["metadata"]["lidar-mcap.completion"]["role"], "student");
+    assert_eq!(
+        json["metadata"]["lidar-mcap.completion"]["timesteps"],
+        "999"
+    );
+}

@@ -333,14 +333,14 @@ fn evaluate(
 /// Completes one scan (sensor frame) into a dense scene: float32 (M, 3). `model` is a checkpoint
 /// path (X.safetensors with X.json); None uses the model compiled into the library.
 #[pyfunction]
-#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = 2.0))]
+#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None))]
 fn complete(
     py: Python<'_>,
     points: &Bound<'_, PyAny>,
     steps: Option<usize>,
     seed: u64,
     model: Option<PathBuf>,
-    cfg: f32,
+    cfg: Option<f32>,
 ) -> PyResult<Py<PyArray2<f32>>> {
     use crate::stages::complete::{NamedModel, timesteps_for};
     let scan = points_from(points, "points")?;
@@ -352,10 +352,12 @@ fn complete(
                     crate::Error::invalid("no model is embedded in this build; pass model=PATH")
                 })?,
             };
-            let steps = steps.unwrap_or(match named.model.role() {
-                crate::model::ModelRole::Student => 8,
-                crate::model::ModelRole::Teacher => 50,
-            });
+            let (default_steps, default_cfg) = match named.model.role() {
+                crate::model::ModelRole::Student => (8, 1.0),
+                crate::model::ModelRole::Teacher => (50, 4.0),
+            };
+            let steps = steps.unwrap_or(default_steps);
+            let cfg = cfg.unwrap_or(default_cfg);
             let sample = crate::model::SampleOptions {
                 timesteps: timesteps_for(&named.model, steps)?,
                 cfg_weight: cfg,

@@ -39,8 +39,9 @@ pub struct CompleteArgs {
     #[arg(long)]
     pub steps: Option<usize>,
     /// Classifier-free guidance weight w in ε_u + w·(ε_c − ε_u); 1 disables guidance.
-    #[arg(long, default_value_t = 2.0)]
-    pub cfg: f32,
+    /// Default: 4 for a teacher (best of 2-5 on held-out scans), 1 for a student (trained without).
+    #[arg(long)]
+    pub cfg: Option<f32>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     #[arg(long, value_enum, default_value_t = SolverArg::Sde)]
@@ -65,10 +66,14 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         lidar_mcap::model::ModelRole::Student => 8,
         lidar_mcap::model::ModelRole::Teacher => 50,
     });
+    let cfg = a.cfg.unwrap_or(match model.model.role() {
+        lidar_mcap::model::ModelRole::Student => 1.0,
+        lidar_mcap::model::ModelRole::Teacher => 4.0,
+    });
     let options = CompleteOptions {
         topic: a.topic,
         steps,
-        cfg_weight: a.cfg,
+        cfg_weight: cfg,
         seed: a.seed,
         solver: match a.solver {
             SolverArg::Sde => Solver::DpmSolverPp2MSde,
@@ -105,7 +110,7 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         summary.scans,
         model.name,
         steps,
-        a.cfg,
+        cfg,
         summary.seconds_per_scan_median,
         summary.seconds,
         a.output.display(),

@@ -14,7 +14,7 @@ pub fn read_scan_bin(path: &Path) -> Result<Cloud> {
 }
 
 pub(crate) fn decode_scan_bin(path: &Path, bytes: &[u8]) -> Result<Cloud> {
-    if bytes.len() % 16 != 0 {
+    if !bytes.len().is_multiple_of(16) {
         return Err(Error::format(
             path,
             format!(
@@ -54,7 +54,7 @@ pub(crate) fn decode_scan_bin(path: &Path, bytes: &[u8]) -> Result<Cloud> {
 /// Reads a `.label` file (uint32 per point) and checks it has one entry per scan point.
 pub fn read_labels(path: &Path, expected_points: usize) -> Result<Vec<u32>> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    if bytes.len() % 4 != 0 {
+    if !bytes.len().is_multiple_of(4) {
         return Err(Error::format(
             path,
             format!(

@@ -133,7 +133,10 @@ pub struct DecodedCloud {
     pub cloud: Cloud,
 }
 
-fn reader_for(ty: i32) -> Option<(usize, fn(&[u8]) -> f64)> {
+/// A field's byte size and a reader of its little-endian value as f64.
+type FieldReader = (usize, fn(&[u8]) -> f64);
+
+fn reader_for(ty: i32) -> Option<FieldReader> {
     let t = NumericType::try_from(ty).ok()?;
     Some(match t {
         NumericType::Uint8 => (1, |b| b[0] as f64),
@@ -164,14 +167,14 @@ pub fn cloud_from_message(msg: &PointCloud, what: &str) -> Result<DecodedCloud> 
     if stride == 0 {
         return Err(bad("point_stride is 0".into()));
     }
-    if msg.data.len() % stride != 0 {
+    if !msg.data.len().is_multiple_of(stride) {
         return Err(bad(format!(
             "{} data bytes is not a multiple of point_stride {stride}",
             msg.data.len()
         )));
     }
     let n = msg.data.len() / stride;
-    let find = |name: &str| -> Result<Option<(usize, fn(&[u8]) -> f64)>> {
+    let find = |name: &str| -> Result<Option<FieldReader>> {
         let Some(f) = msg.fields.iter().find(|f| f.name == name) else {
             return Ok(None);
         };

@@ -74,7 +74,7 @@ pub fn run_distill(
                 },
                 &json,
             )?;
-            if iteration % *every == 0 || distiller.is_finished() {
+            if iteration.is_multiple_of(*every) || distiller.is_finished() {
                 let sample = distiller.student_sample(&pair.scan, 1, iteration as u64)?;
                 let color = Coloring::Height {
                     min: -3.0,

@@ -60,3 +60,14 @@ def test_metrics_equal_the_cli(real_root, tmp_path):
         lidar_mcap.metrics.chamfer(a[:0], b)
     with pytest.raises(ValueError, match=r"\(N, 3\) or \(N, 4\)"):
         lidar_mcap.metrics.chamfer(a[:, :2], b)
+
+
+def test_complete_with_the_embedded_model(real_root):
+    raw = np.fromfile(real_root / SEQ / "velodyne/000000.bin", dtype="<f4").reshape(-1, 4)
+    a = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0)
+    b = lidar_mcap.complete(raw[:, :3], steps=1, seed=3, cfg=1.0)
+    assert a.dtype == np.float32 and a.shape == (25000, 3)
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a).max() < 60, "completion stays near the 50 m scene"
+    with pytest.raises(lidar_mcap.LidarMcapError, match="no points between"):
+        lidar_mcap.complete(np.zeros((10, 3), dtype=np.float32), steps=1)

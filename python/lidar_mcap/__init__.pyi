@@ -1,0 +1,42 @@
+"""Type stubs for lidar_mcap (the Rust core behind `import lidar_mcap`)."""
+from os import PathLike
+from typing import Any, Iterator, Optional, Union
+
+import numpy as np
+import numpy.typing as npt
+
+from . import metrics as metrics
+
+__version__: str
+_Path = Union[str, PathLike[str]]
+_Cloud = npt.NDArray[Union[np.float32, np.float64]]
+
+class LidarMcapError(ValueError):
+    """An error from the lidar-mcap core, with the CLI's message."""
+
+class Scan:
+    """One scan: a foxglove.PointCloud and the /tf pose with the same timestamp."""
+    timestamp_ns: int
+    points: npt.NDArray[np.float32]  # (N, 3), sensor frame, metres
+    intensity: Optional[npt.NDArray[np.float32]]  # (N,)
+    labels: Optional[npt.NDArray[np.uint16]]  # (N,) semantic labels
+    pose: npt.NDArray[np.float64]  # (4, 4) world_from_lidar
+
+class ScanIterator(Iterator[Scan]):
+    def __iter__(self) -> "ScanIterator": ...
+    def __next__(self) -> Scan: ...
+
+def read_scans(path: _Path, topic: str = "/velodyne/points") -> ScanIterator:
+    """Streams the scans of an MCAP file (one in memory at a time)."""
+
+def ingest_semantickitti(root: _Path, sequence: str, out: _Path, frames: Optional[str] = None,
+                         allow_missing_labels: bool = False) -> dict[str, Any]:
+    """SemanticKITTI sequence → MCAP; returns the ingest summary."""
+
+def ingest_kitti360(root: _Path, sequence: str, out: _Path, frames: Optional[str] = None) -> dict[str, Any]:
+    """KITTI-360 sequence → MCAP; frames without a pose are skipped and listed in the summary."""
+
+def complete(points: _Cloud, steps: Optional[int] = None, seed: int = 0, model: Optional[_Path] = None,
+             cfg: Optional[float] = None) -> npt.NDArray[np.float32]:
+    """Completes one sensor-frame scan ((N, 3) or (N, 4)) into a dense (M, 3) scene. Defaults:
+    teacher 50 steps, w = 4; student 8 steps, w = 1. model=None uses the embedded model."""

@@ -1,0 +1,38 @@
+"""`complete` on the ingested real scans, read back by independent readers: every input message
+byte-identical (Python mcap, CRCs validated) plus one completion per scan; rerun converts and
+verifies the output."""
+import shutil
+import subprocess
+
+import pytest
+from mcap.reader import make_reader
+
+from conftest import run
+
+
+def all_messages(path):
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        return [(ch.topic, sch.name, msg.log_time, msg.publish_time, msg.sequence, bytes(msg.data))
+                for sch, ch, msg in reader.iter_messages(log_time_order=False)]
+
+
+def test_complete_real_scans_lossless_and_rerun_verifies(real_mcap, tmp_path):
+    out = tmp_path / "completed.mcap"
+    run("complete", real_mcap, out, "--steps", "1", "--cfg", "1")
+    inp = all_messages(real_mcap)
+    outp = all_messages(out)
+    assert [m for m in outp if m[0] != "/completion/points"] == inp
+    completions = [m for m in outp if m[0] == "/completion/points"]
+    scans = [m for m in inp if m[0] == "/velodyne/points"]
+    assert len(completions) == len(scans) == 6
+    assert [c[2] for c in completions] == [s[2] for s in scans]
+    assert all(c[1] == "foxglove.PointCloud" for c in completions)
+    exe = shutil.which("rerun")
+    if exe is None:
+        pytest.skip("rerun-sdk is not installed (.ci/run installs it)")
+    rrd = tmp_path / "completed.rrd"
+    res = subprocess.run([exe, "mcap", "convert", str(out), "-o", str(rrd)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    res = subprocess.run([exe, "rrd", "verify", str(rrd)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr

@@ -1,17 +1,22 @@
 #!/usr/bin/env bash
-# The whole pipeline on bundled data: the simulated SemanticKITTI fixture → ingest → map →
-# complete (embedded model) → eval against the do-nothing baseline. Outputs go to demo/.
+# The whole pipeline on data the tool makes itself (deterministic, seed 1001, never trained on):
+# simulate a 40-scan drive → ingest → map (ground truth) → complete the first scans with the
+# embedded teacher → eval against the do-nothing baseline (the raw scan) on the same scans.
+# Outputs go to demo/. STEPS (default 10) and SCANS (default 2) trade time for quality.
 set -euo pipefail
 cd "$(dirname "$0")"
 cargo build --release --quiet
 B=target/release/lidar-mcap
-mkdir -p demo
-$B ingest semantickitti fixtures/semantickitti-sim --sequence 00 -o demo/scans.mcap
+STEPS=${STEPS:-10}
+SCANS=${SCANS:-2}
+rm -rf demo && mkdir -p demo
+$B simulate demo/sim --frames 40 --seed 1001
+$B ingest semantickitti demo/sim --sequence 00 -o demo/scans.mcap
 $B info demo/scans.mcap
 $B map demo/scans.mcap demo/map.mcap
-$B complete demo/map.mcap demo/completed.mcap --steps "${STEPS:-8}"
-echo "== raw scan (do-nothing baseline) vs ground truth"
-$B eval demo/completed.mcap --prediction /velodyne/points
-echo "== completion vs ground truth"
-$B eval demo/completed.mcap --plot demo/cd.png
-echo "open demo/completed.mcap in Foxglove (layout: viewer/foxglove-layout.json), or: $B view demo/completed.mcap"
+$B complete demo/map.mcap demo/completed.mcap --steps "$STEPS" --limit "$SCANS"
+echo "== raw scan (do-nothing baseline) vs ground truth, first $SCANS scans"
+$B eval demo/completed.mcap --prediction /velodyne/points --max-frames "$SCANS"
+echo "== completion vs ground truth, same scans"
+$B eval demo/completed.mcap --max-frames "$SCANS" --plot demo/cd.png
+echo "view: $B view demo/completed.mcap   (or open it in Foxglove with viewer/foxglove-layout.json)"

@@ -64,6 +64,9 @@ pub struct EvalArgs {
     /// Copy the (single) input with a per-scan /eval/metrics JSON channel added.
     #[arg(long)]
     pub write: Option<PathBuf>,
+    /// Evaluate only the first N scans that have both clouds (e.g. after `complete --limit N`).
+    #[arg(long)]
+    pub max_frames: Option<usize>,
     #[command(flatten)]
     pub metric: MetricArgs,
 }
@@ -91,6 +94,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         prediction_topic: a.prediction.clone(),
         ground_truth_topic: a.ground_truth.clone(),
         metrics: a.metric.config(),
+        max_frames: a.max_frames,
     };
     let mut json_out = Vec::new();
     let mut runs = Vec::new();

@@ -21,6 +21,8 @@ pub struct EvalOptions {
     pub prediction_topic: String,
     pub ground_truth_topic: String,
     pub metrics: MetricsConfig,
+    /// Evaluate only the first N pairs (in file order); later pairs are ignored.
+    pub max_frames: Option<usize>,
 }
 
 impl Default for EvalOptions {
@@ -29,6 +31,7 @@ impl Default for EvalOptions {
             prediction_topic: crate::mcap_io::topics::COMPLETION_POINTS.to_string(),
             ground_truth_topic: crate::mcap_io::topics::GROUND_TRUTH_POINTS.to_string(),
             metrics: MetricsConfig::default(),
+            max_frames: None,
         }
     }
 }
@@ -64,6 +67,12 @@ pub fn run_eval(
         let Some(pair) = pairer.offer(&event)? else {
             return Ok(());
         };
+        if options
+            .max_frames
+            .is_some_and(|n| done + metrics.skipped().len() >= n)
+        {
+            return Ok(());
+        }
         let stamp = pair.timestamp_nanos;
         if pair.first.is_empty() || pair.second.is_empty() {
             let which = if pair.first.is_empty() {

@@ -83,15 +83,7 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         record_timing: a.record_timing,
         ..Default::default()
     };
-    let total = lidar_mcap::stages::info::summarize(&a.input)
-        .ok()
-        .and_then(|s| {
-            s.channels
-                .iter()
-                .find(|c| c.topic == options.topic)
-                .map(|c| c.messages as usize)
-        })
-        .unwrap_or(0);
+    let total = super::progress::messages_on(&a.input, &options.topic);
     let pb = super::progress::bar(total, "complete", "scans");
     let summary = run_complete(&a.input, &a.output, &model, &options, &mut |done, secs| {
         pb.set_position(done as u64);

@@ -3,9 +3,9 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use lidar_mcap::model::{DistillConfig, Distiller, KeypointMode, ModelConfig, TrainingPair};
+use lidar_mcap::model::{DistillConfig, Distiller, KeypointMode, ModelConfig};
 use lidar_mcap::stages::distill::{TraceOptions, run_distill};
-use lidar_mcap::stages::pairs::for_each_pair;
+use lidar_mcap::stages::pairs::load_training_pairs;
 
 /// Distil a teacher into a few-step student (ScoreLiDAR: variational score distillation plus
 /// the structural loss).
@@ -93,16 +93,13 @@ pub fn run(a: DistillArgs) -> anyhow::Result<()> {
         .config;
     let mut pairs = Vec::new();
     for path in &a.inputs {
-        for_each_pair(path, "/velodyne/points", "/ground_truth/points", |pair| {
-            pairs.push(TrainingPair {
-                scan: lidar_mcap::model::preprocess::crop_scan(&pair.first.points, &teacher_config),
-                ground_truth: lidar_mcap::model::preprocess::crop_ground_truth(
-                    &pair.second.points,
-                    &teacher_config,
-                ),
-            });
-            Ok(())
-        })
+        load_training_pairs(
+            path,
+            "/velodyne/points",
+            "/ground_truth/points",
+            &teacher_config,
+            &mut pairs,
+        )
         .with_context(|| format!("reading scans and ground truth from {}", path.display()))?;
     }
     anyhow::ensure!(

@@ -90,15 +90,7 @@ pub fn run(a: MapArgs) -> anyhow::Result<()> {
         max_points_per_map_message: a.max_map_message_points,
         mcap: McapOptions::default(),
     };
-    let total = lidar_mcap::stages::info::summarize(&a.input)
-        .ok()
-        .and_then(|s| {
-            s.channels
-                .iter()
-                .find(|c| c.topic == options.topic)
-                .map(|c| c.messages as usize)
-        })
-        .unwrap_or(0);
+    let total = super::progress::messages_on(&a.input, &options.topic);
     let build = super::progress::bar(total, "map pass 1/2 (build)", "scans");
     let mut crop = None;
     let summary = run_map(&a.input, &a.output, &options, &mut |p| match p {

@@ -13,3 +13,16 @@ pub fn bar(total: usize, what: &str, unit: &str) -> ProgressBar {
     );
     pb
 }
+
+/// Messages on `topic` according to the file's summary (0 if unknown: the bar then just counts).
+pub fn messages_on(path: &std::path::Path, topic: &str) -> usize {
+    lidar_mcap::stages::info::summarize(path)
+        .ok()
+        .and_then(|s| {
+            s.channels
+                .iter()
+                .find(|c| c.topic == topic)
+                .map(|c| c.messages as usize)
+        })
+        .unwrap_or(0)
+}

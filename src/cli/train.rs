@@ -3,8 +3,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use lidar_mcap::model::{ModelConfig, TrainOptions, TrainingPair, train};
-use lidar_mcap::stages::pairs::for_each_pair;
+use lidar_mcap::model::{ModelConfig, TrainOptions, train};
+use lidar_mcap::stages::pairs::load_training_pairs;
 
 /// Train the diffusion teacher (LiDiff-style sparse-voxel UNet) on scans and their ground truth.
 ///
@@ -62,17 +62,13 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     let mut pairs = Vec::new();
     let load = super::progress::bar(a.data.len(), "loading", "files");
     for path in &a.data {
-        let unpaired = for_each_pair(path, &a.scan_topic, &a.ground_truth_topic, |pair| {
-            // Keep only what the model can use, so hundreds of scans fit in memory.
-            pairs.push(TrainingPair {
-                scan: lidar_mcap::model::preprocess::crop_scan(&pair.first.points, &config),
-                ground_truth: lidar_mcap::model::preprocess::crop_ground_truth(
-                    &pair.second.points,
-                    &config,
-                ),
-            });
-            Ok(())
-        })
+        let unpaired = load_training_pairs(
+            path,
+            &a.scan_topic,
+            &a.ground_truth_topic,
+            &config,
+            &mut pairs,
+        )
         .with_context(|| format!("reading training pairs from {}", path.display()))?;
         if !unpaired.first_only.is_empty() {
             eprintln!(

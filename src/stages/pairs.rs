@@ -144,3 +144,22 @@ pub fn for_each_pair(
     })?;
     pairer.finish()
 }
+
+/// Scan / ground-truth pairs of a file, cropped to what `config`'s model uses (so hundreds of
+/// scans fit in memory), appended to `pairs`. Returns the timestamps left without a partner.
+pub fn load_training_pairs(
+    input: &Path,
+    scan_topic: &str,
+    ground_truth_topic: &str,
+    config: &crate::model::ModelConfig,
+    pairs: &mut Vec<crate::model::TrainingPair>,
+) -> Result<Unpaired> {
+    use crate::model::preprocess::{crop_ground_truth, crop_scan};
+    for_each_pair(input, scan_topic, ground_truth_topic, |pair| {
+        pairs.push(crate::model::TrainingPair {
+            scan: crop_scan(&pair.first.points, config),
+            ground_truth: crop_ground_truth(&pair.second.points, config),
+        });
+        Ok(())
+    })
+}

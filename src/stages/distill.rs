@@ -17,7 +17,7 @@ use crate::mcap_io::{Coloring, McapOptions, McapOutput, encode_cloud};
 use crate::model::{DistillLosses, Distiller, TrainingPair};
 
 /// JSON Schema of `/distill/losses`.
-pub const LOSSES_JSON_SCHEMA: &str = r#"{"type":"object","title":"lidar-mcap.DistillLosses","properties":{"step":{"type":"integer"},"auxiliary":{"type":"number"},"kl":{"type":"number"},"scene_wise":{"type":"number"},"point_wise":{"type":["number","null"]},"total_student":{"type":"number"},"seconds":{"type":"number"}}}"#;
+pub const LOSSES_JSON_SCHEMA: &str = include_str!("../../schemas/lidar-mcap.DistillLosses.json");
 
 /// Trace timeline: one iteration every 100 ms from t = 0, so a viewer plays the run back.
 const TRACE_PERIOD_NANOS: u64 = 100_000_000;

@@ -13,7 +13,7 @@ use crate::stages::copy::{StageOutput, for_each_event};
 use crate::stages::pairs::TopicPairer;
 
 /// JSON Schema of the `/eval/metrics` messages.
-pub const METRICS_JSON_SCHEMA: &str = r#"{"type":"object","title":"lidar-mcap.FrameMetrics","properties":{"timestamp_ns":{"type":"integer"},"cd":{"type":"number"},"jsd_bev":{"type":"number"},"jsd_3d":{"type":"number"},"emd":{"type":"number"},"iou_0.5":{"type":"number"},"iou_0.2":{"type":"number"},"iou_0.1":{"type":"number"},"precision":{"type":"number"},"recall":{"type":"number"},"fscore":{"type":"number"},"pred_points":{"type":"integer"},"gt_points":{"type":"integer"}}}"#;
+pub const METRICS_JSON_SCHEMA: &str = include_str!("../../schemas/lidar-mcap.FrameMetrics.json");
 
 /// Options of the stage.
 #[derive(Debug, Clone)]

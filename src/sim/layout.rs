@@ -183,6 +183,20 @@ fn push_numbers(line: &mut String, values: &[f64], format: impl Fn(f64) -> Strin
     }
 }
 
+/// Writes a cloud as a `.bin` and its `.label` file (one `write` each) and records both paths.
+fn write_points_and_labels(
+    bin: PathBuf,
+    label: PathBuf,
+    cloud: &SensorScan,
+    files: &mut Vec<PathBuf>,
+) -> Result<()> {
+    write_file(&bin, &encode_points(&cloud.points))?;
+    write_file(&label, &encode_labels(&cloud.labels))?;
+    files.push(bin);
+    files.push(label);
+    Ok(())
+}
+
 fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::write(path, bytes).map_err(|source| Error::io(path, source))
 }
@@ -243,22 +257,14 @@ impl SemanticKittiWriter {
             .sequence_dir
             .join("labels")
             .join(format!("{index:06}.label"));
-        write_file(&bin, &encode_points(&scan.points))?;
-        write_file(&label, &encode_labels(&scan.labels))?;
-        self.files.push(bin);
-        self.files.push(label);
-        Ok(())
+        write_points_and_labels(bin, label, scan, &mut self.files)
     }
 
     /// Writes a cloud beside the sequence's text files (the dense ground truth).
     pub fn write_cloud(&mut self, stem: &str, cloud: &SensorScan) -> Result<()> {
         let bin = self.sequence_dir.join(format!("{stem}.bin"));
         let label = self.sequence_dir.join(format!("{stem}.label"));
-        write_file(&bin, &encode_points(&cloud.points))?;
-        write_file(&label, &encode_labels(&cloud.labels))?;
-        self.files.push(bin);
-        self.files.push(label);
-        Ok(())
+        write_points_and_labels(bin, label, cloud, &mut self.files)
     }
 
     /// Writes `calib.txt`, `poses.txt` and `times.txt` for LiDAR poses given in any world frame
@@ -380,11 +386,7 @@ impl Kitti360Writer {
     pub fn write_cloud(&mut self, stem: &str, cloud: &SensorScan) -> Result<()> {
         let bin = self.raw_dir.join(format!("{stem}.bin"));
         let label = self.raw_dir.join(format!("{stem}.label"));
-        write_file(&bin, &encode_points(&cloud.points))?;
-        write_file(&label, &encode_labels(&cloud.labels))?;
-        self.files.push(bin);
-        self.files.push(label);
-        Ok(())
+        write_points_and_labels(bin, label, cloud, &mut self.files)
     }
 
     /// Writes timestamps, vehicle poses (leaving out the frames `kitti360_pose_omitted` names),

@@ -1,0 +1,98 @@
+#!/usr/bin/env bash
+# ScoreLiDAR's step table and structural-loss ablation table on held-out mapped sequences
+# (outputs of `lidar-mcap map` on drives never trained on), one run, one machine, one model
+# after another so the timings are comparable.
+#
+#   benches/distill_tables.sh TEACHER STUDENT HELD.mcap... [-- NAME=STUDENT...]
+#
+# Every configuration completes the first N scans (default 5) of every held-out file with
+# `complete --record-timing`, then `eval --json` scores them against the map's ground truth.
+# The raw scan (do-nothing baseline) is scored on the same frames. The ablation students after
+# `--` are run at the student's 1 and 8 steps. s/scan is the median over all completed scans.
+set -euo pipefail
+B=${LIDAR_MCAP_BIN:-$(dirname "$0")/../target/release/lidar-mcap}
+N=${N:-5}
+TEACHER=$1
+STUDENT=$2
+shift 2
+HELD=()
+while [[ $# -gt 0 && $1 != -- ]]; do
+  HELD+=("$1")
+  shift
+done
+ABLATIONS=()
+if [[ $# -gt 0 ]]; then
+  shift
+  ABLATIONS=("$@")
+fi
+work=${WORK:-$(mktemp -d)}
+mkdir -p "$work"
+echo "work folder: $work" >&2
+
+# run NAME MODEL STEPS CFG: complete + eval every held-out file
+run() {
+  local name=$1 model=$2 steps=$3 cfg=$4 i=0
+  for held in "${HELD[@]}"; do
+    i=$((i + 1))
+    local out="$work/$name.$i.mcap"
+    "$B" complete "$held" "$out" --model "$model" --steps "$steps" --cfg "$cfg" \
+      --limit "$N" --record-timing --seed 0 2> "$work/$name.$i.log"
+    "$B" info "$out" --json > "$work/$name.$i.info.json"
+    "$B" eval "$out" --json --max-frames "$N" > "$work/$name.$i.eval.json" 2>> "$work/$name.$i.log"
+    if [[ ! -f "$work/raw.$i.eval.json" ]]; then
+      "$B" eval "$out" --prediction /velodyne/points --json --max-frames "$N" \
+        > "$work/raw.$i.eval.json" 2>> "$work/$name.$i.log"
+    fi
+    rm -f "$out"
+  done
+  echo "$name" >> "$work/runs.txt"
+  echo "done: $name" >&2
+}
+
+rm -f "$work/runs.txt"
+run "teacher@50" "$TEACHER" 50 4
+run "teacher@8" "$TEACHER" 8 4
+for s in 8 4 2 1; do run "student@$s" "$STUDENT" "$s" 1; done
+for pair in "${ABLATIONS[@]}"; do
+  name=${pair%%=*}
+  for s in 8 1; do run "$name@$s" "${pair#*=}" "$s" 1; done
+done
+
+python3 - "$work" "${#HELD[@]}" <<'PY'
+import json, statistics, sys
+work, files = sys.argv[1], int(sys.argv[2])
+runs = [l.strip() for l in open(f"{work}/runs.txt") if l.strip()]
+
+def frames(prefix):
+    out = []
+    for i in range(1, files + 1):
+        out += json.load(open(f"{work}/{prefix}.{i}.eval.json"))["frames"]
+    return out
+
+def seconds(name):
+    # per-file medians of the per-scan wall time, weighted equally (same N per file)
+    meds = []
+    for i in range(1, files + 1):
+        meta = json.load(open(f"{work}/{name}.{i}.info.json"))["metadata"]["lidar-mcap.completion"]
+        meds.append(float(meta["seconds_per_scan_median"]))
+    return statistics.median(meds)
+
+def mean(rows, key):
+    return sum(r[key] for r in rows) / len(rows)
+
+raw = frames("raw")
+table = {"raw scan": dict(cd=mean(raw, "cd"), jsd=mean(raw, "jsd_bev"), emd=mean(raw, "emd"),
+                         fscore=mean(raw, "fscore"), seconds=None, frames=len(raw))}
+for name in runs:
+    rows = frames(name)
+    table[name] = dict(cd=mean(rows, "cd"), jsd=mean(rows, "jsd_bev"), emd=mean(rows, "emd"),
+                       fscore=mean(rows, "fscore"), seconds=seconds(name), frames=len(rows))
+json.dump(table, open(f"{work}/tables.json", "w"), indent=1)
+base = table["teacher@50"]["seconds"]
+print("| model @ steps | CD (m) ↓ | JSD BEV ↓ | EMD (m) ↓ | F-score ↑ | s/scan | speed-up vs teacher@50 | frames |")
+print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+for name, r in table.items():
+    s = "–" if r["seconds"] is None else f"{r['seconds']:.2f}"
+    x = "–" if r["seconds"] is None else f"{base / r['seconds']:.1f}×"
+    print(f"| {name} | {r['cd']:.4f} | {r['jsd']:.4f} | {r['emd']:.3f} | {r['fscore']:.4f} | {s} | {x} | {r['frames']} |")
+PY

@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
 # The whole pipeline on data the tool makes itself (deterministic, seed 1001, never trained on):
 # simulate a 40-scan drive → ingest → map (ground truth) → complete the first scans with the
-# embedded teacher → eval against the do-nothing baseline (the raw scan) on the same scans.
-# Outputs go to demo/. STEPS (default 10) and SCANS (default 2) trade time for quality.
+# embedded model (the distilled student; the teacher in builds without it) → eval against the
+# do-nothing baseline (the raw scan) on the same scans.
+# Outputs go to demo/. STEPS (default 8: 1, 2, 4 or 8 for a student) and SCANS (default 2)
+# trade time for quality.
 set -euo pipefail
 cd "$(dirname "$0")"
 cargo build --release --quiet
 B=target/release/lidar-mcap
-STEPS=${STEPS:-10}
+STEPS=${STEPS:-8}
 SCANS=${SCANS:-2}
 rm -rf demo && mkdir -p demo
 $B simulate demo/sim --frames 40 --seed 1001

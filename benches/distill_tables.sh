@@ -7,8 +7,9 @@
 #
 # Every configuration completes the first N scans (default 5) of every held-out file with
 # `complete --record-timing`, then `eval --json` scores them against the map's ground truth.
-# The raw scan (do-nothing baseline) is scored on the same frames. The ablation students after
-# `--` are run at the student's 1 and 8 steps. s/scan is the median over all completed scans.
+# The raw scan (do-nothing baseline) is scored on the same frames. The teacher runs with guidance
+# w = TCFG (default 4), the students with w = SCFG (default 2) and also w = 1; the ablation
+# students after `--` (NAME=PATH) at 8 and 1 steps. s/scan: the median of the per-file medians.
 set -euo pipefail
 B=${LIDAR_MCAP_BIN:-$(dirname "$0")/../target/release/lidar-mcap}
 N=${N:-5}
@@ -50,12 +51,15 @@ run() {
 }
 
 rm -f "$work/runs.txt"
-run "teacher@50" "$TEACHER" 50 4
-run "teacher@8" "$TEACHER" 8 4
-for s in 8 4 2 1; do run "student@$s" "$STUDENT" "$s" 1; done
+TCFG=${TCFG:-4}
+SCFG=${SCFG:-2}
+run "teacher@50 w=$TCFG" "$TEACHER" 50 "$TCFG"
+run "teacher@8 w=$TCFG" "$TEACHER" 8 "$TCFG"
+for s in 8 4 2 1; do run "student@$s w=$SCFG" "$STUDENT" "$s" "$SCFG"; done
+for s in 8 1; do run "student@$s w=1" "$STUDENT" "$s" 1; done
 for pair in "${ABLATIONS[@]}"; do
   name=${pair%%=*}
-  for s in 8 1; do run "$name@$s" "${pair#*=}" "$s" 1; done
+  for s in 8 1; do run "$name@$s w=$SCFG" "${pair#*=}" "$s" "$SCFG"; done
 done
 
 python3 - "$work" "${#HELD[@]}" <<'PY'
@@ -88,7 +92,7 @@ for name in runs:
     table[name] = dict(cd=mean(rows, "cd"), jsd=mean(rows, "jsd_bev"), emd=mean(rows, "emd"),
                        fscore=mean(rows, "fscore"), seconds=seconds(name), frames=len(rows))
 json.dump(table, open(f"{work}/tables.json", "w"), indent=1)
-base = table["teacher@50"]["seconds"]
+base = table[runs[0]]["seconds"]
 print("| model @ steps | CD (m) ↓ | JSD BEV ↓ | EMD (m) ↓ | F-score ↑ | s/scan | speed-up vs teacher@50 | frames |")
 print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
 for name, r in table.items():

@@ -352,12 +352,8 @@ fn complete(
                     crate::Error::invalid("no model is embedded in this build; pass model=PATH")
                 })?,
             };
-            let (default_steps, default_cfg) = match named.model.role() {
-                crate::model::ModelRole::Student => (8, 1.0),
-                crate::model::ModelRole::Teacher => (50, 4.0),
-            };
-            let steps = steps.unwrap_or(default_steps);
-            let cfg = cfg.unwrap_or(default_cfg);
+            let steps = steps.unwrap_or(named.model.role().default_steps());
+            let cfg = cfg.unwrap_or(named.model.role().default_cfg());
             let sample = crate::model::SampleOptions {
                 timesteps: timesteps_for(&named.model, steps)?,
                 cfg_weight: cfg,

@@ -39,4 +39,4 @@ def ingest_kitti360(root: _Path, sequence: str, out: _Path, frames: Optional[str
 def complete(points: _Cloud, steps: Optional[int] = None, seed: int = 0, model: Optional[_Path] = None,
              cfg: Optional[float] = None) -> npt.NDArray[np.float32]:
     """Completes one sensor-frame scan ((N, 3) or (N, 4)) into a dense (M, 3) scene. Defaults:
-    teacher 50 steps, w = 4; student 8 steps, w = 1. model=None uses the embedded model."""
+    teacher 50 steps, w = 4; student 8 steps, w = 2. model=None uses the embedded model."""

@@ -36,10 +36,12 @@ pub struct CompleteArgs {
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Sampling steps: 1, 2, 4 or 8 for a student (the paper's schedules); any count for a teacher.
+    /// Default: 8 for a student, 50 for a teacher.
     #[arg(long)]
     pub steps: Option<usize>,
     /// Classifier-free guidance weight w in ε_u + w·(ε_c − ε_u); 1 disables guidance.
-    /// Default: 4 for a teacher (best of 2-5 on held-out scans), 1 for a student (trained without).
+    /// Default: 4 for a teacher (best of 2-5 on held-out scans), 2 for a student (best of 1, 2
+    /// and 4 on validation scans).
     #[arg(long)]
     pub cfg: Option<f32>,
     #[arg(long, default_value_t = 0)]
@@ -62,14 +64,8 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
             anyhow::anyhow!("this binary was built without an embedded model (models/lite-*.safetensors); pass --model")
         })?,
     };
-    let steps = a.steps.unwrap_or(match model.model.role() {
-        lidar_mcap::model::ModelRole::Student => 8,
-        lidar_mcap::model::ModelRole::Teacher => 50,
-    });
-    let cfg = a.cfg.unwrap_or(match model.model.role() {
-        lidar_mcap::model::ModelRole::Student => 1.0,
-        lidar_mcap::model::ModelRole::Teacher => 4.0,
-    });
+    let steps = a.steps.unwrap_or(model.model.role().default_steps());
+    let cfg = a.cfg.unwrap_or(model.model.role().default_cfg());
     let options = CompleteOptions {
         topic: a.topic,
         steps,

@@ -19,7 +19,7 @@ use lidar_mcap::stages::pairs::load_training_pairs;
 /// and λ_point · MSE of the pairwise-distance matrices of key points (1/10 random ground truth,
 /// top 1/3 by curvature over K = 180 neighbours, matched to their nearest student points).
 ///
-/// Example: lidar-mcap distill --teacher models/lite-teacher.safetensors sim-1-map.mcap -o student.safetensors --steps 200 --trace trace.mcap
+/// Example: lidar-mcap distill --teacher models/lite-teacher.safetensors sim-1-map.mcap -o student.safetensors --steps 200 --learning-rate 3e-3 --trace trace.mcap
 #[derive(Debug, Args)]
 pub struct DistillArgs {
     /// MCAP files with scans and ground truth (outputs of `lidar-mcap map`).
@@ -34,7 +34,9 @@ pub struct DistillArgs {
     /// Iterations.
     #[arg(long, default_value_t = 200)]
     pub steps: usize,
-    /// SGD learning rate (the paper's 3e-5).
+    /// SGD learning rate. The default is the paper's 3e-5; the shipped lite student used 3e-3:
+    /// progress went with lr × iterations (1e-3 for 150 iterations ≈ 3e-3 for 50), so 3e-5
+    /// needs about 100× the iterations at this scale.
     #[arg(long, default_value_t = 3e-5)]
     pub learning_rate: f64,
     #[arg(long, default_value_t = 0)]

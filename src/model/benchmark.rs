@@ -54,6 +54,44 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
     let condition = network.condition_encoder.encode(&scan, &config, &device)?;
     let mut rows = Vec::new();
 
+    // The per-scan work outside the network: farthest point sampling of a full sweep and the
+    // condition encoder. For a one-step student these cost about as much as the denoiser.
+    let sweep = resample_to_count(&pair.ground_truth, 120_000, &mut rng);
+    let (fps_seconds, _) = time_runs(runs, || {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        black_box(farthest_point_sample(&sweep, config.scan_points, &mut rng));
+    });
+    rows.push(BenchRow::new(
+        format!(
+            "farthest point sampling, 120,000 -> {} points",
+            config.scan_points
+        ),
+        "s",
+        fps_seconds,
+        "every completion and training step does one",
+    ));
+    let mut failure = None;
+    let (encoder_seconds, _) = time_runs(runs, || {
+        match network.condition_encoder.encode(&scan, &config, &device) {
+            Ok(c) => {
+                black_box(c);
+            }
+            Err(e) => failure = Some(e),
+        }
+    });
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    rows.push(BenchRow::new(
+        format!(
+            "condition encoder, {} scan points (lite)",
+            config.scan_points
+        ),
+        "s",
+        encoder_seconds,
+        "once per scan",
+    ));
+
     for n in [20_000usize, 100_000] {
         let x_t = noisy(
             &resample_to_count(&pair.ground_truth, n, &mut rng),

@@ -29,6 +29,28 @@ pub enum ModelRole {
     Student,
 }
 
+impl ModelRole {
+    /// Sampling steps when the user names none: LiDiff's 50 for a teacher, ScoreLiDAR's 8 for
+    /// a student.
+    pub fn default_steps(self) -> usize {
+        match self {
+            Self::Teacher => 50,
+            Self::Student => 8,
+        }
+    }
+
+    /// Classifier-free guidance weight when the user names none. The student is distilled
+    /// without guidance, but its unconditional branch (the teacher's, untouched by
+    /// distillation) still sharpens it: on held-out validation scans w = 2 beat w = 1 and 4
+    /// (README, "The distilled student"), within the paper's 2.0-3.5.
+    pub fn default_cfg(self) -> f32 {
+        match self {
+            Self::Teacher => 4.0,
+            Self::Student => 2.0,
+        }
+    }
+}
+
 /// Where training stopped, for `--resume`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainingState {

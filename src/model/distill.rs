@@ -227,9 +227,10 @@ impl fmt::Display for DistillLosses {
         if let Some(point) = self.point_wise {
             write!(f, " point {point:.4}")?;
         }
+        // With the structural terms off the total is the KL term alone, far below 1e-4.
         write!(
             f,
-            " total {:.4} ({:.2} s)",
+            " total {:.4e} ({:.2} s)",
             self.total_student, self.seconds
         )
     }

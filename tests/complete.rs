@@ -107,6 +107,25 @@ fn completes_every_scan_keeps_every_record_and_is_deterministic() {
     );
 }
 
+/// The shipped default is the distilled student (models/lite-student.*), sampled with the
+/// student's defaults when the user names neither steps nor guidance.
+#[test]
+fn the_embedded_default_is_the_distilled_student_at_8_steps_w_2() {
+    let dir = tempdir();
+    let map = fixture_map(dir.path());
+    let out = dir.path().join("default.mcap");
+    run_ok(&["complete", s(&map), s(&out), "--limit", "1"]);
+    let json: serde_json::Value =
+        serde_json::from_str(&run_ok(&["info", s(&out), "--json"])).unwrap();
+    let meta = &json["metadata"]["lidar-mcap.completion"];
+    assert_eq!(meta["model"], "lite-student (embedded)");
+    assert_eq!(meta["role"], "student");
+    assert_eq!(meta["steps"], "8");
+    assert_eq!(meta["timesteps"], "999,874,749,624,500,375,250,125");
+    assert_eq!(meta["cfg_weight"], "2");
+    assert_eq!(meta["scans"], "1");
+}
+
 #[test]
 fn bad_inputs_fail_cleanly_without_output() {
     let dir = tempdir();

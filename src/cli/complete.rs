@@ -19,8 +19,9 @@ pub enum SolverArg {
 /// Copies every input record unchanged (schemas, channels, messages with their times and
 /// sequence numbers, attachments, metadata) and adds /completion/points per scan (same frame and
 /// timestamp as the scan, red/green/blue by height) and a "lidar-mcap.completion" metadata record
-/// (model name and sha256, preset, steps, CFG weight, seed; timing with --record-timing). Without --model the model
-/// compiled into the binary is used.
+/// (model name and sha256, preset, steps, CFG weight, seed; timing with --record-timing).
+/// Without --model the model compiled into the binary is used: the distilled lite student
+/// (models/lite-student.safetensors), sampled with 8 steps and w = 2 unless told otherwise.
 ///
 /// Example: lidar-mcap complete 00-map.mcap 00-completed.mcap --steps 8 --seed 0
 #[derive(Debug, Args)]

@@ -41,8 +41,8 @@ pub struct CompleteArgs {
     #[arg(long)]
     pub steps: Option<usize>,
     /// Classifier-free guidance weight w in ε_u + w·(ε_c − ε_u); 1 disables guidance.
-    /// Default: 4 for a teacher (best of 2-5 on held-out scans), 2 for a student (best of 1, 2
-    /// and 4 on validation scans).
+    /// Default: 4 for a teacher (best of 2-5 on held-out scans), 2 for a student (best of 1-4 on
+    /// validation scans).
     #[arg(long)]
     pub cfg: Option<f32>,
     #[arg(long, default_value_t = 0)]

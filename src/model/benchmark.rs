@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use crate::bench::{BenchRow, peak_rss_mib, time_runs};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::geometry::Point;
 
 use super::config::ModelConfig;
@@ -35,6 +35,21 @@ fn noisy(points: &[Point], sigma: f32, rng: &mut ChaCha8Rng) -> Vec<Point> {
             q
         })
         .collect()
+}
+
+/// `time_runs` for a fallible closure: the seconds of every run, or the error of a failed one.
+fn time_fallible<T>(runs: usize, mut f: impl FnMut() -> Result<T>) -> Result<Vec<f64>> {
+    let mut failure = None;
+    let (seconds, _) = time_runs(runs, || match f() {
+        Ok(v) => {
+            black_box(v);
+        }
+        Err(e) => failure = Some(e),
+    });
+    match failure {
+        Some(e) => Err(e),
+        None => Ok(seconds),
+    }
 }
 
 /// Runs every model benchmark `runs` times (median reported) with the `lite` preset.
@@ -70,18 +85,9 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
         fps_seconds,
         "every completion and training step does one",
     ));
-    let mut failure = None;
-    let (encoder_seconds, _) = time_runs(runs, || {
-        match network.condition_encoder.encode(&scan, &config, &device) {
-            Ok(c) => {
-                black_box(c);
-            }
-            Err(e) => failure = Some(e),
-        }
-    });
-    if let Some(e) = failure {
-        return Err(e);
-    }
+    let encoder_seconds = time_fallible(runs, || {
+        network.condition_encoder.encode(&scan, &config, &device)
+    })?;
     rows.push(BenchRow::new(
         format!(
             "condition encoder, {} scan points (lite)",
@@ -98,22 +104,12 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
             schedule.sigma(500) as f32,
             &mut rng,
         );
-        let mut failure = None;
-        let (seconds, _) = time_runs(runs, || {
-            match network
+        let seconds = time_fallible(runs, || {
+            network
                 .denoiser
                 .forward(&x_t, 500, &condition, &config)
                 .and_then(tensor_values)
-            {
-                Ok(v) => {
-                    black_box(v);
-                }
-                Err(e) => failure = Some(e),
-            }
-        });
-        if let Some(e) = failure {
-            return Err(e);
-        }
+        })?;
         rows.push(BenchRow::new(
             format!("denoiser forward, {n} points (lite)"),
             "s",
@@ -178,15 +174,7 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
     );
     let products = taps;
     let flops = 2.0 * (products * channels * channels) as f64;
-    let mut failure: Option<Error> = None;
-    let (conv_seconds, _) = time_runs(runs, || {
-        match tensor_values(conv.forward(features.clone(), &map)) {
-            Ok(v) => {
-                black_box(v);
-            }
-            Err(e) => failure = Some(e),
-        }
-    });
+    let conv_seconds = time_fallible(runs, || tensor_values(conv.forward(features.clone(), &map)))?;
     let a = Tensor::<2>::random(
         [products, channels],
         burn::tensor::Distribution::Default,
@@ -197,15 +185,7 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
         burn::tensor::Distribution::Default,
         &device,
     );
-    let (dense_seconds, _) = time_runs(runs, || match tensor_values(a.clone().matmul(b.clone())) {
-        Ok(v) => {
-            black_box(v);
-        }
-        Err(e) => failure = Some(e),
-    });
-    if let Some(e) = failure {
-        return Err(e);
-    }
+    let dense_seconds = time_fallible(runs, || tensor_values(a.clone().matmul(b.clone())))?;
     let conv_median = crate::bench::median(&conv_seconds);
     let dense_median = crate::bench::median(&dense_seconds);
     rows.push(BenchRow::new(

@@ -41,7 +41,7 @@ impl ModelRole {
 
     /// Classifier-free guidance weight when the user names none. The student is distilled
     /// without guidance, but its unconditional branch (the teacher's, untouched by
-    /// distillation) still sharpens it: on held-out validation scans w = 2 beat w = 1 and 4
+    /// distillation) still sharpens it: on held-out validation scans w = 2 beat w = 1, 3 and 4
     /// (README, "The distilled student"), within the paper's 2.0-3.5.
     pub fn default_cfg(self) -> f32 {
         match self {

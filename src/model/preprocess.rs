@@ -88,7 +88,7 @@ pub fn farthest_point_sample(points: &[Point], count: usize, rng: &mut ChaCha8Rn
             .reduce(
                 || (usize::MAX, 0u32),
                 |a, b| {
-                    if a.0 == usize::MAX || b.1 > a.1 || (b.1 == a.1 && b.0 < a.0) {
+                    if b.1 > a.1 || (b.1 == a.1 && b.0 < a.0) {
                         b
                     } else {
                         a

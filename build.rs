@@ -1,5 +1,6 @@
 //! Embeds the default completion model: the distilled student when `models/lite-student.*`
-//! exists, else the teacher `models/lite-teacher.*`, else none (then `complete` needs --model).
+//! exists, else the teacher `models/lite-teacher.*`, else none (then `complete` needs --model);
+//! and the default refiner `models/lite-refiner.*` when it exists.
 
 use std::path::Path;
 
@@ -19,11 +20,22 @@ fn main() {
             println!("cargo:rerun-if-changed=models/{name}.{ext}");
         }
     }
-    match found {
-        Some(name) => code.push_str(&format!(
-            "pub const DEFAULT_MODEL: Option<(&str, &[u8], &str)> = Some((\"{name}\", include_bytes!(\"{root}/models/{name}.safetensors\"), include_str!(\"{root}/models/{name}.json\")));\n"
-        )),
-        None => code.push_str("pub const DEFAULT_MODEL: Option<(&str, &[u8], &str)> = None;\n"),
+    let embed = |constant: &str, found: Option<&str>| match found {
+        Some(name) => format!(
+            "pub const {constant}: Option<(&str, &[u8], &str)> = Some((\"{name}\", include_bytes!(\"{root}/models/{name}.safetensors\"), include_str!(\"{root}/models/{name}.json\")));\n"
+        ),
+        None => format!("pub const {constant}: Option<(&str, &[u8], &str)> = None;\n"),
+    };
+    code.push_str(&embed("DEFAULT_MODEL", found));
+    let refiner = "lite-refiner";
+    for ext in ["safetensors", "json"] {
+        println!("cargo:rerun-if-changed=models/{refiner}.{ext}");
     }
+    let has_refiner = ["safetensors", "json"].iter().all(|ext| {
+        Path::new(&root)
+            .join(format!("models/{refiner}.{ext}"))
+            .is_file()
+    });
+    code.push_str(&embed("DEFAULT_REFINER", has_refiner.then_some(refiner)));
     std::fs::write(Path::new(&out).join("default_model.rs"), code).expect("write default_model.rs");
 }

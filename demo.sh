@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The whole pipeline on data the tool makes itself (deterministic, seed 1001, never trained on):
 # simulate a 40-scan drive → ingest → map (ground truth) → complete the first scans with the
-# embedded model (the distilled student; the teacher in builds without it) → eval against the
-# do-nothing baseline (the raw scan) on the same scans.
+# embedded model (the distilled student; the teacher in builds without it) and the embedded
+# refiner → eval against the do-nothing baseline (the raw scan) on the same scans, and the coarse
+# completion before refinement.
 # Outputs go to demo/. STEPS (default 8: 1, 2, 4 or 8 for a student) and SCANS (default 2)
 # trade time for quality.
 set -euo pipefail
@@ -19,6 +20,8 @@ $B map demo/scans.mcap demo/map.mcap
 $B complete demo/map.mcap demo/completed.mcap --steps "$STEPS" --limit "$SCANS"
 echo "== raw scan (do-nothing baseline) vs ground truth, first $SCANS scans"
 $B eval demo/completed.mcap --prediction /velodyne/points --max-frames "$SCANS"
-echo "== completion vs ground truth, same scans"
+echo "== coarse completion (diffusion model, before refinement) vs ground truth, same scans"
+$B eval demo/completed.mcap --prediction /completion/coarse --max-frames "$SCANS"
+echo "== completion (refined) vs ground truth, same scans"
 $B eval demo/completed.mcap --max-frames "$SCANS" --plot demo/cd.png
 echo "view: $B view demo/completed.mcap   (or open it in Foxglove with viewer/foxglove-layout.json)"

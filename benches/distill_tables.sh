@@ -1,18 +1,23 @@
 #!/usr/bin/env bash
-# ScoreLiDAR's step table and structural-loss ablation table on held-out mapped sequences
-# (outputs of `lidar-mcap map` on drives never trained on), one run, one machine, one model
-# after another so the timings are comparable.
+# ScoreLiDAR's step table (each row coarse and + refinement) and the structural-loss ablation
+# table on held-out mapped sequences (outputs of `lidar-mcap map` on drives never trained on),
+# one run, one machine, one model after another so the timings are comparable.
 #
-#   benches/distill_tables.sh TEACHER STUDENT HELD.mcap... [-- NAME=STUDENT...]
+#   [REFINER=R.safetensors] benches/distill_tables.sh TEACHER STUDENT HELD.mcap... [-- NAME=STUDENT...]
 #
 # Every configuration completes the first N scans (default 5) of every held-out file with
-# `complete --record-timing`, then `eval --json` scores them against the map's ground truth.
-# The raw scan (do-nothing baseline) is scored on the same frames. The teacher runs with guidance
+# `complete --record-timing --refiner R` (R default: models/lite-refiner.safetensors; REFINER=none
+# for coarse rows only), then `eval --json` scores /completion/points (the refined scene) and
+# /completion/coarse (the diffusion output of the same run) against the map's ground truth. The
+# raw scan (do-nothing baseline) is scored on the same scans. The teacher runs with guidance
 # w = TCFG (default 4), the students with w = SCFG (default 2) and also w = 1; the ablation
-# students after `--` (NAME=PATH) at 8 and 1 steps. s/scan: the median of the per-file medians.
+# students after `--` (NAME=PATH) at 8 and 1 steps. s/scan: the median of the per-file medians;
+# a coarse row's time excludes the refiner's. IoU: the mean of the per-scan values.
 set -euo pipefail
-B=${LIDAR_MCAP_BIN:-$(dirname "$0")/../target/release/lidar-mcap}
+here=$(dirname "$0")
+B=${LIDAR_MCAP_BIN:-$here/../target/release/lidar-mcap}
 N=${N:-5}
+REFINER=${REFINER:-$here/../models/lite-refiner.safetensors}
 TEACHER=$1
 STUDENT=$2
 shift 2
@@ -29,6 +34,8 @@ fi
 work=${WORK:-$(mktemp -d)}
 mkdir -p "$work"
 echo "work folder: $work" >&2
+refine=(--refiner "$REFINER")
+[[ $REFINER == none ]] && refine=(--no-refine)
 
 # run NAME MODEL STEPS CFG: complete + eval every held-out file
 run() {
@@ -37,9 +44,13 @@ run() {
     i=$((i + 1))
     local out="$work/$name.$i.mcap"
     "$B" complete "$held" "$out" --model "$model" --steps "$steps" --cfg "$cfg" \
-      --limit "$N" --record-timing --seed 0 2> "$work/$name.$i.log"
+      --limit "$N" --record-timing --seed 0 "${refine[@]}" 2> "$work/$name.$i.log"
     "$B" info "$out" --json > "$work/$name.$i.info.json"
     "$B" eval "$out" --json --max-frames "$N" > "$work/$name.$i.eval.json" 2>> "$work/$name.$i.log"
+    if [[ $REFINER != none ]]; then
+      "$B" eval "$out" --prediction /completion/coarse --json --max-frames "$N" \
+        > "$work/$name.$i.coarse.eval.json" 2>> "$work/$name.$i.log"
+    fi
     if [[ ! -f "$work/raw.$i.eval.json" ]]; then
       "$B" eval "$out" --prediction /velodyne/points --json --max-frames "$N" \
         > "$work/raw.$i.eval.json" 2>> "$work/$name.$i.log"
@@ -62,9 +73,9 @@ for pair in "${ABLATIONS[@]}"; do
   for s in 8 1; do run "$name@$s w=$SCFG" "${pair#*=}" "$s" "$SCFG"; done
 done
 
-python3 - "$work" "${#HELD[@]}" <<'PY'
-import json, statistics, sys
-work, files = sys.argv[1], int(sys.argv[2])
+python3 - "$work" "${#HELD[@]}" "$REFINER" <<'PY'
+import json, os, statistics, sys
+work, files, refiner = sys.argv[1], int(sys.argv[2]), sys.argv[3]
 runs = [l.strip() for l in open(f"{work}/runs.txt") if l.strip()]
 
 def frames(prefix):
@@ -73,30 +84,40 @@ def frames(prefix):
         out += json.load(open(f"{work}/{prefix}.{i}.eval.json"))["frames"]
     return out
 
-def seconds(name):
+def seconds(name, coarse):
     # per-file medians of the per-scan wall time, weighted equally (same N per file)
     meds = []
     for i in range(1, files + 1):
         meta = json.load(open(f"{work}/{name}.{i}.info.json"))["metadata"]["lidar-mcap.completion"]
-        meds.append(float(meta["seconds_per_scan_median"]))
+        total = float(meta["seconds_per_scan_median"])
+        refine = float(meta.get("refine_seconds_per_scan_median", 0))
+        meds.append(total - refine if coarse else total)
     return statistics.median(meds)
 
-def mean(rows, key):
-    return sum(r[key] for r in rows) / len(rows)
+def row(rows, secs):
+    mean = lambda key: sum(r[key] for r in rows) / len(rows)
+    return dict(cd=mean("cd"), jsd=mean("jsd_bev"), emd=mean("emd"), fscore=mean("fscore"),
+                precision=mean("precision"), iou=[mean(f"iou_{v}") for v in ("0.5", "0.2", "0.1")],
+                points=mean("pred_points"), seconds=secs, frames=len(rows))
 
-raw = frames("raw")
-table = {"raw scan": dict(cd=mean(raw, "cd"), jsd=mean(raw, "jsd_bev"), emd=mean(raw, "emd"),
-                         fscore=mean(raw, "fscore"), seconds=None, frames=len(raw))}
+table = {"raw scan": row(frames("raw"), None)}
+refined = refiner != "none"
 for name in runs:
-    rows = frames(name)
-    table[name] = dict(cd=mean(rows, "cd"), jsd=mean(rows, "jsd_bev"), emd=mean(rows, "emd"),
-                       fscore=mean(rows, "fscore"), seconds=seconds(name), frames=len(rows))
+    if refined:
+        coarse = []
+        for i in range(1, files + 1):
+            coarse += json.load(open(f"{work}/{name}.{i}.coarse.eval.json"))["frames"]
+        table[name] = row(coarse, seconds(name, True))
+        table[f"{name} + refiner"] = row(frames(name), seconds(name, False))
+    else:
+        table[name] = row(frames(name), seconds(name, True))
 json.dump(table, open(f"{work}/tables.json", "w"), indent=1)
 base = table[runs[0]]["seconds"]
-print("| model @ steps | CD (m) ↓ | JSD BEV ↓ | EMD (m) ↓ | F-score ↑ | s/scan | speed-up vs teacher@50 | frames |")
-print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+print("| model @ steps | CD (m) ↓ | JSD BEV ↓ | EMD (m) ↓ | F-score ↑ | precision ↑ | IoU 0.5 / 0.2 / 0.1 ↑ | points/scan | s/scan | speed-up vs teacher@50 | scans |")
+print("| --- | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: |")
 for name, r in table.items():
     s = "–" if r["seconds"] is None else f"{r['seconds']:.2f}"
     x = "–" if r["seconds"] is None else f"{base / r['seconds']:.1f}×"
-    print(f"| {name} | {r['cd']:.4f} | {r['jsd']:.4f} | {r['emd']:.3f} | {r['fscore']:.4f} | {s} | {x} | {r['frames']} |")
+    iou = " / ".join(f"{v:.3f}" for v in r["iou"])
+    print(f"| {name} | {r['cd']:.4f} | {r['jsd']:.4f} | {r['emd']:.3f} | {r['fscore']:.4f} | {r['precision']:.4f} | {iou} | {r['points']:,.0f} | {s} | {x} | {r['frames']} |")
 PY

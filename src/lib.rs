@@ -13,6 +13,7 @@
 //! println!("{} scans at {:.0} MB/s", summary.scans, summary.megabytes_per_second());
 //! # Ok::<(), lidar_mcap::Error>(())
 //! ```
+pub mod atomic;
 pub mod bench;
 pub mod cloud;
 pub mod dataset;

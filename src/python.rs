@@ -331,9 +331,12 @@ fn evaluate(
 }
 
 /// Completes one scan (sensor frame) into a dense scene: float32 (M, 3). `model` is a checkpoint
-/// path (X.safetensors with X.json); None uses the model compiled into the library.
+/// path (X.safetensors with X.json); None uses the model compiled into the library. With
+/// `refine` (the default) the coarse completion is refined by `refiner` (a refiner checkpoint;
+/// None: the embedded one) into 6 points per coarse point; `refine=False` returns the coarse one.
 #[pyfunction]
-#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None))]
+#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None))]
+#[allow(clippy::too_many_arguments)]
 fn complete(
     py: Python<'_>,
     points: &Bound<'_, PyAny>,
@@ -341,8 +344,10 @@ fn complete(
     seed: u64,
     model: Option<PathBuf>,
     cfg: Option<f32>,
+    refine: bool,
+    refiner: Option<PathBuf>,
 ) -> PyResult<Py<PyArray2<f32>>> {
-    use crate::stages::complete::{NamedModel, timesteps_for};
+    use crate::stages::complete::{NamedModel, NamedRefiner};
     let scan = points_from(points, "points")?;
     let completed = py
         .detach(|| -> crate::Result<Vec<crate::geometry::Point>> {
@@ -352,15 +357,25 @@ fn complete(
                     crate::Error::invalid("no model is embedded in this build; pass model=PATH")
                 })?,
             };
-            let steps = steps.unwrap_or(named.model.role().default_steps());
-            let cfg = cfg.unwrap_or(named.model.role().default_cfg());
-            let sample = crate::model::SampleOptions {
-                timesteps: timesteps_for(&named.model, steps)?,
-                cfg_weight: cfg,
+            let sample = named.model.sample_options(
+                steps,
+                cfg,
                 seed,
-                solver: crate::model::Solver::DpmSolverPp2MSde,
+                crate::model::Solver::DpmSolverPp2MSde,
+            )?;
+            let coarse = named.model.complete(&scan, &sample)?;
+            if !refine {
+                return Ok(coarse);
+            }
+            let refiner = match &refiner {
+                Some(path) => NamedRefiner::load(path)?,
+                None => NamedRefiner::embedded()?.ok_or_else(|| {
+                    crate::Error::invalid(
+                        "no refiner is embedded in this build; pass refiner=PATH or refine=False",
+                    )
+                })?,
             };
-            named.model.complete(&scan, &sample)
+            refiner.model.refine(&coarse, &scan)
         })
         .map_err(py_err)?;
     let n = completed.len();

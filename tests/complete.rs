@@ -40,6 +40,7 @@ fn completes_every_scan_keeps_every_record_and_is_deterministic() {
             "1",
             "--seed",
             "3",
+            "--no-refine",
         ]);
     }
     assert_eq!(
@@ -84,6 +85,14 @@ fn completes_every_scan_keeps_every_record_and_is_deterministic() {
     assert_eq!(meta["timesteps"], "999,500");
     assert_eq!(meta["model_sha256"].as_str().unwrap().len(), 64);
     assert!(
+        meta.get("refiner").is_none(),
+        "--no-refine records no refiner"
+    );
+    assert!(
+        !output.iter().any(|m| m.0 == "/completion/coarse"),
+        "--no-refine writes no coarse channel"
+    );
+    assert!(
         json["metadata"]["lidar-mcap.map"].is_object(),
         "input metadata kept"
     );
@@ -99,6 +108,7 @@ fn completes_every_scan_keeps_every_record_and_is_deterministic() {
         "1",
         "--seed",
         "4",
+        "--no-refine",
     ]);
     assert_ne!(
         std::fs::read(&a).unwrap(),
@@ -107,8 +117,125 @@ fn completes_every_scan_keeps_every_record_and_is_deterministic() {
     );
 }
 
+/// `train-refiner` on a `complete --no-refine` output, then `complete --refiner`: the refined
+/// scene on /completion/points (6 points per coarse point), the coarse one on /completion/coarse
+/// byte-identical to the unrefined run's /completion/points, every input message unchanged, the
+/// refiner's name and hash in the metadata, and the same bytes for the same seed.
+#[test]
+fn a_refiner_trained_on_complete_outputs_refines_into_points_and_keeps_the_coarse_channel() {
+    let dir = tempdir();
+    let map = fixture_map(dir.path());
+    let coarse = dir.path().join("coarse.mcap");
+    let common = ["--steps", "1", "--cfg", "1", "--seed", "3"];
+    let mut args = vec!["complete", s(&map), s(&coarse), "--no-refine"];
+    args.extend(common);
+    run_ok(&args);
+    let refiner = dir.path().join("refiner.safetensors");
+    run_ok(&[
+        "train-refiner",
+        s(&coarse),
+        "--preset",
+        "tiny",
+        "--steps",
+        "4",
+        "--checkpoint-every",
+        "2",
+        "-o",
+        s(&refiner),
+    ]);
+    let csv = std::fs::read_to_string(dir.path().join("refiner.loss.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 5, "{csv}");
+    assert!(dir.path().join("refiner.loss.png").is_file());
+    // Resume to 6 steps; a diffusion checkpoint is no refiner.
+    run_ok(&[
+        "train-refiner",
+        s(&coarse),
+        "--preset",
+        "tiny",
+        "--steps",
+        "6",
+        "--resume",
+        s(&refiner),
+        "-o",
+        s(&refiner),
+    ]);
+    let sidecar: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("refiner.json")).unwrap())
+            .unwrap();
+    assert_eq!(sidecar["training"]["step"], 6);
+    assert_eq!(sidecar["config"]["upsampling"], 6);
+
+    let refined = dir.path().join("refined.mcap");
+    let again = dir.path().join("again.mcap");
+    for out in [&refined, &again] {
+        let mut args = vec!["complete", s(&map), s(out), "--refiner", s(&refiner)];
+        args.extend(common);
+        run_ok(&args);
+    }
+    assert_eq!(
+        std::fs::read(&refined).unwrap(),
+        std::fs::read(&again).unwrap()
+    );
+    let input = messages(&map);
+    let unrefined = messages(&coarse);
+    let output = messages(&refined);
+    let copied: Vec<_> = output
+        .iter()
+        .filter(|m| !m.0.starts_with("/completion/"))
+        .cloned()
+        .collect();
+    assert_eq!(copied, input, "every input message, byte-identical");
+    // Everything but the topic: schema, log and publish time, sequence, bytes.
+    let on = |msgs: &[Message], topic: &str| {
+        msgs.iter()
+            .filter(|m| m.0 == topic)
+            .map(|m| (m.1.clone(), m.2, m.3, m.4, m.5.clone()))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        on(&output, "/completion/coarse"),
+        on(&unrefined, "/completion/points"),
+        "the coarse channel is the unrefined completion"
+    );
+    let points = on(&output, "/completion/points");
+    assert_eq!(points.len(), 4);
+    for (p, c) in points.iter().zip(on(&unrefined, "/completion/points")) {
+        let p: foxglove::messages::PointCloud = prost::Message::decode(&p.4[..]).unwrap();
+        let c: foxglove::messages::PointCloud = prost::Message::decode(&c.4[..]).unwrap();
+        assert_eq!(
+            p.data.len() / p.point_stride as usize,
+            6 * (c.data.len() / c.point_stride as usize)
+        );
+        assert_eq!(
+            (p.timestamp, p.frame_id.as_str()),
+            (c.timestamp, "velodyne")
+        );
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&run_ok(&["info", s(&refined), "--json"])).unwrap();
+    let meta = &json["metadata"]["lidar-mcap.completion"];
+    assert_eq!(meta["refiner"], "refiner");
+    assert_eq!(meta["refiner_sha256"].as_str().unwrap().len(), 64);
+    assert_eq!(meta["upsampling"], "6");
+
+    let err = run_err(&["complete", s(&map), s(&again), "--refiner", s(&map)]);
+    assert!(err.contains("refiner"), "{err}");
+    let err = run_err(&[
+        "train-refiner",
+        s(&map),
+        "--preset",
+        "tiny",
+        "--steps",
+        "2",
+        "-o",
+        s(&refiner),
+    ]);
+    assert!(err.contains("/completion/points"), "{err}");
+}
+
 /// The shipped default is the distilled student (models/lite-student.*), sampled with the
-/// student's defaults when the user names neither steps nor guidance.
+/// student's defaults when the user names neither steps nor guidance, then refined by the
+/// shipped refiner (models/lite-refiner.*).
 #[test]
 fn the_embedded_default_is_the_distilled_student_at_8_steps_w_2() {
     let dir = tempdir();
@@ -124,6 +251,14 @@ fn the_embedded_default_is_the_distilled_student_at_8_steps_w_2() {
     assert_eq!(meta["timesteps"], "999,874,749,624,500,375,250,125");
     assert_eq!(meta["cfg_weight"], "2");
     assert_eq!(meta["scans"], "1");
+    assert_eq!(meta["refiner"], "lite-refiner (embedded)");
+    assert_eq!(meta["refiner_preset"], "lite");
+    let msgs = messages(&out);
+    let count = |topic: &str| msgs.iter().filter(|m| m.0 == topic).count();
+    assert_eq!(
+        (count("/completion/points"), count("/completion/coarse")),
+        (1, 1)
+    );
 }
 
 #[test]

@@ -7,4 +7,5 @@ mod eval;
 mod ingest;
 mod map;
 mod model;
+mod pinned;
 mod simulate;

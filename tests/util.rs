@@ -55,8 +55,11 @@ pub fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 path")
 }
 
-/// Every message of an MCAP file: (topic, schema name, log_time, publish_time, sequence, data).
-pub fn messages(path: &Path) -> Vec<(String, String, u64, u64, u32, Vec<u8>)> {
+/// (topic, schema name, log_time, publish_time, sequence, data) of a message.
+pub type Message = (String, String, u64, u64, u32, Vec<u8>);
+
+/// Every message of an MCAP file.
+pub fn messages(path: &Path) -> Vec<Message> {
     let bytes = std::fs::read(path).expect("read mcap");
     mcap::MessageStream::new(&bytes)
         .expect("mcap stream")

@@ -2,7 +2,8 @@
 """Writes viewer/lidar-mcap.rbl: the rerun blueprint `lidar-mcap view` opens recordings with.
 
 One 3D view whose target frame is `world` (rerun's MCAP importer attaches each PointCloud to its
-`frame_id`, and /tf places `velodyne` in `world`), showing scans, ground truth, completion and map.
+`frame_id`, and /tf places `velodyne` in `world`), showing scans, ground truth, the refined
+completion and map, with the coarse completion (before refinement) listed but hidden: a toggle.
 usage: python viewer/make_blueprint.py   (needs rerun-sdk 0.41)
 """
 import pathlib
@@ -17,13 +18,16 @@ blueprint = rrb.Blueprint(
         rrb.Spatial3DView(
             name="world",
             origin="/",
-            contents=["/velodyne/points", "/ground_truth/points", "/completion/points", "/completion/refined", "/map/points", "/tf"],
+            contents=["/velodyne/points", "/ground_truth/points", "/completion/points", "/completion/coarse",
+                      "/map/points", "/tf"],
+            overrides={"/completion/coarse": rrb.EntityBehavior(visible=False)},
             spatial_information=SpatialInformation(target_frame="world", show_axes=True),
         ),
         rrb.Spatial3DView(
             name="completion (sensor frame)",
             origin="/",
-            contents=["/velodyne/points", "/completion/points"],
+            contents=["/velodyne/points", "/completion/points", "/completion/coarse"],
+            overrides={"/completion/coarse": rrb.EntityBehavior(visible=False)},
             spatial_information=SpatialInformation(target_frame="velodyne"),
         ),
         column_shares=[2, 1],

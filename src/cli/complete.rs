@@ -3,8 +3,9 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 
+use lidar_mcap::mcap_io::topics::SCAN_POINTS;
 use lidar_mcap::model::Solver;
-use lidar_mcap::stages::complete::{CompleteOptions, NamedModel, run_complete};
+use lidar_mcap::stages::complete::{CompleteOptions, NamedModel, NamedRefiner, run_complete};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum SolverArg {
@@ -22,6 +23,10 @@ pub enum SolverArg {
 /// (model name and sha256, preset, steps, CFG weight, seed; timing with --record-timing).
 /// Without --model the model compiled into the binary is used: the distilled lite student
 /// (models/lite-student.safetensors), sampled with 8 steps and w = 2 unless told otherwise.
+/// The coarse completion is then refined (6 points per coarse point) by the embedded refiner
+/// (models/lite-refiner.safetensors) or --refiner: /completion/points carries the refined scene
+/// and /completion/coarse the diffusion output. --no-refine writes the diffusion output on
+/// /completion/points and no coarse channel.
 ///
 /// Example: lidar-mcap complete 00-map.mcap 00-completed.mcap --steps 8 --seed 0
 #[derive(Debug, Args)]
@@ -31,11 +36,17 @@ pub struct CompleteArgs {
     /// Output MCAP.
     pub output: PathBuf,
     /// Topic of the scans to complete.
-    #[arg(long, default_value = "/velodyne/points")]
+    #[arg(long, default_value = SCAN_POINTS)]
     pub topic: String,
     /// A teacher or student checkpoint (X.safetensors with its X.json sidecar).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// A refiner checkpoint (from `train-refiner`). Default: the embedded refiner.
+    #[arg(long, conflicts_with = "no_refine")]
+    pub refiner: Option<PathBuf>,
+    /// Write the diffusion model's output on /completion/points, unrefined.
+    #[arg(long)]
+    pub no_refine: bool,
     /// Sampling steps: 1, 2, 4 or 8 for a student (the paper's schedules); any count for a teacher.
     /// Default: 8 for a student, 50 for a teacher.
     #[arg(long)]
@@ -65,12 +76,27 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
             anyhow::anyhow!("this binary was built without an embedded model (models/lite-*.safetensors); pass --model")
         })?,
     };
-    let steps = a.steps.unwrap_or(model.model.role().default_steps());
-    let cfg = a.cfg.unwrap_or(model.model.role().default_cfg());
+    let refiner = match (&a.refiner, a.no_refine) {
+        (_, true) => None,
+        (Some(path), false) => Some(
+            NamedRefiner::load(path)
+                .with_context(|| format!("loading refiner {}", path.display()))?,
+        ),
+        (None, false) => {
+            let embedded = NamedRefiner::embedded()?;
+            if embedded.is_none() {
+                eprintln!(
+                    "note: this binary has no embedded refiner (models/lite-refiner.safetensors); \
+                     writing the coarse completion (pass --refiner to refine)"
+                );
+            }
+            embedded
+        }
+    };
     let options = CompleteOptions {
         topic: a.topic,
-        steps,
-        cfg_weight: cfg,
+        steps: a.steps,
+        cfg_weight: a.cfg,
         seed: a.seed,
         solver: match a.solver {
             SolverArg::Sde => Solver::DpmSolverPp2MSde,
@@ -82,10 +108,17 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
     };
     let total = super::progress::messages_on(&a.input, &options.topic);
     let pb = super::progress::bar(total, "complete", "scans");
-    let summary = run_complete(&a.input, &a.output, &model, &options, &mut |done, secs| {
-        pb.set_position(done as u64);
-        pb.set_message(format!("{secs:.2} s/scan"));
-    })
+    let summary = run_complete(
+        &a.input,
+        &a.output,
+        &model,
+        refiner.as_ref(),
+        &options,
+        &mut |done, secs| {
+            pb.set_position(done as u64);
+            pb.set_message(format!("{secs:.2} s/scan"));
+        },
+    )
     .with_context(|| {
         format!(
             "complete {} → {} failed; no output written",
@@ -95,11 +128,15 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
     })?;
     pb.finish_and_clear();
     eprintln!(
-        "completed {} scans with {} ({} steps, cfg {}): {:.2} s/scan median, {:.1} s total; wrote {} ({:.2} MB)",
+        "completed {} scans with {}{} ({} steps, cfg {}): {:.2} s/scan median, {:.1} s total; wrote {} ({:.2} MB)",
         summary.scans,
         model.name,
-        steps,
-        cfg,
+        refiner
+            .as_ref()
+            .map(|r| format!(" + refiner {}", r.name))
+            .unwrap_or_default(),
+        summary.steps,
+        summary.cfg_weight,
         summary.seconds_per_scan_median,
         summary.seconds,
         a.output.display(),

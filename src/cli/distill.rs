@@ -3,9 +3,11 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
+use lidar_mcap::mcap_io::topics::{GROUND_TRUTH_POINTS, SCAN_POINTS};
 use lidar_mcap::model::{DistillConfig, Distiller, KeypointMode, ModelConfig};
 use lidar_mcap::stages::distill::{TraceOptions, run_distill};
-use lidar_mcap::stages::pairs::load_training_pairs;
+
+use super::run_args::{InputArgs, RunArgs};
 
 /// Distil a teacher into a few-step student (ScoreLiDAR: variational score distillation plus
 /// the structural loss).
@@ -23,24 +25,16 @@ use lidar_mcap::stages::pairs::load_training_pairs;
 #[derive(Debug, Args)]
 pub struct DistillArgs {
     /// MCAP files with scans and ground truth (outputs of `lidar-mcap map`).
-    #[arg(required = true, num_args = 1..)]
-    pub inputs: Vec<PathBuf>,
+    #[command(flatten)]
+    pub inputs: InputArgs,
     /// The teacher checkpoint.
     #[arg(long)]
     pub teacher: PathBuf,
-    /// Output student weights (.safetensors; X.json, X.auxiliary.safetensors, X.distill.json beside it).
-    #[arg(short, long)]
-    pub output: PathBuf,
-    /// Iterations.
-    #[arg(long, default_value_t = 200)]
-    pub steps: usize,
-    /// SGD learning rate. The default is the paper's 3e-5; the shipped lite student used 3e-3:
-    /// progress went with lr × iterations (1e-3 for 150 iterations ≈ 3e-3 for 50), so 3e-5
-    /// needs about 100× the iterations at this scale.
-    #[arg(long, default_value_t = 3e-5)]
-    pub learning_rate: f64,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    /// Output, iterations, SGD learning rate (default the paper's 3e-5; the shipped lite student
+    /// used 3e-3: progress went with lr × iterations, so 3e-5 needs about 100× the iterations at
+    /// this scale), seed, checkpoints, resume, logs.
+    #[command(flatten)]
+    pub run: RunArgs,
     /// λ_scene.
     #[arg(long, default_value_t = 0.5)]
     pub scene_weight: f32,
@@ -71,17 +65,6 @@ pub struct DistillArgs {
     /// Most key points (default scene_points / 30 of the preset).
     #[arg(long)]
     pub max_keypoints: Option<usize>,
-    #[arg(long, default_value_t = 50)]
-    pub checkpoint_every: usize,
-    /// Continue from this student checkpoint.
-    #[arg(long)]
-    pub resume: Option<PathBuf>,
-    /// Loss log (default X.distill.csv next to the output).
-    #[arg(long)]
-    pub loss_csv: Option<PathBuf>,
-    /// Loss plot (default X.distill.png).
-    #[arg(long)]
-    pub loss_plot: Option<PathBuf>,
     /// Write a trace MCAP: inputs, /distill/student_points every --trace-every iterations, /distill/losses.
     #[arg(long)]
     pub trace: Option<PathBuf>,
@@ -93,24 +76,21 @@ pub fn run(a: DistillArgs) -> anyhow::Result<()> {
     let teacher_config: ModelConfig = lidar_mcap::model::checkpoint::read_sidecar(&a.teacher)
         .with_context(|| format!("reading teacher {}", a.teacher.display()))?
         .config;
-    let mut pairs = Vec::new();
-    for path in &a.inputs {
-        load_training_pairs(
-            path,
-            "/velodyne/points",
-            "/ground_truth/points",
-            &teacher_config,
-            &mut pairs,
-        )
-        .with_context(|| format!("reading scans and ground truth from {}", path.display()))?;
-    }
-    anyhow::ensure!(
-        !pairs.is_empty(),
-        "no scan / ground-truth pairs in the inputs"
-    );
-    let mut config = DistillConfig::new(a.steps, a.output.clone());
-    config.learning_rate = a.learning_rate;
-    config.seed = a.seed;
+    let pairs = super::train::load_pairs(
+        &a.inputs.files()?,
+        SCAN_POINTS,
+        GROUND_TRUTH_POINTS,
+        &teacher_config,
+    )?;
+    let defaults = DistillConfig::new(200, PathBuf::new());
+    let (run, artifacts) = a.run.resolve(defaults.run.clone(), "distill");
+    let steps = run.steps;
+    let output = artifacts.output.clone();
+    let mut config = DistillConfig {
+        run,
+        artifacts,
+        ..defaults
+    };
     config.scene_weight = a.scene_weight;
     config.point_weight = a.point_weight;
     config.structural = !a.no_structural;
@@ -121,39 +101,23 @@ pub fn run(a: DistillArgs) -> anyhow::Result<()> {
     config.curvature_keep = a.curvature_keep;
     config.curvature_k = a.curvature_k;
     config.max_keypoints = a.max_keypoints;
-    config.checkpoint_every = a.checkpoint_every;
-    config.resume = a.resume.clone();
-    config.loss_csv = Some(
-        a.loss_csv
-            .clone()
-            .unwrap_or_else(|| a.output.with_extension("distill.csv")),
-    );
-    config.loss_plot = Some(
-        a.loss_plot
-            .clone()
-            .unwrap_or_else(|| a.output.with_extension("distill.png")),
-    );
     let mut distiller = Distiller::new(&a.teacher, config)?;
     eprintln!(
         "distilling {} on {} scans for {} iterations",
         a.teacher.display(),
         pairs.len(),
-        a.steps
+        steps
     );
-    let pb = super::progress::bar(a.steps, "distill", "iterations");
+    let pb = super::progress::bar(steps, "distill", "iterations");
     pb.set_position(distiller.completed_steps() as u64);
     let trace = a.trace.as_deref().map(|path| TraceOptions {
         path,
         every: a.trace_every,
     });
     run_distill(&mut distiller, &pairs, trace, &mut |losses| {
-        pb.set_position(losses.step as u64);
-        pb.set_message(losses.to_string());
-        if pb.is_hidden() && (losses.step % 10 == 0 || losses.step == a.steps) {
-            eprintln!("iteration {}/{}: {losses}", losses.step, a.steps);
-        }
+        super::progress::report(&pb, losses.step, steps, 10, &losses.to_string());
     })?;
     pb.finish_and_clear();
-    eprintln!("wrote student {}", a.output.display());
+    eprintln!("wrote student {}", output.display());
     Ok(())
 }

@@ -3,6 +3,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use clap::Args;
 
+use lidar_mcap::mcap_io::topics::{COMPLETION_POINTS, GROUND_TRUTH_POINTS};
 use lidar_mcap::metrics::{MetricsConfig, RunPoint, evaluate_frame, plot_runs};
 use lidar_mcap::stages::eval::{EvalOptions, run_eval};
 
@@ -45,9 +46,9 @@ pub struct EvalArgs {
     /// MCAP files with predictions and ground truth.
     #[arg(required = true, num_args = 1..)]
     pub inputs: Vec<PathBuf>,
-    #[arg(long, default_value = "/completion/points")]
+    #[arg(long, default_value = COMPLETION_POINTS)]
     pub prediction: String,
-    #[arg(long, default_value = "/ground_truth/points")]
+    #[arg(long, default_value = GROUND_TRUTH_POINTS)]
     pub ground_truth: String,
     /// Print JSON.
     #[arg(long)]

@@ -5,6 +5,7 @@ use clap::{Args, ValueEnum};
 
 use lidar_mcap::map::{MapConfig, VoxelMode};
 use lidar_mcap::mcap_io::McapOptions;
+use lidar_mcap::mcap_io::topics::SCAN_POINTS;
 use lidar_mcap::stages::map::{MapProgress, MapStageOptions, run_map};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -33,7 +34,7 @@ pub struct MapArgs {
     /// Output MCAP (the input's records plus the map channels).
     pub output: PathBuf,
     /// Topic of the input scans.
-    #[arg(long, default_value = "/velodyne/points")]
+    #[arg(long, default_value = SCAN_POINTS)]
     pub topic: String,
     /// Map voxel edge in metres.
     #[arg(long, default_value_t = 0.1)]

@@ -9,8 +9,10 @@ mod info;
 mod ingest;
 mod map;
 mod progress;
+mod run_args;
 mod simulate;
 mod train;
+mod train_refiner;
 mod view;
 
 use clap::{Parser, Subcommand};
@@ -49,6 +51,8 @@ pub enum Command {
     Bench(bench::BenchArgs),
     /// Train the diffusion teacher on scans + ground truth from `map` outputs.
     Train(train::TrainArgs),
+    /// Train the refiner (6× upsampling) on coarse completions + ground truth from `complete` outputs.
+    TrainRefiner(train_refiner::TrainRefinerArgs),
     /// Complete every scan of an MCAP into a dense scene (/completion/points).
     Complete(complete::CompleteArgs),
     /// Distil a teacher into a few-step student (ScoreLiDAR), with an optional MCAP trace.
@@ -70,6 +74,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Simulate(args) => simulate::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Train(args) => train::run(args),
+        Command::TrainRefiner(args) => train_refiner::run(args),
         Command::Complete(args) => complete::run(args),
         Command::Distill(args) => distill::run(args),
         Command::Eval(args) => eval::run(args),

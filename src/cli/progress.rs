@@ -26,3 +26,50 @@ pub fn messages_on(path: &std::path::Path, topic: &str) -> usize {
         })
         .unwrap_or(0)
 }
+
+/// Moves a training bar to `step` of `total` with `message`; where the bar is hidden (nohup,
+/// CI), prints the message every `every` steps and at the end instead.
+pub fn report(pb: &ProgressBar, step: usize, total: usize, every: usize, message: &str) {
+    pb.set_position(step as u64);
+    if pb.is_hidden() && (step.is_multiple_of(every.max(1)) || step == total) {
+        eprintln!("step {step}/{total}: {message}");
+    }
+    pb.set_message(message.to_string());
+}
+
+/// A training bar that shows each step's loss with its running average (weight 0.02).
+pub struct TrainingBar {
+    pb: ProgressBar,
+    total: usize,
+    every: usize,
+    smoothed: Option<f64>,
+}
+
+impl TrainingBar {
+    /// `what` names the command; hidden bars print every `every` steps.
+    pub fn new(total: usize, what: &str, every: usize) -> Self {
+        Self {
+            pb: bar(total, what, "steps"),
+            total,
+            every,
+            smoothed: None,
+        }
+    }
+
+    /// Step `step` with `name` = `loss`, and `detail` after it.
+    pub fn update(&mut self, step: usize, name: &str, loss: f64, detail: &str) {
+        let s = self.smoothed.map_or(loss, |s| 0.98 * s + 0.02 * loss);
+        self.smoothed = Some(s);
+        report(
+            &self.pb,
+            step,
+            self.total,
+            self.every,
+            &format!("{name} {loss:.4} (avg {s:.4}) {detail}"),
+        );
+    }
+
+    pub fn finish(&self) {
+        self.pb.finish_and_clear();
+    }
+}

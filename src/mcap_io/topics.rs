@@ -9,10 +9,11 @@ pub const TRANSFORMS: &str = "/tf";
 pub const GROUND_TRUTH_POINTS: &str = "/ground_truth/points";
 /// The whole static map in the world frame.
 pub const MAP_POINTS: &str = "/map/points";
-/// The completed scene per scan.
+/// The completed scene per scan: the refined scene when a refiner ran, else the diffusion
+/// model's output.
 pub const COMPLETION_POINTS: &str = "/completion/points";
-/// The refined (upsampled) completed scene per scan.
-pub const COMPLETION_REFINED_POINTS: &str = "/completion/refined";
+/// The diffusion model's coarse completion before refinement (only when a refiner ran).
+pub const COMPLETION_COARSE_POINTS: &str = "/completion/coarse";
 /// Per-frame metric values written by `eval --write`.
 pub const EVAL_METRICS: &str = "/eval/metrics";
 /// The student's completed scene during distillation.

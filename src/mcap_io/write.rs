@@ -1,16 +1,16 @@
-//! An MCAP output that only appears at its final path once it is complete: records go to a temp
-//! file in the destination folder, renamed over the destination by [`McapOutput::finish`]. A
-//! failed or interrupted stage leaves no half-written file behind.
+//! An MCAP output that only appears at its final path once it is complete: records go to an
+//! [`AtomicFile`] in the destination folder, renamed over the destination by
+//! [`McapOutput::finish`]. A failed or interrupted stage leaves no half-written file behind.
 
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
-use tempfile::NamedTempFile;
 
+use crate::atomic::AtomicFile;
 use crate::error::{Error, Result};
 
 /// How outputs are chunked and compressed.
@@ -33,43 +33,23 @@ impl Default for McapOptions {
 /// A seekable MCAP writer bound to a temp file that becomes `path` on success.
 pub struct McapOutput {
     writer: Writer<BufWriter<File>>,
-    temp: NamedTempFile,
-    path: PathBuf,
+    out: AtomicFile,
 }
 
 impl McapOutput {
     pub fn create(path: &Path, options: &McapOptions) -> Result<Self> {
-        let dir = match path.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-            _ => PathBuf::from("."),
-        };
-        if !dir.is_dir() {
-            return Err(Error::format(&dir, "output folder does not exist"));
-        }
-        let name = path
-            .file_name()
-            .and_then(|n| n.to_str())
-            .unwrap_or("out.mcap");
-        let temp = tempfile::Builder::new()
-            .prefix(&format!(".{name}."))
-            .suffix(".partial")
-            .tempfile_in(&dir)
-            .map_err(|e| Error::io(&dir, e))?;
-        let file = temp
-            .as_file()
+        let out = AtomicFile::create(path)?;
+        let file = out
+            .file()
             .try_clone()
-            .map_err(|e| Error::io(temp.path(), e))?;
+            .map_err(|e| Error::io(out.temp_path(), e))?;
         let writer = WriteOptions::new()
             .compression(Some(Compression::Zstd))
             .compression_level(options.zstd_level)
             .chunk_size(Some(options.chunk_size))
             .library(format!("lidar-mcap {}", env!("CARGO_PKG_VERSION")))
             .create(BufWriter::with_capacity(1 << 20, file))?;
-        Ok(Self {
-            writer,
-            temp,
-            path: path.to_path_buf(),
-        })
+        Ok(Self { writer, out })
     }
 
     /// Registers a channel carrying a Foxglove protobuf type `T` on `topic`.
@@ -145,26 +125,8 @@ impl McapOutput {
     pub fn finish(mut self) -> Result<u64> {
         self.writer.finish()?;
         let buf = self.writer.into_inner();
-        let file = buf
-            .into_inner()
-            .map_err(|e| Error::io(self.temp.path(), e.into_error()))?;
-        file.sync_all()
-            .map_err(|e| Error::io(self.temp.path(), e))?;
-        let size = file
-            .metadata()
-            .map_err(|e| Error::io(self.temp.path(), e))?
-            .len();
-        drop(file);
-        // Temp files are created 0600; a finished output gets the usual 0644.
-        #[cfg(unix)]
-        {
-            use std::os::unix::fs::PermissionsExt;
-            std::fs::set_permissions(self.temp.path(), std::fs::Permissions::from_mode(0o644))
-                .map_err(|e| Error::io(self.temp.path(), e))?;
-        }
-        self.temp
-            .persist(&self.path)
-            .map_err(|e| Error::io(&self.path, e.error))?;
-        Ok(size)
+        buf.into_inner()
+            .map_err(|e| Error::io(self.out.temp_path(), e.into_error()))?;
+        self.out.commit()
     }
 }

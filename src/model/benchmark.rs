@@ -17,10 +17,12 @@ use crate::geometry::Point;
 use super::config::ModelConfig;
 use super::diffusion::NoiseSchedule;
 use super::preprocess::{crop_scan, farthest_point_sample, resample_to_count};
+use super::refine::{RefinerConfig, RefinerModel, RefinerNetwork, RefinerSidecar};
 use super::sparse_conv::{KernelMap, SparseConv, VoxelSet, submanifold_table};
 use super::synthetic::synthetic_pair;
 use super::tensor_values;
-use super::train::{TrainingExample, example_loss, training_device};
+use super::train::{TrainingExample, example_loss};
+use super::training::training_device;
 use super::unet::DiffusionNetwork;
 
 fn noisy(points: &[Point], sigma: f32, rng: &mut ChaCha8Rng) -> Vec<Point> {
@@ -120,6 +122,34 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
             ),
         ));
     }
+
+    // The refiner on a lite coarse completion (25,000 points → 150,000), with its scan lookup:
+    // the cost refinement adds to every scan, next to one denoiser forward above.
+    let refiner_config = RefinerConfig::preset("lite")?;
+    let refiner = RefinerModel::from_parts(
+        RefinerNetwork::new(&refiner_config, 0, &device)?,
+        RefinerSidecar::new(refiner_config.clone(), None),
+        device.clone(),
+    );
+    let coarse = noisy(
+        &resample_to_count(&pair.ground_truth, config.scene_points, &mut rng),
+        0.15,
+        &mut rng,
+    );
+    let refine_seconds = time_fallible(runs, || refiner.refine(&coarse, &pair.scan))?;
+    rows.push(BenchRow::new(
+        format!(
+            "refiner, {} -> {} points (lite)",
+            config.scene_points,
+            config.scene_points * refiner_config.upsampling
+        ),
+        "s",
+        refine_seconds,
+        format!(
+            "voxel {} m, channels {:?}, scan crop + nearest-scan lookup included",
+            refiner_config.voxel_size, refiner_config.channels
+        ),
+    ));
 
     // Training step: forward + backward + Adam at the preset's scene size.
     let train_device = training_device();

@@ -30,6 +30,14 @@ pub enum ModelRole {
 }
 
 impl ModelRole {
+    /// The role as the sidecar and the completion metadata spell it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Teacher => "teacher",
+            Self::Student => "student",
+        }
+    }
+
     /// Sampling steps when the user names none: LiDiff's 50 for a teacher, ScoreLiDAR's 8 for
     /// a student.
     pub fn default_steps(self) -> usize {
@@ -109,15 +117,32 @@ pub fn optimizer_path(weights: &Path) -> PathBuf {
     weights.with_extension("optim.bpk")
 }
 
-/// SafeTensors bytes of the network's weights.
-pub fn weights_to_bytes(network: &DiffusionNetwork) -> Result<Vec<u8>> {
+/// SafeTensors bytes of a module's weights (a diffusion network or a refiner).
+pub fn weights_to_bytes<M: Module>(module: &M) -> Result<Vec<u8>> {
     let mut store = SafetensorsStore::from_bytes(None);
-    network
+    module
         .save_into(&mut store)
         .map_err(|e| Error::Model(format!("serialising weights: {e}")))?;
     store
         .get_bytes()
         .map_err(|e| Error::Model(format!("serialising weights: {e}")))
+}
+
+/// Loads the weights of `bytes` into `module`, which must have exactly their shape.
+pub fn load_weights<M: Module>(module: &mut M, bytes: &[u8], what: &str) -> Result<()> {
+    let mut store = SafetensorsStore::from_bytes(Some(bytes.to_vec()));
+    let applied = module
+        .load_from(&mut store)
+        .map_err(|e| Error::Model(format!("loading weights: {e}")))?;
+    if !applied.missing.is_empty() || !applied.errors.is_empty() {
+        return Err(Error::Model(format!(
+            "weights do not fit the {what} configuration: {} missing, {} errors (first: {:?})",
+            applied.missing.len(),
+            applied.errors.len(),
+            applied.missing.first().map(|m| &m.0)
+        )));
+    }
+    Ok(())
 }
 
 /// A network of `config`'s shape on `device` with the weights of `bytes`.
@@ -127,38 +152,24 @@ pub fn network_from_bytes(
     device: &Device,
 ) -> Result<DiffusionNetwork> {
     let mut network = DiffusionNetwork::new(config, 0, device)?;
-    let mut store = SafetensorsStore::from_bytes(Some(bytes.to_vec()));
-    let applied = network
-        .load_from(&mut store)
-        .map_err(|e| Error::Model(format!("loading weights: {e}")))?;
-    if !applied.missing.is_empty() || !applied.errors.is_empty() {
-        return Err(Error::Model(format!(
-            "weights do not fit the {} configuration: {} missing, {} errors (first: {:?})",
-            config.preset,
-            applied.missing.len(),
-            applied.errors.len(),
-            applied.missing.first().map(|m| &m.0)
-        )));
-    }
+    load_weights(&mut network, bytes, &config.preset)?;
     Ok(network)
 }
 
-/// Writes `bytes` to `path` through a temporary file, so an interrupted save never leaves a
-/// truncated checkpoint behind.
+/// Writes `bytes` to `path` through the crate's one atomic writer, so an interrupted save
+/// never leaves a truncated checkpoint behind.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-    }
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".partial");
-    let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(|e| Error::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    crate::atomic::write_file(path, bytes)
 }
 
 /// Saves weights and sidecar.
 pub fn save(network: &DiffusionNetwork, sidecar: &Sidecar, weights: &Path) -> Result<()> {
-    write_atomically(weights, &weights_to_bytes(network)?)?;
+    save_module(network, sidecar, weights)
+}
+
+/// Saves any module's weights and its JSON sidecar `X.json`.
+pub fn save_module<M: Module, S: Serialize>(module: &M, sidecar: &S, weights: &Path) -> Result<()> {
+    write_atomically(weights, &weights_to_bytes(module)?)?;
     let json =
         serde_json::to_string_pretty(sidecar).map_err(|e| Error::Model(format!("sidecar: {e}")))?;
     write_atomically(&sidecar_path(weights), json.as_bytes())

@@ -2,22 +2,25 @@
 //!
 //! burn stays inside this module: the public API exchanges points (`&[Point]`, `Vec<Point>`).
 //! [`train`] fits a teacher; [`CompletionModel`] loads one and completes raw scans with
-//! DPM-Solver++; [`Distiller`] distils a teacher into a few-step student (ScoreLiDAR). Every
+//! DPM-Solver++; [`Distiller`] distils a teacher into a few-step student (ScoreLiDAR);
+//! [`RefinerModel`] upsamples a coarse completion 6× (LiDiff's refinement), trained by
+//! [`train_refiner`]. The three training loops share one skeleton in [`training`]. Every
 //! random choice is seeded, and inference never builds an autodiff graph.
 
 pub mod benchmark;
 pub mod checkpoint;
 pub mod config;
 pub mod diffusion;
-pub mod distill;
 pub mod kdtree;
 pub mod preprocess;
+pub mod refine;
 pub mod sampler;
 pub mod sparse_conv;
-pub mod structural;
 pub mod synthetic;
-pub mod train;
+pub mod training;
 pub mod unet;
+
+pub use training::{distill, structural, teacher as train};
 
 use std::path::Path;
 
@@ -35,9 +38,12 @@ pub use checkpoint::{ModelRole, Sidecar, TrainingState};
 pub use config::ModelConfig;
 pub use diffusion::NoiseSchedule;
 pub use distill::{DistillConfig, DistillLosses, Distiller};
+pub use refine::{RefinerConfig, RefinerModel, RefinerNetwork};
 pub use sampler::{Solver, evenly_spaced_timesteps};
 pub use structural::{KeypointMode, KeypointSelection};
 pub use train::{TrainOptions, TrainProgress, TrainSummary, TrainingPair, train};
+pub use training::refiner::{RefinerExample, RefinerLoss, RefinerTrainOptions, train_refiner};
+pub use training::{Artifacts, RunConfig, RunOptions};
 pub use unet::{Condition, DiffusionNetwork};
 
 /// How to sample a completion.
@@ -52,11 +58,12 @@ pub struct SampleOptions {
 }
 
 impl SampleOptions {
-    /// `steps` evenly spaced timesteps from 999, LiDiff's guidance weight 6 and its SDE solver.
+    /// `steps` evenly spaced timesteps from 999, the teacher's default guidance weight and
+    /// LiDiff's SDE solver.
     pub fn new(steps: usize) -> Self {
         Self {
             timesteps: evenly_spaced_timesteps(1000, steps),
-            cfg_weight: 6.0,
+            cfg_weight: ModelRole::Teacher.default_cfg(),
             seed: 0,
             solver: Solver::DpmSolverPp2MSde,
         }
@@ -120,6 +127,43 @@ impl CompletionModel {
 
     pub fn schedule(&self) -> &NoiseSchedule {
         &self.schedule
+    }
+
+    /// The timesteps for `steps` sampling steps: ScoreLiDAR's lists for a student (linspace
+    /// from 999: 8 → 999, 874, …, 125; only 1, 2, 4 or 8 steps), the same even spacing for a
+    /// teacher at any count.
+    pub fn timesteps(&self, steps: usize) -> Result<Vec<usize>> {
+        if steps == 0 {
+            return Err(Error::invalid("sampling needs at least 1 step"));
+        }
+        if self.role() == ModelRole::Student && ![1, 2, 4, 8].contains(&steps) {
+            return Err(Error::invalid(format!(
+                "a student model samples with 1, 2, 4 or 8 steps (the paper's schedules), not {steps}"
+            )));
+        }
+        Ok(evenly_spaced_timesteps(
+            self.config().diffusion_steps,
+            steps,
+        ))
+    }
+
+    /// Sampling options with the role's defaults for what the caller leaves out (steps and
+    /// guidance: [`ModelRole::default_steps`], [`ModelRole::default_cfg`]); the one place the
+    /// CLI, Python and the stage resolve them.
+    pub fn sample_options(
+        &self,
+        steps: Option<usize>,
+        cfg_weight: Option<f32>,
+        seed: u64,
+        solver: Solver,
+    ) -> Result<SampleOptions> {
+        let steps = steps.unwrap_or(self.role().default_steps());
+        Ok(SampleOptions {
+            timesteps: self.timesteps(steps)?,
+            cfg_weight: cfg_weight.unwrap_or(self.role().default_cfg()),
+            seed,
+            solver,
+        })
     }
 
     /// Saves weights and sidecar (the training state is kept as loaded).

@@ -13,28 +13,27 @@ use super::config::ModelConfig;
 
 /// Points of the input scan the model conditions on: `min_range < range < max_range`, `z > min_z`.
 pub fn crop_scan(scan: &[Point], config: &ModelConfig) -> Vec<Point> {
-    let (lo, hi) = (
-        config.min_range * config.min_range,
-        config.max_range * config.max_range,
-    );
-    scan.iter()
-        .copied()
-        .filter(|p| {
-            let r2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
-            p.iter().all(|v| v.is_finite()) && r2 > lo && r2 < hi && p[2] > config.min_z
-        })
-        .collect()
+    crop(scan, Some(config.min_range), config.max_range, config.min_z)
 }
 
 /// Ground-truth points the model is trained to produce: `range < max_range`, `z > min_z`.
 pub fn crop_ground_truth(ground_truth: &[Point], config: &ModelConfig) -> Vec<Point> {
-    let hi = config.max_range * config.max_range;
-    ground_truth
+    crop(ground_truth, None, config.max_range, config.min_z)
+}
+
+/// Finite points with `min_range < range < max_range` (no lower bound for `None`) and
+/// `z > min_z`.
+pub fn crop(cloud: &[Point], min_range: Option<f32>, max_range: f32, min_z: f32) -> Vec<Point> {
+    let hi = max_range * max_range;
+    cloud
         .iter()
         .copied()
         .filter(|p| {
             let r2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
-            p.iter().all(|v| v.is_finite()) && r2 < hi && p[2] > config.min_z
+            p.iter().all(|v| v.is_finite())
+                && min_range.is_none_or(|lo| r2 > lo * lo)
+                && r2 < hi
+                && p[2] > min_z
         })
         .collect()
 }

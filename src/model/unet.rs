@@ -36,6 +36,8 @@ pub struct SparseHierarchy {
     pub down: Vec<KernelMap>,
     /// Finest voxel of each point.
     pub point_voxel: Tensor<1, Int>,
+    /// The same, as indices.
+    pub point_voxels: Vec<usize>,
     /// `[voxels[0], INPUT_FEATURES]` input features.
     pub features: Tensor<2>,
     /// `[points, 3]` offset of each point from its voxel centre, in voxel units.
@@ -44,6 +46,24 @@ pub struct SparseHierarchy {
 
 impl SparseHierarchy {
     pub fn new(points: &[Point], config: &ModelConfig, device: &Device) -> Result<Self> {
+        Self::build(
+            points,
+            config.voxel_size,
+            config.stages(),
+            config.max_range,
+            device,
+        )
+    }
+
+    /// The hierarchy of `stages + 1` levels on voxels of `voxel_size` metres, with absolute
+    /// positions divided by `max_range` in the input features.
+    pub fn build(
+        points: &[Point],
+        voxel_size: f32,
+        stages: usize,
+        max_range: f32,
+        device: &Device,
+    ) -> Result<Self> {
         if points.is_empty() {
             return Err(Error::Model(
                 "cannot run the network on an empty cloud".into(),
@@ -52,12 +72,12 @@ impl SparseHierarchy {
         if points.iter().any(|p| p.iter().any(|v| !v.is_finite())) {
             return Err(Error::Model("cloud has a non-finite coordinate".into()));
         }
-        let vs = config.voxel_size;
+        let vs = voxel_size;
         let keys: Vec<VoxelKey> = points.par_iter().map(|&p| voxel_at_point(p, vs)).collect();
         let (finest, point_voxel) = VoxelSet::from_keys(keys.iter().copied());
         let mut levels = vec![finest];
         let mut parents = Vec::new();
-        for _ in 0..config.stages() {
+        for _ in 0..stages {
             let (coarse, parent_of, slots) = levels[levels.len() - 1].coarsen();
             parents.push((parent_of, slots));
             levels.push(coarse);
@@ -92,7 +112,7 @@ impl SparseHierarchy {
         let mut features = Vec::with_capacity(levels[0].len() * INPUT_FEATURES);
         for (v, key) in levels[0].keys.iter().enumerate() {
             let m = centers[0][v];
-            features.extend(m.iter().map(|v| v / config.max_range));
+            features.extend(m.iter().map(|v| v / max_range));
             for a in 0..3 {
                 features.push(m[a] / vs - (key[a] as f32 + 0.5));
             }
@@ -124,6 +144,7 @@ impl SparseHierarchy {
             submanifold,
             down,
             point_voxel: index_tensor(&point_voxel, device),
+            point_voxels: point_voxel,
             features: Tensor::from_data(TensorData::new(features, [n0, INPUT_FEATURES]), device),
             point_offsets: Tensor::from_data(TensorData::new(offsets, [points.len(), 3]), device),
         })
@@ -304,29 +325,52 @@ pub struct SparseEncoder {
 
 impl SparseEncoder {
     pub fn new(config: &ModelConfig, rng: &mut ChaCha8Rng, device: &Device) -> Self {
-        let c = &config.channels;
+        Self::with_inputs(
+            INPUT_FEATURES,
+            &config.channels,
+            config.residual_blocks,
+            rng,
+            device,
+        )
+    }
+
+    /// An encoder over `inputs` features per voxel with the stem and down-stage widths of
+    /// `channels` (`2 * stages + 1` entries; the up-stage widths are the caller's).
+    pub fn with_inputs(
+        inputs: usize,
+        channels: &[usize],
+        residual_blocks: usize,
+        rng: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> Self {
+        let c = channels;
         let stem = vec![
-            ConvBlock::new(INPUT_FEATURES, c[0], rng, device),
+            ConvBlock::new(inputs, c[0], rng, device),
             ConvBlock::new(c[0], c[0], rng, device),
         ];
-        let stages = (0..config.stages())
+        let stages = (0..channels.len() / 2)
             .map(|l| DownStage {
                 down: ResampleBlock::new(c[l], c[l], rng, device),
-                blocks: residual_stack(c[l], c[l + 1], config.residual_blocks, rng, device),
+                blocks: residual_stack(c[l], c[l + 1], residual_blocks, rng, device),
             })
             .collect();
         Self { stem, stages }
     }
 
     fn forward_stem(&self, h: &SparseHierarchy) -> Tensor<2> {
-        let mut x = h.features.clone();
+        self.forward_stem_on(h.features.clone(), h)
+    }
+
+    /// The stem on input features of the caller's own (the refiner adds scan context).
+    pub fn forward_stem_on(&self, features: Tensor<2>, h: &SparseHierarchy) -> Tensor<2> {
+        let mut x = features;
         for block in &self.stem {
             x = block.forward(x, &h.submanifold[0]);
         }
         x
     }
 
-    fn forward_stage(&self, l: usize, x: Tensor<2>, h: &SparseHierarchy) -> Tensor<2> {
+    pub fn forward_stage(&self, l: usize, x: Tensor<2>, h: &SparseHierarchy) -> Tensor<2> {
         let stage = &self.stages[l];
         let mut x = stage.down.forward(x, &h.down[l]);
         for block in &stage.blocks {
@@ -336,7 +380,7 @@ impl SparseEncoder {
     }
 }
 
-fn residual_stack(
+pub fn residual_stack(
     inputs: usize,
     outputs: usize,
     count: usize,

@@ -1,6 +1,8 @@
 //! `complete`: copies every input record and adds, per scan, the completed scene on
 //! `/completion/points` (same frame and timestamp as the scan, coloured by height so rerun shows
-//! it) and a `lidar-mcap.completion` metadata record. One scan in flight at a time.
+//! it) and a `lidar-mcap.completion` metadata record. With a refiner, `/completion/points` is the
+//! refined scene and `/completion/coarse` the diffusion model's output before refinement. One
+//! scan in flight at a time.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -13,40 +15,67 @@ use crate::cloud::Cloud;
 use crate::error::{Error, Result};
 use crate::mcap_io::pointcloud::decode_cloud;
 use crate::mcap_io::topics::{
-    COMPLETION_METADATA, COMPLETION_POINTS, LIDAR_FRAME, POINT_CLOUD_SCHEMA, SCAN_POINTS,
+    COMPLETION_COARSE_POINTS, COMPLETION_METADATA, COMPLETION_POINTS, LIDAR_FRAME,
+    POINT_CLOUD_SCHEMA, SCAN_POINTS,
 };
 use crate::mcap_io::{Coloring, InputEvent, McapOptions, encode_cloud};
-use crate::model::{CompletionModel, ModelRole, SampleOptions, Solver, evenly_spaced_timesteps};
+use crate::model::{CompletionModel, RefinerModel, SampleOptions, Solver};
 use crate::stages::copy::{StageOutput, for_each_event};
 
 mod default_model {
     include!(concat!(env!("OUT_DIR"), "/default_model.rs"));
 }
 
-/// A model with the name and hash recorded in the output.
-pub struct NamedModel {
+/// A network that can be loaded from a file or from embedded bytes.
+pub trait Loadable: Sized {
+    fn load_path(path: &Path) -> Result<Self>;
+    fn load_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self>;
+}
+
+impl Loadable for CompletionModel {
+    fn load_path(path: &Path) -> Result<Self> {
+        CompletionModel::load(path)
+    }
+    fn load_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
+        CompletionModel::from_bytes(weights, sidecar_json)
+    }
+}
+
+impl Loadable for RefinerModel {
+    fn load_path(path: &Path) -> Result<Self> {
+        RefinerModel::load(path)
+    }
+    fn load_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
+        RefinerModel::from_bytes(weights, sidecar_json)
+    }
+}
+
+/// A network with the name and hash recorded in the output.
+pub struct Named<M> {
     pub name: String,
     /// sha256 of the weights, hex.
     pub sha256: String,
-    pub model: CompletionModel,
+    pub model: M,
 }
 
-impl NamedModel {
-    /// The model compiled into this binary, if any.
-    pub fn embedded() -> Result<Option<Self>> {
-        let Some((name, weights, sidecar)) = default_model::DEFAULT_MODEL else {
+/// The diffusion model (teacher or student) of a completion.
+pub type NamedModel = Named<CompletionModel>;
+/// The refiner of a completion.
+pub type NamedRefiner = Named<RefinerModel>;
+
+/// (name, weights, sidecar JSON) of a network compiled into this binary.
+type Embedded = Option<(&'static str, &'static [u8], &'static str)>;
+
+impl<M: Loadable> Named<M> {
+    fn from_embedded(embedded: Embedded) -> Result<Option<Self>> {
+        let Some((name, weights, sidecar)) = embedded else {
             return Ok(None);
         };
         Ok(Some(Self {
             name: format!("{name} (embedded)"),
             sha256: hex_sha256(weights),
-            model: CompletionModel::from_bytes(weights, sidecar)?,
+            model: M::load_bytes(weights, sidecar)?,
         }))
-    }
-
-    /// The name of the embedded model, without loading it.
-    pub fn embedded_name() -> Option<&'static str> {
-        default_model::DEFAULT_MODEL.map(|(name, _, _)| name)
     }
 
     pub fn load(path: &Path) -> Result<Self> {
@@ -58,8 +87,32 @@ impl NamedModel {
                 .unwrap_or("model")
                 .to_string(),
             sha256: hex_sha256(&bytes),
-            model: CompletionModel::load(path)?,
+            model: M::load_path(path)?,
         })
+    }
+}
+
+impl Named<CompletionModel> {
+    /// The diffusion model compiled into this binary, if any.
+    pub fn embedded() -> Result<Option<Self>> {
+        Self::from_embedded(default_model::DEFAULT_MODEL)
+    }
+
+    /// The name of the embedded model, without loading it.
+    pub fn embedded_name() -> Option<&'static str> {
+        default_model::DEFAULT_MODEL.map(|(name, _, _)| name)
+    }
+}
+
+impl Named<RefinerModel> {
+    /// The refiner compiled into this binary, if any.
+    pub fn embedded() -> Result<Option<Self>> {
+        Self::from_embedded(default_model::DEFAULT_REFINER)
+    }
+
+    /// The name of the embedded refiner, without loading it.
+    pub fn embedded_name() -> Option<&'static str> {
+        default_model::DEFAULT_REFINER.map(|(name, _, _)| name)
     }
 }
 
@@ -70,29 +123,14 @@ fn hex_sha256(bytes: &[u8]) -> String {
         .collect()
 }
 
-/// The timesteps for `steps` sampling steps: ScoreLiDAR's lists for a student (linspace from 999:
-/// 8 → 999, 874, …, 125), the same even spacing for a teacher at any count.
-pub fn timesteps_for(model: &CompletionModel, steps: usize) -> Result<Vec<usize>> {
-    if steps == 0 {
-        return Err(Error::invalid("--steps must be at least 1"));
-    }
-    if model.role() == ModelRole::Student && ![1, 2, 4, 8].contains(&steps) {
-        return Err(Error::invalid(format!(
-            "a student model samples with 1, 2, 4 or 8 steps (the paper's schedules), not {steps}"
-        )));
-    }
-    Ok(evenly_spaced_timesteps(
-        model.config().diffusion_steps,
-        steps,
-    ))
-}
-
 /// Options of the stage.
 #[derive(Debug, Clone)]
 pub struct CompleteOptions {
     pub topic: String,
-    pub steps: usize,
-    pub cfg_weight: f32,
+    /// Sampling steps; `None`: the model role's default.
+    pub steps: Option<usize>,
+    /// Guidance weight; `None`: the model role's default.
+    pub cfg_weight: Option<f32>,
     pub seed: u64,
     pub solver: Solver,
     /// Complete only the first N scans (the rest are still copied); `None` completes all.
@@ -107,8 +145,8 @@ impl Default for CompleteOptions {
     fn default() -> Self {
         Self {
             topic: SCAN_POINTS.to_string(),
-            steps: 8,
-            cfg_weight: 2.0,
+            steps: None,
+            cfg_weight: None,
             seed: 0,
             solver: Solver::DpmSolverPp2MSde,
             limit: None,
@@ -122,25 +160,43 @@ impl Default for CompleteOptions {
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct CompleteSummary {
     pub scans: usize,
+    /// The sampling steps and guidance weight used (the role's defaults where not given).
+    pub steps: usize,
+    pub cfg_weight: f32,
     pub seconds_per_scan_median: f64,
     pub seconds: f64,
     pub output_bytes: u64,
 }
 
+/// Completes every scan of `input` with `model` and, when given, refines each completion with
+/// `refiner`.
 pub fn run_complete(
     input: &Path,
     output: &Path,
     model: &NamedModel,
+    refiner: Option<&NamedRefiner>,
     options: &CompleteOptions,
     on_scan: &mut dyn FnMut(usize, f64),
 ) -> Result<CompleteSummary> {
     let start = Instant::now();
-    let timesteps = timesteps_for(&model.model, options.steps)?;
+    let sampling = model.model.sample_options(
+        options.steps,
+        options.cfg_weight,
+        options.seed,
+        options.solver,
+    )?;
+    let timesteps = sampling.timesteps.clone();
+    let steps = timesteps.len();
     let mut out = StageOutput::create(input, output, &options.mcap)?;
     let channel = out.add_foxglove_channel::<PointCloud>(COMPLETION_POINTS)?;
+    let coarse_channel = match refiner {
+        Some(_) => Some(out.add_foxglove_channel::<PointCloud>(COMPLETION_COARSE_POINTS)?),
+        None => None,
+    };
     let mut scans = 0usize;
     let mut seen_topic = false;
     let mut per_scan = Vec::new();
+    let mut refine_seconds = Vec::new();
     for_each_event(input, |event| {
         out.copy(&event)?;
         let InputEvent::Message {
@@ -169,10 +225,8 @@ pub fn run_complete(
         let t0 = Instant::now();
         let scan = decode_cloud(data, &format!("{} message {scans}", ch.topic))?;
         let sample = SampleOptions {
-            timesteps: timesteps.clone(),
-            cfg_weight: options.cfg_weight,
             seed: options.seed.wrapping_add(scans as u64),
-            solver: options.solver,
+            ..sampling.clone()
         };
         let completed = model
             .model
@@ -188,16 +242,41 @@ pub fn run_complete(
         } else {
             &scan.frame_id
         };
-        let msg = encode_cloud(
-            &Cloud::from_points(completed),
-            frame,
-            scan.timestamp_nanos,
-            Coloring::Height {
-                min: -3.0,
-                max: 4.0,
-            },
-        );
-        out.write_proto(channel, scans as u32, header.log_time, &msg)?;
+        let encode = |points: Vec<crate::geometry::Point>| {
+            encode_cloud(
+                &Cloud::from_points(points),
+                frame,
+                scan.timestamp_nanos,
+                Coloring::Height {
+                    min: -3.0,
+                    max: 4.0,
+                },
+            )
+        };
+        let completed = match (refiner, coarse_channel) {
+            (Some(refiner), Some(coarse_channel)) => {
+                let t_refine = Instant::now();
+                let refined = refiner
+                    .model
+                    .refine(&completed, &scan.cloud.points)
+                    .map_err(|e| {
+                        Error::invalid(format!(
+                            "{} message {scans} at {} ns: refining: {e}",
+                            ch.topic, scan.timestamp_nanos
+                        ))
+                    })?;
+                refine_seconds.push(t_refine.elapsed().as_secs_f64());
+                out.write_proto(
+                    coarse_channel,
+                    scans as u32,
+                    header.log_time,
+                    &encode(completed),
+                )?;
+                refined
+            }
+            _ => completed,
+        };
+        out.write_proto(channel, scans as u32, header.log_time, &encode(completed))?;
         let secs = t0.elapsed().as_secs_f64();
         per_scan.push(secs);
         scans += 1;
@@ -216,12 +295,9 @@ pub fn run_complete(
     let mut meta = BTreeMap::new();
     meta.insert("model".into(), model.name.clone());
     meta.insert("model_sha256".into(), model.sha256.clone());
-    meta.insert(
-        "role".into(),
-        format!("{:?}", model.model.role()).to_lowercase(),
-    );
+    meta.insert("role".into(), model.model.role().name().into());
     meta.insert("preset".into(), config.preset.clone());
-    meta.insert("steps".into(), options.steps.to_string());
+    meta.insert("steps".into(), steps.to_string());
     meta.insert(
         "timesteps".into(),
         timesteps
@@ -230,14 +306,28 @@ pub fn run_complete(
             .collect::<Vec<_>>()
             .join(","),
     );
-    meta.insert("cfg_weight".into(), options.cfg_weight.to_string());
+    meta.insert("cfg_weight".into(), sampling.cfg_weight.to_string());
     meta.insert("solver".into(), format!("{:?}", options.solver));
     meta.insert("seed".into(), options.seed.to_string());
     meta.insert("scan_points".into(), config.scan_points.to_string());
     meta.insert("scene_points".into(), config.scene_points.to_string());
     meta.insert("scans".into(), scans.to_string());
+    if let Some(refiner) = refiner {
+        let config = refiner.model.config();
+        meta.insert("refiner".into(), refiner.name.clone());
+        meta.insert("refiner_sha256".into(), refiner.sha256.clone());
+        meta.insert("refiner_preset".into(), config.preset.clone());
+        meta.insert("upsampling".into(), config.upsampling.to_string());
+        meta.insert("coarse_topic".into(), COMPLETION_COARSE_POINTS.into());
+    }
     if options.record_timing {
         meta.insert("seconds_per_scan_median".into(), format!("{median:.3}"));
+        if refiner.is_some() {
+            meta.insert(
+                "refine_seconds_per_scan_median".into(),
+                format!("{:.3}", crate::bench::median(&refine_seconds)),
+            );
+        }
         meta.insert(
             "seconds_total".into(),
             format!("{:.3}", start.elapsed().as_secs_f64()),
@@ -251,6 +341,8 @@ pub fn run_complete(
     let output_bytes = out.finish()?;
     Ok(CompleteSummary {
         scans,
+        steps,
+        cfg_weight: sampling.cfg_weight,
         seconds_per_scan_median: median,
         seconds: start.elapsed().as_secs_f64(),
         output_bytes,

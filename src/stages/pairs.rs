@@ -163,3 +163,51 @@ pub fn load_training_pairs(
         Ok(())
     })
 }
+
+/// Refiner training examples of a `complete` output: each coarse completion (`coarse_topic`)
+/// with the scan (`scan_topic`) and ground truth (`ground_truth_topic`) of the same timestamp,
+/// the scan and ground truth cropped to the refiner's range. Two streaming passes (completion
+/// with ground truth, then scan with ground truth), joined by timestamp. Returns the number of
+/// completions left without a scan or ground truth.
+pub fn load_refiner_examples(
+    input: &Path,
+    coarse_topic: &str,
+    scan_topic: &str,
+    ground_truth_topic: &str,
+    config: &crate::model::RefinerConfig,
+    examples: &mut Vec<crate::model::RefinerExample>,
+) -> Result<usize> {
+    let mut by_time = BTreeMap::new();
+    let unpaired = for_each_pair(input, coarse_topic, ground_truth_topic, |pair| {
+        by_time.insert(
+            pair.timestamp_nanos,
+            (
+                pair.first.points,
+                config.crop_ground_truth(&pair.second.points),
+            ),
+        );
+        Ok(())
+    })?;
+    let mut left = unpaired.first_only.len();
+    let mut found = 0usize;
+    for_each_pair(input, scan_topic, ground_truth_topic, |pair| {
+        if let Some((coarse, ground_truth)) = by_time.remove(&pair.timestamp_nanos) {
+            found += 1;
+            examples.push(crate::model::RefinerExample {
+                coarse,
+                scan: config.crop_scan(&pair.first.points),
+                ground_truth,
+            });
+        }
+        Ok(())
+    })?;
+    left += by_time.len();
+    if found == 0 {
+        return Err(Error::invalid(format!(
+            "{}: no {coarse_topic} message has a {scan_topic} scan and {ground_truth_topic} \
+             with its timestamp (is it a `complete` output of a `map` output?)",
+            input.display()
+        )));
+    }
+    Ok(left)
+}

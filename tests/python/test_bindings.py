@@ -64,10 +64,17 @@ def test_metrics_equal_the_cli(real_root, tmp_path):
 
 def test_complete_with_the_embedded_model(real_root):
     raw = np.fromfile(real_root / SEQ / "velodyne/000000.bin", dtype="<f4").reshape(-1, 4)
-    a = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0)
-    b = lidar_mcap.complete(raw[:, :3], steps=1, seed=3, cfg=1.0)
+    a = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, refine=False)
+    b = lidar_mcap.complete(raw[:, :3], steps=1, seed=3, cfg=1.0, refine=False)
     assert a.dtype == np.float32 and a.shape == (25000, 3)
     np.testing.assert_array_equal(a, b)
     assert np.abs(a).max() < 60, "completion stays near the 50 m scene"
+    # The default refines with the embedded refiner: 6 children per coarse point, each within
+    # the refiner's 1 m tanh bound of its parent.
+    refined = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0)
+    assert refined.dtype == np.float32 and refined.shape == (150000, 3)
+    parents = np.repeat(a, 6, axis=0)
+    assert np.abs(refined - parents).max() <= 1.0 + 1e-5
+    np.testing.assert_array_equal(refined, lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0))
     with pytest.raises(lidar_mcap.LidarMcapError, match="no points between"):
         lidar_mcap.complete(np.zeros((10, 3), dtype=np.float32), steps=1)

@@ -1,6 +1,6 @@
 """`complete` on the ingested real scans, read back by independent readers: every input message
-byte-identical (Python mcap, CRCs validated) plus one completion per scan; rerun converts and
-verifies the output."""
+byte-identical (Python mcap, CRCs validated) plus one refined and one coarse completion per scan;
+rerun converts and verifies the output."""
 import shutil
 import subprocess
 
@@ -22,12 +22,13 @@ def test_complete_real_scans_lossless_and_rerun_verifies(real_mcap, tmp_path):
     run("complete", real_mcap, out, "--steps", "1", "--cfg", "1")
     inp = all_messages(real_mcap)
     outp = all_messages(out)
-    assert [m for m in outp if m[0] != "/completion/points"] == inp
-    completions = [m for m in outp if m[0] == "/completion/points"]
+    assert [m for m in outp if not m[0].startswith("/completion/")] == inp
     scans = [m for m in inp if m[0] == "/velodyne/points"]
-    assert len(completions) == len(scans) == 6
-    assert [c[2] for c in completions] == [s[2] for s in scans]
-    assert all(c[1] == "foxglove.PointCloud" for c in completions)
+    for topic in ["/completion/points", "/completion/coarse"]:
+        completions = [m for m in outp if m[0] == topic]
+        assert len(completions) == len(scans) == 6
+        assert [c[2] for c in completions] == [s[2] for s in scans]
+        assert all(c[1] == "foxglove.PointCloud" for c in completions)
     exe = shutil.which("rerun")
     if exe is None:
         pytest.skip("rerun-sdk is not installed (.ci/run installs it)")

@@ -30,37 +30,36 @@
 //! `student.distill.json` (the distillation state).
 
 use std::fmt;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer, SgdConfig};
 use burn::tensor::{Device, Tensor, TensorData};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, StandardNormal};
+use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::geometry::Point;
-
-use super::checkpoint::{
-    self, ModelRole, SIDECAR_FORMAT, Sidecar, TrainingState, network_from_bytes, weights_to_bytes,
+use crate::model::checkpoint::{
+    self, ModelRole, SIDECAR_FORMAT, Sidecar, network_from_bytes, weights_to_bytes,
     write_atomically,
 };
-use super::config::ModelConfig;
-use super::diffusion::{NoiseSchedule, denoising_loss};
-use super::kdtree::KdTree;
-use super::preprocess::{
+use crate::model::config::ModelConfig;
+use crate::model::diffusion::{NoiseSchedule, denoising_loss};
+use crate::model::kdtree::KdTree;
+use crate::model::preprocess::{
     Augmentation, crop_ground_truth, crop_scan, farthest_point_sample, repeat_to_count,
 };
+use crate::model::unet::{Condition, Denoiser, DiffusionNetwork, SparseHierarchy};
+use crate::model::{CompletionModel, SampleOptions, tensor_values};
+
 use super::structural::{
     KeypointMode, KeypointSelection, point_wise_loss, scene_wise_loss, select_keypoints_in,
 };
-use super::train::training_device;
-use super::unet::{Condition, Denoiser, DiffusionNetwork, SparseHierarchy};
-use super::{CompletionModel, SampleOptions, tensor_values};
+use super::{
+    Artifacts, LossRow, RunConfig, RunLog, add_noise, csv_field, standard_normal, training_device,
+};
 
 /// Tag of the distillation state file.
 pub const DISTILL_FORMAT: &str = "lidar-mcap-distill/1";
@@ -68,11 +67,10 @@ pub const DISTILL_FORMAT: &str = "lidar-mcap-distill/1";
 /// Settings of one distillation run. [`DistillConfig::new`] gives the paper's values.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DistillConfig {
-    /// SGD learning rate of the student and the auxiliary model (paper: 3e-5).
-    pub learning_rate: f64,
-    /// Total iterations (a resumed run continues up to this count).
-    pub steps: usize,
-    pub seed: u64,
+    /// Iterations, the SGD learning rate of the student and the auxiliary model (paper: 3e-5,
+    /// constant: no warm-up), seed and checkpoint period.
+    #[serde(flatten)]
+    pub run: RunConfig,
     /// `λ_scene` (paper: 0.5).
     pub scene_weight: f32,
     /// `λ_point` (paper: 0.01).
@@ -97,14 +95,10 @@ pub struct DistillConfig {
     /// ~0.1 s on 2 cores, at 6000); building the two n × n matrices instead would take
     /// 2·n²·4 bytes (288 MB at 6000, 5.5 MB at 833) before any autodiff copies.
     pub max_keypoints: Option<usize>,
-    /// Save a checkpoint every this many iterations (0: only at the end).
-    pub checkpoint_every: usize,
-    /// Student weights file; the other files go next to it.
-    pub output: PathBuf,
-    /// A student checkpoint of an earlier run to continue.
-    pub resume: Option<PathBuf>,
-    pub loss_csv: Option<PathBuf>,
-    pub loss_plot: Option<PathBuf>,
+    /// Student weights file (the other files go next to it), the student checkpoint to
+    /// continue, the CSV log and the plot.
+    #[serde(flatten)]
+    pub artifacts: Artifacts,
 }
 
 impl DistillConfig {
@@ -112,9 +106,7 @@ impl DistillConfig {
     /// (1/10 then the top 1/3, K = 180), checkpoints every 50 iterations.
     pub fn new(steps: usize, output: impl Into<PathBuf>) -> Self {
         Self {
-            learning_rate: 3e-5,
-            steps,
-            seed: 0,
+            run: RunConfig::distill(steps),
             scene_weight: 0.5,
             point_weight: 0.01,
             structural: true,
@@ -125,11 +117,7 @@ impl DistillConfig {
             curvature_keep: 1.0 / 3.0,
             curvature_k: 180,
             max_keypoints: None,
-            checkpoint_every: 50,
-            output: output.into(),
-            resume: None,
-            loss_csv: None,
-            loss_plot: None,
+            artifacts: Artifacts::new(output),
         }
     }
 
@@ -157,15 +145,10 @@ impl DistillConfig {
     }
 
     pub fn validate(&self) -> Result<()> {
-        if self.steps == 0 {
+        if self.run.steps == 0 {
             return Err(Error::invalid("distillation needs at least one iteration"));
         }
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
-            return Err(Error::invalid(format!(
-                "learning rate must be positive, got {}",
-                self.learning_rate
-            )));
-        }
+        self.run.validate()?;
         for (name, weight) in [
             ("scene-wise", self.scene_weight),
             ("point-wise", self.point_weight),
@@ -236,11 +219,30 @@ impl fmt::Display for DistillLosses {
     }
 }
 
-const CSV_HEADER: &str = "step,auxiliary,kl,scene_wise,point_wise,total_student,\
+impl LossRow for DistillLosses {
+    const HEADER: &'static str = "step,auxiliary,kl,scene_wise,point_wise,total_student,\
 auxiliary_timestep,student_timestep,keypoints,seconds";
+    const TITLE: &'static str = "distillation losses";
 
-impl DistillLosses {
-    fn csv_row(&self) -> String {
+    fn step(&self) -> usize {
+        self.step
+    }
+
+    fn headline(&self) -> f64 {
+        self.total_student
+    }
+
+    fn series(&self) -> Vec<(&'static str, Option<f64>)> {
+        vec![
+            ("auxiliary", Some(self.auxiliary)),
+            ("kl", Some(self.kl)),
+            ("scene-wise", Some(self.scene_wise)),
+            ("point-wise", self.point_wise),
+            ("total student", Some(self.total_student)),
+        ]
+    }
+
+    fn to_csv(&self) -> String {
         format!(
             "{},{},{},{},{},{},{},{},{},{:.4}",
             self.step,
@@ -256,7 +258,7 @@ impl DistillLosses {
         )
     }
 
-    fn parse_csv_row(line: &str, path: &Path, line_number: usize) -> Result<Self> {
+    fn from_csv(line: &str, path: &Path, line_number: usize) -> Result<Self> {
         let fields: Vec<&str> = line.split(',').collect();
         if fields.len() != 10 {
             return Err(Error::parse(
@@ -265,9 +267,9 @@ impl DistillLosses {
                 format!("expected 10 fields, got {}", fields.len()),
             ));
         }
-        let bad = |name: &str| Error::parse(path, line_number, format!("bad {name}"));
-        let float = |i: usize, name: &str| fields[i].parse::<f64>().map_err(|_| bad(name));
-        let integer = |i: usize, name: &str| fields[i].parse::<usize>().map_err(|_| bad(name));
+        let float = |i: usize, name: &str| csv_field::<f64>(&fields, i, name, path, line_number);
+        let integer =
+            |i: usize, name: &str| csv_field::<usize>(&fields, i, name, path, line_number);
         Ok(Self {
             step: integer(0, "step")?,
             auxiliary: float(1, "auxiliary")?,
@@ -320,32 +322,6 @@ pub fn gradient_surrogate(x: Tensor<2>, gradient: Tensor<2>) -> Tensor<1> {
     (x - target).square().sum() * 0.5
 }
 
-/// The generator of iteration `step`: every draw of an iteration comes from it, so iteration
-/// `s` draws the same values whatever ran before it.
-fn step_rng(seed: u64, step: usize) -> ChaCha8Rng {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    rng.set_stream(step as u64 + 1);
-    rng
-}
-
-fn standard_normal(count: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
-    (0..count).map(|_| StandardNormal.sample(rng)).collect()
-}
-
-/// `x0 + σ ε` for points `x0` and flat noise `ε`.
-fn add_noise(x0: &[Point], noise: &[f32], sigma: f32) -> Vec<Point> {
-    x0.iter()
-        .zip(noise.chunks_exact(3))
-        .map(|(p, e)| {
-            [
-                p[0] + sigma * e[0],
-                p[1] + sigma * e[1],
-                p[2] + sigma * e[2],
-            ]
-        })
-        .collect()
-}
-
 fn points_from_values(values: &[f32]) -> Vec<Point> {
     values.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
 }
@@ -376,56 +352,6 @@ pub fn one_step_sample(
     Ok(x_t - eps * sigma)
 }
 
-/// The CSV log: one row per iteration, flushed as it is written; a resumed run keeps the rows
-/// up to its first step.
-struct LossLog {
-    file: Option<(PathBuf, std::io::BufWriter<std::fs::File>)>,
-}
-
-impl LossLog {
-    /// Opens the log and returns the rows it kept.
-    fn open(path: Option<&Path>, first_step: usize) -> Result<(Self, Vec<DistillLosses>)> {
-        let Some(path) = path else {
-            return Ok((Self { file: None }, Vec::new()));
-        };
-        let mut kept = Vec::new();
-        if first_step > 0
-            && let Ok(text) = std::fs::read_to_string(path)
-        {
-            for (i, line) in text.lines().enumerate().skip(1) {
-                let row = DistillLosses::parse_csv_row(line, path, i + 1)?;
-                if row.step <= first_step {
-                    kept.push(row);
-                }
-            }
-        }
-        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-        }
-        let file = std::fs::File::create(path).map_err(|e| Error::io(path, e))?;
-        let mut writer = std::io::BufWriter::new(file);
-        writeln!(writer, "{CSV_HEADER}").map_err(|e| Error::io(path, e))?;
-        for row in &kept {
-            writeln!(writer, "{}", row.csv_row()).map_err(|e| Error::io(path, e))?;
-        }
-        writer.flush().map_err(|e| Error::io(path, e))?;
-        Ok((
-            Self {
-                file: Some((path.to_path_buf(), writer)),
-            },
-            kept,
-        ))
-    }
-
-    fn push(&mut self, losses: &DistillLosses) -> Result<()> {
-        if let Some((path, writer)) = &mut self.file {
-            writeln!(writer, "{}", losses.csv_row()).map_err(|e| Error::io(path.as_path(), e))?;
-            writer.flush().map_err(|e| Error::io(path.as_path(), e))?;
-        }
-        Ok(())
-    }
-}
-
 /// A distillation run: the frozen teacher (inference only), the student and the auxiliary
 /// model (autodiff), their SGD optimisers and the iteration count.
 pub struct Distiller {
@@ -440,12 +366,7 @@ pub struct Distiller {
     auxiliary: DiffusionNetwork,
     student_optimizer: ModuleOptimizer,
     auxiliary_optimizer: ModuleOptimizer,
-    step: usize,
-    first_step: usize,
-    seconds_before: f64,
-    run_start: Instant,
-    log: LossLog,
-    history: Vec<DistillLosses>,
+    log: RunLog<DistillLosses>,
 }
 
 impl fmt::Debug for Distiller {
@@ -453,8 +374,8 @@ impl fmt::Debug for Distiller {
         f.debug_struct("Distiller")
             .field("teacher", &self.teacher_path)
             .field("preset", &self.model.preset)
-            .field("step", &self.step)
-            .field("steps", &self.config.steps)
+            .field("step", &self.log.completed_steps())
+            .field("steps", &self.config.run.steps)
             .finish_non_exhaustive()
     }
 }
@@ -475,7 +396,7 @@ impl Distiller {
             )));
         }
         let model = teacher_sidecar.config.clone();
-        let (student, auxiliary, first_step, seconds_before) = match &config.resume {
+        let (student, auxiliary, first_step, seconds_before) = match &config.artifacts.resume {
             None => {
                 let (student, _) = checkpoint::load(teacher, &training)?;
                 let (auxiliary, _) = checkpoint::load(teacher, &training)?;
@@ -507,13 +428,7 @@ impl Distiller {
                 (student, auxiliary, state.step, state.seconds)
             }
         };
-        if first_step >= config.steps {
-            return Err(Error::invalid(format!(
-                "checkpoint is already at iteration {first_step} of the {} requested",
-                config.steps
-            )));
-        }
-        let (log, history) = LossLog::open(config.loss_csv.as_deref(), first_step)?;
+        let log = RunLog::open(&config.run, &config.artifacts, first_step, seconds_before)?;
         Ok(Self {
             schedule: NoiseSchedule::from_config(&model),
             selection: config.keypoint_selection(&model),
@@ -524,12 +439,7 @@ impl Distiller {
             auxiliary,
             student_optimizer: SgdConfig::new().init(),
             auxiliary_optimizer: SgdConfig::new().init(),
-            step: first_step,
-            first_step,
-            seconds_before,
-            run_start: Instant::now(),
             log,
-            history,
             model,
             config,
         })
@@ -546,21 +456,21 @@ impl Distiller {
 
     /// Iterations completed, counting those of a resumed run.
     pub fn completed_steps(&self) -> usize {
-        self.step
+        self.log.completed_steps()
     }
 
     /// The iteration this run started from (0 unless resumed).
     pub fn first_step(&self) -> usize {
-        self.first_step
+        self.log.first_step()
     }
 
     pub fn is_finished(&self) -> bool {
-        self.step >= self.config.steps
+        self.log.is_finished()
     }
 
     /// The losses of every iteration so far (with those of the resumed run's log).
     pub fn history(&self) -> &[DistillLosses] {
-        &self.history
+        self.log.history()
     }
 
     /// One iteration on a raw sensor-frame scan and its ground truth: the inputs are cropped,
@@ -570,13 +480,14 @@ impl Distiller {
         if self.is_finished() {
             return Err(Error::invalid(format!(
                 "distillation already finished its {} iterations",
-                self.config.steps
+                self.config.run.steps
             )));
         }
         let start = Instant::now();
-        let mut rng = step_rng(self.config.seed, self.step);
+        let mut rng = self.log.rng();
+        let iteration = self.log.completed_steps() + 1;
         let model = &self.model;
-        let lr = self.config.learning_rate;
+        let lr = self.log.learning_rate();
 
         let cropped = crop_scan(scan, model);
         let ground_truth = crop_ground_truth(ground_truth, model);
@@ -615,7 +526,7 @@ impl Distiller {
         if x0.iter().flatten().any(|v| !v.is_finite()) {
             return Err(Error::Model(format!(
                 "student output became non-finite at iteration {}",
-                self.step + 1
+                iteration
             )));
         }
 
@@ -642,7 +553,7 @@ impl Distiller {
         if !auxiliary_value.is_finite() {
             return Err(Error::Model(format!(
                 "auxiliary loss became {auxiliary_value} at iteration {}",
-                self.step + 1
+                iteration
             )));
         }
         let grads = GradientsParams::from_grads(auxiliary_loss.backward(), &self.auxiliary);
@@ -705,8 +616,7 @@ impl Distiller {
         if !(kl.is_finite() && scene.value.is_finite() && total.is_finite()) {
             return Err(Error::Model(format!(
                 "student loss became {total} (kl {kl}, scene-wise {}) at iteration {}",
-                scene.value,
-                self.step + 1
+                scene.value, iteration
             )));
         }
         let gradient =
@@ -715,9 +625,8 @@ impl Distiller {
         let grads = GradientsParams::from_grads(surrogate.backward(), &self.student);
         self.student = self.student_optimizer.step(lr, self.student.clone(), grads);
 
-        self.step += 1;
         let losses = DistillLosses {
-            step: self.step,
+            step: iteration,
             auxiliary: auxiliary_value,
             kl,
             scene_wise: scene.value,
@@ -728,34 +637,22 @@ impl Distiller {
             keypoints,
             seconds: start.elapsed().as_secs_f64(),
         };
-        self.log.push(&losses)?;
-        self.history.push(losses.clone());
-        let every = self.config.checkpoint_every;
-        if (every > 0 && self.step.is_multiple_of(every)) || self.is_finished() {
+        if self.log.record(losses.clone())? {
             self.save()?;
         }
         Ok(losses)
     }
 
     fn student_sidecar(&self) -> Sidecar {
-        let recent = &self.history[self.history.len().saturating_sub(50)..];
         Sidecar {
             format: SIDECAR_FORMAT.to_string(),
             role: ModelRole::Student,
             config: self.model.clone(),
-            training: Some(TrainingState {
-                step: self.step,
-                total_steps: self.config.steps,
-                seed: self.config.seed,
-                learning_rate: self.config.learning_rate,
-                warmup_steps: 0,
-                recent_loss: recent.iter().map(|l| l.total_student).sum::<f64>()
-                    / recent.len().max(1) as f64,
-                seconds: self.seconds_before + self.run_start.elapsed().as_secs_f64(),
-                // Plain SGD keeps no optimiser state.
-                optimizer: None,
-                param_ids: checkpoint::param_ids(&self.student),
-            }),
+            // Plain SGD keeps no optimiser state.
+            training: Some(
+                self.log
+                    .training_state(None, checkpoint::param_ids(&self.student)),
+            ),
         }
     }
 
@@ -776,16 +673,16 @@ impl Distiller {
 
     /// Writes the student checkpoint, the auxiliary weights and the distillation state (and
     /// redraws the loss plot), each file through a temporary file.
-    pub fn save(&self) -> Result<()> {
-        let output = &self.config.output;
+    pub fn save(&mut self) -> Result<()> {
+        let output = &self.config.artifacts.output;
         checkpoint::save(&self.student.valid(), &self.student_sidecar(), output)?;
         let auxiliary = auxiliary_path(output);
         write_atomically(&auxiliary, &weights_to_bytes(&self.auxiliary.valid())?)?;
         let state = DistillState {
             format: DISTILL_FORMAT.to_string(),
             teacher: self.teacher_path.clone(),
-            step: self.step,
-            seconds: self.seconds_before + self.run_start.elapsed().as_secs_f64(),
+            step: self.log.completed_steps(),
+            seconds: self.log.seconds(),
             auxiliary: auxiliary
                 .file_name()
                 .map(|n| n.to_string_lossy().into_owned())
@@ -795,10 +692,7 @@ impl Distiller {
         let json = serde_json::to_string_pretty(&state)
             .map_err(|e| Error::Model(format!("distillation state: {e}")))?;
         write_atomically(&state_path(output), json.as_bytes())?;
-        if let Some(plot) = &self.config.loss_plot {
-            plot_distill_losses(&self.history, plot)?;
-        }
-        Ok(())
+        self.log.checkpointed()
     }
 }
 
@@ -820,96 +714,14 @@ pub fn read_state(weights: &Path) -> Result<DistillState> {
     Ok(state)
 }
 
-/// Draws every loss term per iteration on a log scale as a PNG.
-pub fn plot_distill_losses(history: &[DistillLosses], path: &Path) -> Result<()> {
-    use plotters::prelude::*;
-    if history.is_empty() {
-        return Ok(());
-    }
-    type Series = (&'static str, RGBColor, Vec<(usize, f64)>);
-    let series = |name: &'static str, color: RGBColor, value: fn(&DistillLosses) -> Option<f64>| {
-        let points: Vec<(usize, f64)> = history
-            .iter()
-            .filter_map(|l| value(l).map(|v| (l.step, v)))
-            .filter(|(_, v)| v.is_finite() && *v > 0.0)
-            .collect();
-        (name, color, points)
-    };
-    let all: Vec<Series> = vec![
-        series("auxiliary", RGBColor(90, 90, 90), |l| Some(l.auxiliary)),
-        series("kl", RGBColor(200, 60, 60), |l| Some(l.kl)),
-        series("scene-wise", RGBColor(40, 120, 200), |l| Some(l.scene_wise)),
-        series("point-wise", RGBColor(40, 160, 80), |l| l.point_wise),
-        series("total student", RGBColor(0, 0, 0), |l| {
-            Some(l.total_student)
-        }),
-    ];
-    let values = all.iter().flat_map(|s| s.2.iter().map(|p| p.1));
-    let min = values.clone().fold(f64::INFINITY, f64::min).max(1e-12);
-    let max = values.fold(0.0, f64::max).max(min * 1.01);
-    let first = history.first().map_or(0, |l| l.step.saturating_sub(1));
-    let last = history.last().map_or(1, |l| l.step).max(first + 1);
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-    }
-    let draw = |with_text: bool| -> std::result::Result<(), Box<dyn std::error::Error>> {
-        let root = BitMapBackend::new(path, (900, 500)).into_drawing_area();
-        root.fill(&WHITE)?;
-        let mut builder = ChartBuilder::on(&root);
-        builder.margin(20);
-        if with_text {
-            builder
-                .caption("distillation losses", ("sans-serif", 22))
-                .x_label_area_size(40)
-                .y_label_area_size(60);
-        }
-        let mut chart = builder.build_cartesian_2d(first..last, (min..max).log_scale())?;
-        if with_text {
-            chart
-                .configure_mesh()
-                .x_desc("iteration")
-                .y_desc("loss")
-                .draw()?;
-        } else {
-            chart
-                .configure_mesh()
-                .disable_x_mesh()
-                .disable_y_mesh()
-                .x_labels(0)
-                .y_labels(0)
-                .draw()?;
-        }
-        for (name, color, points) in &all {
-            let drawn = chart.draw_series(LineSeries::new(points.iter().copied(), color))?;
-            if with_text {
-                let color = *color;
-                drawn
-                    .label(*name)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-            }
-        }
-        if with_text {
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()?;
-        }
-        root.present()?;
-        Ok(())
-    };
-    // Text needs a system font; without one, still draw the curves.
-    draw(true)
-        .or_else(|_| draw(false))
-        .map_err(|e| Error::Model(format!("{}: drawing the loss plot: {e}", path.display())))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::model::checkpoint::parameter_values;
     use crate::model::synthetic::synthetic_pair;
     use crate::model::train::TrainingPair;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
 
     fn tiny_teacher(dir: &Path) -> PathBuf {
         let config = ModelConfig::preset("tiny").unwrap();
@@ -1001,10 +813,10 @@ mod tests {
         let teacher = tiny_teacher(dir.path());
         let output = dir.path().join("student.safetensors");
         let mut config = DistillConfig::new(4, &output);
-        config.checkpoint_every = 2;
-        config.learning_rate = 1e-3;
-        config.loss_csv = Some(dir.path().join("losses.csv"));
-        config.loss_plot = Some(dir.path().join("losses.png"));
+        config.run.checkpoint_every = 2;
+        config.run.learning_rate = 1e-3;
+        config.artifacts.loss_csv = Some(dir.path().join("losses.csv"));
+        config.artifacts.loss_plot = Some(dir.path().join("losses.png"));
         let mut distiller = Distiller::new(&teacher, config).unwrap();
         let initial = parameter_values(&distiller.student);
         let pairs = pairs();
@@ -1074,8 +886,8 @@ mod tests {
         let teacher = tiny_teacher(dir.path());
         let mut config = DistillConfig::new(2, dir.path().join("student.safetensors"));
         config.structural = false;
-        config.learning_rate = 1e-2;
-        config.checkpoint_every = 0;
+        config.run.learning_rate = 1e-2;
+        config.run.checkpoint_every = 0;
         let mut distiller = Distiller::new(&teacher, config).unwrap();
         let initial = parameter_values(&distiller.student.denoiser);
         let pair = &pairs()[0];
@@ -1108,20 +920,20 @@ mod tests {
             }
         };
         let mut straight = DistillConfig::new(4, dir.path().join("straight.safetensors"));
-        straight.learning_rate = 1e-3;
-        straight.checkpoint_every = 2;
+        straight.run.learning_rate = 1e-3;
+        straight.run.checkpoint_every = 2;
         let mut straight_run = Distiller::new(&teacher, straight.clone()).unwrap();
         run_until(&mut straight_run, 4);
 
         let mut half = straight.clone();
-        half.output = dir.path().join("half.safetensors");
-        half.loss_csv = Some(dir.path().join("half.csv"));
+        half.artifacts.output = dir.path().join("half.safetensors");
+        half.artifacts.loss_csv = Some(dir.path().join("half.csv"));
         let mut stopped = Distiller::new(&teacher, half.clone()).unwrap();
         run_until(&mut stopped, 3);
         // Interrupted after iteration 3: the checkpoint on disk is iteration 2's.
         drop(stopped);
         let mut resumed = half.clone();
-        resumed.resume = Some(half.output.clone());
+        resumed.artifacts.resume = Some(half.artifacts.output.clone());
         let mut resumed_run = Distiller::new(&teacher, resumed).unwrap();
         assert_eq!(resumed_run.first_step(), 2);
         run_until(&mut resumed_run, 4);
@@ -1144,7 +956,7 @@ mod tests {
         assert_eq!(resumed_run.history().len(), 4);
         // A finished run cannot be resumed.
         let mut again = half.clone();
-        again.resume = Some(half.output.clone());
+        again.artifacts.resume = Some(half.artifacts.output.clone());
         assert!(Distiller::new(&teacher, again).is_err());
     }
 }

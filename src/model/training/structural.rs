@@ -22,8 +22,8 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::geometry::Point;
 
-use super::kdtree::KdTree;
-use super::preprocess::farthest_point_sample;
+use crate::model::kdtree::KdTree;
+use crate::model::preprocess::farthest_point_sample;
 
 /// How the point-wise loss picks its key points on the ground truth.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]

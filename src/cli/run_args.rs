@@ -1,0 +1,83 @@
+//! The arguments every training command shares (`train`, `distill`, `train-refiner`): one
+//! spelling for each, defaults chosen per command.
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use lidar_mcap::model::{Artifacts, RunConfig};
+
+/// Inputs, output, run length and logs of a training command.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Output weights (.safetensors); the sidecar X.json and the training state go beside it.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Total optimiser steps (batch 1; a resumed run continues up to this count).
+    /// Default: train 4000, distill 200, train-refiner 2000.
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Peak learning rate. Default: train 1e-4 (Adam), distill 3e-5 (SGD, the paper's),
+    /// train-refiner 1e-3 (Adam).
+    #[arg(long, visible_alias = "lr")]
+    pub learning_rate: Option<f64>,
+    /// Linear warm-up steps before the cosine decay (train, train-refiner).
+    /// Default: train 100, train-refiner 50.
+    #[arg(long, alias = "warmup")]
+    pub warmup_steps: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Save a checkpoint every this many steps (0: only at the end).
+    /// Default: train 250, distill 50, train-refiner 100.
+    #[arg(long)]
+    pub checkpoint_every: Option<usize>,
+    /// Continue from this checkpoint of an earlier run (same configuration).
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// Loss log (CSV). Default: beside the output (X.loss.csv; distill X.distill.csv).
+    #[arg(long)]
+    pub loss_csv: Option<PathBuf>,
+    /// Loss plot (PNG). Default: beside the output (X.loss.png; distill X.distill.png).
+    #[arg(long)]
+    pub loss_plot: Option<PathBuf>,
+}
+
+impl RunArgs {
+    /// The run configuration over the command's `defaults`, and the artifacts with the logs
+    /// named `X.<log>.csv` / `X.<log>.png` unless given.
+    pub fn resolve(&self, defaults: RunConfig, log: &str) -> (RunConfig, Artifacts) {
+        let mut run = defaults;
+        run.steps = self.steps.unwrap_or(run.steps);
+        run.learning_rate = self.learning_rate.unwrap_or(run.learning_rate);
+        run.warmup_steps = self.warmup_steps.unwrap_or(run.warmup_steps);
+        run.checkpoint_every = self.checkpoint_every.unwrap_or(run.checkpoint_every);
+        run.seed = self.seed;
+        let artifacts = Artifacts {
+            output: self.output.clone(),
+            resume: self.resume.clone(),
+            loss_csv: self.loss_csv.clone(),
+            loss_plot: self.loss_plot.clone(),
+        }
+        .with_default_logs(log);
+        (run, artifacts)
+    }
+}
+
+/// Training inputs: MCAP files given as positional arguments, or (the older spelling of
+/// `train`) after a hidden `--data`.
+#[derive(Debug, Args)]
+pub struct InputArgs {
+    /// MCAP files with the training data.
+    #[arg(num_args = 0..)]
+    pub inputs: Vec<PathBuf>,
+    #[arg(long = "data", num_args = 1.., hide = true)]
+    pub data: Vec<PathBuf>,
+}
+
+impl InputArgs {
+    pub fn files(&self) -> anyhow::Result<Vec<PathBuf>> {
+        let files: Vec<PathBuf> = self.inputs.iter().chain(&self.data).cloned().collect();
+        anyhow::ensure!(!files.is_empty(), "no input MCAP files given");
+        Ok(files)
+    }
+}

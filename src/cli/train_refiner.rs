@@ -1,0 +1,126 @@
+use anyhow::Context;
+use clap::Args;
+
+use lidar_mcap::mcap_io::topics::{COMPLETION_POINTS, GROUND_TRUTH_POINTS, SCAN_POINTS};
+use lidar_mcap::model::{RefinerConfig, RefinerTrainOptions, RunConfig, train_refiner};
+use lidar_mcap::stages::pairs::load_refiner_examples;
+
+use super::run_args::{InputArgs, RunArgs};
+
+/// Train the refiner (LiDiff's 6× upsampling network) on coarse completions and ground truth.
+///
+/// Reads every coarse completion (/completion/points of a `complete --no-refine` output, or
+/// /completion/coarse of a refined one) with the /velodyne/points scan and /ground_truth/points
+/// cloud of the same timestamp, i.e. `complete` outputs of `map` outputs, so the data is made by
+/// the existing stages. The loss is the Chamfer distance between the refined scene (6 bounded
+/// offsets per coarse point) and the ground truth; Adam with warm-up and cosine decay, z-rotation,
+/// flip and scale augmentations. Checkpoints, --resume, the loss CSV and plot work as in `train`.
+///
+/// Example: lidar-mcap train-refiner sim-1-completed.mcap sim-2-completed.mcap -o refiner.safetensors --steps 2000
+#[derive(Debug, Args)]
+pub struct TrainRefinerArgs {
+    /// `complete` outputs (with scans, ground truth and coarse completions).
+    #[command(flatten)]
+    pub inputs: InputArgs,
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Refiner preset: tiny (tests), lite (beside the lite diffusion model), lidiff.
+    #[arg(long, default_value = "lite")]
+    pub preset: String,
+    /// Largest offset of a refined point from its coarse point, per axis, metres (tanh bound).
+    #[arg(long)]
+    pub offset_bound: Option<f32>,
+    /// Train LiDiff's plain refiner, which sees only the coarse completion (no scan offsets).
+    #[arg(long)]
+    pub no_scan_context: bool,
+    /// Topic of the coarse completions. Default: /completion/coarse where a file has it, else
+    /// /completion/points.
+    #[arg(long)]
+    pub coarse_topic: Option<String>,
+    #[arg(long, default_value = SCAN_POINTS)]
+    pub scan_topic: String,
+    #[arg(long, default_value = GROUND_TRUTH_POINTS)]
+    pub ground_truth_topic: String,
+}
+
+pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
+    let mut config = RefinerConfig::preset(&a.preset)?;
+    if let Some(bound) = a.offset_bound {
+        config.offset_bound = bound;
+    }
+    config.scan_context = !a.no_scan_context;
+    config.validate()?;
+    let files = a.inputs.files()?;
+    let mut examples = Vec::new();
+    let load = super::progress::bar(files.len(), "loading", "files");
+    for path in &files {
+        let coarse_topic = match &a.coarse_topic {
+            Some(topic) => topic.clone(),
+            None => coarse_topic_of(path),
+        };
+        let left = load_refiner_examples(
+            path,
+            &coarse_topic,
+            &a.scan_topic,
+            &a.ground_truth_topic,
+            &config,
+            &mut examples,
+        )
+        .with_context(|| format!("reading refiner examples from {}", path.display()))?;
+        if left > 0 {
+            eprintln!(
+                "{}: {left} completions have no scan or ground truth and are not used",
+                path.display()
+            );
+        }
+        load.inc(1);
+    }
+    load.finish_and_clear();
+    let (run, artifacts) = a.run.resolve(RunConfig::refiner(2000), "loss");
+    let options = RefinerTrainOptions { run, artifacts };
+    let steps = options.run.steps;
+    eprintln!(
+        "training refiner preset {} on {} completions from {} files for {steps} steps",
+        config.preset,
+        examples.len(),
+        files.len()
+    );
+    let mut bar = super::progress::TrainingBar::new(steps, "train-refiner", 25);
+    let summary = train_refiner(&config, &examples, &options, &mut |row| {
+        let detail = format!(
+            "(→gt {:.4}, gt→ {:.4}) lr {:.1e} {:.2} s/step",
+            row.to_ground_truth, row.from_ground_truth, row.learning_rate, row.seconds
+        );
+        bar.update(row.step, "CD", row.chamfer, &detail);
+    })?;
+    bar.finish();
+    eprintln!(
+        "trained refiner steps {}..{}: CD {:.4} → {:.4} m, {:.2} s/step, {:.0} s in total; wrote {}",
+        summary.first_step,
+        summary.final_step,
+        summary.initial_chamfer,
+        summary.final_chamfer,
+        summary.seconds_per_step,
+        summary.seconds,
+        options.artifacts.output.display()
+    );
+    Ok(())
+}
+
+/// The coarse completions of a `complete` output: /completion/coarse when it was refined.
+fn coarse_topic_of(path: &std::path::Path) -> String {
+    use lidar_mcap::mcap_io::topics::COMPLETION_COARSE_POINTS;
+    let refined = lidar_mcap::stages::info::summarize(path)
+        .map(|s| {
+            s.channels
+                .iter()
+                .any(|c| c.topic == COMPLETION_COARSE_POINTS)
+        })
+        .unwrap_or(false);
+    if refined {
+        COMPLETION_COARSE_POINTS
+    } else {
+        COMPLETION_POINTS
+    }
+    .to_string()
+}

@@ -1,0 +1,121 @@
+//! Behaviour pinned across restructurings: the same inputs and seeds give byte-identical files.
+//! The hashes were recorded with the binary of commit e4aa659, before the training code moved
+//! into `model::training` and every output went through `atomic::AtomicFile`; a change here
+//! is a change of behaviour and must be deliberate.
+
+use sha2::{Digest, Sha256};
+
+use crate::util::*;
+
+fn sha256(path: &std::path::Path) -> String {
+    Sha256::digest(std::fs::read(path).unwrap())
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+#[test]
+fn simulate_ingest_map_and_unrefined_complete_give_the_recorded_bytes() {
+    let dir = tempdir();
+    let d = |name: &str| dir.path().join(name);
+    let sim = d("sim");
+    run_ok(&[
+        "simulate",
+        s(&sim),
+        "--layout",
+        "semantickitti",
+        "--sequence",
+        "00",
+        "--frames",
+        "3",
+        "--azimuth-steps",
+        "360",
+        "--seed",
+        "5",
+    ]);
+    let seq = sim.join("sequences/00");
+    for (file, hash) in [
+        (
+            "calib.txt",
+            "1bb615b4535ac73053be176ac1650fcfe7678ae8225d8999e5a822aa71655682",
+        ),
+        (
+            "labels/000001.label",
+            "2bbf6e8ef1ae18ac4a704c087620870901a3acc97ff656dfd0dea1af1ea8ad24",
+        ),
+        (
+            "poses.txt",
+            "a835d8ed015ef03e91ee8b03bf66148116ce6f86a0aacbbd90d8cfe5e8d5aa85",
+        ),
+        (
+            "times.txt",
+            "a6e9da312821de462a665ffb78af6ae8152260e33885919e1c50c38235283c86",
+        ),
+        (
+            "velodyne/000000.bin",
+            "2f711e83dedd934e18cbb4a1971a064307222201c58551ad17b2fd295fc5d2a6",
+        ),
+        (
+            "velodyne/000002.bin",
+            "a7d28539e565d2c0e9f1c663cf73958c842dffbd681dfa235fb231500108300e",
+        ),
+    ] {
+        assert_eq!(sha256(&seq.join(file)), hash, "simulate: {file}");
+    }
+    let sk = fixtures().join("semantickitti-sim");
+    let k360 = fixtures().join("kitti360-sim");
+    run_ok(&[
+        "ingest",
+        "semantickitti",
+        s(&sk),
+        "--sequence",
+        "00",
+        "-o",
+        s(&d("sk.mcap")),
+    ]);
+    run_ok(&[
+        "ingest",
+        "kitti360",
+        s(&k360),
+        "--sequence",
+        "0000",
+        "-o",
+        s(&d("k360.mcap")),
+    ]);
+    run_ok(&["map", s(&d("sk.mcap")), s(&d("sk-map.mcap"))]);
+    run_ok(&["map", s(&d("k360.mcap")), s(&d("k360-map.mcap"))]);
+    run_ok(&[
+        "complete",
+        s(&d("sk-map.mcap")),
+        s(&d("sk-c1.mcap")),
+        "--steps",
+        "1",
+        "--seed",
+        "3",
+        "--no-refine",
+    ]);
+    for (file, hash) in [
+        (
+            "sk.mcap",
+            "2383a504088d6f67458699e3128dddf608b0a8bacad1b5dee21013e16efdcb42",
+        ),
+        (
+            "k360.mcap",
+            "e990c91a71743d4790fc043da3556cdfbc0978f3c4d903eeb30331d8bb5bb75a",
+        ),
+        (
+            "sk-map.mcap",
+            "ac2346ca4e1947291b46e348766fa7bb1abf94d40cda365505109b9af1b31f7b",
+        ),
+        (
+            "k360-map.mcap",
+            "07be4c14a2de36459b8bf82791329dcb26188c3fa9bfb9ff1c85cad7e00a6429",
+        ),
+        (
+            "sk-c1.mcap",
+            "eefc928930a27aec03f46f8b32e333c542fb78cd563e77079c8983cf1c7a0beb",
+        ),
+    ] {
+        assert_eq!(sha256(&d(file)), hash, "{file}");
+    }
+}

@@ -106,17 +106,17 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         record_timing: a.record_timing,
         ..Default::default()
     };
-    let total = super::progress::messages_on(&a.input, &options.topic);
-    let pb = super::progress::bar(total, "complete", "scans");
+    let pb = super::progress::bar(0, "complete", "scans");
     let summary = run_complete(
         &a.input,
         &a.output,
         &model,
         refiner.as_ref(),
         &options,
-        &mut |done, secs| {
-            pb.set_position(done as u64);
-            pb.set_message(format!("{secs:.2} s/scan"));
+        &mut |p| {
+            pb.set_length(p.total.max(p.done) as u64);
+            pb.set_position(p.done as u64);
+            pb.set_message(format!("{:.2} s/scan", p.seconds));
         },
     )
     .with_context(|| {

@@ -8,6 +8,7 @@ mod eval;
 mod info;
 mod ingest;
 mod map;
+mod plot_log;
 mod progress;
 mod run_args;
 mod simulate;
@@ -57,6 +58,8 @@ pub enum Command {
     Complete(complete::CompleteArgs),
     /// Distil a teacher into a few-step student (ScoreLiDAR), with an optional MCAP trace.
     Distill(distill::DistillArgs),
+    /// Redraw the loss plot of a training log (train, distill, train-refiner).
+    PlotLog(plot_log::PlotLogArgs),
     /// Evaluate completions against ground truth: CD, JSD, EMD, IoU, precision/recall/F-score.
     Eval(eval::EvalArgs),
     /// Metrics between two KITTI .bin clouds (prediction, ground truth).
@@ -77,6 +80,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::TrainRefiner(args) => train_refiner::run(args),
         Command::Complete(args) => complete::run(args),
         Command::Distill(args) => distill::run(args),
+        Command::PlotLog(args) => plot_log::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Metrics(args) => eval::run_metrics(args),
         Command::View(args) => view::run(args),

@@ -222,14 +222,35 @@ pub fn copy_record(out: &mut super::McapOutput, record: &Record<'static>) -> Res
 /// Schema and channel ids used by an input, from its summary when it has one; stages allocate
 /// their new ids above these so nothing collides with records copied later.
 pub fn max_ids(path: &Path) -> Result<(u16, u16)> {
-    let summary = read_summary(path)?;
-    Ok(match summary {
+    Ok(ids_above(read_summary(path)?.as_ref()))
+}
+
+/// [`max_ids`] of a summary already read.
+pub fn ids_above(summary: Option<&mcap::Summary>) -> (u16, u16) {
+    match summary {
         Some(s) => (
             s.schemas.keys().copied().max().unwrap_or(0),
             s.channels.keys().copied().max().unwrap_or(0),
         ),
         None => (0x7F00, 0x7F00),
-    })
+    }
+}
+
+/// Messages on `topic` according to a summary's statistics (0 without them).
+pub fn messages_on(summary: Option<&mcap::Summary>, topic: &str) -> u64 {
+    let Some(s) = summary else { return 0 };
+    let Some(stats) = &s.stats else { return 0 };
+    s.channels
+        .values()
+        .filter(|c| c.topic == topic)
+        .map(|c| {
+            stats
+                .channel_message_counts
+                .get(&c.id)
+                .copied()
+                .unwrap_or(0)
+        })
+        .sum()
 }
 
 /// The summary section (no chunk is read), if the file has one.

@@ -14,6 +14,7 @@ use sha2::{Digest, Sha256};
 use crate::cloud::Cloud;
 use crate::error::{Error, Result};
 use crate::mcap_io::pointcloud::decode_cloud;
+use crate::mcap_io::read::{messages_on, read_summary};
 use crate::mcap_io::topics::{
     COMPLETION_COARSE_POINTS, COMPLETION_METADATA, COMPLETION_POINTS, LIDAR_FRAME,
     POINT_CLOUD_SCHEMA, SCAN_POINTS,
@@ -156,6 +157,17 @@ impl Default for CompleteOptions {
     }
 }
 
+/// Reported after every completed scan.
+#[derive(Debug, Clone, Copy)]
+pub struct ScanProgress {
+    /// Scans completed so far.
+    pub done: usize,
+    /// Scans on the topic according to the input's summary (0 if unknown).
+    pub total: usize,
+    /// Wall-clock seconds of this scan.
+    pub seconds: f64,
+}
+
 /// What the stage did.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct CompleteSummary {
@@ -176,7 +188,7 @@ pub fn run_complete(
     model: &NamedModel,
     refiner: Option<&NamedRefiner>,
     options: &CompleteOptions,
-    on_scan: &mut dyn FnMut(usize, f64),
+    on_scan: &mut dyn FnMut(ScanProgress),
 ) -> Result<CompleteSummary> {
     let start = Instant::now();
     let sampling = model.model.sample_options(
@@ -187,7 +199,14 @@ pub fn run_complete(
     )?;
     let timesteps = sampling.timesteps.clone();
     let steps = timesteps.len();
-    let mut out = StageOutput::create(input, output, &options.mcap)?;
+    // The input is opened twice: once here for its summary (new ids above the input's, the scan
+    // count), once for the streaming pass.
+    let summary = read_summary(input)?;
+    let mut total = messages_on(summary.as_ref(), &options.topic) as usize;
+    if let Some(limit) = options.limit {
+        total = total.min(limit);
+    }
+    let mut out = StageOutput::create_after(summary.as_ref(), output, &options.mcap)?;
     let channel = out.add_foxglove_channel::<PointCloud>(COMPLETION_POINTS)?;
     let coarse_channel = match refiner {
         Some(_) => Some(out.add_foxglove_channel::<PointCloud>(COMPLETION_COARSE_POINTS)?),
@@ -280,7 +299,11 @@ pub fn run_complete(
         let secs = t0.elapsed().as_secs_f64();
         per_scan.push(secs);
         scans += 1;
-        on_scan(scans, secs);
+        on_scan(ScanProgress {
+            done: scans,
+            total,
+            seconds: secs,
+        });
         Ok(())
     })?;
     if !seen_topic {

@@ -7,7 +7,7 @@ use std::path::Path;
 use mcap::records::MessageHeader;
 
 use crate::error::Result;
-use crate::mcap_io::read::max_ids;
+use crate::mcap_io::read::{ids_above, read_summary};
 use crate::mcap_io::{InputEvent, McapInput, McapOptions, McapOutput, copy_record};
 
 /// The output side of a stage: the input's records plus new channels.
@@ -20,7 +20,17 @@ pub struct StageOutput {
 impl StageOutput {
     /// Creates the output for a stage reading `input`.
     pub fn create(input: &Path, output: &Path, options: &McapOptions) -> Result<Self> {
-        let (max_schema, max_channel) = max_ids(input)?;
+        Self::create_after(read_summary(input)?.as_ref(), output, options)
+    }
+
+    /// Creates the output for a stage whose input has the summary `summary` (already read by
+    /// the caller, so the input is not opened again for it).
+    pub fn create_after(
+        summary: Option<&mcap::Summary>,
+        output: &Path,
+        options: &McapOptions,
+    ) -> Result<Self> {
+        let (max_schema, max_channel) = ids_above(summary);
         Ok(Self {
             out: McapOutput::create(output, options)?,
             next_schema_id: max_schema.saturating_add(1),

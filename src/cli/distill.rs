@@ -3,11 +3,10 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use lidar_mcap::mcap_io::topics::{GROUND_TRUTH_POINTS, SCAN_POINTS};
 use lidar_mcap::model::{DistillConfig, Distiller, KeypointMode, ModelConfig};
 use lidar_mcap::stages::distill::{TraceOptions, run_distill};
 
-use super::run_args::{InputArgs, RunArgs};
+use super::run_args::{InputArgs, RunArgs, TopicArgs};
 
 /// Distil a teacher into a few-step student (ScoreLiDAR: variational score distillation plus
 /// the structural loss).
@@ -35,6 +34,8 @@ pub struct DistillArgs {
     /// this scale), seed, checkpoints, resume, logs.
     #[command(flatten)]
     pub run: RunArgs,
+    #[command(flatten)]
+    pub topics: TopicArgs,
     /// λ_scene.
     #[arg(long, default_value_t = 0.5)]
     pub scene_weight: f32,
@@ -78,8 +79,8 @@ pub fn run(a: DistillArgs) -> anyhow::Result<()> {
         .config;
     let pairs = super::train::load_pairs(
         &a.inputs.files()?,
-        SCAN_POINTS,
-        GROUND_TRUTH_POINTS,
+        &a.topics.scan_topic,
+        &a.topics.ground_truth_topic,
         &teacher_config,
     )?;
     let defaults = DistillConfig::new(200, PathBuf::new());

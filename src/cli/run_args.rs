@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
+use lidar_mcap::mcap_io::topics::{GROUND_TRUTH_POINTS, SCAN_POINTS};
 use lidar_mcap::model::{Artifacts, RunConfig};
 
 /// Inputs, output, run length and logs of a training command.
@@ -80,4 +81,15 @@ impl InputArgs {
         anyhow::ensure!(!files.is_empty(), "no input MCAP files given");
         Ok(files)
     }
+}
+
+/// The topics a training command reads its scans and ground truth from.
+#[derive(Debug, Args)]
+pub struct TopicArgs {
+    /// Topic of the input scans.
+    #[arg(long, default_value = SCAN_POINTS)]
+    pub scan_topic: String,
+    /// Topic of the ground truth.
+    #[arg(long, default_value = GROUND_TRUTH_POINTS)]
+    pub ground_truth_topic: String,
 }

@@ -1,11 +1,10 @@
 use anyhow::Context;
 use clap::Args;
 
-use lidar_mcap::mcap_io::topics::{GROUND_TRUTH_POINTS, SCAN_POINTS};
 use lidar_mcap::model::{ModelConfig, RunConfig, TrainOptions, TrainingPair, train};
 use lidar_mcap::stages::pairs::load_training_pairs;
 
-use super::run_args::{InputArgs, RunArgs};
+use super::run_args::{InputArgs, RunArgs, TopicArgs};
 
 /// Train the diffusion teacher (LiDiff-style sparse-voxel UNet) on scans and their ground truth.
 ///
@@ -26,12 +25,8 @@ pub struct TrainArgs {
     /// Model preset: tiny (tests), lite (CPU default), lidiff (paper scale).
     #[arg(long, default_value = "lite")]
     pub preset: String,
-    /// Topic of the input scans.
-    #[arg(long, default_value = SCAN_POINTS)]
-    pub scan_topic: String,
-    /// Topic of the ground truth.
-    #[arg(long, default_value = GROUND_TRUTH_POINTS)]
-    pub ground_truth_topic: String,
+    #[command(flatten)]
+    pub topics: TopicArgs,
 }
 
 /// Scan / ground-truth pairs of every file, cropped to `config`'s model, with a progress bar.
@@ -67,7 +62,12 @@ pub fn load_pairs(
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     let config = ModelConfig::preset(&a.preset)?;
     let files = a.inputs.files()?;
-    let pairs = load_pairs(&files, &a.scan_topic, &a.ground_truth_topic, &config)?;
+    let pairs = load_pairs(
+        &files,
+        &a.topics.scan_topic,
+        &a.topics.ground_truth_topic,
+        &config,
+    )?;
     let (run, artifacts) = a.run.resolve(RunConfig::teacher(4000), "loss");
     let options = TrainOptions { run, artifacts };
     let steps = options.run.steps;

@@ -1,11 +1,11 @@
 use anyhow::Context;
 use clap::Args;
 
-use lidar_mcap::mcap_io::topics::{COMPLETION_POINTS, GROUND_TRUTH_POINTS, SCAN_POINTS};
+use lidar_mcap::mcap_io::topics::COMPLETION_POINTS;
 use lidar_mcap::model::{RefinerConfig, RefinerTrainOptions, RunConfig, train_refiner};
 use lidar_mcap::stages::pairs::load_refiner_examples;
 
-use super::run_args::{InputArgs, RunArgs};
+use super::run_args::{InputArgs, RunArgs, TopicArgs};
 
 /// Train the refiner (LiDiff's 6× upsampling network) on coarse completions and ground truth.
 ///
@@ -37,10 +37,8 @@ pub struct TrainRefinerArgs {
     /// /completion/points.
     #[arg(long)]
     pub coarse_topic: Option<String>,
-    #[arg(long, default_value = SCAN_POINTS)]
-    pub scan_topic: String,
-    #[arg(long, default_value = GROUND_TRUTH_POINTS)]
-    pub ground_truth_topic: String,
+    #[command(flatten)]
+    pub topics: TopicArgs,
 }
 
 pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
@@ -61,8 +59,8 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
         let left = load_refiner_examples(
             path,
             &coarse_topic,
-            &a.scan_topic,
-            &a.ground_truth_topic,
+            &a.topics.scan_topic,
+            &a.topics.ground_truth_topic,
             &config,
             &mut examples,
         )

@@ -20,7 +20,7 @@ pub struct PlotLogArgs {
 }
 
 pub fn run(a: PlotLogArgs) -> anyhow::Result<()> {
-    let rows = lidar_mcap::model::training::plot_log(&a.log, &a.output)
+    let rows = lidar_mcap::model::training::plot::plot_log(&a.log, &a.output)
         .with_context(|| format!("plotting {}", a.log.display()))?;
     eprintln!(
         "drew {rows} steps of {} to {}",

@@ -228,6 +228,10 @@ auxiliary_timestep,student_timestep,keypoints,seconds";
         self.step
     }
 
+    fn seconds(&self) -> f64 {
+        self.seconds
+    }
+
     fn headline(&self) -> f64 {
         self.total_student
     }

@@ -60,6 +60,10 @@ impl LossRow for RefinerLoss {
         self.step
     }
 
+    fn seconds(&self) -> f64 {
+        self.seconds
+    }
+
     fn headline(&self) -> f64 {
         self.chamfer
     }
@@ -265,17 +269,13 @@ pub fn train_refiner(
             log.checkpointed()?;
         }
     }
-    let run = log.this_run();
-    let tenth = (run.len() / 10).max(1);
-    let mean =
-        |rows: &[RefinerLoss]| rows.iter().map(|r| r.chamfer).sum::<f64>() / rows.len() as f64;
-    let seconds: Vec<f64> = run.iter().map(|r| r.seconds).collect();
+    let (initial_chamfer, final_chamfer) = log.loss_trend();
     Ok(RefinerSummary {
         first_step,
         final_step: opts.run.steps,
-        initial_chamfer: mean(&run[..tenth]),
-        final_chamfer: mean(&run[run.len() - tenth..]),
-        seconds_per_step: crate::bench::median(&seconds),
+        initial_chamfer,
+        final_chamfer,
+        seconds_per_step: log.median_step_seconds(),
         seconds: log.seconds(),
     })
 }

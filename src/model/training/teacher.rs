@@ -207,6 +207,10 @@ impl LossRow for TeacherLoss {
         self.step
     }
 
+    fn seconds(&self) -> f64 {
+        self.seconds
+    }
+
     fn headline(&self) -> f64 {
         self.loss
     }
@@ -319,16 +323,13 @@ pub fn train(
             log.checkpointed()?;
         }
     }
-    let losses: Vec<f64> = log.this_run().iter().map(|r| r.loss).collect();
-    let step_seconds: Vec<f64> = log.this_run().iter().map(|r| r.seconds).collect();
-    let tenth = (losses.len() / 10).max(1);
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (initial_loss, final_loss) = log.loss_trend();
     Ok(TrainSummary {
         first_step,
         final_step: opts.run.steps,
-        initial_loss: mean(&losses[..tenth]),
-        final_loss: mean(&losses[losses.len() - tenth..]),
-        seconds_per_step: crate::bench::median(&step_seconds),
+        initial_loss,
+        final_loss,
+        seconds_per_step: log.median_step_seconds(),
         seconds: log.seconds(),
         checkpoint: opts.artifacts.output.clone(),
     })

@@ -110,11 +110,6 @@ impl Named<RefinerModel> {
     pub fn embedded() -> Result<Option<Self>> {
         Self::from_embedded(default_model::DEFAULT_REFINER)
     }
-
-    /// The name of the embedded refiner, without loading it.
-    pub fn embedded_name() -> Option<&'static str> {
-        default_model::DEFAULT_REFINER.map(|(name, _, _)| name)
-    }
 }
 
 fn hex_sha256(bytes: &[u8]) -> String {
@@ -197,8 +192,7 @@ pub fn run_complete(
         options.seed,
         options.solver,
     )?;
-    let timesteps = sampling.timesteps.clone();
-    let steps = timesteps.len();
+    let steps = sampling.timesteps.len();
     // The input is opened twice: once here for its summary (new ids above the input's, the scan
     // count), once for the streaming pass.
     let summary = read_summary(input)?;
@@ -208,8 +202,12 @@ pub fn run_complete(
     }
     let mut out = StageOutput::create_after(summary.as_ref(), output, &options.mcap)?;
     let channel = out.add_foxglove_channel::<PointCloud>(COMPLETION_POINTS)?;
-    let coarse_channel = match refiner {
-        Some(_) => Some(out.add_foxglove_channel::<PointCloud>(COMPLETION_COARSE_POINTS)?),
+    // The refiner with the channel its coarse input goes to.
+    let refining = match refiner {
+        Some(r) => Some((
+            r,
+            out.add_foxglove_channel::<PointCloud>(COMPLETION_COARSE_POINTS)?,
+        )),
         None => None,
     };
     let mut scans = 0usize;
@@ -272,8 +270,8 @@ pub fn run_complete(
                 },
             )
         };
-        let completed = match (refiner, coarse_channel) {
-            (Some(refiner), Some(coarse_channel)) => {
+        let completed = match refining {
+            Some((refiner, coarse_channel)) => {
                 let t_refine = Instant::now();
                 let refined = refiner
                     .model
@@ -293,7 +291,7 @@ pub fn run_complete(
                 )?;
                 refined
             }
-            _ => completed,
+            None => completed,
         };
         out.write_proto(channel, scans as u32, header.log_time, &encode(completed))?;
         let secs = t0.elapsed().as_secs_f64();
@@ -323,7 +321,8 @@ pub fn run_complete(
     meta.insert("steps".into(), steps.to_string());
     meta.insert(
         "timesteps".into(),
-        timesteps
+        sampling
+            .timesteps
             .iter()
             .map(|t| t.to_string())
             .collect::<Vec<_>>()

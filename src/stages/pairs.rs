@@ -166,9 +166,10 @@ pub fn load_training_pairs(
 
 /// Refiner training examples of a `complete` output: each coarse completion (`coarse_topic`)
 /// with the scan (`scan_topic`) and ground truth (`ground_truth_topic`) of the same timestamp,
-/// the scan and ground truth cropped to the refiner's range. Two streaming passes (completion
-/// with ground truth, then scan with ground truth), joined by timestamp. Returns the number of
-/// completions left without a scan or ground truth.
+/// the scan and ground truth cropped to the refiner's range. One streaming pass: completions are
+/// paired with their ground truth as [`for_each_pair`] does, and scans wait by timestamp for
+/// their pair (or a pair for its scan). Returns the number of completions left without a scan or
+/// ground truth.
 pub fn load_refiner_examples(
     input: &Path,
     coarse_topic: &str,
@@ -177,37 +178,59 @@ pub fn load_refiner_examples(
     config: &crate::model::RefinerConfig,
     examples: &mut Vec<crate::model::RefinerExample>,
 ) -> Result<usize> {
-    let mut by_time = BTreeMap::new();
-    let unpaired = for_each_pair(input, coarse_topic, ground_truth_topic, |pair| {
-        by_time.insert(
-            pair.timestamp_nanos,
-            (
-                pair.first.points,
-                config.crop_ground_truth(&pair.second.points),
-            ),
-        );
-        Ok(())
-    })?;
-    let mut left = unpaired.first_only.len();
-    let mut found = 0usize;
-    for_each_pair(input, scan_topic, ground_truth_topic, |pair| {
-        if let Some((coarse, ground_truth)) = by_time.remove(&pair.timestamp_nanos) {
-            found += 1;
-            examples.push(crate::model::RefinerExample {
-                coarse,
-                scan: config.crop_scan(&pair.first.points),
-                ground_truth,
-            });
+    let before = examples.len();
+    let mut pairer = TopicPairer::new(coarse_topic, ground_truth_topic);
+    let mut scans = BTreeMap::new();
+    let mut waiting = BTreeMap::new();
+    let mut seen_scans = 0usize;
+    for_each_event(input, |event| {
+        if let InputEvent::Message { channel, data, .. } = &event
+            && channel.topic == scan_topic
+        {
+            check_schema(channel)?;
+            let scan = decode_cloud(data, &format!("{scan_topic} message {seen_scans}"))?;
+            seen_scans += 1;
+            let cropped = config.crop_scan(&scan.cloud.points);
+            match waiting.remove(&scan.timestamp_nanos) {
+                Some(pair) => examples.push(refiner_example(pair, cropped, config)),
+                None => {
+                    scans.insert(scan.timestamp_nanos, cropped);
+                }
+            }
+            return Ok(());
+        }
+        if let Some(pair) = pairer.offer(&event)? {
+            match scans.remove(&pair.timestamp_nanos) {
+                Some(scan) => examples.push(refiner_example(pair, scan, config)),
+                None => {
+                    waiting.insert(pair.timestamp_nanos, pair);
+                }
+            }
         }
         Ok(())
     })?;
-    left += by_time.len();
-    if found == 0 {
+    let unpaired = pairer.finish()?;
+    if seen_scans == 0 {
+        return Err(Error::invalid(format!("no messages on {scan_topic}")));
+    }
+    if examples.len() == before {
         return Err(Error::invalid(format!(
             "{}: no {coarse_topic} message has a {scan_topic} scan and {ground_truth_topic} \
              with its timestamp (is it a `complete` output of a `map` output?)",
             input.display()
         )));
     }
-    Ok(left)
+    Ok(unpaired.first_only.len() + waiting.len())
+}
+
+fn refiner_example(
+    pair: CloudPair,
+    scan: Vec<crate::geometry::Point>,
+    config: &crate::model::RefinerConfig,
+) -> crate::model::RefinerExample {
+    crate::model::RefinerExample {
+        coarse: pair.first.points,
+        scan,
+        ground_truth: config.crop_ground_truth(&pair.second.points),
+    }
 }

@@ -46,13 +46,13 @@ run() {
     "$B" complete "$held" "$out" --model "$model" --steps "$steps" --cfg "$cfg" \
       --limit "$N" --record-timing --seed 0 "${refine[@]}" 2> "$work/$name.$i.log"
     "$B" info "$out" --json > "$work/$name.$i.info.json"
-    "$B" eval "$out" --json --max-frames "$N" > "$work/$name.$i.eval.json" 2>> "$work/$name.$i.log"
+    "$B" eval "$out" --json --max-scans "$N" > "$work/$name.$i.eval.json" 2>> "$work/$name.$i.log"
     if [[ $REFINER != none ]]; then
-      "$B" eval "$out" --prediction /completion/coarse --json --max-frames "$N" \
+      "$B" eval "$out" --prediction /completion/coarse --json --max-scans "$N" \
         > "$work/$name.$i.coarse.eval.json" 2>> "$work/$name.$i.log"
     fi
     if [[ ! -f "$work/raw.$i.eval.json" ]]; then
-      "$B" eval "$out" --prediction /velodyne/points --json --max-frames "$N" \
+      "$B" eval "$out" --prediction /velodyne/points --json --max-scans "$N" \
         > "$work/raw.$i.eval.json" 2>> "$work/$name.$i.log"
     fi
     rm -f "$out"

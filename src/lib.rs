@@ -24,7 +24,9 @@ pub mod map;
 pub mod mcap_io;
 pub mod metrics;
 pub mod model;
+pub mod runs;
 pub mod sim;
+pub mod spatial;
 pub mod stages;
 
 pub use error::{Error, Result};

@@ -12,8 +12,9 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
 use crate::dataset::{FrameRange, Kitti360Sequence, ReadOptions, SemanticKittiSequence, Sequence};
+use crate::mcap_io::pairing::{PosedScan, ScanPairer};
+use crate::mcap_io::topics::SCAN_POINTS;
 use crate::mcap_io::{McapInput, McapOptions};
-use crate::stages::scans::{PosedScan, ScanPairer};
 
 create_exception!(
     lidar_mcap,
@@ -142,7 +143,7 @@ impl ScanIterator {
 
 /// Iterates over the scans (PointCloud + matching /tf pose) of an MCAP file.
 #[pyfunction]
-#[pyo3(signature = (path, topic = "/velodyne/points"))]
+#[pyo3(signature = (path, topic = SCAN_POINTS))]
 fn read_scans(path: PathBuf, topic: &str) -> PyResult<ScanIterator> {
     let input = McapInput::open(&path).map_err(py_err)?;
     Ok(ScanIterator {
@@ -324,7 +325,7 @@ fn evaluate(
         ..Default::default()
     };
     let frame = py
-        .detach(|| crate::metrics::evaluate_frame(&a, &b, &config))
+        .detach(|| crate::metrics::evaluate_scan(&a, &b, &config))
         .map_err(py_err)?;
     let json = serde_json::Value::Object(frame.to_json()).to_string();
     Ok(py.import("json")?.call_method1("loads", (json,))?.unbind())

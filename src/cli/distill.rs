@@ -3,10 +3,10 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use lidar_mcap::model::{DistillConfig, Distiller, KeypointMode, ModelConfig};
-use lidar_mcap::stages::distill::{TraceOptions, run_distill};
+use lidar_mcap::model::{DistillConfig, Distiller, KeypointMode, ModelConfig, RunOptions};
+use lidar_mcap::runs::{TraceOptions, run_distill};
 
-use super::run_args::{InputArgs, RunArgs, TopicArgs};
+use super::run_args::RunArgs;
 
 /// Distil a teacher into a few-step student (ScoreLiDAR: variational score distillation plus
 /// the structural loss).
@@ -23,9 +23,6 @@ use super::run_args::{InputArgs, RunArgs, TopicArgs};
 /// Example: lidar-mcap distill --teacher models/lite-teacher.safetensors sim-1-map.mcap -o student.safetensors --steps 200 --learning-rate 3e-3 --trace trace.mcap
 #[derive(Debug, Args)]
 pub struct DistillArgs {
-    /// MCAP files with scans and ground truth (outputs of `lidar-mcap map`).
-    #[command(flatten)]
-    pub inputs: InputArgs,
     /// The teacher checkpoint.
     #[arg(long)]
     pub teacher: PathBuf,
@@ -34,8 +31,6 @@ pub struct DistillArgs {
     /// this scale), seed, checkpoints, resume, logs.
     #[command(flatten)]
     pub run: RunArgs,
-    #[command(flatten)]
-    pub topics: TopicArgs,
     /// λ_scene.
     #[arg(long, default_value_t = 0.5)]
     pub scene_weight: f32,
@@ -78,13 +73,13 @@ pub fn run(a: DistillArgs) -> anyhow::Result<()> {
         .with_context(|| format!("reading teacher {}", a.teacher.display()))?
         .config;
     let pairs = super::train::load_pairs(
-        &a.inputs.files()?,
-        &a.topics.scan_topic,
-        &a.topics.ground_truth_topic,
+        &a.run.inputs.files()?,
+        &a.run.topics.scan_topic,
+        &a.run.topics.ground_truth_topic,
         &teacher_config,
     )?;
     let defaults = DistillConfig::new(200, PathBuf::new());
-    let (run, artifacts) = a.run.resolve(defaults.run.clone(), "distill");
+    let RunOptions { run, artifacts } = a.run.resolve(defaults.run.clone(), "distill");
     let steps = run.steps;
     let output = artifacts.output.clone();
     let mut config = DistillConfig {

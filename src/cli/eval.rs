@@ -2,9 +2,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use clap::Args;
+use lidar_mcap::mcap_io::records::{CompletionRecord, MetadataRecord};
 
 use lidar_mcap::mcap_io::topics::{COMPLETION_POINTS, GROUND_TRUTH_POINTS};
-use lidar_mcap::metrics::{MetricsConfig, RunPoint, evaluate_frame, plot_runs};
+use lidar_mcap::metrics::{MetricsConfig, RunPoint, evaluate_scan, plot_runs};
 use lidar_mcap::stages::eval::{EvalOptions, run_eval};
 
 #[derive(Debug, Args)]
@@ -66,24 +67,21 @@ pub struct EvalArgs {
     #[arg(long)]
     pub write: Option<PathBuf>,
     /// Evaluate only the first N scans that have both clouds (e.g. after `complete --limit N`).
-    #[arg(long)]
-    pub max_frames: Option<usize>,
+    #[arg(long, visible_alias = "max-frames")]
+    pub max_scans: Option<usize>,
     #[command(flatten)]
     pub metric: MetricArgs,
 }
 
+/// The run label and median seconds per scan that `complete --record-timing` recorded.
 fn seconds_per_scan(path: &Path) -> Option<(String, f64)> {
-    let meta = lidar_mcap::mcap_io::read::read_metadata(path).ok()?;
+    let meta = lidar_mcap::mcap_io::summary::read_metadata(path).ok()?;
     let m = meta
         .into_iter()
-        .find(|m| m.name == lidar_mcap::mcap_io::topics::COMPLETION_METADATA)?;
-    let secs = m.metadata.get("seconds_per_scan_median")?.parse().ok()?;
-    let label = format!(
-        "{} {} steps",
-        m.metadata.get("role")?,
-        m.metadata.get("steps")?
-    );
-    Some((label, secs))
+        .find(|m| m.name == CompletionRecord::NAME)?;
+    let record = CompletionRecord::from_metadata(&m.metadata).ok()?;
+    let label = format!("{} {} steps", record.role, record.steps);
+    Some((label, record.seconds_per_scan_median?.0))
 }
 
 pub fn run(a: EvalArgs) -> anyhow::Result<()> {
@@ -95,7 +93,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         prediction_topic: a.prediction.clone(),
         ground_truth_topic: a.ground_truth.clone(),
         metrics: a.metric.config(),
-        max_frames: a.max_frames,
+        max_scans: a.max_scans,
     };
     let mut json_out = Vec::new();
     let mut runs = Vec::new();
@@ -110,9 +108,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             .summary()
             .with_context(|| format!("{}: nothing to evaluate", input.display()))?;
         if let Some(csv) = &a.csv {
-            let file = std::fs::File::create(csv)
-                .with_context(|| format!("creating {}", csv.display()))?;
-            metrics.write_csv(std::io::BufWriter::new(file), csv)?;
+            let mut text = Vec::new();
+            metrics.write_csv(&mut text, csv)?;
+            lidar_mcap::atomic::write_file(csv, &text)?;
         }
         if let Some(plot) = &a.plot {
             metrics.plot(plot)?;
@@ -202,7 +200,7 @@ fn load_bin(path: &Path) -> anyhow::Result<Vec<[f32; 3]>> {
 pub fn run_metrics(a: MetricsArgs) -> anyhow::Result<()> {
     let pred = load_bin(&a.prediction)?;
     let gt = load_bin(&a.ground_truth)?;
-    let frame = evaluate_frame(&pred, &gt, &a.metric.config())?;
+    let frame = evaluate_scan(&pred, &gt, &a.metric.config())?;
     if a.json {
         println!("{}", serde_json::Value::Object(frame.to_json()));
     } else {

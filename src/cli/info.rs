@@ -1,7 +1,12 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use lidar_mcap::stages::info::summarize;
+use std::collections::BTreeMap;
+
+use lidar_mcap::mcap_io::records::{
+    CompletionRecord, DatasetRecord, EvalRecord, MapRecord, MetadataRecord, ordered_entries,
+};
+use lidar_mcap::mcap_io::summary::summarize;
 
 #[derive(Debug, Args)]
 pub struct InfoArgs {
@@ -38,9 +43,23 @@ pub fn run(args: InfoArgs) -> anyhow::Result<()> {
     }
     for (name, values) in &s.metadata {
         println!("metadata {name}:");
-        for (k, v) in values {
+        for (k, v) in record_entries(name, values) {
             println!("  {k} = {v}");
         }
     }
     Ok(())
+}
+
+/// A record's entries in the order its struct declares them (the order a reader wants: what
+/// ran, its settings, then its results); other records, or ones that do not parse, in name
+/// order.
+fn record_entries(name: &str, values: &BTreeMap<String, String>) -> Vec<(String, String)> {
+    let ordered = match name {
+        DatasetRecord::NAME => ordered_entries::<DatasetRecord>(values),
+        MapRecord::NAME => ordered_entries::<MapRecord>(values),
+        CompletionRecord::NAME => ordered_entries::<CompletionRecord>(values),
+        EvalRecord::NAME => ordered_entries::<EvalRecord>(values),
+        _ => None,
+    };
+    ordered.unwrap_or_else(|| values.iter().map(|(k, v)| (k.clone(), v.clone())).collect())
 }

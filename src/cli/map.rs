@@ -91,12 +91,14 @@ pub fn run(a: MapArgs) -> anyhow::Result<()> {
         max_points_per_map_message: a.max_map_message_points,
         mcap: McapOptions::default(),
     };
-    let total = super::progress::messages_on(&a.input, &options.topic);
-    let build = super::progress::bar(total, "map pass 1/2 (build)", "scans");
+    let build = super::progress::bar(0, "map pass 1/2 (build)", "scans");
     let mut crop = None;
     let summary = run_map(&a.input, &a.output, &options, &mut |p| match p {
-        MapProgress::Build { scans } => build.set_position(scans as u64),
-        MapProgress::Crop { scans } => {
+        MapProgress::Build { scans, total } => {
+            build.set_length(total as u64);
+            build.set_position(scans as u64)
+        }
+        MapProgress::Crop { scans, total } => {
             if crop.is_none() {
                 build.finish_and_clear();
             }

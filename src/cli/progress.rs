@@ -14,19 +14,6 @@ pub fn bar(total: usize, what: &str, unit: &str) -> ProgressBar {
     pb
 }
 
-/// Messages on `topic` according to the file's summary (0 if unknown: the bar then just counts).
-pub fn messages_on(path: &std::path::Path, topic: &str) -> usize {
-    lidar_mcap::stages::info::summarize(path)
-        .ok()
-        .and_then(|s| {
-            s.channels
-                .iter()
-                .find(|c| c.topic == topic)
-                .map(|c| c.messages as usize)
-        })
-        .unwrap_or(0)
-}
-
 /// Moves a training bar to `step` of `total` with `message`; where the bar is hidden (nohup,
 /// CI), prints the message every `every` steps and at the end instead.
 pub fn report(pb: &ProgressBar, step: usize, total: usize, every: usize, message: &str) {
@@ -54,6 +41,20 @@ impl TrainingBar {
             every,
             smoothed: None,
         }
+    }
+
+    /// Says what is about to be trained ("training preset lite on 360 pairs from 9 files for
+    /// 4000 steps") and opens the bar.
+    pub fn announce(
+        what: &str,
+        run: &str,
+        examples: &str,
+        files: usize,
+        steps: usize,
+        every: usize,
+    ) -> Self {
+        eprintln!("training {run} on {examples} from {files} files for {steps} steps");
+        Self::new(steps, what, every)
     }
 
     /// Step `step` with `name` = `loss`, and `detail` after it.

@@ -6,11 +6,15 @@ use std::path::PathBuf;
 use clap::Args;
 
 use lidar_mcap::mcap_io::topics::{GROUND_TRUTH_POINTS, SCAN_POINTS};
-use lidar_mcap::model::{Artifacts, RunConfig};
+use lidar_mcap::model::{Artifacts, RunConfig, RunOptions};
 
-/// Inputs, output, run length and logs of a training command.
+/// Inputs, topics, output, run length and logs of a training command.
 #[derive(Debug, Args)]
 pub struct RunArgs {
+    #[command(flatten)]
+    pub inputs: InputArgs,
+    #[command(flatten)]
+    pub topics: TopicArgs,
     /// Output weights (.safetensors); the sidecar X.json and the training state go beside it.
     #[arg(short, long)]
     pub output: PathBuf,
@@ -46,7 +50,7 @@ pub struct RunArgs {
 impl RunArgs {
     /// The run configuration over the command's `defaults`, and the artifacts with the logs
     /// named `X.<log>.csv` / `X.<log>.png` unless given.
-    pub fn resolve(&self, defaults: RunConfig, log: &str) -> (RunConfig, Artifacts) {
+    pub fn resolve(&self, defaults: RunConfig, log: &str) -> RunOptions {
         let mut run = defaults;
         run.steps = self.steps.unwrap_or(run.steps);
         run.learning_rate = self.learning_rate.unwrap_or(run.learning_rate);
@@ -60,7 +64,7 @@ impl RunArgs {
             loss_plot: self.loss_plot.clone(),
         }
         .with_default_logs(log);
-        (run, artifacts)
+        RunOptions { run, artifacts }
     }
 }
 

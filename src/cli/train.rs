@@ -1,10 +1,10 @@
 use anyhow::Context;
 use clap::Args;
 
-use lidar_mcap::model::{ModelConfig, RunConfig, TrainOptions, TrainingPair, train};
-use lidar_mcap::stages::pairs::load_training_pairs;
+use lidar_mcap::model::{ModelConfig, Preset, RunConfig, TrainOptions, TrainingPair, train};
+use lidar_mcap::runs::load_training_pairs;
 
-use super::run_args::{InputArgs, RunArgs, TopicArgs};
+use super::run_args::RunArgs;
 
 /// Train the diffusion teacher (LiDiff-style sparse-voxel UNet) on scans and their ground truth.
 ///
@@ -19,14 +19,10 @@ use super::run_args::{InputArgs, RunArgs, TopicArgs};
 #[derive(Debug, Args)]
 pub struct TrainArgs {
     #[command(flatten)]
-    pub inputs: InputArgs,
-    #[command(flatten)]
     pub run: RunArgs,
     /// Model preset: tiny (tests), lite (CPU default), lidiff (paper scale).
     #[arg(long, default_value = "lite")]
-    pub preset: String,
-    #[command(flatten)]
-    pub topics: TopicArgs,
+    pub preset: Preset,
 }
 
 /// Scan / ground-truth pairs of every file, cropped to `config`'s model, with a progress bar.
@@ -60,24 +56,23 @@ pub fn load_pairs(
 }
 
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
-    let config = ModelConfig::preset(&a.preset)?;
-    let files = a.inputs.files()?;
+    let config = ModelConfig::preset(a.preset);
+    let files = a.run.inputs.files()?;
     let pairs = load_pairs(
         &files,
-        &a.topics.scan_topic,
-        &a.topics.ground_truth_topic,
+        &a.run.topics.scan_topic,
+        &a.run.topics.ground_truth_topic,
         &config,
     )?;
-    let (run, artifacts) = a.run.resolve(RunConfig::teacher(4000), "loss");
-    let options = TrainOptions { run, artifacts };
-    let steps = options.run.steps;
-    eprintln!(
-        "training preset {} on {} pairs from {} files for {steps} steps",
-        config.preset,
-        pairs.len(),
+    let options: TrainOptions = a.run.resolve(RunConfig::teacher(4000), "loss");
+    let mut bar = super::progress::TrainingBar::announce(
+        "train",
+        &format!("preset {}", config.preset),
+        &format!("{} pairs", pairs.len()),
         files.len(),
+        options.run.steps,
+        50,
     );
-    let mut bar = super::progress::TrainingBar::new(steps, "train", 50);
     let summary = train(&config, &pairs, &options, &mut |p| {
         let detail = format!(
             "lr {:.1e} {:.2} s/step",

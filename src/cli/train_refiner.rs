@@ -2,10 +2,10 @@ use anyhow::Context;
 use clap::Args;
 
 use lidar_mcap::mcap_io::topics::COMPLETION_POINTS;
-use lidar_mcap::model::{RefinerConfig, RefinerTrainOptions, RunConfig, train_refiner};
-use lidar_mcap::stages::pairs::load_refiner_examples;
+use lidar_mcap::model::{Preset, RefinerConfig, RefinerTrainOptions, RunConfig, train_refiner};
+use lidar_mcap::runs::load_refiner_examples;
 
-use super::run_args::{InputArgs, RunArgs, TopicArgs};
+use super::run_args::RunArgs;
 
 /// Train the refiner (LiDiff's 6× upsampling network) on coarse completions and ground truth.
 ///
@@ -19,14 +19,11 @@ use super::run_args::{InputArgs, RunArgs, TopicArgs};
 /// Example: lidar-mcap train-refiner sim-1-completed.mcap sim-2-completed.mcap -o refiner.safetensors --steps 2000
 #[derive(Debug, Args)]
 pub struct TrainRefinerArgs {
-    /// `complete` outputs (with scans, ground truth and coarse completions).
-    #[command(flatten)]
-    pub inputs: InputArgs,
     #[command(flatten)]
     pub run: RunArgs,
     /// Refiner preset: tiny (tests), lite (beside the lite diffusion model), lidiff.
     #[arg(long, default_value = "lite")]
-    pub preset: String,
+    pub preset: Preset,
     /// Largest offset of a refined point from its coarse point, per axis, metres (tanh bound).
     #[arg(long)]
     pub offset_bound: Option<f32>,
@@ -37,18 +34,16 @@ pub struct TrainRefinerArgs {
     /// /completion/points.
     #[arg(long)]
     pub coarse_topic: Option<String>,
-    #[command(flatten)]
-    pub topics: TopicArgs,
 }
 
 pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
-    let mut config = RefinerConfig::preset(&a.preset)?;
+    let mut config = RefinerConfig::preset(a.preset);
     if let Some(bound) = a.offset_bound {
         config.offset_bound = bound;
     }
     config.scan_context = !a.no_scan_context;
     config.validate()?;
-    let files = a.inputs.files()?;
+    let files = a.run.inputs.files()?;
     let mut examples = Vec::new();
     let load = super::progress::bar(files.len(), "loading", "files");
     for path in &files {
@@ -59,8 +54,8 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
         let left = load_refiner_examples(
             path,
             &coarse_topic,
-            &a.topics.scan_topic,
-            &a.topics.ground_truth_topic,
+            &a.run.topics.scan_topic,
+            &a.run.topics.ground_truth_topic,
             &config,
             &mut examples,
         )
@@ -74,16 +69,15 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
         load.inc(1);
     }
     load.finish_and_clear();
-    let (run, artifacts) = a.run.resolve(RunConfig::refiner(2000), "loss");
-    let options = RefinerTrainOptions { run, artifacts };
-    let steps = options.run.steps;
-    eprintln!(
-        "training refiner preset {} on {} completions from {} files for {steps} steps",
-        config.preset,
-        examples.len(),
-        files.len()
+    let options: RefinerTrainOptions = a.run.resolve(RunConfig::refiner(2000), "loss");
+    let mut bar = super::progress::TrainingBar::announce(
+        "train-refiner",
+        &format!("refiner preset {}", config.preset),
+        &format!("{} completions", examples.len()),
+        files.len(),
+        options.run.steps,
+        25,
     );
-    let mut bar = super::progress::TrainingBar::new(steps, "train-refiner", 25);
     let summary = train_refiner(&config, &examples, &options, &mut |row| {
         let detail = format!(
             "(→gt {:.4}, gt→ {:.4}) lr {:.1e} {:.2} s/step",
@@ -108,7 +102,7 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
 /// The coarse completions of a `complete` output: /completion/coarse when it was refined.
 fn coarse_topic_of(path: &std::path::Path) -> String {
     use lidar_mcap::mcap_io::topics::COMPLETION_COARSE_POINTS;
-    let refined = lidar_mcap::stages::info::summarize(path)
+    let refined = lidar_mcap::mcap_io::summary::summarize(path)
         .map(|s| {
             s.channels
                 .iter()

@@ -55,7 +55,7 @@ pub fn run(a: ViewArgs) -> anyhow::Result<()> {
         rrd.display()
     );
     let open = format!("{} {} {}", a.rerun, rrd.display(), rbl.display());
-    std::fs::write(&rbl, BLUEPRINT).with_context(|| format!("writing {}", rbl.display()))?;
+    lidar_mcap::atomic::write_file(&rbl, BLUEPRINT)?;
     if !on_path(&a.rerun) {
         println!(
             "rerun is not installed; with `pip install rerun-sdk==0.41.0`, run:\n  {convert}\n  {open}"

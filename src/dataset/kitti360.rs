@@ -6,10 +6,12 @@
 //! `world_from_velodyne = poses[frame] · pose_from_cam0 · (velo_from_cam0)⁻¹`.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use super::kitti_files::{numbered_files, pose_from_3x4, read_scan_bin, read_text, require_dir};
-use super::{DatasetKind, ReadOptions, Sequence};
+use super::kitti_files::{
+    keyed_lines, pose_from_3x4, read_scan_bin, read_text, require_dir, selected_scans,
+};
+use super::{DatasetKind, ReadOptions, SelectedScans, Sequence};
 use crate::cloud::Scan;
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
@@ -22,14 +24,9 @@ pub fn drive_name(sequence: &str) -> String {
 /// A validated KITTI-360 sequence.
 #[derive(Debug)]
 pub struct Kitti360Sequence {
-    sequence: String,
-    frames: Vec<usize>,
-    scan_paths: Vec<PathBuf>,
-    world_from_lidar: Vec<Pose>,
-    timestamps_nanos: Vec<u64>,
+    scans: SelectedScans,
     skipped: Vec<(usize, String)>,
     calibration: Vec<(String, Pose)>,
-    input_bytes: u64,
 }
 
 impl Kitti360Sequence {
@@ -44,16 +41,7 @@ impl Kitti360Sequence {
         require_dir(&raw_dir, "velodyne_points")?;
         let data_dir = raw_dir.join("data");
         require_dir(&data_dir, "velodyne_points/data")?;
-        let selected: Vec<(usize, PathBuf)> = numbered_files(&data_dir, "bin")?
-            .into_iter()
-            .filter(|(f, _)| options.frames.contains(*f))
-            .collect();
-        if selected.is_empty() {
-            return Err(Error::format(
-                &data_dir,
-                format!("no .bin scans in frames {}", options.frames),
-            ));
-        }
+        let selected = selected_scans(&data_dir, options)?;
 
         let timestamps_path = raw_dir.join("timestamps.txt");
         let timestamps = read_timestamps(&timestamps_path)?;
@@ -75,12 +63,8 @@ impl Kitti360Sequence {
             .ok_or_else(|| Error::format(&cam_to_velo_path, "the matrix is singular"))?;
         let pose_from_velo = pose_from_cam0.compose(&cam0_from_velo);
 
-        let mut frames = Vec::new();
-        let mut scan_paths = Vec::new();
-        let mut world_from_lidar = Vec::new();
-        let mut timestamps_nanos = Vec::new();
+        let mut scans = SelectedScans::new(sequence);
         let mut skipped = Vec::new();
-        let mut input_bytes = 0;
         for (frame, path) in selected {
             let Some(stamp) = timestamps.get(frame) else {
                 return Err(Error::format(
@@ -96,15 +80,14 @@ impl Kitti360Sequence {
                 skipped.push((frame, "no pose in data_poses/poses.txt".to_string()));
                 continue;
             };
-            input_bytes += std::fs::metadata(&path)
-                .map_err(|e| Error::io(&path, e))?
-                .len();
-            frames.push(frame);
-            scan_paths.push(path);
-            world_from_lidar.push(world_from_pose.compose(&pose_from_velo));
-            timestamps_nanos.push(*stamp);
+            scans.push(
+                frame,
+                path,
+                world_from_pose.compose(&pose_from_velo),
+                *stamp,
+            )?;
         }
-        if frames.is_empty() {
+        if scans.frames.is_empty() {
             return Err(Error::format(
                 &poses_path,
                 "none of the selected frames has a pose",
@@ -114,14 +97,9 @@ impl Kitti360Sequence {
         calibration.push(("cam0_to_velo".to_string(), velo_from_cam0));
         calibration.push(("velo_to_pose".to_string(), pose_from_velo));
         Ok(Self {
-            sequence: sequence.to_string(),
-            frames,
-            scan_paths,
-            world_from_lidar,
-            timestamps_nanos,
+            scans,
             skipped,
             calibration,
-            input_bytes,
         })
     }
 }
@@ -130,32 +108,17 @@ impl Sequence for Kitti360Sequence {
     fn kind(&self) -> DatasetKind {
         DatasetKind::Kitti360
     }
-    fn sequence(&self) -> &str {
-        &self.sequence
-    }
-    fn frames(&self) -> &[usize] {
-        &self.frames
+    fn scans(&self) -> &SelectedScans {
+        &self.scans
     }
     fn skipped(&self) -> &[(usize, String)] {
         &self.skipped
     }
     fn read(&self, position: usize) -> Result<Scan> {
-        let path = self
-            .scan_paths
-            .get(position)
-            .ok_or_else(|| Error::invalid(format!("scan position {position} out of range")))?;
-        Ok(Scan {
-            index: self.frames[position],
-            timestamp_nanos: self.timestamps_nanos[position],
-            world_from_lidar: self.world_from_lidar[position],
-            cloud: read_scan_bin(path)?,
-        })
+        self.scans.scan(position, read_scan_bin)
     }
     fn calibration(&self) -> Vec<(String, Pose)> {
         self.calibration.clone()
-    }
-    fn input_bytes(&self) -> u64 {
-        self.input_bytes
     }
     fn has_labels(&self) -> bool {
         false
@@ -238,21 +201,10 @@ fn read_single_matrix(path: &Path) -> Result<Pose> {
 
 fn read_cam_to_pose(path: &Path) -> Result<Vec<(String, Pose)>> {
     let text = read_text(path)?;
-    let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        if line.trim().is_empty() {
-            continue;
-        }
-        let (key, rest) = line.split_once(':').ok_or_else(|| {
-            Error::parse(
-                path,
-                i + 1,
-                format!("expected \"image_0N: 12 numbers\", found {line:?}"),
-            )
-        })?;
-        out.push((key.trim().to_string(), pose_from_3x4(path, i + 1, rest)?));
-    }
-    Ok(out)
+    keyed_lines(path, &text, "image_0N: 12 numbers")?
+        .into_iter()
+        .map(|(line, key, rest)| Ok((key.to_string(), pose_from_3x4(path, line, rest)?)))
+        .collect()
 }
 
 #[cfg(test)]

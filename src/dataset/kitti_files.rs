@@ -127,6 +127,41 @@ pub fn require_dir(path: &Path, what: &str) -> Result<()> {
 }
 
 /// Files in `dir` with the given extension whose stem is a frame number, sorted by number.
+/// The numbered `.bin` scans of `dir` within the selected frames, in frame order; an error
+/// when none is.
+pub fn selected_scans(dir: &Path, options: &super::ReadOptions) -> Result<Vec<(usize, PathBuf)>> {
+    let selected: Vec<(usize, PathBuf)> = numbered_files(dir, "bin")?
+        .into_iter()
+        .filter(|(f, _)| options.frames.contains(*f))
+        .collect();
+    if selected.is_empty() {
+        return Err(Error::format(
+            dir,
+            format!("no .bin scans in frames {}", options.frames),
+        ));
+    }
+    Ok(selected)
+}
+
+/// The non-blank `KEY: VALUES` lines of a calibration file as `(line number, key, values)`;
+/// `form` shows the expected line in the error (`KEY: 12 numbers`).
+pub fn keyed_lines<'a>(
+    path: &Path,
+    text: &'a str,
+    form: &str,
+) -> Result<Vec<(usize, &'a str, &'a str)>> {
+    text.lines()
+        .enumerate()
+        .filter(|(_, line)| !line.trim().is_empty())
+        .map(|(i, line)| {
+            let (key, rest) = line.split_once(':').ok_or_else(|| {
+                Error::parse(path, i + 1, format!("expected \"{form}\", found {line:?}"))
+            })?;
+            Ok((i + 1, key.trim(), rest))
+        })
+        .collect()
+}
+
 pub fn numbered_files(dir: &Path, extension: &str) -> Result<Vec<(usize, PathBuf)>> {
     let mut out = Vec::new();
     for entry in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {

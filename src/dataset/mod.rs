@@ -7,9 +7,10 @@ mod kitti_files;
 pub mod semantickitti;
 
 use std::fmt;
+use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
-use crate::cloud::Scan;
+use crate::cloud::{Cloud, Scan};
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
 
@@ -109,21 +110,85 @@ pub struct ReadOptions {
     pub epoch_nanos: Option<u64>,
 }
 
+/// What every reader resolves up front: the selected scans' files, poses and stamps.
+#[derive(Debug, Clone, Default)]
+pub struct SelectedScans {
+    /// The sequence id as the dataset names it ("00", "0000").
+    pub sequence: String,
+    /// Frame numbers that will be read, in order.
+    pub frames: Vec<usize>,
+    pub scan_paths: Vec<PathBuf>,
+    pub world_from_lidar: Vec<Pose>,
+    pub timestamps_nanos: Vec<u64>,
+    /// Total bytes of the scan files.
+    pub input_bytes: u64,
+}
+
+impl SelectedScans {
+    pub fn new(sequence: &str) -> Self {
+        Self {
+            sequence: sequence.to_string(),
+            ..Self::default()
+        }
+    }
+
+    /// Adds a scan file with its pose and stamp, counting its bytes.
+    pub fn push(
+        &mut self,
+        frame: usize,
+        path: PathBuf,
+        world_from_lidar: Pose,
+        timestamp_nanos: u64,
+    ) -> Result<()> {
+        self.input_bytes += std::fs::metadata(&path)
+            .map_err(|e| Error::io(&path, e))?
+            .len();
+        self.frames.push(frame);
+        self.scan_paths.push(path);
+        self.world_from_lidar.push(world_from_lidar);
+        self.timestamps_nanos.push(timestamp_nanos);
+        Ok(())
+    }
+
+    /// The `position`-th selected scan, its cloud read from its file by `read`.
+    pub fn scan(&self, position: usize, read: impl FnOnce(&Path) -> Result<Cloud>) -> Result<Scan> {
+        let path = self
+            .scan_paths
+            .get(position)
+            .ok_or_else(|| Error::invalid(format!("scan position {position} out of range")))?;
+        Ok(Scan {
+            index: self.frames[position],
+            timestamp_nanos: self.timestamps_nanos[position],
+            world_from_lidar: self.world_from_lidar[position],
+            cloud: read(path)?,
+        })
+    }
+}
+
 /// A validated sequence ready to be read scan by scan.
 pub trait Sequence: Send + Sync {
     fn kind(&self) -> DatasetKind;
-    /// The sequence id as the dataset names it ("00", "0000").
-    fn sequence(&self) -> &str;
-    /// Frame numbers that will be read, in order.
-    fn frames(&self) -> &[usize];
+    /// The selected scans.
+    fn scans(&self) -> &SelectedScans;
     /// Frames inside the requested range that are skipped, with the reason (e.g. no pose).
     fn skipped(&self) -> &[(usize, String)];
     /// Reads the `position`-th selected scan (not the frame number).
     fn read(&self, position: usize) -> Result<Scan>;
     /// Named calibration matrices, recorded in the MCAP metadata.
     fn calibration(&self) -> Vec<(String, Pose)>;
-    /// Total bytes of the scan files that will be read (for throughput reports).
-    fn input_bytes(&self) -> u64;
     /// Whether scans carry labels.
     fn has_labels(&self) -> bool;
+
+    /// The sequence id as the dataset names it ("00", "0000").
+    fn sequence(&self) -> &str {
+        &self.scans().sequence
+    }
+    /// Frame numbers that will be read, in order.
+    fn frames(&self) -> &[usize] {
+        &self.scans().frames
+    }
+    /// Total bytes of the scan files that will be read (for throughput reports).
+    fn input_bytes(&self) -> u64 {
+        self.scans().input_bytes
+    }
 }

@@ -8,9 +8,9 @@
 use std::path::{Path, PathBuf};
 
 use super::kitti_files::{
-    numbered_files, pose_from_3x4, read_labels, read_scan_bin, read_text, require_dir,
+    keyed_lines, pose_from_3x4, read_labels, read_scan_bin, read_text, require_dir, selected_scans,
 };
-use super::{DatasetKind, ReadOptions, Sequence};
+use super::{DatasetKind, ReadOptions, SelectedScans, Sequence};
 use crate::cloud::Scan;
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
@@ -23,16 +23,11 @@ pub const DEFAULT_EPOCH_NANOS: u64 = 1_317_600_000_000_000_000;
 /// A validated SemanticKITTI sequence.
 #[derive(Debug)]
 pub struct SemanticKittiSequence {
-    sequence: String,
+    scans: SelectedScans,
     directory: PathBuf,
-    frames: Vec<usize>,
-    scan_paths: Vec<PathBuf>,
     label_paths: Vec<Option<PathBuf>>,
-    world_from_lidar: Vec<Pose>,
-    timestamps_nanos: Vec<u64>,
     camera_from_lidar: Pose,
     projections: Vec<(String, Pose)>,
-    input_bytes: u64,
     has_labels: bool,
 }
 
@@ -48,17 +43,7 @@ impl SemanticKittiSequence {
         }
         let velodyne_dir = directory.join("velodyne");
         require_dir(&velodyne_dir, "velodyne")?;
-        let all_scans = numbered_files(&velodyne_dir, "bin")?;
-        let selected: Vec<(usize, PathBuf)> = all_scans
-            .into_iter()
-            .filter(|(f, _)| options.frames.contains(*f))
-            .collect();
-        if selected.is_empty() {
-            return Err(Error::format(
-                &velodyne_dir,
-                format!("no .bin scans in frames {}", options.frames),
-            ));
-        }
+        let selected = selected_scans(&velodyne_dir, options)?;
 
         let calib_path = directory.join("calib.txt");
         let (camera_from_lidar, projections) = read_calib(&calib_path)?;
@@ -124,21 +109,11 @@ impl SemanticKittiSequence {
             ));
         }
 
-        let mut frames = Vec::with_capacity(selected.len());
-        let mut scan_paths = Vec::with_capacity(selected.len());
-        let mut world_from_lidar = Vec::with_capacity(selected.len());
-        let mut timestamps_nanos = Vec::with_capacity(selected.len());
-        let mut input_bytes = 0;
+        let mut scans = SelectedScans::new(sequence);
         for (frame, path) in selected {
-            input_bytes += std::fs::metadata(&path)
-                .map_err(|e| Error::io(&path, e))?
-                .len();
-            let camera_pose = camera_poses[frame];
-            world_from_lidar.push(
-                lidar_from_camera
-                    .compose(&camera_pose)
-                    .compose(&camera_from_lidar),
-            );
+            let world_from_lidar = lidar_from_camera
+                .compose(&camera_poses[frame])
+                .compose(&camera_from_lidar);
             let secs = times[frame];
             if secs < 0.0 {
                 return Err(Error::parse(
@@ -147,28 +122,22 @@ impl SemanticKittiSequence {
                     format!("negative time {secs}"),
                 ));
             }
-            timestamps_nanos.push(epoch + (secs * 1e9).round() as u64);
-            frames.push(frame);
-            scan_paths.push(path);
+            let stamp = epoch + (secs * 1e9).round() as u64;
+            scans.push(frame, path, world_from_lidar, stamp)?;
         }
-        if let Some(w) = timestamps_nanos.windows(2).position(|w| w[1] < w[0]) {
+        if let Some(w) = scans.timestamps_nanos.windows(2).position(|w| w[1] < w[0]) {
             return Err(Error::parse(
                 &times_path,
-                frames[w + 1] + 1,
+                scans.frames[w + 1] + 1,
                 "times go backwards",
             ));
         }
         Ok(Self {
-            sequence: sequence.to_string(),
+            scans,
             directory,
-            frames,
-            scan_paths,
             label_paths,
-            world_from_lidar,
-            timestamps_nanos,
             camera_from_lidar,
             projections,
-            input_bytes,
             has_labels: labelled > 0,
         })
     }
@@ -187,38 +156,25 @@ impl Sequence for SemanticKittiSequence {
     fn kind(&self) -> DatasetKind {
         DatasetKind::SemanticKitti
     }
-    fn sequence(&self) -> &str {
-        &self.sequence
-    }
-    fn frames(&self) -> &[usize] {
-        &self.frames
+    fn scans(&self) -> &SelectedScans {
+        &self.scans
     }
     fn skipped(&self) -> &[(usize, String)] {
         &[]
     }
     fn read(&self, position: usize) -> Result<Scan> {
-        let path = self
-            .scan_paths
-            .get(position)
-            .ok_or_else(|| Error::invalid(format!("scan position {position} out of range")))?;
-        let mut cloud = read_scan_bin(path)?;
-        if let Some(label_path) = &self.label_paths[position] {
-            cloud.labels = Some(read_labels(label_path, cloud.len())?);
-        }
-        Ok(Scan {
-            index: self.frames[position],
-            timestamp_nanos: self.timestamps_nanos[position],
-            world_from_lidar: self.world_from_lidar[position],
-            cloud,
+        self.scans.scan(position, |path| {
+            let mut cloud = read_scan_bin(path)?;
+            if let Some(Some(label_path)) = self.label_paths.get(position) {
+                cloud.labels = Some(read_labels(label_path, cloud.len())?);
+            }
+            Ok(cloud)
         })
     }
     fn calibration(&self) -> Vec<(String, Pose)> {
         let mut out = self.projections.clone();
         out.push(("Tr".to_string(), self.camera_from_lidar));
         out
-    }
-    fn input_bytes(&self) -> u64 {
-        self.input_bytes
     }
     fn has_labels(&self) -> bool {
         self.has_labels
@@ -230,25 +186,14 @@ pub fn read_calib(path: &Path) -> Result<(Pose, Vec<(String, Pose)>)> {
     let text = read_text(path)?;
     let mut tr = None;
     let mut projections = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        if line.trim().is_empty() {
-            continue;
-        }
-        let (key, rest) = line.split_once(':').ok_or_else(|| {
-            Error::parse(
-                path,
-                i + 1,
-                format!("expected \"KEY: 12 numbers\", found {line:?}"),
-            )
-        })?;
-        let key = key.trim();
+    for (line, key, rest) in keyed_lines(path, &text, "KEY: 12 numbers")? {
         match key {
-            "Tr" => tr = Some(pose_from_3x4(path, i + 1, rest)?),
+            "Tr" => tr = Some(pose_from_3x4(path, line, rest)?),
             "P0" | "P1" | "P2" | "P3" => {
-                let v = super::kitti_files::parse_numbers(path, i + 1, rest, 12)?;
+                let v = super::kitti_files::parse_numbers(path, line, rest, 12)?;
                 let arr: [f64; 12] = v
                     .try_into()
-                    .map_err(|_| Error::parse(path, i + 1, "expected 12 numbers"))?;
+                    .map_err(|_| Error::parse(path, line, "expected 12 numbers"))?;
                 projections.push((key.to_string(), Pose::from_row_major_3x4(&arr)));
             }
             _ => {}

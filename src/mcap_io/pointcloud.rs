@@ -153,6 +153,22 @@ fn reader_for(ty: i32) -> Option<FieldReader> {
     })
 }
 
+/// Errors unless `channel` carries protobuf `foxglove.PointCloud`, the cloud encoding every
+/// stage reads, naming the topic and what it carries instead.
+pub fn check_point_cloud_channel(channel: &super::ChannelInfo) -> Result<()> {
+    if channel.schema_name() != super::topics::POINT_CLOUD_SCHEMA
+        || channel.message_encoding != super::topics::PROTOBUF
+    {
+        return Err(Error::invalid(format!(
+            "{}: schema {:?} ({}) is not a protobuf foxglove.PointCloud",
+            channel.topic,
+            channel.schema_name(),
+            channel.message_encoding
+        )));
+    }
+    Ok(())
+}
+
 /// Decodes a PointCloud message body. `what` names the message in errors ("/velodyne/points message 3").
 pub fn decode_cloud(bytes: &[u8], what: &str) -> Result<DecodedCloud> {
     let msg: PointCloud = prost::Message::decode(bytes)

@@ -1,5 +1,5 @@
 //! Streaming MCAP input over any byte source, with chunk and data-section CRCs checked: memory
-//! holds one chunk at a time, never the file. Plus summary-only reads for `info`.
+//! holds one chunk at a time, never the file.
 
 use std::collections::HashMap;
 use std::fs::File;
@@ -184,6 +184,15 @@ impl<R: Read> McapInput<R> {
     }
 }
 
+/// Streams every event of `input` to `f`.
+pub fn for_each_event(input: &Path, mut f: impl FnMut(InputEvent) -> Result<()>) -> Result<()> {
+    let mut reader = McapInput::open(input)?;
+    while let Some(event) = reader.next_event() {
+        f(event?)?;
+    }
+    Ok(())
+}
+
 /// Copies non-message records (schemas, channels, attachments, metadata, private records) to an
 /// output, keeping their ids, so a stage's output holds every input record.
 pub fn copy_record(out: &mut super::McapOutput, record: &Record<'static>) -> Result<()> {
@@ -217,63 +226,4 @@ pub fn copy_record(out: &mut super::McapOutput, record: &Record<'static>) -> Res
         _ => {}
     }
     Ok(())
-}
-
-/// Schema and channel ids used by an input, from its summary when it has one; stages allocate
-/// their new ids above these so nothing collides with records copied later.
-pub fn max_ids(path: &Path) -> Result<(u16, u16)> {
-    Ok(ids_above(read_summary(path)?.as_ref()))
-}
-
-/// [`max_ids`] of a summary already read.
-pub fn ids_above(summary: Option<&mcap::Summary>) -> (u16, u16) {
-    match summary {
-        Some(s) => (
-            s.schemas.keys().copied().max().unwrap_or(0),
-            s.channels.keys().copied().max().unwrap_or(0),
-        ),
-        None => (0x7F00, 0x7F00),
-    }
-}
-
-/// Messages on `topic` according to a summary's statistics (0 without them).
-pub fn messages_on(summary: Option<&mcap::Summary>, topic: &str) -> u64 {
-    let Some(s) = summary else { return 0 };
-    let Some(stats) = &s.stats else { return 0 };
-    s.channels
-        .values()
-        .filter(|c| c.topic == topic)
-        .map(|c| {
-            stats
-                .channel_message_counts
-                .get(&c.id)
-                .copied()
-                .unwrap_or(0)
-        })
-        .sum()
-}
-
-/// The summary section (no chunk is read), if the file has one.
-pub fn read_summary(path: &Path) -> Result<Option<mcap::Summary>> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    // SAFETY: the map is read-only and lives only inside this function; a concurrent truncation by
-    // another process would fault, which is the accepted risk of every mmap-based MCAP reader.
-    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
-    mcap::Summary::read(&map)
-        .map_err(|e| Error::invalid(format!("{}: not a readable MCAP file: {e}", path.display())))
-}
-
-/// Metadata records named in the summary's metadata index, read by offset.
-pub fn read_metadata(path: &Path) -> Result<Vec<mcap::records::Metadata>> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    // SAFETY: as in `read_summary`.
-    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
-    let Some(summary) = mcap::Summary::read(&map)? else {
-        return Ok(Vec::new());
-    };
-    summary
-        .metadata_indexes
-        .iter()
-        .map(|idx| mcap::read::metadata(&map, idx).map_err(Error::from))
-        .collect()
 }

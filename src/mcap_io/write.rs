@@ -1,6 +1,8 @@
 //! An MCAP output that only appears at its final path once it is complete: records go to an
 //! [`AtomicFile`] in the destination folder, renamed over the destination by
 //! [`McapOutput::finish`]. A failed or interrupted stage leaves no half-written file behind.
+//! Every MCAP→MCAP stage has the same shape on this side: copy each input record unchanged and
+//! append new channels numbered above the input's ([`McapOutput::after_input`]).
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -10,6 +12,9 @@ use std::path::Path;
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
 
+use super::read::{InputEvent, copy_record};
+use super::records::{MetadataRecord, TOOL_VERSION_KEY, tool_version};
+use super::summary::ids_above;
 use crate::atomic::AtomicFile;
 use crate::error::{Error, Result};
 
@@ -31,9 +36,16 @@ impl Default for McapOptions {
 }
 
 /// A seekable MCAP writer bound to a temp file that becomes `path` on success.
+///
+/// Two ways to start one: [`McapOutput::create`] for a new file (the writer numbers schemas and
+/// channels and shares identical schemas), and [`McapOutput::after_input`] for a stage's output,
+/// which copies every input record with its own ids and so numbers its new schemas and channels
+/// above the input's, where no copied record can collide with them.
 pub struct McapOutput {
     writer: Writer<BufWriter<File>>,
     out: AtomicFile,
+    /// The next schema and channel ids of a stage output; `None` for a new file.
+    next_ids: Option<(u16, u16)>,
 }
 
 impl McapOutput {
@@ -49,22 +61,37 @@ impl McapOutput {
             .chunk_size(Some(options.chunk_size))
             .library(format!("lidar-mcap {}", env!("CARGO_PKG_VERSION")))
             .create(BufWriter::with_capacity(1 << 20, file))?;
-        Ok(Self { writer, out })
+        Ok(Self {
+            writer,
+            out,
+            next_ids: None,
+        })
+    }
+
+    /// The output of a stage whose input has the summary `summary` (read once by the caller):
+    /// new schema and channel ids start above the input's.
+    pub fn after_input(
+        summary: Option<&mcap::Summary>,
+        path: &Path,
+        options: &McapOptions,
+    ) -> Result<Self> {
+        let (max_schema, max_channel) = ids_above(summary);
+        let mut output = Self::create(path, options)?;
+        output.next_ids = Some((max_schema.saturating_add(1), max_channel.saturating_add(1)));
+        Ok(output)
     }
 
     /// Registers a channel carrying a Foxglove protobuf type `T` on `topic`.
     pub fn add_foxglove_channel<T: foxglove::Encode>(&mut self, topic: &str) -> Result<u16> {
         let schema =
             T::get_schema().ok_or_else(|| Error::invalid("Foxglove type without schema"))?;
-        let schema_id = self
-            .writer
-            .add_schema(&schema.name, &schema.encoding, &schema.data)?;
-        Ok(self.writer.add_channel(
-            schema_id,
+        self.add_channel(
             topic,
+            &schema.name,
+            &schema.encoding,
+            &schema.data,
             &T::get_message_encoding(),
-            &BTreeMap::new(),
-        )?)
+        )
     }
 
     /// Registers a JSON channel with a JSON Schema (Foxglove's plot panel reads these).
@@ -74,14 +101,49 @@ impl McapOutput {
         schema_name: &str,
         json_schema: &str,
     ) -> Result<u16> {
-        let schema_id = self.writer.add_schema(
+        self.add_channel(
+            topic,
             schema_name,
             super::topics::JSON_SCHEMA,
             json_schema.as_bytes(),
+            super::topics::JSON,
+        )
+    }
+
+    fn add_channel(
+        &mut self,
+        topic: &str,
+        name: &str,
+        encoding: &str,
+        data: &[u8],
+        message_encoding: &str,
+    ) -> Result<u16> {
+        let metadata = BTreeMap::new();
+        let Some((schema_id, channel_id)) = self.next_ids else {
+            let schema_id = self.writer.add_schema(name, encoding, data)?;
+            return Ok(self
+                .writer
+                .add_channel(schema_id, topic, message_encoding, &metadata)?);
+        };
+        self.writer
+            .add_schema_with_id(schema_id, name, encoding, data)?;
+        self.writer.add_channel_with_id(
+            channel_id,
+            schema_id,
+            topic,
+            message_encoding,
+            &metadata,
         )?;
-        Ok(self
-            .writer
-            .add_channel(schema_id, topic, super::topics::JSON, &BTreeMap::new())?)
+        self.next_ids = Some((schema_id.saturating_add(1), channel_id.saturating_add(1)));
+        Ok(channel_id)
+    }
+
+    /// Copies one input event unchanged (same ids, times and sequence numbers).
+    pub fn copy(&mut self, event: &InputEvent) -> Result<()> {
+        match event {
+            InputEvent::Record(record) => copy_record(self, record),
+            InputEvent::Message { header, data, .. } => self.write_raw(header, data),
+        }
     }
 
     /// Writes a protobuf message on a registered channel; `log_time` doubles as publish time.
@@ -108,10 +170,13 @@ impl McapOutput {
         Ok(self.writer.write_to_known_channel(header, data)?)
     }
 
-    pub fn write_metadata(&mut self, name: &str, values: BTreeMap<String, String>) -> Result<()> {
+    /// Writes a metadata record with the tool version added.
+    pub fn write_record<R: MetadataRecord>(&mut self, record: &R) -> Result<()> {
+        let mut metadata = record.to_metadata();
+        metadata.insert(TOOL_VERSION_KEY.to_string(), tool_version());
         Ok(self.writer.write_metadata(&Metadata {
-            name: name.to_string(),
-            metadata: values,
+            name: R::NAME.to_string(),
+            metadata,
         })?)
     }
 

@@ -3,32 +3,23 @@
 //! queries, both directions), on all threads and on one. The Open3D/scipy reference
 //! (`refbench/metrics_ref.py`) runs outside the process; put its times beside these.
 
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
-
-use super::{MetricsConfig, chamfer, emd, evaluate_frame, iou_counts, jsd_3d, jsd_bev};
+use super::{MetricsConfig, chamfer, emd, evaluate_scan, iou_counts, jsd_3d, jsd_bev};
 use crate::bench::{BenchRow, median, time_runs};
 use crate::error::{Error, Result};
 use crate::geometry::Point;
+use crate::spatial::KdTree;
 
-/// Chamfer distance the obvious way: one kiddo `ImmutableKdTree` per cloud and a parallel
-/// `query_batch` per direction. The baseline the fast path must beat.
+/// Chamfer distance the obvious way: one kiddo `ImmutableKdTree` per cloud ([`KdTree`]) and a
+/// parallel `query_batch` per direction. The baseline the Morton index must beat.
 pub fn chamfer_kiddo(a: &[Point], b: &[Point]) -> Result<f64> {
     super::validate_cloud(a, "first cloud")?;
     super::validate_cloud(b, "second cloud")?;
-    let build = |cloud: &[Point]| {
-        ImmutableKdTree::<f32, 3>::new_from_slice(cloud)
-            .map_err(|e| Error::invalid(format!("kiddo: {e:?}")))
-    };
-    let (tree_a, tree_b) = rayon::join(|| build(a), || build(b));
-    let (tree_a, tree_b) = (tree_a?, tree_b?);
-    let mean = |tree: &ImmutableKdTree<f32, 3>, queries: &[Point]| -> f64 {
-        let found = tree
-            .query_batch(queries)
-            .nearest_one::<SquaredEuclidean<f32>>()
-            .execute();
-        found
+    let (tree_a, tree_b) = rayon::join(|| KdTree::new(a), || KdTree::new(b));
+    let mean = |tree: &KdTree, queries: &[Point]| -> f64 {
+        tree.nearest_all(queries)
             .iter()
-            .map(|r| (r.distance as f64).sqrt())
+            .flatten()
+            .map(|n| (n.distance_squared as f64).sqrt())
             .sum::<f64>()
             / queries.len() as f64
     };
@@ -131,10 +122,10 @@ pub fn benchmark(a: &[Point], b: &[Point], runs: usize) -> Result<Vec<BenchRow>>
         format!("EMD {emd_value:.6} m"),
     ));
 
-    let (t, value) = time_runs(runs, || evaluate_frame(a, b, &config));
+    let (t, value) = time_runs(runs, || evaluate_scan(a, b, &config));
     let frame = value.ok_or_else(|| Error::invalid("benchmark ran nothing"))??;
     rows.push(BenchRow::new(
-        "evaluate_frame (all metrics)",
+        "evaluate_scan (all metrics)",
         "ms",
         ms(t),
         format!(

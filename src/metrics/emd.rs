@@ -49,7 +49,7 @@ pub fn emd_subsamples(
         ));
     }
     for (what, cloud) in [("prediction", pred), ("ground truth", gt)] {
-        super::nearest::validate_cloud(cloud, what)?;
+        crate::spatial::validate_cloud(cloud, what)?;
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut pick = |cloud: &[Point]| -> Vec<Point> {
@@ -205,7 +205,7 @@ fn auction_assignment(rows: &[Point], cols: &[Point]) -> Vec<usize> {
     // ε-scaling: start near the cost range and shrink 8× per phase. An assignment in ε-complementary
     // slackness is within n·ε of optimal (Bertsekas), so the final ε below bounds the excess of
     // the mean over the real bidders by AUCTION_EPSILON.
-    let (lo, hi) = bounds(cols);
+    let (lo, hi) = crate::spatial::bounds(cols);
     let diameter = distance(lo, hi).max(1e-9);
     let final_epsilon = AUCTION_EPSILON * rows.len() as f64 / n as f64;
     let mut epsilon = (diameter / 4.0).max(final_epsilon);
@@ -259,18 +259,6 @@ fn auction_assignment(rows: &[Point], cols: &[Point]) -> Vec<usize> {
     }
     assigned.truncate(rows.len());
     assigned
-}
-
-fn bounds(cloud: &[Point]) -> (Point, Point) {
-    let mut lo = [f32::INFINITY; 3];
-    let mut hi = [f32::NEG_INFINITY; 3];
-    for p in cloud {
-        for a in 0..3 {
-            lo[a] = lo[a].min(p[a]);
-            hi[a] = hi[a].max(p[a]);
-        }
-    }
-    (lo, hi)
 }
 
 #[cfg(test)]

@@ -131,7 +131,7 @@ pub fn precision_recall_from_distances(
 
 /// Precision/recall/F-score areas of a predicted cloud against ground truth.
 pub fn precision_recall_fscore(pred: &[Point], gt: &[Point]) -> Result<PrecisionRecall> {
-    let both = super::nearest::chamfer_distances(pred, gt)?;
+    let both = crate::spatial::chamfer_distances(pred, gt)?;
     precision_recall_from_distances(&both.a_to_b, &both.b_to_a)
 }
 

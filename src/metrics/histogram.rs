@@ -16,9 +16,9 @@
 
 use rayon::prelude::*;
 
-use super::radix;
 use crate::error::{Error, Result};
 use crate::geometry::Point;
+use crate::spatial::radix;
 
 /// Half-width of the histogram cube, metres.
 pub const HISTOGRAM_RANGE: f64 = 50.0;

@@ -10,9 +10,9 @@
 
 use rayon::prelude::*;
 
-use super::radix;
 use crate::error::{Error, Result};
 use crate::geometry::{Point, voxel_at_point};
+use crate::spatial::radix;
 
 /// Occupied-voxel agreement counts of one scan, or summed over a sequence.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]

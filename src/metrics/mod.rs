@@ -6,7 +6,7 @@
 //!
 //! | metric | definition | module |
 //! | --- | --- | --- |
-//! | CD | `(mean NN distance gt→pred + mean NN distance pred→gt) / 2`, Euclidean, metres; exact nearest neighbours | [`nearest`] |
+//! | CD | `(mean NN distance gt→pred + mean NN distance pred→gt) / 2`, Euclidean, metres; exact nearest neighbours | [`chamfer`], over [`crate::spatial`] |
 //! | JSD (BEV) | 0.5 m histogram over [−50, 50]³ (numpy `histogramdd` bins), clipped to 1, summed over z, normalised; Jensen-Shannon distance, natural log (scipy `jensenshannon`) | [`histogram`] |
 //! | JSD (3-D) | the same histogram unclipped, per voxel (the reference's `bev=False`) | [`histogram`] |
 //! | IoU @ 0.5/0.2/0.1 m | occupied `floor(p / v)` voxels of points within ±50 m (metric); TP/FP/FN summed over the sequence | [`iou`] |
@@ -26,9 +26,7 @@ pub mod emd;
 pub mod fscore;
 pub mod histogram;
 pub mod iou;
-pub mod nearest;
 pub mod plot;
-mod radix;
 
 use std::io::Write;
 use std::path::Path;
@@ -39,15 +37,20 @@ use serde_json::{Map, Value, json};
 use crate::error::{Error, Result};
 use crate::geometry::Point;
 
+pub use crate::spatial::{ChamferDistances, chamfer_distances, nearest_distances, validate_cloud};
 pub use benchmark::benchmark;
 pub use emd::{DEFAULT_EMD_POINTS, emd, emd_approximate};
 pub use fscore::{PrecisionRecall, precision_recall_from_distances, precision_recall_fscore};
 pub use histogram::{VoxelHistogram, jsd_3d, jsd_bev};
 pub use iou::{VoxelCounts, iou_counts};
-pub use nearest::{
-    ChamferDistances, NeighbourIndex, chamfer, chamfer_distances, nearest_distances, validate_cloud,
-};
-pub use plot::{DistanceHistogram, RunPoint, plot_frames, plot_runs};
+pub use plot::{DistanceHistogram, RunPoint, plot_runs, plot_scans};
+
+/// Chamfer distance as the reference evaluation defines it (REFERENCE.md §4): the mean
+/// Euclidean nearest-neighbour distance from `a` to `b` and from `b` to `a`, averaged; metres,
+/// not squared. Symmetric in its arguments.
+pub fn chamfer(a: &[Point], b: &[Point]) -> Result<f64> {
+    Ok(chamfer_distances(a, b)?.chamfer())
+}
 
 /// Settings of an evaluation. `Default` gives the reference's choices.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -82,37 +85,26 @@ pub fn iou_key(voxel: f32) -> String {
     format!("iou_{voxel}")
 }
 
-/// All metrics of one scan.
+/// The metrics a scan and a sequence both report, in output order.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct FrameMetrics {
+pub struct Scores {
     pub cd: f64,
-    /// Mean NN distance from predicted points to the ground truth (the accuracy half of CD).
-    pub pred_to_gt: f64,
-    /// Mean NN distance from ground-truth points to the prediction (the completeness half).
-    pub gt_to_pred: f64,
     pub jsd_bev: f64,
     pub jsd_3d: f64,
     pub emd: f64,
-    /// IoU per voxel edge of [`Self::iou_voxels`], from this scan's counts alone.
+    /// IoU per voxel edge of [`Self::iou_voxels`]: from a scan's own counts, or from TP/FP/FN
+    /// summed over a sequence.
     pub iou: [f64; 3],
     pub voxel_counts: [VoxelCounts; 3],
     pub iou_voxels: [f32; 3],
     pub precision: f64,
     pub recall: f64,
     pub fscore: f64,
-    pub pred_points: usize,
-    pub gt_points: usize,
-    /// NN distances of predicted points, binned for plots.
-    #[serde(skip)]
-    pub pred_to_gt_histogram: DistanceHistogram,
-    /// NN distances of ground-truth points, binned for plots.
-    #[serde(skip)]
-    pub gt_to_pred_histogram: DistanceHistogram,
 }
 
-impl FrameMetrics {
-    /// The scan's values in output order: `cd`, `jsd_bev`, `jsd_3d`, `emd`, `iou_0.5`,
-    /// `iou_0.2`, `iou_0.1`, `precision`, `recall`, `fscore`, `pred_points`, `gt_points`.
+impl Scores {
+    /// `cd`, `jsd_bev`, `jsd_3d`, `emd`, `iou_0.5`, `iou_0.2`, `iou_0.1`, `precision`,
+    /// `recall`, `fscore`.
     pub fn columns(&self) -> Vec<(String, Value)> {
         let mut c: Vec<(String, Value)> = vec![
             ("cd".into(), json!(self.cd)),
@@ -130,6 +122,44 @@ impl FrameMetrics {
             ("precision".into(), json!(self.precision)),
             ("recall".into(), json!(self.recall)),
             ("fscore".into(), json!(self.fscore)),
+        ]);
+        c
+    }
+}
+
+/// All metrics of one scan. Its [`Scores`] read as its own fields (`m.cd`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ScanMetrics {
+    #[serde(flatten)]
+    pub scores: Scores,
+    /// Mean NN distance from predicted points to the ground truth (the accuracy half of CD).
+    pub pred_to_gt: f64,
+    /// Mean NN distance from ground-truth points to the prediction (the completeness half).
+    pub gt_to_pred: f64,
+    pub pred_points: usize,
+    pub gt_points: usize,
+    /// NN distances of predicted points, binned for plots.
+    #[serde(skip)]
+    pub pred_to_gt_histogram: DistanceHistogram,
+    /// NN distances of ground-truth points, binned for plots.
+    #[serde(skip)]
+    pub gt_to_pred_histogram: DistanceHistogram,
+}
+
+impl std::ops::Deref for ScanMetrics {
+    type Target = Scores;
+
+    fn deref(&self) -> &Scores {
+        &self.scores
+    }
+}
+
+impl ScanMetrics {
+    /// The scan's values in output order: the [`Scores::columns`], then `pred_points`,
+    /// `gt_points`.
+    pub fn columns(&self) -> Vec<(String, Value)> {
+        let mut c = self.scores.columns();
+        c.extend([
             ("pred_points".into(), json!(self.pred_points)),
             ("gt_points".into(), json!(self.gt_points)),
         ]);
@@ -174,11 +204,7 @@ fn occupancy(
 
 /// Evaluates one predicted scan against its ground truth. Errors on an empty cloud, a
 /// non-finite coordinate, a cloud with no point within ±50 m, or an invalid configuration.
-pub fn evaluate_frame(
-    pred: &[Point],
-    gt: &[Point],
-    config: &MetricsConfig,
-) -> Result<FrameMetrics> {
+pub fn evaluate_scan(pred: &[Point], gt: &[Point], config: &MetricsConfig) -> Result<ScanMetrics> {
     validate_cloud(pred, "prediction")?;
     validate_cloud(gt, "ground truth")?;
     // EMD is one long single-threaded solve: run it beside the parallel rest.
@@ -209,19 +235,21 @@ pub fn evaluate_frame(
         })?;
     }
     let pr = precision_recall_from_distances(&distances.a_to_b, &distances.b_to_a)?;
-    Ok(FrameMetrics {
-        cd: distances.chamfer(),
-        pred_to_gt: nearest::mean(&distances.a_to_b),
-        gt_to_pred: nearest::mean(&distances.b_to_a),
-        jsd_bev: histogram::jsd_bev_of(&pred_histogram, &gt_histogram),
-        jsd_3d: histogram::jsd_3d_of(&pred_histogram, &gt_histogram),
-        emd: emd_value?,
-        iou,
-        voxel_counts,
-        iou_voxels: config.iou_voxels,
-        precision: pr.precision,
-        recall: pr.recall,
-        fscore: pr.fscore,
+    Ok(ScanMetrics {
+        scores: Scores {
+            cd: distances.chamfer(),
+            jsd_bev: histogram::jsd_bev_of(&pred_histogram, &gt_histogram),
+            jsd_3d: histogram::jsd_3d_of(&pred_histogram, &gt_histogram),
+            emd: emd_value?,
+            iou,
+            voxel_counts,
+            iou_voxels: config.iou_voxels,
+            precision: pr.precision,
+            recall: pr.recall,
+            fscore: pr.fscore,
+        },
+        pred_to_gt: crate::spatial::mean(&distances.a_to_b),
+        gt_to_pred: crate::spatial::mean(&distances.b_to_a),
         pred_points: pred.len(),
         gt_points: gt.len(),
         pred_to_gt_histogram: DistanceHistogram::from_distances(&distances.a_to_b),
@@ -231,7 +259,7 @@ pub fn evaluate_frame(
 
 /// A scan that was not evaluated, and why ("no ground truth within 50 ms").
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct SkippedFrame {
+pub struct SkippedScan {
     pub timestamp_nanos: u64,
     pub reason: String,
 }
@@ -239,46 +267,37 @@ pub struct SkippedFrame {
 /// Per-scan metrics of a sequence, in the order they were added.
 #[derive(Debug, Clone, Default)]
 pub struct SequenceMetrics {
-    frames: Vec<(u64, FrameMetrics)>,
-    skipped: Vec<SkippedFrame>,
+    scans: Vec<(u64, ScanMetrics)>,
+    skipped: Vec<SkippedScan>,
 }
 
-/// Sequence-level metrics: means over scans, IoU from summed counts.
+/// Sequence-level metrics: means over scans, IoU from summed counts. Its [`Scores`] read as
+/// its own fields.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct SequenceSummary {
-    pub cd: f64,
-    pub jsd_bev: f64,
-    pub jsd_3d: f64,
-    pub emd: f64,
-    /// IoU per voxel edge from TP/FP/FN summed over the sequence.
-    pub iou: [f64; 3],
-    pub voxel_counts: [VoxelCounts; 3],
-    pub iou_voxels: [f32; 3],
-    pub precision: f64,
-    pub recall: f64,
-    pub fscore: f64,
-    /// Scans evaluated.
-    pub frames: usize,
+    #[serde(flatten)]
+    pub scores: Scores,
+    /// Scans evaluated (JSON key `frames`, its name since the first release).
+    #[serde(rename = "frames")]
+    pub scans: usize,
     /// Scans skipped (listed by [`SequenceMetrics::skipped`]).
     pub skipped: usize,
+}
+
+impl std::ops::Deref for SequenceSummary {
+    type Target = Scores;
+
+    fn deref(&self) -> &Scores {
+        &self.scores
+    }
 }
 
 impl SequenceSummary {
     /// The `summary` object of `eval --json`: `cd`, `jsd_bev`, `jsd_3d`, `emd`, `iou_0.5`,
     /// `iou_0.2`, `iou_0.1`, `precision`, `recall`, `fscore`, `frames`, `skipped`.
     pub fn to_json(&self) -> Map<String, Value> {
-        let mut m = Map::new();
-        m.insert("cd".into(), json!(self.cd));
-        m.insert("jsd_bev".into(), json!(self.jsd_bev));
-        m.insert("jsd_3d".into(), json!(self.jsd_3d));
-        m.insert("emd".into(), json!(self.emd));
-        for (v, iou) in self.iou_voxels.iter().zip(self.iou) {
-            m.insert(iou_key(*v), json!(iou));
-        }
-        m.insert("precision".into(), json!(self.precision));
-        m.insert("recall".into(), json!(self.recall));
-        m.insert("fscore".into(), json!(self.fscore));
-        m.insert("frames".into(), json!(self.frames));
+        let mut m: Map<String, Value> = self.scores.columns().into_iter().collect();
+        m.insert("frames".into(), json!(self.scans));
         m.insert("skipped".into(), json!(self.skipped));
         m
     }
@@ -290,37 +309,37 @@ impl SequenceMetrics {
     }
 
     /// Records the metrics of the scan at `timestamp_nanos`.
-    pub fn add(&mut self, timestamp_nanos: u64, frame: FrameMetrics) {
-        self.frames.push((timestamp_nanos, frame));
+    pub fn add(&mut self, timestamp_nanos: u64, frame: ScanMetrics) {
+        self.scans.push((timestamp_nanos, frame));
     }
 
     /// Records a scan that could not be evaluated.
     pub fn skip(&mut self, timestamp_nanos: u64, reason: impl Into<String>) {
-        self.skipped.push(SkippedFrame {
+        self.skipped.push(SkippedScan {
             timestamp_nanos,
             reason: reason.into(),
         });
     }
 
-    pub fn frames(&self) -> &[(u64, FrameMetrics)] {
-        &self.frames
+    pub fn scans(&self) -> &[(u64, ScanMetrics)] {
+        &self.scans
     }
 
-    pub fn skipped(&self) -> &[SkippedFrame] {
+    pub fn skipped(&self) -> &[SkippedScan] {
         &self.skipped
     }
 
     /// Sequence values. Errors when no scan was evaluated (a mean over nothing is not 0), or
     /// when scans were evaluated with different IoU voxel sizes.
     pub fn summary(&self) -> Result<SequenceSummary> {
-        let Some((_, first)) = self.frames.first() else {
+        let Some((_, first)) = self.scans.first() else {
             return Err(Error::invalid(format!(
                 "no scan was evaluated ({} skipped), so there is no sequence metric",
                 self.skipped.len()
             )));
         };
         if let Some((t, f)) = self
-            .frames
+            .scans
             .iter()
             .find(|(_, f)| f.iou_voxels != first.iou_voxels)
         {
@@ -329,12 +348,12 @@ impl SequenceMetrics {
                 f.iou_voxels, first.iou_voxels
             )));
         }
-        let n = self.frames.len() as f64;
-        let mean = |value: fn(&FrameMetrics) -> f64| {
-            self.frames.iter().map(|(_, f)| value(f)).sum::<f64>() / n
+        let n = self.scans.len() as f64;
+        let mean = |value: fn(&ScanMetrics) -> f64| {
+            self.scans.iter().map(|(_, f)| value(f)).sum::<f64>() / n
         };
         let mut voxel_counts = [VoxelCounts::default(); 3];
-        for (_, f) in &self.frames {
+        for (_, f) in &self.scans {
             for (total, c) in voxel_counts.iter_mut().zip(f.voxel_counts) {
                 *total += c;
             }
@@ -345,17 +364,19 @@ impl SequenceMetrics {
             *slot = counts.iou().unwrap_or(f64::NAN);
         }
         Ok(SequenceSummary {
-            cd: mean(|f| f.cd),
-            jsd_bev: mean(|f| f.jsd_bev),
-            jsd_3d: mean(|f| f.jsd_3d),
-            emd: mean(|f| f.emd),
-            iou,
-            voxel_counts,
-            iou_voxels: first.iou_voxels,
-            precision: mean(|f| f.precision),
-            recall: mean(|f| f.recall),
-            fscore: mean(|f| f.fscore),
-            frames: self.frames.len(),
+            scores: Scores {
+                cd: mean(|f| f.cd),
+                jsd_bev: mean(|f| f.jsd_bev),
+                jsd_3d: mean(|f| f.jsd_3d),
+                emd: mean(|f| f.emd),
+                iou,
+                voxel_counts,
+                iou_voxels: first.iou_voxels,
+                precision: mean(|f| f.precision),
+                recall: mean(|f| f.recall),
+                fscore: mean(|f| f.fscore),
+            },
+            scans: self.scans.len(),
             skipped: self.skipped.len(),
         })
     }
@@ -363,7 +384,7 @@ impl SequenceMetrics {
     /// `{"summary": {...}, "frames": [{"timestamp_ns", "cd", ...}, ...], "skipped": [...]}`.
     pub fn to_json(&self) -> Result<Value> {
         let frames: Vec<Value> = self
-            .frames
+            .scans
             .iter()
             .map(|(t, f)| {
                 let mut m = Map::new();
@@ -384,17 +405,17 @@ impl SequenceMetrics {
         }))
     }
 
-    /// One CSV row per evaluated scan: `timestamp_ns` and [`FrameMetrics::columns`].
+    /// One CSV row per evaluated scan: `timestamp_ns` and [`ScanMetrics::columns`].
     pub fn write_csv(&self, mut out: impl Write, path: &Path) -> Result<()> {
         let io = |e| Error::io(path, e);
-        let Some((_, first)) = self.frames.first() else {
+        let Some((_, first)) = self.scans.first() else {
             return Err(Error::invalid(
                 "no scan was evaluated, so there is no CSV row to write",
             ));
         };
         let keys: Vec<String> = first.columns().into_iter().map(|(k, _)| k).collect();
         writeln!(out, "timestamp_ns,{}", keys.join(",")).map_err(io)?;
-        for (t, f) in &self.frames {
+        for (t, f) in &self.scans {
             let cells: Vec<String> = f
                 .columns()
                 .into_iter()
@@ -405,26 +426,26 @@ impl SequenceMetrics {
         Ok(())
     }
 
-    /// [`plot_frames`] of this sequence: CD against seconds since the first scan, and the NN
+    /// [`plot_scans`] of this sequence: CD against seconds since the first scan, and the NN
     /// distances of both directions over all scans.
     pub fn plot(&self, path: &Path) -> Result<()> {
-        let Some(&(start, _)) = self.frames.first() else {
+        let Some(&(start, _)) = self.scans.first() else {
             return Err(Error::invalid(
                 "no scan was evaluated, so there is nothing to plot",
             ));
         };
         let seconds: Vec<f64> = self
-            .frames
+            .scans
             .iter()
             .map(|(t, _)| (*t as f64 - start as f64) * 1e-9)
             .collect();
-        let cd: Vec<f64> = self.frames.iter().map(|(_, f)| f.cd).collect();
+        let cd: Vec<f64> = self.scans.iter().map(|(_, f)| f.cd).collect();
         let mut distances = DistanceHistogram::default();
-        for (_, f) in &self.frames {
+        for (_, f) in &self.scans {
             distances.merge(&f.pred_to_gt_histogram);
             distances.merge(&f.gt_to_pred_histogram);
         }
-        plot_frames(path, &seconds, &cd, &distances)
+        plot_scans(path, &seconds, &cd, &distances)
     }
 }
 
@@ -445,7 +466,7 @@ mod tests {
     }
 
     #[test]
-    fn evaluate_frame_agrees_with_the_individual_metrics() {
+    fn evaluate_scan_agrees_with_the_individual_metrics() {
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let gt = scene(&mut rng, 4000);
         let pred: Vec<Point> = gt[..1500]
@@ -453,7 +474,7 @@ mod tests {
             .map(|p| [p[0] + 0.03, p[1] - 0.02, p[2]])
             .collect();
         let config = MetricsConfig::default();
-        let f = evaluate_frame(&pred, &gt, &config).unwrap();
+        let f = evaluate_scan(&pred, &gt, &config).unwrap();
         assert_eq!(f.cd, chamfer(&pred, &gt).unwrap());
         assert_eq!(f.jsd_bev, jsd_bev(&pred, &gt).unwrap());
         assert_eq!(f.jsd_3d, jsd_3d(&pred, &gt).unwrap());
@@ -503,27 +524,27 @@ mod tests {
         let good = vec![[1.0f32, 2.0, 0.0], [3.0, 1.0, 0.5]];
         let config = MetricsConfig::default();
         assert!(
-            evaluate_frame(&[], &good, &config)
+            evaluate_scan(&[], &good, &config)
                 .unwrap_err()
                 .to_string()
                 .contains("prediction: empty")
         );
         assert!(
-            evaluate_frame(&good, &[], &config)
+            evaluate_scan(&good, &[], &config)
                 .unwrap_err()
                 .to_string()
                 .contains("ground truth: empty")
         );
         let nan = vec![[1.0f32, 2.0, 0.0], [f32::NAN, 1.0, 0.5]];
         assert!(
-            evaluate_frame(&nan, &good, &config)
+            evaluate_scan(&nan, &good, &config)
                 .unwrap_err()
                 .to_string()
                 .contains("point 1")
         );
         let far = vec![[80.0f32, 0.0, 0.0]];
         assert!(
-            evaluate_frame(&far, &good, &config)
+            evaluate_scan(&far, &good, &config)
                 .unwrap_err()
                 .to_string()
                 .contains("±50")
@@ -533,7 +554,7 @@ mod tests {
             ..MetricsConfig::default()
         };
         assert!(
-            evaluate_frame(&good, &good, &tiny_range)
+            evaluate_scan(&good, &good, &tiny_range)
                 .unwrap_err()
                 .to_string()
                 .contains("undefined")
@@ -553,13 +574,13 @@ mod tests {
         for k in 0..3 {
             let gt = scene(&mut rng, 1000 + 500 * k);
             let pred = scene(&mut rng, 800);
-            let f = evaluate_frame(&pred, &gt, &config).unwrap();
+            let f = evaluate_scan(&pred, &gt, &config).unwrap();
             sequence.add(1_000_000_000 * k as u64, f.clone());
             frames.push(f);
         }
         sequence.skip(5_000_000_000, "no ground truth");
         let s = sequence.summary().unwrap();
-        assert_eq!((s.frames, s.skipped), (3, 1));
+        assert_eq!((s.scans, s.skipped), (3, 1));
         assert!((s.cd - frames.iter().map(|f| f.cd).sum::<f64>() / 3.0).abs() < 1e-15);
         assert!((s.fscore - frames.iter().map(|f| f.fscore).sum::<f64>() / 3.0).abs() < 1e-15);
         let tp: u64 = frames.iter().map(|f| f.voxel_counts[0].true_positive).sum();

@@ -98,7 +98,20 @@ fn finite_bounds(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
 
 /// Writes a 1200×500 PNG: per-scan Chamfer distance against time (left) and the histogram of
 /// nearest-neighbour distances (right). `timestamps_secs` and `cd` pair up per scan.
-pub fn plot_frames(
+pub fn plot_scans(
+    path: &Path,
+    timestamps_secs: &[f64],
+    cd: &[f64],
+    distances: &DistanceHistogram,
+) -> Result<()> {
+    crate::atomic::with_temp_file(path, |tmp| {
+        draw_scans(tmp, path, timestamps_secs, cd, distances)
+    })
+}
+
+/// [`plot_scans`] into `tmp`; errors name `path`.
+fn draw_scans(
+    tmp: &Path,
     path: &Path,
     timestamps_secs: &[f64],
     cd: &[f64],
@@ -116,7 +129,7 @@ pub fn plot_frames(
     let (c0, c1) = finite_bounds(cd.iter().copied())
         .ok_or_else(|| Error::invalid("plot: no finite CD values"))?;
     let err = |e| plot_error(path, e);
-    let root = BitMapBackend::new(path, (1200, 500)).into_drawing_area();
+    let root = BitMapBackend::new(tmp, (1200, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let (left, right) = root.split_horizontally(600);
 
@@ -192,12 +205,17 @@ pub fn plot_frames(
 /// Writes an 800×600 PNG comparing runs: Chamfer distance against seconds per scan, one colour
 /// and line per series, each point labelled.
 pub fn plot_runs(path: &Path, runs: &[RunPoint]) -> Result<()> {
+    crate::atomic::with_temp_file(path, |tmp| draw_runs(tmp, path, runs))
+}
+
+/// [`plot_runs`] into `tmp`; errors name `path`.
+fn draw_runs(tmp: &Path, path: &Path, runs: &[RunPoint]) -> Result<()> {
     let (s0, s1) = finite_bounds(runs.iter().map(|r| r.seconds_per_scan))
         .ok_or_else(|| Error::invalid("plot: no runs with a finite time per scan"))?;
     let (c0, c1) = finite_bounds(runs.iter().map(|r| r.cd))
         .ok_or_else(|| Error::invalid("plot: no runs with a finite CD"))?;
     let err = |e| plot_error(path, e);
-    let root = BitMapBackend::new(path, (800, 600)).into_drawing_area();
+    let root = BitMapBackend::new(tmp, (800, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let mut chart = ChartBuilder::on(&root)
         .caption("Chamfer distance vs time per scan", ("sans-serif", 24))
@@ -281,7 +299,7 @@ mod tests {
         let t: Vec<f64> = (0..20).map(|i| i as f64 * 0.1).collect();
         let cd: Vec<f64> = t.iter().map(|x| 0.2 + 0.05 * x.sin()).collect();
         let distances: Vec<f64> = (0..5000).map(|i| (i % 300) as f64 * 0.005).collect();
-        plot_frames(
+        plot_scans(
             &path,
             &t,
             &cd,
@@ -340,7 +358,7 @@ mod tests {
         );
         std::fs::remove_file(&path).ok();
         assert!(plot_runs(&path, &[]).is_err());
-        assert!(plot_frames(&path, &[0.0], &[], &DistanceHistogram::default()).is_err());
+        assert!(plot_scans(&path, &[0.0], &[], &DistanceHistogram::default()).is_err());
     }
 
     #[test]

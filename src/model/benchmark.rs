@@ -13,17 +13,18 @@ use rand_distr::{Distribution, StandardNormal};
 use crate::bench::{BenchRow, peak_rss_mib, time_runs};
 use crate::error::Result;
 use crate::geometry::Point;
+use crate::model::config::Preset;
 
 use super::config::ModelConfig;
 use super::diffusion::NoiseSchedule;
+use super::network::DiffusionNetwork;
+use super::network::{KernelMap, SparseConv, VoxelSet, submanifold_table};
 use super::preprocess::{crop_scan, farthest_point_sample, resample_to_count};
 use super::refine::{RefinerConfig, RefinerModel, RefinerNetwork, RefinerSidecar};
-use super::sparse_conv::{KernelMap, SparseConv, VoxelSet, submanifold_table};
 use super::synthetic::synthetic_pair;
 use super::tensor_values;
 use super::train::{TrainingExample, example_loss};
 use super::training::training_device;
-use super::unet::DiffusionNetwork;
 
 fn noisy(points: &[Point], sigma: f32, rng: &mut ChaCha8Rng) -> Vec<Point> {
     points
@@ -57,7 +58,7 @@ fn time_fallible<T>(runs: usize, mut f: impl FnMut() -> Result<T>) -> Result<Vec
 /// Runs every model benchmark `runs` times (median reported) with the `lite` preset.
 pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
     let runs = runs.max(1);
-    let config = ModelConfig::preset("lite")?;
+    let config = ModelConfig::preset(Preset::Lite);
     let schedule = NoiseSchedule::from_config(&config);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let pair = synthetic_pair(0, 40.0, 0.1, 64);
@@ -125,7 +126,7 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
 
     // The refiner on a lite coarse completion (25,000 points → 150,000), with its scan lookup:
     // the cost refinement adds to every scan, next to one denoiser forward above.
-    let refiner_config = RefinerConfig::preset("lite")?;
+    let refiner_config = RefinerConfig::preset(Preset::Lite);
     let refiner = RefinerModel::from_parts(
         RefinerNetwork::new(&refiner_config, 0, &device)?,
         RefinerSidecar::new(refiner_config.clone(), None),

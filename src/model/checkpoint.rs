@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 
 use super::config::ModelConfig;
-use super::unet::DiffusionNetwork;
+use super::network::DiffusionNetwork;
 
 /// Tag written into every sidecar, so a wrong JSON file fails with a clear message.
 pub const SIDECAR_FORMAT: &str = "lidar-mcap-diffusion/1";
@@ -152,7 +152,7 @@ pub fn network_from_bytes(
     device: &Device,
 ) -> Result<DiffusionNetwork> {
     let mut network = DiffusionNetwork::new(config, 0, device)?;
-    load_weights(&mut network, bytes, &config.preset)?;
+    load_weights(&mut network, bytes, config.preset.name())?;
     Ok(network)
 }
 

@@ -1,9 +1,57 @@
 //! Model presets. One struct holds every size and diffusion constant so that a checkpoint's JSON
 //! sidecar fully describes the network that its weights belong to.
 
+use std::fmt;
+use std::str::FromStr;
+
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+
+/// The named network sizes, shared by the diffusion model and the refiner: `tiny` (unit
+/// tests), `lite` (the CPU default) and `lidiff` (the paper's scale).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    Tiny,
+    #[default]
+    Lite,
+    Lidiff,
+}
+
+impl Preset {
+    pub const ALL: [Preset; 3] = [Preset::Tiny, Preset::Lite, Preset::Lidiff];
+
+    /// The name in sidecars, metadata and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Tiny => "tiny",
+            Preset::Lite => "lite",
+            Preset::Lidiff => "lidiff",
+        }
+    }
+}
+
+impl fmt::Display for Preset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Preset {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Self> {
+        Preset::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| {
+                Error::invalid(format!(
+                    "unknown preset {s:?} (expected tiny, lite or lidiff)"
+                ))
+            })
+    }
+}
 
 /// Sizes of the network, the input preprocessing and the diffusion process.
 ///
@@ -12,8 +60,8 @@ use crate::error::{Error, Result};
 /// The condition encoder reuses the stem and down-stage widths.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
-    /// Name of the preset this configuration started from (`tiny`, `lite`, `lidiff`).
-    pub preset: String,
+    /// The preset this configuration started from.
+    pub preset: Preset,
     /// Edge of the finest voxels, metres.
     pub voxel_size: f32,
     /// Points the input scan is farthest-point sampled to.
@@ -47,10 +95,10 @@ pub struct ModelConfig {
 }
 
 impl ModelConfig {
-    /// The named preset: `tiny` (unit tests), `lite` (the CPU default) or `lidiff` (paper scale).
-    pub fn preset(name: &str) -> Result<Self> {
-        let base = |preset: &str| ModelConfig {
-            preset: preset.to_string(),
+    /// The configuration of a preset (each is checked by [`Self::validate`] in the tests).
+    pub fn preset(preset: Preset) -> Self {
+        let base = ModelConfig {
+            preset,
             voxel_size: 0.1,
             scan_points: 2_500,
             scene_points: 25_000,
@@ -67,34 +115,27 @@ impl ModelConfig {
             condition_dropout: 0.1,
             regularization_weight: 5.0,
         };
-        let config = match name {
-            "tiny" => ModelConfig {
+        match preset {
+            Preset::Tiny => ModelConfig {
                 voxel_size: 0.2,
                 scan_points: 256,
                 scene_points: 2_048,
                 channels: vec![8, 12, 16, 12, 12],
                 timestep_embedding: 16,
                 head_hidden: 16,
-                ..base("tiny")
+                ..base
             },
-            "lite" => base("lite"),
-            "lidiff" => ModelConfig {
+            Preset::Lite => base,
+            Preset::Lidiff => ModelConfig {
                 voxel_size: 0.05,
                 scan_points: 18_000,
                 scene_points: 180_000,
                 channels: vec![32, 32, 64, 128, 256, 256, 128, 96, 96],
                 residual_blocks: 2,
                 timestep_embedding: 96,
-                ..base("lidiff")
+                ..base
             },
-            other => {
-                return Err(Error::invalid(format!(
-                    "unknown model preset {other:?} (expected tiny, lite or lidiff)"
-                )));
-            }
-        };
-        config.validate()?;
-        Ok(config)
+        }
     }
 
     /// Number of down (and up) stages.
@@ -172,10 +213,18 @@ mod tests {
     #[test]
     fn presets_are_valid_and_lidiff_matches_the_paper() {
         for name in ["tiny", "lite", "lidiff"] {
-            let config = ModelConfig::preset(name).unwrap();
-            assert_eq!(config.preset, name);
+            let preset: Preset = name.parse().unwrap();
+            assert_eq!(preset.name(), name);
+            let config = ModelConfig::preset(preset);
+            config.validate().unwrap();
+            assert_eq!(config.preset, preset);
         }
-        let lidiff = ModelConfig::preset("lidiff").unwrap();
+        let json = serde_json::to_string(&ModelConfig::preset(Preset::Lite)).unwrap();
+        assert!(
+            json.contains(r#""preset":"lite""#),
+            "sidecars keep the name: {json}"
+        );
+        let lidiff = ModelConfig::preset(Preset::Lidiff);
         assert_eq!(
             lidiff.channels,
             vec![32, 32, 64, 128, 256, 256, 128, 96, 96]
@@ -183,12 +232,13 @@ mod tests {
         assert_eq!(lidiff.stages(), 4);
         assert_eq!(lidiff.condition_channels(), 256);
         assert_eq!((lidiff.scan_points, lidiff.scene_points), (18_000, 180_000));
-        assert!(ModelConfig::preset("huge").is_err());
+        let e = "huge".parse::<Preset>().unwrap_err().to_string();
+        assert!(e.contains("huge") && e.contains("lidiff"), "{e}");
     }
 
     #[test]
     fn validate_rejects_an_even_channel_list() {
-        let mut config = ModelConfig::preset("tiny").unwrap();
+        let mut config = ModelConfig::preset(Preset::Tiny);
         config.channels = vec![8, 8, 8, 8];
         assert!(config.validate().is_err());
     }

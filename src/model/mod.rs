@@ -11,14 +11,12 @@ pub mod benchmark;
 pub mod checkpoint;
 pub mod config;
 pub mod diffusion;
-pub mod kdtree;
+pub mod network;
 pub mod preprocess;
 pub mod refine;
 pub mod sampler;
-pub mod sparse_conv;
 pub mod synthetic;
 pub mod training;
-pub mod unet;
 
 pub use training::{distill, structural, teacher as train};
 
@@ -35,16 +33,16 @@ use crate::geometry::Point;
 
 pub use benchmark::benchmark;
 pub use checkpoint::{ModelRole, Sidecar, TrainingState};
-pub use config::ModelConfig;
+pub use config::{ModelConfig, Preset};
 pub use diffusion::NoiseSchedule;
 pub use distill::{DistillConfig, DistillLosses, Distiller};
+pub use network::{Condition, DiffusionNetwork};
 pub use refine::{RefinerConfig, RefinerModel, RefinerNetwork};
 pub use sampler::{Solver, evenly_spaced_timesteps};
 pub use structural::{KeypointMode, KeypointSelection};
 pub use train::{TrainOptions, TrainProgress, TrainSummary, TrainingPair, train};
 pub use training::refiner::{RefinerExample, RefinerLoss, RefinerTrainOptions, train_refiner};
 pub use training::{Artifacts, RunConfig, RunOptions};
-pub use unet::{Condition, DiffusionNetwork};
 
 /// How to sample a completion.
 #[derive(Debug, Clone, PartialEq)]
@@ -199,7 +197,7 @@ impl CompletionModel {
         cfg_weight: f32,
     ) -> Result<Vec<f32>> {
         let config = self.config();
-        let hierarchy = unet::SparseHierarchy::new(x_t, config, &self.device)?;
+        let hierarchy = network::SparseHierarchy::new(x_t, config, &self.device)?;
         let denoiser = &self.network.denoiser;
         let eps = if cfg_weight == 1.0 {
             denoiser.forward_hierarchy(&hierarchy, timestep, condition, config)

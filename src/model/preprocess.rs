@@ -217,6 +217,7 @@ fn rotation_z(a: f64) -> Mat3 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::config::Preset;
     use rand::SeedableRng;
 
     fn brute_force_fps(points: &[Point], count: usize, start: usize) -> Vec<Point> {
@@ -293,7 +294,7 @@ mod tests {
 
     #[test]
     fn crops_drop_ego_far_and_low_points() {
-        let config = ModelConfig::preset("lite").unwrap();
+        let config = ModelConfig::preset(Preset::Lite);
         let scan = vec![
             [1.0, 0.0, 0.0],
             [10.0, 0.0, 0.0],

@@ -21,13 +21,14 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::geometry::Point;
+use crate::model::config::Preset;
 
 use super::checkpoint::{TrainingState, load_weights, sidecar_path, weights_to_bytes};
-use super::kdtree::KdTree;
+use super::network::{Dense, ResampleBlock, constant_param, normal_param};
+use super::network::{INPUT_FEATURES, SparseEncoder, SparseHierarchy, UpStage, residual_stack};
 use super::preprocess::crop;
-use super::sparse_conv::{Dense, ResampleBlock, constant_param, normal_param};
 use super::tensor_values;
-use super::unet::{INPUT_FEATURES, SparseEncoder, SparseHierarchy, UpStage, residual_stack};
+use crate::spatial::KdTree;
 
 /// Tag of a refiner's sidecar, so a diffusion model's sidecar is refused with a clear message.
 pub const REFINER_FORMAT: &str = "lidar-mcap-refiner/1";
@@ -43,8 +44,8 @@ const SCAN_OFFSET_CLIP: f32 = 4.0;
 /// per down stage, one per up stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RefinerConfig {
-    /// Name of the preset this configuration started from (`tiny`, `lite`, `lidiff`).
-    pub preset: String,
+    /// The preset this configuration started from.
+    pub preset: Preset,
     /// Edge of the finest voxels, metres.
     pub voxel_size: f32,
     pub channels: Vec<usize>,
@@ -68,9 +69,9 @@ pub struct RefinerConfig {
 
 impl RefinerConfig {
     /// The named preset, beside the diffusion model's of the same name.
-    pub fn preset(name: &str) -> Result<Self> {
-        let base = |preset: &str| RefinerConfig {
-            preset: preset.to_string(),
+    pub fn preset(preset: Preset) -> Self {
+        let base = RefinerConfig {
+            preset,
             voxel_size: 0.1,
             channels: vec![16, 24, 32, 48, 32, 24, 16],
             residual_blocks: 1,
@@ -82,29 +83,22 @@ impl RefinerConfig {
             max_range: 50.0,
             min_z: -4.0,
         };
-        let config = match name {
-            "tiny" => RefinerConfig {
+        match preset {
+            Preset::Tiny => RefinerConfig {
                 voxel_size: 0.2,
                 channels: vec![8, 12, 16, 12, 12],
                 head_hidden: 16,
-                ..base("tiny")
+                ..base
             },
-            "lite" => base("lite"),
-            "lidiff" => RefinerConfig {
+            Preset::Lite => base,
+            Preset::Lidiff => RefinerConfig {
                 voxel_size: 0.05,
                 channels: vec![32, 32, 64, 128, 256, 256, 128, 96, 96],
                 residual_blocks: 2,
                 head_hidden: 20,
-                ..base("lidiff")
+                ..base
             },
-            other => {
-                return Err(Error::invalid(format!(
-                    "unknown refiner preset {other:?} (expected tiny, lite or lidiff)"
-                )));
-            }
-        };
-        config.validate()?;
-        Ok(config)
+        }
     }
 
     pub fn stages(&self) -> usize {
@@ -400,7 +394,7 @@ impl RefinerModel {
     fn from_sidecar(weights: &[u8], sidecar: RefinerSidecar) -> Result<Self> {
         let device = Device::flex();
         let mut network = RefinerNetwork::new(&sidecar.config, 0, &device)?;
-        load_weights(&mut network, weights, &sidecar.config.preset)?;
+        load_weights(&mut network, weights, sidecar.config.preset.name())?;
         Ok(Self::from_parts(network, sidecar, device))
     }
 
@@ -453,16 +447,16 @@ mod tests {
 
     #[test]
     fn presets_are_valid_and_upsample_six_times() {
-        for name in ["tiny", "lite", "lidiff"] {
-            let config = RefinerConfig::preset(name).unwrap();
-            assert_eq!((config.preset.as_str(), config.upsampling), (name, 6));
+        for preset in Preset::ALL {
+            let config = RefinerConfig::preset(preset);
+            config.validate().unwrap();
+            assert_eq!((config.preset, config.upsampling), (preset, 6));
         }
-        assert!(RefinerConfig::preset("huge").is_err());
     }
 
     #[test]
     fn offsets_stay_within_the_bound_even_for_huge_weights() {
-        let mut config = RefinerConfig::preset("tiny").unwrap();
+        let mut config = RefinerConfig::preset(Preset::Tiny);
         config.offset_bound = 0.3;
         let device = Device::flex();
         let pair = synthetic_pair(3, 10.0, 0.2, 16);
@@ -488,7 +482,7 @@ mod tests {
 
     #[test]
     fn an_untrained_refiner_returns_each_point_six_times_nearly_unchanged() {
-        let config = RefinerConfig::preset("tiny").unwrap();
+        let config = RefinerConfig::preset(Preset::Tiny);
         let device = Device::flex();
         let pair = synthetic_pair(4, 10.0, 0.2, 16);
         let network = RefinerNetwork::new(&config, 2, &device).unwrap();

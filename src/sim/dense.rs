@@ -310,12 +310,7 @@ pub fn sample(
             kept
         })
         .collect();
-    let mut cloud = SensorScan::default();
-    for chunk in chunks {
-        cloud.points.extend_from_slice(&chunk.points);
-        cloud.labels.extend_from_slice(&chunk.labels);
-    }
-    cloud
+    SensorScan::concatenate(chunks)
 }
 
 #[cfg(test)]

@@ -197,6 +197,18 @@ fn write_points_and_labels(
     Ok(())
 }
 
+/// `DIR/STEM.bin` and `DIR/STEM.label`: a cloud beside a layout's other files.
+fn write_cloud_in(
+    dir: &Path,
+    stem: &str,
+    cloud: &SensorScan,
+    files: &mut Vec<PathBuf>,
+) -> Result<()> {
+    let bin = dir.join(format!("{stem}.bin"));
+    let label = dir.join(format!("{stem}.label"));
+    write_points_and_labels(bin, label, cloud, files)
+}
+
 fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::write(path, bytes).map_err(|source| Error::io(path, source))
 }
@@ -262,9 +274,7 @@ impl SemanticKittiWriter {
 
     /// Writes a cloud beside the sequence's text files (the dense ground truth).
     pub fn write_cloud(&mut self, stem: &str, cloud: &SensorScan) -> Result<()> {
-        let bin = self.sequence_dir.join(format!("{stem}.bin"));
-        let label = self.sequence_dir.join(format!("{stem}.label"));
-        write_points_and_labels(bin, label, cloud, &mut self.files)
+        write_cloud_in(&self.sequence_dir, stem, cloud, &mut self.files)
     }
 
     /// Writes `calib.txt`, `poses.txt` and `times.txt` for LiDAR poses given in any world frame
@@ -384,9 +394,7 @@ impl Kitti360Writer {
     }
 
     pub fn write_cloud(&mut self, stem: &str, cloud: &SensorScan) -> Result<()> {
-        let bin = self.raw_dir.join(format!("{stem}.bin"));
-        let label = self.raw_dir.join(format!("{stem}.label"));
-        write_points_and_labels(bin, label, cloud, &mut self.files)
+        write_cloud_in(&self.raw_dir, stem, cloud, &mut self.files)
     }
 
     /// Writes timestamps, vehicle poses (leaving out the frames `kitti360_pose_omitted` names),

@@ -49,6 +49,22 @@ pub struct SensorScan {
     pub labels: Vec<u32>,
 }
 
+impl SensorScan {
+    /// The parts (rings, chunks) one after the other, in order.
+    pub fn concatenate(parts: Vec<SensorScan>) -> SensorScan {
+        let total = parts.iter().map(|part| part.points.len()).sum();
+        let mut scan = SensorScan {
+            points: Vec::with_capacity(total),
+            labels: Vec::with_capacity(total),
+        };
+        for part in parts {
+            scan.points.extend_from_slice(&part.points);
+            scan.labels.extend_from_slice(&part.labels);
+        }
+        scan
+    }
+}
+
 impl Hdl64e {
     /// The KITTI HDL-64E: the upper block's 32 lasers from +2.0° to -8.33° (1/3° apart), the lower
     /// block's 32 from -8.83° to -24.8° (about 1/2° apart).
@@ -175,16 +191,7 @@ impl Hdl64e {
                 ring
             })
             .collect();
-        let total = rings.iter().map(|ring| ring.points.len()).sum();
-        let mut scan = SensorScan {
-            points: Vec::with_capacity(total),
-            labels: Vec::with_capacity(total),
-        };
-        for ring in rings {
-            scan.points.extend_from_slice(&ring.points);
-            scan.labels.extend_from_slice(&ring.labels);
-        }
-        scan
+        SensorScan::concatenate(rings)
     }
 }
 

@@ -4,7 +4,6 @@
 //! refined scene and `/completion/coarse` the diffusion model's output before refinement. One
 //! scan in flight at a time.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
@@ -13,15 +12,14 @@ use sha2::{Digest, Sha256};
 
 use crate::cloud::Cloud;
 use crate::error::{Error, Result};
-use crate::mcap_io::pointcloud::decode_cloud;
-use crate::mcap_io::read::{messages_on, read_summary};
+use crate::mcap_io::pointcloud::{check_point_cloud_channel, decode_cloud};
+use crate::mcap_io::records::{CommaList, CompletionRecord, Decimals};
 use crate::mcap_io::topics::{
-    COMPLETION_COARSE_POINTS, COMPLETION_METADATA, COMPLETION_POINTS, LIDAR_FRAME,
-    POINT_CLOUD_SCHEMA, SCAN_POINTS,
+    COMPLETION_COARSE_POINTS, COMPLETION_POINTS, LIDAR_FRAME, SCAN_POINTS,
 };
 use crate::mcap_io::{Coloring, InputEvent, McapOptions, encode_cloud};
 use crate::model::{CompletionModel, RefinerModel, SampleOptions, Solver};
-use crate::stages::copy::{StageOutput, for_each_event};
+use crate::stages::StageInput;
 
 mod default_model {
     include!(concat!(env!("OUT_DIR"), "/default_model.rs"));
@@ -195,12 +193,12 @@ pub fn run_complete(
     let steps = sampling.timesteps.len();
     // The input is opened twice: once here for its summary (new ids above the input's, the scan
     // count), once for the streaming pass.
-    let summary = read_summary(input)?;
-    let mut total = messages_on(summary.as_ref(), &options.topic) as usize;
+    let input = StageInput::open(input)?;
+    let mut total = input.messages_on(&options.topic);
     if let Some(limit) = options.limit {
         total = total.min(limit);
     }
-    let mut out = StageOutput::create_after(summary.as_ref(), output, &options.mcap)?;
+    let mut out = input.output(output, &options.mcap)?;
     let channel = out.add_foxglove_channel::<PointCloud>(COMPLETION_POINTS)?;
     // The refiner with the channel its coarse input goes to.
     let refining = match refiner {
@@ -214,7 +212,7 @@ pub fn run_complete(
     let mut seen_topic = false;
     let mut per_scan = Vec::new();
     let mut refine_seconds = Vec::new();
-    for_each_event(input, |event| {
+    input.stream(|event| {
         out.copy(&event)?;
         let InputEvent::Message {
             channel: ch,
@@ -231,14 +229,7 @@ pub fn run_complete(
         if options.limit.is_some_and(|n| scans >= n) {
             return Ok(());
         }
-        if ch.schema_name() != POINT_CLOUD_SCHEMA || ch.message_encoding != "protobuf" {
-            return Err(Error::invalid(format!(
-                "{}: schema {:?} ({}) is not a protobuf foxglove.PointCloud",
-                ch.topic,
-                ch.schema_name(),
-                ch.message_encoding
-            )));
-        }
+        check_point_cloud_channel(ch)?;
         let t0 = Instant::now();
         let scan = decode_cloud(data, &format!("{} message {scans}", ch.topic))?;
         let sample = SampleOptions {
@@ -307,59 +298,37 @@ pub fn run_complete(
     if !seen_topic {
         return Err(Error::invalid(format!(
             "{}: no messages on {} (choose the scan topic with --topic)",
-            input.display(),
+            input.path().display(),
             options.topic
         )));
     }
     let median = crate::bench::median(&per_scan);
     let config = model.model.config();
-    let mut meta = BTreeMap::new();
-    meta.insert("model".into(), model.name.clone());
-    meta.insert("model_sha256".into(), model.sha256.clone());
-    meta.insert("role".into(), model.model.role().name().into());
-    meta.insert("preset".into(), config.preset.clone());
-    meta.insert("steps".into(), steps.to_string());
-    meta.insert(
-        "timesteps".into(),
-        sampling
-            .timesteps
-            .iter()
-            .map(|t| t.to_string())
-            .collect::<Vec<_>>()
-            .join(","),
-    );
-    meta.insert("cfg_weight".into(), sampling.cfg_weight.to_string());
-    meta.insert("solver".into(), format!("{:?}", options.solver));
-    meta.insert("seed".into(), options.seed.to_string());
-    meta.insert("scan_points".into(), config.scan_points.to_string());
-    meta.insert("scene_points".into(), config.scene_points.to_string());
-    meta.insert("scans".into(), scans.to_string());
-    if let Some(refiner) = refiner {
-        let config = refiner.model.config();
-        meta.insert("refiner".into(), refiner.name.clone());
-        meta.insert("refiner_sha256".into(), refiner.sha256.clone());
-        meta.insert("refiner_preset".into(), config.preset.clone());
-        meta.insert("upsampling".into(), config.upsampling.to_string());
-        meta.insert("coarse_topic".into(), COMPLETION_COARSE_POINTS.into());
-    }
-    if options.record_timing {
-        meta.insert("seconds_per_scan_median".into(), format!("{median:.3}"));
-        if refiner.is_some() {
-            meta.insert(
-                "refine_seconds_per_scan_median".into(),
-                format!("{:.3}", crate::bench::median(&refine_seconds)),
-            );
-        }
-        meta.insert(
-            "seconds_total".into(),
-            format!("{:.3}", start.elapsed().as_secs_f64()),
-        );
-    }
-    meta.insert(
-        "tool_version".into(),
-        format!("lidar-mcap {}", env!("CARGO_PKG_VERSION")),
-    );
-    out.write_metadata(COMPLETION_METADATA, meta)?;
+    let refiner_config = refiner.map(|r| r.model.config());
+    let timing = |seconds: f64| options.record_timing.then_some(Decimals(seconds));
+    out.write_record(&CompletionRecord {
+        model: model.name.clone(),
+        model_sha256: model.sha256.clone(),
+        role: model.model.role().name().into(),
+        preset: config.preset.to_string(),
+        steps,
+        timesteps: CommaList(sampling.timesteps.clone()),
+        cfg_weight: sampling.cfg_weight,
+        solver: format!("{:?}", options.solver),
+        seed: options.seed,
+        scan_points: config.scan_points,
+        scene_points: config.scene_points,
+        scans,
+        refiner: refiner.map(|r| r.name.clone()),
+        refiner_sha256: refiner.map(|r| r.sha256.clone()),
+        refiner_preset: refiner_config.map(|c| c.preset.to_string()),
+        upsampling: refiner_config.map(|c| c.upsampling),
+        coarse_topic: refiner.map(|_| COMPLETION_COARSE_POINTS.into()),
+        seconds_per_scan_median: timing(median),
+        refine_seconds_per_scan_median: refiner
+            .and_then(|_| timing(crate::bench::median(&refine_seconds))),
+        seconds_total: timing(start.elapsed().as_secs_f64()),
+    })?;
     let output_bytes = out.finish()?;
     Ok(CompleteSummary {
         scans,

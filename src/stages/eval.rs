@@ -2,15 +2,15 @@
 //! metrics per scan and over the sequence. Optionally copies the input with a per-scan
 //! `/eval/metrics` JSON channel added, so Foxglove's plot panel can show them.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 
 use crate::error::{Error, Result};
 use crate::mcap_io::McapOptions;
-use crate::mcap_io::topics::{EVAL_METADATA, EVAL_METRICS};
-use crate::metrics::{MetricsConfig, SequenceMetrics, evaluate_frame};
-use crate::stages::copy::{StageOutput, for_each_event};
-use crate::stages::pairs::TopicPairer;
+use crate::mcap_io::pairing::TopicPairer;
+use crate::mcap_io::records::EvalRecord;
+use crate::mcap_io::topics::EVAL_METRICS;
+use crate::metrics::{MetricsConfig, SequenceMetrics, evaluate_scan};
+use crate::stages::StageInput;
 
 /// JSON Schema of the `/eval/metrics` messages.
 pub const METRICS_JSON_SCHEMA: &str = include_str!("../../schemas/lidar-mcap.FrameMetrics.json");
@@ -22,7 +22,7 @@ pub struct EvalOptions {
     pub ground_truth_topic: String,
     pub metrics: MetricsConfig,
     /// Evaluate only the first N pairs (in file order); later pairs are ignored.
-    pub max_frames: Option<usize>,
+    pub max_scans: Option<usize>,
 }
 
 impl Default for EvalOptions {
@@ -31,7 +31,7 @@ impl Default for EvalOptions {
             prediction_topic: crate::mcap_io::topics::COMPLETION_POINTS.to_string(),
             ground_truth_topic: crate::mcap_io::topics::GROUND_TRUTH_POINTS.to_string(),
             metrics: MetricsConfig::default(),
-            max_frames: None,
+            max_scans: None,
         }
     }
 }
@@ -43,12 +43,13 @@ pub fn run_eval(
     input: &Path,
     options: &EvalOptions,
     write: Option<&Path>,
-    on_frame: &mut dyn FnMut(usize),
+    on_scan: &mut dyn FnMut(usize),
 ) -> Result<SequenceMetrics> {
     let mut metrics = SequenceMetrics::new();
     let mut pairer = TopicPairer::new(&options.prediction_topic, &options.ground_truth_topic);
+    let input = StageInput::open(input)?;
     let mut out = match write {
-        Some(path) => Some(StageOutput::create(input, path, &McapOptions::default())?),
+        Some(path) => Some(input.output(path, &McapOptions::default())?),
         None => None,
     };
     let channel = match out.as_mut() {
@@ -60,7 +61,7 @@ pub fn run_eval(
         None => None,
     };
     let mut done = 0usize;
-    for_each_event(input, |event| {
+    input.stream(|event| {
         if let Some(o) = out.as_mut() {
             o.copy(&event)?;
         }
@@ -68,7 +69,7 @@ pub fn run_eval(
             return Ok(());
         };
         if options
-            .max_frames
+            .max_scans
             .is_some_and(|n| done + metrics.skipped().len() >= n)
         {
             return Ok(());
@@ -83,7 +84,7 @@ pub fn run_eval(
             metrics.skip(stamp, format!("{which} is empty"));
             return Ok(());
         }
-        let frame = evaluate_frame(&pair.first.points, &pair.second.points, &options.metrics)
+        let frame = evaluate_scan(&pair.first.points, &pair.second.points, &options.metrics)
             .map_err(|e| Error::invalid(format!("frame at {stamp} ns: {e}")))?;
         if let (Some(o), Some(ch)) = (out.as_mut(), channel) {
             let mut json = frame.to_json();
@@ -101,7 +102,7 @@ pub fn run_eval(
         }
         metrics.add(stamp, frame);
         done += 1;
-        on_frame(done);
+        on_scan(done);
         Ok(())
     })?;
     let unpaired = pairer.finish()?;
@@ -125,21 +126,16 @@ pub fn run_eval(
     }
     if let Some(mut o) = out {
         let summary = metrics.summary()?;
-        let mut meta = BTreeMap::new();
-        meta.insert("prediction_topic".into(), options.prediction_topic.clone());
-        meta.insert(
-            "ground_truth_topic".into(),
-            options.ground_truth_topic.clone(),
-        );
-        for (k, v) in summary.to_json() {
-            meta.insert(k, v.to_string());
-        }
-        meta.insert("emd_points".into(), options.metrics.emd_points.to_string());
-        meta.insert(
-            "tool_version".into(),
-            format!("lidar-mcap {}", env!("CARGO_PKG_VERSION")),
-        );
-        o.write_metadata(EVAL_METADATA, meta)?;
+        o.write_record(&EvalRecord {
+            prediction_topic: options.prediction_topic.clone(),
+            ground_truth_topic: options.ground_truth_topic.clone(),
+            emd_points: options.metrics.emd_points,
+            metrics: summary
+                .to_json()
+                .into_iter()
+                .map(|(k, v)| (k, v.to_string()))
+                .collect(),
+        })?;
         o.finish()?;
     }
     Ok(metrics)

@@ -1,7 +1,6 @@
 //! `ingest`: a dataset sequence → MCAP with one `foxglove.PointCloud` and one
 //! `foxglove.FrameTransform` per scan, streaming one scan at a time.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
@@ -10,7 +9,8 @@ use foxglove::messages::{FrameTransform, PointCloud};
 use crate::dataset::Sequence;
 use crate::error::Result;
 use crate::geometry::Pose;
-use crate::mcap_io::topics::{DATASET_METADATA, LIDAR_FRAME, SCAN_POINTS, TRANSFORMS, WORLD_FRAME};
+use crate::mcap_io::records::{CommaList, DatasetRecord};
+use crate::mcap_io::topics::{LIDAR_FRAME, SCAN_POINTS, TRANSFORMS, WORLD_FRAME};
 use crate::mcap_io::transform::encode_transform;
 use crate::mcap_io::{Coloring, McapOptions, McapOutput, encode_cloud};
 
@@ -70,7 +70,7 @@ pub fn ingest(
         out.write_proto(tf_channel, position as u32, scan.timestamp_nanos, &tf)?;
         on_scan(position + 1, total);
     }
-    out.write_metadata(DATASET_METADATA, dataset_metadata(sequence))?;
+    out.write_record(&dataset_record(sequence))?;
     let output_bytes = out.finish()?;
     Ok(IngestSummary {
         scans: total,
@@ -91,35 +91,25 @@ fn matrix_text(pose: &Pose) -> String {
 }
 
 /// The `lidar-mcap.dataset` metadata record.
-pub fn dataset_metadata(sequence: &dyn Sequence) -> BTreeMap<String, String> {
+pub fn dataset_record(sequence: &dyn Sequence) -> DatasetRecord {
     let frames = sequence.frames();
-    let mut m = BTreeMap::new();
-    m.insert("dataset".into(), sequence.kind().to_string());
-    m.insert("sequence".into(), sequence.sequence().to_string());
-    m.insert(
-        "frame_range".into(),
-        format!(
+    DatasetRecord {
+        dataset: sequence.kind().to_string(),
+        sequence: sequence.sequence().to_string(),
+        frame_range: format!(
             "{}..{}",
             frames.first().copied().unwrap_or(0),
             frames.last().map(|f| f + 1).unwrap_or(0)
         ),
-    );
-    m.insert("scan_count".into(), frames.len().to_string());
-    m.insert("labels".into(), sequence.has_labels().to_string());
-    let skipped: Vec<String> = sequence
-        .skipped()
-        .iter()
-        .map(|(f, _)| f.to_string())
-        .collect();
-    m.insert("skipped_frames".into(), skipped.join(","));
-    for (name, pose) in sequence.calibration() {
-        m.insert(format!("calibration.{name}"), matrix_text(&pose));
+        scan_count: frames.len(),
+        labels: sequence.has_labels(),
+        skipped_frames: CommaList(sequence.skipped().iter().map(|(f, _)| *f).collect()),
+        calibration: sequence
+            .calibration()
+            .into_iter()
+            .map(|(name, pose)| (name, matrix_text(&pose)))
+            .collect(),
     }
-    m.insert(
-        "tool_version".into(),
-        format!("lidar-mcap {}", env!("CARGO_PKG_VERSION")),
-    );
-    m
 }
 
 /// Benchmark: ingest throughput next to the raw read speed of the same scan files, same run.

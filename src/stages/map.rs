@@ -2,7 +2,6 @@
 //! every input record and adds each scan's ground truth (`/ground_truth/points`), then the map
 //! itself (`/map/points`) and a `lidar-mcap.map` metadata record. Memory is bounded by the map.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
@@ -12,12 +11,11 @@ use crate::cloud::Cloud;
 use crate::error::{Error, Result};
 use crate::map::{FrozenMap, GroundTruthMap, MapConfig};
 use crate::mcap_io::McapOptions;
-use crate::mcap_io::topics::{
-    GROUND_TRUTH_POINTS, LIDAR_FRAME, MAP_METADATA, MAP_POINTS, WORLD_FRAME,
-};
+use crate::mcap_io::pairing::ScanPairer;
+use crate::mcap_io::records::{Decimals, MapRecord, OrNone};
+use crate::mcap_io::topics::{GROUND_TRUTH_POINTS, LIDAR_FRAME, MAP_POINTS, WORLD_FRAME};
 use crate::mcap_io::{Coloring, InputEvent, encode_cloud};
-use crate::stages::copy::{StageOutput, for_each_event};
-use crate::stages::scans::ScanPairer;
+use crate::stages::StageInput;
 
 /// Options of the map stage.
 #[derive(Debug, Clone)]
@@ -44,8 +42,10 @@ impl Default for MapStageOptions {
 /// Progress of the two passes.
 #[derive(Debug, Clone, Copy)]
 pub enum MapProgress {
-    Build { scans: usize },
-    Crop { scans: usize },
+    /// Scans read in pass 1, of `total` (0 where the input has no statistics).
+    Build { scans: usize, total: usize },
+    /// Scans given their ground truth in pass 2, of `total`.
+    Crop { scans: usize, total: usize },
 }
 
 /// What the stage did.
@@ -63,14 +63,14 @@ pub struct MapSummary {
 
 /// Builds the map of `input` (pass 1) without writing anything.
 pub fn build_map(
-    input: &Path,
+    input: &StageInput,
     options: &MapStageOptions,
     on_scan: &mut dyn FnMut(usize),
 ) -> Result<(FrozenMap, usize, (u64, u64))> {
     let mut map = GroundTruthMap::new();
     let mut pairer = ScanPairer::new(&options.topic);
     let mut scans = 0;
-    for_each_event(input, |event| {
+    input.stream(|event| {
         if let Some(scan) = pairer.offer(&event)? {
             map.insert_scan(&scan.cloud, &scan.world_from_lidar, &options.config);
             scans += 1;
@@ -90,26 +90,28 @@ pub fn run_map(
     on_progress: &mut dyn FnMut(MapProgress),
 ) -> Result<MapSummary> {
     let build_start = Instant::now();
-    let (map, scans, (points_in, points_kept)) = build_map(input, options, &mut |scans| {
-        on_progress(MapProgress::Build { scans })
+    let input = StageInput::open(input)?;
+    let total = input.messages_on(&options.topic);
+    let (map, scans, (points_in, points_kept)) = build_map(&input, options, &mut |scans| {
+        on_progress(MapProgress::Build { scans, total })
     })?;
     if map.is_empty() {
         return Err(Error::invalid(format!(
             "{}: the map is empty: no point passed the label and range filters",
-            input.display()
+            input.path().display()
         )));
     }
     let build_seconds = build_start.elapsed().as_secs_f64();
 
     let crop_start = Instant::now();
-    let mut out = StageOutput::create(input, output, &options.mcap)?;
+    let mut out = input.output(output, &options.mcap)?;
     let gt_channel = out.add_foxglove_channel::<PointCloud>(GROUND_TRUTH_POINTS)?;
     let map_channel = out.add_foxglove_channel::<PointCloud>(MAP_POINTS)?;
     let mut pairer = ScanPairer::new(&options.topic);
     let mut done = 0usize;
     let mut gt_total = 0u64;
     let mut first_stamp = None;
-    for_each_event(input, |event| {
+    input.stream(|event| {
         out.copy(&event)?;
         let InputEvent::Message { .. } = &event else {
             return Ok(());
@@ -139,7 +141,10 @@ pub fn run_map(
             let msg = encode_cloud(&cloud, frame, scan.timestamp_nanos, Coloring::Auto);
             out.write_proto(gt_channel, done as u32, scan.header.log_time, &msg)?;
             done += 1;
-            on_progress(MapProgress::Crop { scans: done });
+            on_progress(MapProgress::Crop {
+                scans: done,
+                total: scans,
+            });
         }
         Ok(())
     })?;
@@ -165,52 +170,26 @@ pub fn run_map(
         0.0
     };
     let c = &options.config;
-    let mut meta = BTreeMap::new();
-    meta.insert("voxel_size".into(), c.voxel_size.to_string());
-    meta.insert(
-        "voxel_mode".into(),
-        format!("{:?}", c.voxel_mode).to_lowercase(),
-    );
-    meta.insert("min_range".into(), c.min_range.to_string());
-    meta.insert(
-        "min_scans_per_voxel".into(),
-        c.min_scans_per_voxel.to_string(),
-    );
-    meta.insert(
-        "label_filter".into(),
-        if has_labels {
+    out.write_record(&MapRecord {
+        voxel_size: c.voxel_size,
+        voxel_mode: format!("{:?}", c.voxel_mode).to_lowercase(),
+        min_range: c.min_range,
+        min_scans_per_voxel: c.min_scans_per_voxel,
+        label_filter: if has_labels {
             "1 < label < 252".into()
         } else {
             "none (no labels)".into()
         },
-    );
-    meta.insert("radius".into(), c.radius.to_string());
-    meta.insert("min_z".into(), c.min_z.to_string());
-    meta.insert(
-        "max_z".into(),
-        c.max_z
-            .map(|v| v.to_string())
-            .unwrap_or_else(|| "none".into()),
-    );
-    meta.insert(
-        "cell_size".into(),
-        c.cell_size
-            .map(|v| v.to_string())
-            .unwrap_or_else(|| "none".into()),
-    );
-    meta.insert("scans".into(), scans.to_string());
-    meta.insert("points_in".into(), points_in.to_string());
-    meta.insert("points_kept".into(), points_kept.to_string());
-    meta.insert("map_points".into(), map.len().to_string());
-    meta.insert(
-        "ground_truth_points_mean".into(),
-        format!("{ground_truth_points_mean:.1}"),
-    );
-    meta.insert(
-        "tool_version".into(),
-        format!("lidar-mcap {}", env!("CARGO_PKG_VERSION")),
-    );
-    out.write_metadata(MAP_METADATA, meta)?;
+        radius: c.radius,
+        min_z: c.min_z,
+        max_z: OrNone(c.max_z),
+        cell_size: OrNone(c.cell_size),
+        scans,
+        points_in,
+        points_kept,
+        map_points: map.len(),
+        ground_truth_points_mean: Decimals(ground_truth_points_mean),
+    })?;
     let output_bytes = out.finish()?;
     Ok(MapSummary {
         scans,

@@ -11,6 +11,7 @@
 //! a checkpoint contains.
 
 pub mod distill;
+pub mod keypoints;
 pub mod plot;
 pub mod refiner;
 pub mod structural;

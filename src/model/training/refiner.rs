@@ -17,11 +17,11 @@ use rand::Rng;
 use crate::error::{Error, Result};
 use crate::geometry::Point;
 use crate::model::checkpoint;
-use crate::model::kdtree::KdTree;
+use crate::model::network::index_tensor;
 use crate::model::preprocess::Augmentation;
 use crate::model::refine::{RefinerConfig, RefinerInput, RefinerNetwork, RefinerSidecar};
-use crate::model::sparse_conv::index_tensor;
 use crate::model::tensor_values;
+use crate::spatial::KdTree;
 
 use super::{LossRow, RunLog, RunOptions, csv_field, resume_adam, save_adam};
 
@@ -222,7 +222,7 @@ pub fn train_refiner(
                 .ok_or_else(|| Error::format(path, "checkpoint has no training state to resume"))?;
             let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
             let mut network = RefinerNetwork::new(config, 0, &device)?;
-            checkpoint::load_weights(&mut network, &bytes, &config.preset)
+            checkpoint::load_weights(&mut network, &bytes, config.preset.name())
                 .map_err(|e| Error::format(path, e.to_string()))?;
             let (network, optimizer) = resume_adam(network, &state, path, optimizer)?;
             (network, optimizer, state.step, state.seconds)
@@ -284,6 +284,7 @@ pub fn train_refiner(
 mod tests {
     use super::*;
     use crate::model::checkpoint::parameter_values;
+    use crate::model::config::Preset;
     use crate::model::refine::RefinerModel;
     use crate::model::synthetic::synthetic_pair;
     use crate::model::training::RunConfig;
@@ -294,7 +295,7 @@ mod tests {
     /// A coarse completion as the diffusion model gives it: a sample of the ground truth,
     /// scattered by `noise` metres.
     fn example(seed: u64, noise: f32) -> RefinerExample {
-        let config = RefinerConfig::preset("tiny").unwrap();
+        let config = RefinerConfig::preset(Preset::Tiny);
         let pair = synthetic_pair(seed, 10.0, 0.2, 16);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let normal = Normal::new(0.0, noise).unwrap();
@@ -363,15 +364,15 @@ mod tests {
     fn refiner_parameter_gradients_match_finite_differences() {
         // A smooth loss of the refined points (a fixed weighted sum), through the whole network:
         // sparse convolutions, norms, the head, tanh and the upsampling reshape.
-        let config = RefinerConfig::preset("tiny").unwrap();
+        let config = RefinerConfig::preset(Preset::Tiny);
         let device = super::super::training_device();
         let ex = example(5, 0.1);
         let tree = KdTree::new(&ex.scan);
         let input = RefinerInput::new(&ex.coarse, &ex.scan, &tree, &config, &device).unwrap();
         let base = RefinerNetwork::new(&config, 3, &device).unwrap();
-        let dense = |weight: Vec<f32>, like: &crate::model::sparse_conv::Dense| {
+        let dense = |weight: Vec<f32>, like: &crate::model::network::Dense| {
             let dims = like.weight.val().dims();
-            crate::model::sparse_conv::Dense {
+            crate::model::network::Dense {
                 weight: burn::module::Param::from_data(TensorData::new(weight, dims), &device),
                 bias: like.bias.clone(),
             }
@@ -433,7 +434,7 @@ mod tests {
 
     #[test]
     fn training_the_tiny_refiner_lowers_the_chamfer_distance_of_held_out_scenes() {
-        let config = RefinerConfig::preset("tiny").unwrap();
+        let config = RefinerConfig::preset(Preset::Tiny);
         let train: Vec<RefinerExample> = (0..4).map(|s| example(s, 0.12)).collect();
         let held_out = example(99, 0.12);
         let dir = tempfile::tempdir().unwrap();
@@ -470,7 +471,7 @@ mod tests {
 
     #[test]
     fn resuming_reproduces_an_uninterrupted_run_bit_for_bit() {
-        let config = RefinerConfig::preset("tiny").unwrap();
+        let config = RefinerConfig::preset(Preset::Tiny);
         let train: Vec<RefinerExample> = (0..2).map(|s| example(s, 0.1)).collect();
         let dir = tempfile::tempdir().unwrap();
         let straight = dir.path().join("straight.safetensors");

@@ -16,10 +16,10 @@ use crate::geometry::Point;
 use crate::model::checkpoint::{self, ModelRole, SIDECAR_FORMAT, Sidecar};
 use crate::model::config::ModelConfig;
 use crate::model::diffusion::{NoiseSchedule, denoising_loss};
+use crate::model::network::{Condition, DiffusionNetwork};
 use crate::model::preprocess::{
     Augmentation, crop_ground_truth, crop_scan, farthest_point_sample, resample_to_count,
 };
-use crate::model::unet::{Condition, DiffusionNetwork};
 
 use super::{
     LossRow, RunLog, RunOptions, add_noise, csv_field, resume_adam, save_adam, standard_normal,
@@ -355,6 +355,7 @@ fn save_training_checkpoint(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::config::Preset;
     use crate::model::synthetic::synthetic_pair;
     use crate::model::training::RunConfig;
     use crate::model::{CompletionModel, SampleOptions, tensor_values};
@@ -403,7 +404,7 @@ mod tests {
 
     #[test]
     fn training_the_tiny_preset_lowers_the_denoising_loss() {
-        let config = ModelConfig::preset("tiny").unwrap();
+        let config = ModelConfig::preset(Preset::Tiny);
         let pairs: Vec<TrainingPair> = (0..3).map(|s| synthetic_pair(s, 12.0, 0.2, 16)).collect();
         let dir = tempfile::tempdir().unwrap();
         let output = dir.path().join("tiny.safetensors");
@@ -454,7 +455,7 @@ mod tests {
 
     #[test]
     fn resuming_reproduces_an_uninterrupted_run() {
-        let config = ModelConfig::preset("tiny").unwrap();
+        let config = ModelConfig::preset(Preset::Tiny);
         let pairs: Vec<TrainingPair> = (0..2).map(|s| synthetic_pair(s, 10.0, 0.25, 16)).collect();
         let dir = tempfile::tempdir().unwrap();
         let straight = dir.path().join("straight.safetensors");

@@ -1,9 +1,12 @@
-//! Exact nearest and k-nearest neighbours in one cloud, for distillation's structural loss: the
-//! nearest ground-truth point of every student point, the nearest student point of every key
-//! point, and the K = 180 neighbourhoods whose covariance gives a point's curvature.
+//! Exact nearest and k-nearest neighbours *with indices* in one cloud, for the model: the UNet's
+//! condition lookup (nearest condition voxel and nearest scan point of every noisy point),
+//! distillation's structural loss (nearest ground-truth point of every student point, the
+//! K = 180 neighbourhoods whose covariance gives a point's curvature) and the refiner's Chamfer
+//! loss and scan context.
 //!
 //! A thin layer over kiddo's `ImmutableKdTree` that gives the indices and squared distances the
-//! losses need. The metrics' `NeighbourIndex` is faster for nearest-one but has no k-NN query.
+//! model needs, and keeps the cloud so that a caller can read the neighbour's coordinates.
+//! [`super::NeighbourIndex`] is faster for whole-cloud distances but has no k-NN query.
 
 use std::num::NonZero;
 
@@ -21,10 +24,11 @@ pub struct Neighbour {
 
 /// A k-d tree over a finite cloud. Queries are exact; among points at exactly the same
 /// distance, which one is returned depends only on the cloud, so results are reproducible.
+#[derive(Debug)]
 pub struct KdTree {
     /// `None` for an empty cloud (kiddo needs at least one point).
     tree: Option<ImmutableKdTree<f32, 3>>,
-    len: usize,
+    points: Vec<Point>,
 }
 
 impl KdTree {
@@ -38,16 +42,21 @@ impl KdTree {
         });
         Self {
             tree,
-            len: cloud.len(),
+            points: cloud.to_vec(),
         }
     }
 
     pub fn len(&self) -> usize {
-        self.len
+        self.points.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.len == 0
+        self.points.is_empty()
+    }
+
+    /// The cloud the tree was built from, in its input order (what [`Neighbour::index`] indexes).
+    pub fn points(&self) -> &[Point] {
+        &self.points
     }
 
     /// The nearest point to `query`; `None` for an empty tree.
@@ -84,7 +93,7 @@ impl KdTree {
 
     /// The `k` nearest points to `query`, nearest first (fewer when the cloud is smaller).
     pub fn k_nearest(&self, query: Point, k: usize) -> Vec<Neighbour> {
-        let (Some(tree), Some(k)) = (&self.tree, NonZero::new(k.min(self.len))) else {
+        let (Some(tree), Some(k)) = (&self.tree, NonZero::new(k.min(self.len()))) else {
             return Vec::new();
         };
         tree.query(&query)

@@ -5,302 +5,16 @@ use burn::module::Module;
 use burn::tensor::activation::leaky_relu;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
 
-use crate::error::{Error, Result};
-use crate::geometry::{Point, VoxelKey, voxel_at_point};
+use crate::error::Result;
+use crate::geometry::Point;
 
-use super::config::ModelConfig;
+use super::condition::{Condition, ConditionEncoder};
+use super::hierarchy::{INPUT_FEATURES, SparseHierarchy};
 use super::sparse_conv::{
-    ConvBlock, Dense, KernelMap, ResampleBlock, ResidualBlock, VoxelSet, constant_param,
-    index_tensor, normal_param,
+    ConvBlock, Dense, ResampleBlock, ResidualBlock, constant_param, normal_param,
 };
-
-/// Features of a finest-level voxel: mean position / max range (3), mean position relative to
-/// the voxel centre in voxel units (3), and `ln(1 + points)`. The relative terms carry the
-/// local geometry that absolute coordinates at metre scale would drown.
-pub const INPUT_FEATURES: usize = 7;
-
-/// The voxel hierarchy of one cloud and everything the layers need to run on it.
-#[derive(Debug, Clone)]
-pub struct SparseHierarchy {
-    /// The cloud itself.
-    pub cloud: Vec<Point>,
-    /// Voxels per level (`stages + 1` levels, finest first).
-    pub voxels: Vec<usize>,
-    /// Mean point position of each voxel, per level.
-    pub centers: Vec<Vec<Point>>,
-    /// Submanifold maps per level.
-    pub submanifold: Vec<KernelMap>,
-    /// Down maps from level `l` to `l + 1`.
-    pub down: Vec<KernelMap>,
-    /// Finest voxel of each point.
-    pub point_voxel: Tensor<1, Int>,
-    /// The same, as indices.
-    pub point_voxels: Vec<usize>,
-    /// `[voxels[0], INPUT_FEATURES]` input features.
-    pub features: Tensor<2>,
-    /// `[points, 3]` offset of each point from its voxel centre, in voxel units.
-    pub point_offsets: Tensor<2>,
-}
-
-impl SparseHierarchy {
-    pub fn new(points: &[Point], config: &ModelConfig, device: &Device) -> Result<Self> {
-        Self::build(
-            points,
-            config.voxel_size,
-            config.stages(),
-            config.max_range,
-            device,
-        )
-    }
-
-    /// The hierarchy of `stages + 1` levels on voxels of `voxel_size` metres, with absolute
-    /// positions divided by `max_range` in the input features.
-    pub fn build(
-        points: &[Point],
-        voxel_size: f32,
-        stages: usize,
-        max_range: f32,
-        device: &Device,
-    ) -> Result<Self> {
-        if points.is_empty() {
-            return Err(Error::Model(
-                "cannot run the network on an empty cloud".into(),
-            ));
-        }
-        if points.iter().any(|p| p.iter().any(|v| !v.is_finite())) {
-            return Err(Error::Model("cloud has a non-finite coordinate".into()));
-        }
-        let vs = voxel_size;
-        let keys: Vec<VoxelKey> = points.par_iter().map(|&p| voxel_at_point(p, vs)).collect();
-        let (finest, point_voxel) = VoxelSet::from_keys(keys.iter().copied());
-        let mut levels = vec![finest];
-        let mut parents = Vec::new();
-        for _ in 0..stages {
-            let (coarse, parent_of, slots) = levels[levels.len() - 1].coarsen();
-            parents.push((parent_of, slots));
-            levels.push(coarse);
-        }
-
-        // Mean positions per level, accumulated from the points up.
-        let mut sums = vec![[0.0f64; 3]; levels[0].len()];
-        let mut counts = vec![0usize; levels[0].len()];
-        for (p, &v) in points.iter().zip(&point_voxel) {
-            for a in 0..3 {
-                sums[v][a] += p[a] as f64;
-            }
-            counts[v] += 1;
-        }
-        let finest_counts = counts.clone();
-        let mut centers = Vec::with_capacity(levels.len());
-        centers.push(mean_positions(&sums, &counts));
-        for (l, (parent_of, _)) in parents.iter().enumerate() {
-            let mut coarse_sums = vec![[0.0f64; 3]; levels[l + 1].len()];
-            let mut coarse_counts = vec![0usize; levels[l + 1].len()];
-            for (fine, &parent) in parent_of.iter().enumerate() {
-                for a in 0..3 {
-                    coarse_sums[parent][a] += sums[fine][a];
-                }
-                coarse_counts[parent] += counts[fine];
-            }
-            centers.push(mean_positions(&coarse_sums, &coarse_counts));
-            sums = coarse_sums;
-            counts = coarse_counts;
-        }
-
-        let mut features = Vec::with_capacity(levels[0].len() * INPUT_FEATURES);
-        for (v, key) in levels[0].keys.iter().enumerate() {
-            let m = centers[0][v];
-            features.extend(m.iter().map(|v| v / max_range));
-            for a in 0..3 {
-                features.push(m[a] / vs - (key[a] as f32 + 0.5));
-            }
-            features.push((1.0 + finest_counts[v] as f32).ln());
-        }
-        let mut offsets = Vec::with_capacity(points.len() * 3);
-        for (p, key) in points.iter().zip(&keys) {
-            for a in 0..3 {
-                offsets.push(p[a] / vs - (key[a] as f32 + 0.5));
-            }
-        }
-
-        let submanifold = levels
-            .iter()
-            .map(|level| KernelMap::submanifold(level, device))
-            .collect();
-        let down = parents
-            .iter()
-            .enumerate()
-            .map(|(l, (parent_of, slots))| {
-                KernelMap::downsample(parent_of, slots, levels[l + 1].len(), device)
-            })
-            .collect();
-        let n0 = levels[0].len();
-        Ok(Self {
-            cloud: points.to_vec(),
-            voxels: levels.iter().map(VoxelSet::len).collect(),
-            centers,
-            submanifold,
-            down,
-            point_voxel: index_tensor(&point_voxel, device),
-            point_voxels: point_voxel,
-            features: Tensor::from_data(TensorData::new(features, [n0, INPUT_FEATURES]), device),
-            point_offsets: Tensor::from_data(TensorData::new(offsets, [points.len(), 3]), device),
-        })
-    }
-}
-
-fn mean_positions(sums: &[[f64; 3]], counts: &[usize]) -> Vec<Point> {
-    sums.iter()
-        .zip(counts)
-        .map(|(s, &c)| {
-            let c = c.max(1) as f64;
-            [(s[0] / c) as f32, (s[1] / c) as f32, (s[2] / c) as f32]
-        })
-        .collect()
-}
-
-/// Exact nearest-neighbour search over the condition voxel centres: a static k-d tree
-/// (median splits, cycling axes), so a query costs O(log n) wherever it lies.
-#[derive(Debug, Clone)]
-pub struct CenterIndex {
-    centers: Vec<Point>,
-    /// Centre indices in tree order: the node of `order[lo..hi]` is `order[(lo + hi) / 2]`.
-    order: Vec<usize>,
-}
-
-impl CenterIndex {
-    pub fn new(centers: Vec<Point>) -> Self {
-        let mut order: Vec<usize> = (0..centers.len()).collect();
-        build_tree(&centers, &mut order, 0);
-        Self { centers, order }
-    }
-
-    /// Index of the centre nearest to `q` (lowest index on ties); `None` without centres.
-    pub fn nearest(&self, q: Point) -> Option<usize> {
-        let mut best: Option<(f32, usize)> = None;
-        self.search(q, 0, self.order.len(), 0, &mut best);
-        best.map(|b| b.1)
-    }
-
-    fn search(&self, q: Point, lo: usize, hi: usize, axis: usize, best: &mut Option<(f32, usize)>) {
-        if lo >= hi {
-            return;
-        }
-        let mid = (lo + hi) / 2;
-        let i = self.order[mid];
-        let c = self.centers[i];
-        let d2 = (0..3).map(|a| (c[a] - q[a]) * (c[a] - q[a])).sum::<f32>();
-        if best.is_none_or(|b| (d2, i) < (b.0, b.1)) {
-            *best = Some((d2, i));
-        }
-        let diff = q[axis] - c[axis];
-        let (near, far) = if diff < 0.0 {
-            ((lo, mid), (mid + 1, hi))
-        } else {
-            ((mid + 1, hi), (lo, mid))
-        };
-        let next = (axis + 1) % 3;
-        self.search(q, near.0, near.1, next, best);
-        if best.is_none_or(|b| diff * diff <= b.0) {
-            self.search(q, far.0, far.1, next, best);
-        }
-    }
-}
-
-fn build_tree(centers: &[Point], order: &mut [usize], axis: usize) {
-    if order.len() <= 1 {
-        return;
-    }
-    let mid = order.len() / 2;
-    order.select_nth_unstable_by(mid, |&a, &b| centers[a][axis].total_cmp(&centers[b][axis]));
-    let (left, right) = order.split_at_mut(mid);
-    build_tree(centers, left, (axis + 1) % 3);
-    build_tree(centers, &mut right[1..], (axis + 1) % 3);
-}
-
-/// The encoded input scan: features of its coarsest voxels and where they are.
-#[derive(Debug, Clone)]
-pub struct Condition {
-    /// `[voxels, condition_channels]`.
-    pub features: Tensor<2>,
-    /// The condition voxels' mean positions; `None` for the dropped condition.
-    pub centers: Option<CenterIndex>,
-    /// The scan points themselves; `None` for the dropped condition.
-    pub points: Option<CenterIndex>,
-    /// Edge of the condition voxels, metres: the unit of the offsets handed to the network.
-    pub cell: f32,
-}
-
-/// Offsets to the condition are divided by the condition voxel edge and clipped to this.
-const OFFSET_CLIP: f32 = 4.0;
-
-impl Condition {
-    /// The dropped condition of classifier-free guidance: one all-zero feature vector that every
-    /// voxel reads, and zero offsets.
-    pub fn unconditional(config: &ModelConfig, device: &Device) -> Self {
-        Self {
-            features: Tensor::zeros([1, config.condition_channels()], device),
-            centers: None,
-            points: None,
-            cell: condition_cell(config),
-        }
-    }
-
-    /// For each query, the row of its nearest condition voxel and the offset from that voxel's
-    /// centre to the query (in condition voxels, clipped), as `([n], [n, 3])`.
-    pub fn nearest_rows(&self, queries: &[Point], device: &Device) -> (Tensor<1, Int>, Tensor<2>) {
-        let Some(index) = &self.centers else {
-            return (
-                index_tensor(&vec![0; queries.len()], device),
-                Tensor::zeros([queries.len(), 3], device),
-            );
-        };
-        let (rows, offsets) = nearest_with_offsets(index, queries, self.cell);
-        (index_tensor(&rows, device), offsets_tensor(offsets, device))
-    }
-
-    /// For each query, the offset from its nearest scan point, `[n, 3]` (zeros without a
-    /// condition). At high noise it points away from the nearest observed surface.
-    pub fn scan_offsets(&self, queries: &[Point], device: &Device) -> Tensor<2> {
-        match &self.points {
-            Some(index) => {
-                offsets_tensor(nearest_with_offsets(index, queries, self.cell).1, device)
-            }
-            None => Tensor::zeros([queries.len(), 3], device),
-        }
-    }
-}
-
-/// Edge of the coarsest voxels (the condition encoder's output), metres.
-pub fn condition_cell(config: &ModelConfig) -> f32 {
-    config.voxel_size * (1u32 << config.stages()) as f32
-}
-
-fn nearest_with_offsets(
-    index: &CenterIndex,
-    queries: &[Point],
-    cell: f32,
-) -> (Vec<usize>, Vec<f32>) {
-    let found: Vec<(usize, [f32; 3])> = queries
-        .par_iter()
-        .map(|&q| {
-            let row = index.nearest(q).unwrap_or(0);
-            let c = index.centers.get(row).copied().unwrap_or([0.0; 3]);
-            let offset = [0, 1, 2].map(|a| ((q[a] - c[a]) / cell).clamp(-OFFSET_CLIP, OFFSET_CLIP));
-            (row, offset)
-        })
-        .collect();
-    let rows = found.iter().map(|f| f.0).collect();
-    let offsets = found.iter().flat_map(|f| f.1).collect();
-    (rows, offsets)
-}
-
-fn offsets_tensor(offsets: Vec<f32>, device: &Device) -> Tensor<2> {
-    let n = offsets.len() / 3;
-    Tensor::from_data(TensorData::new(offsets, [n, 3]), device)
-}
+use crate::model::config::ModelConfig;
 
 /// A down stage: k=2 stride-2 conv, then residual blocks widening to the stage's width.
 #[derive(Module, Debug)]
@@ -357,7 +71,7 @@ impl SparseEncoder {
         Self { stem, stages }
     }
 
-    fn forward_stem(&self, h: &SparseHierarchy) -> Tensor<2> {
+    pub(crate) fn forward_stem(&self, h: &SparseHierarchy) -> Tensor<2> {
         self.forward_stem_on(h.features.clone(), h)
     }
 
@@ -390,40 +104,6 @@ pub fn residual_stack(
     (0..count.max(1))
         .map(|i| ResidualBlock::new(if i == 0 { inputs } else { outputs }, outputs, rng, device))
         .collect()
-}
-
-/// Encodes the input scan to features at stride `2^stages`, for the nearest-voxel lookup.
-#[derive(Module, Debug)]
-pub struct ConditionEncoder {
-    pub backbone: SparseEncoder,
-}
-
-impl ConditionEncoder {
-    pub fn new(config: &ModelConfig, rng: &mut ChaCha8Rng, device: &Device) -> Self {
-        Self {
-            backbone: SparseEncoder::new(config, rng, device),
-        }
-    }
-
-    /// Encodes the (already cropped and sampled) scan.
-    pub fn encode(
-        &self,
-        scan: &[Point],
-        config: &ModelConfig,
-        device: &Device,
-    ) -> Result<Condition> {
-        let h = SparseHierarchy::new(scan, config, device)?;
-        let mut x = self.backbone.forward_stem(&h);
-        for l in 0..config.stages() {
-            x = self.backbone.forward_stage(l, x, &h);
-        }
-        Ok(Condition {
-            features: x,
-            centers: Some(CenterIndex::new(h.centers[config.stages()].clone())),
-            points: Some(CenterIndex::new(scan.to_vec())),
-            cell: condition_cell(config),
-        })
-    }
 }
 
 /// Per-channel weights for one level from its nearest condition feature, the offset to that
@@ -625,7 +305,8 @@ impl DiffusionNetwork {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::sparse_conv::{SparseConv, VoxelNorm};
+    use crate::model::config::Preset;
+    use crate::model::network::{SparseConv, VoxelNorm};
     use burn::module::{Param, ParamId};
     use rand::{Rng, SeedableRng};
 
@@ -712,7 +393,7 @@ mod tests {
 
     #[test]
     fn sparse_conv_gradients_match_finite_differences() {
-        let config = ModelConfig::preset("tiny").unwrap();
+        let config = ModelConfig::preset(Preset::Tiny);
         for (offsets, level_from, level_to) in [(27, 0, 0), (8, 0, 1), (8, 1, 0)] {
             let (cin, cout) = (3, 2);
             let loss = |p: Tensor<1>, x: Tensor<1>| {
@@ -737,7 +418,7 @@ mod tests {
 
     #[test]
     fn norm_dense_and_residual_gradients_match_finite_differences() {
-        let config = ModelConfig::preset("tiny").unwrap();
+        let config = ModelConfig::preset(Preset::Tiny);
         let n = random_hierarchy(120, &config, &Device::flex(), 5).voxels[0];
         // Normalisation: scale and shift as parameters.
         check_gradients(6, n * 3, 3, |p, x| {
@@ -771,7 +452,7 @@ mod tests {
 
     #[test]
     fn denoiser_output_has_one_noise_vector_per_point_and_is_deterministic() {
-        let config = ModelConfig::preset("tiny").unwrap();
+        let config = ModelConfig::preset(Preset::Tiny);
         let device = Device::flex();
         let network = DiffusionNetwork::new(&config, 3, &device).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
@@ -825,34 +506,5 @@ mod tests {
                 .unwrap(),
         );
         assert_ne!(a, c, "the condition must change the prediction");
-    }
-
-    #[test]
-    fn nearest_centre_search_matches_brute_force() {
-        let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let centers: Vec<Point> = (0..300)
-            .map(|_| {
-                [
-                    rng.random_range(-20.0..20.0),
-                    rng.random_range(-20.0..20.0),
-                    rng.random_range(-2.0..2.0),
-                ]
-            })
-            .collect();
-        let index = CenterIndex::new(centers.clone());
-        for _ in 0..500 {
-            let q: Point = [
-                rng.random_range(-40.0..40.0),
-                rng.random_range(-40.0..40.0),
-                rng.random_range(-5.0..5.0),
-            ];
-            let d2 = |c: &Point| (0..3).map(|a| (c[a] - q[a]) * (c[a] - q[a])).sum::<f32>();
-            let brute = (0..centers.len())
-                .min_by(|&i, &j| d2(&centers[i]).total_cmp(&d2(&centers[j])).then(i.cmp(&j)))
-                .unwrap();
-            let found = index.nearest(q).unwrap();
-            assert_eq!(d2(&centers[found]), d2(&centers[brute]));
-        }
-        assert_eq!(CenterIndex::new(Vec::new()).nearest([0.0; 3]), None);
     }
 }

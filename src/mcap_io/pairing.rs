@@ -1,0 +1,330 @@
+//! The one timestamp join of the project: two streams of messages matched by their stamps while
+//! streaming, with a bounded window of messages waiting for their partner.
+//!
+//! Every producer this project reads writes partners close together (ingest writes a scan's
+//! transform right after the scan, `map` a scan's ground truth right after it, `complete` a
+//! completion right after its scan), so only a handful ever wait and memory stays bounded by the
+//! window, not by the file. What a caller does with a message given up is its own rule:
+//! [`TopicPairer`] reports it as unpaired, [`ScanPairer`] calls a scan without a pose an error
+//! and drops transforms that no scan asked for.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use mcap::records::MessageHeader;
+
+use super::pointcloud::{check_point_cloud_channel, decode_cloud};
+use super::read::for_each_event;
+use super::topics::{FRAME_TRANSFORM_SCHEMA, TRANSFORMS};
+use super::transform::decode_transform;
+use super::{ChannelInfo, InputEvent};
+use crate::cloud::Cloud;
+use crate::error::{Error, Result};
+use crate::geometry::Pose;
+
+/// Messages of one stream that may wait for their partner before the oldest is given up.
+pub const WINDOW: usize = 64;
+
+/// Stamps left without a partner: given up when the window was full, or still waiting at the end.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct Unpaired {
+    pub first_only: Vec<u64>,
+    pub second_only: Vec<u64>,
+}
+
+/// Items of two streams joined by timestamp (one item per stamp and stream; a repeated stamp
+/// replaces the waiting item).
+#[derive(Debug, Clone)]
+pub struct StampJoin<A, B> {
+    first: BTreeMap<u64, A>,
+    second: BTreeMap<u64, B>,
+    window: usize,
+    given_up: Unpaired,
+}
+
+impl<A, B> Default for StampJoin<A, B> {
+    fn default() -> Self {
+        Self::new(WINDOW)
+    }
+}
+
+impl<A, B> StampJoin<A, B> {
+    pub fn new(window: usize) -> Self {
+        Self {
+            first: BTreeMap::new(),
+            second: BTreeMap::new(),
+            window,
+            given_up: Unpaired::default(),
+        }
+    }
+
+    /// Offers an item of the first stream; returns it with its partner if that was waiting.
+    pub fn first(&mut self, stamp: u64, item: A) -> Option<(A, B)> {
+        if let Some(partner) = self.second.remove(&stamp) {
+            return Some((item, partner));
+        }
+        self.first.insert(stamp, item);
+        give_up_oldest(&mut self.first, self.window, &mut self.given_up.first_only);
+        None
+    }
+
+    /// Offers an item of the second stream; returns its partner with it if that was waiting.
+    pub fn second(&mut self, stamp: u64, item: B) -> Option<(A, B)> {
+        if let Some(partner) = self.first.remove(&stamp) {
+            return Some((partner, item));
+        }
+        self.second.insert(stamp, item);
+        give_up_oldest(
+            &mut self.second,
+            self.window,
+            &mut self.given_up.second_only,
+        );
+        None
+    }
+
+    /// Stamps given up so far because the window was full.
+    pub fn given_up(&self) -> &Unpaired {
+        &self.given_up
+    }
+
+    /// Items of the first stream waiting now.
+    pub fn waiting_first(&self) -> usize {
+        self.first.len()
+    }
+
+    /// The oldest stamp of the first stream still waiting.
+    pub fn oldest_first(&self) -> Option<u64> {
+        self.first.keys().next().copied()
+    }
+
+    /// Ends the streams: every stamp without a partner, sorted.
+    pub fn finish(self) -> Unpaired {
+        let mut unpaired = self.given_up;
+        unpaired.first_only.extend(self.first.keys());
+        unpaired.second_only.extend(self.second.keys());
+        unpaired.first_only.sort_unstable();
+        unpaired.second_only.sort_unstable();
+        unpaired
+    }
+}
+
+fn give_up_oldest<T>(waiting: &mut BTreeMap<u64, T>, window: usize, given_up: &mut Vec<u64>) {
+    while waiting.len() > window {
+        if let Some((stamp, _)) = waiting.pop_first() {
+            given_up.push(stamp);
+        }
+    }
+}
+
+/// Clouds of the two topics with the same timestamp.
+#[derive(Debug, Clone)]
+pub struct CloudPair {
+    pub timestamp_nanos: u64,
+    pub first: Cloud,
+    pub second: Cloud,
+}
+
+/// Pairs the clouds of two topics (prediction ↔ ground truth for `eval`, scan ↔ ground truth
+/// for `train`).
+pub struct TopicPairer {
+    first_topic: String,
+    second_topic: String,
+    join: StampJoin<Cloud, Cloud>,
+    seen: [u64; 2],
+}
+
+impl TopicPairer {
+    pub fn new(first_topic: &str, second_topic: &str) -> Self {
+        Self {
+            first_topic: first_topic.to_string(),
+            second_topic: second_topic.to_string(),
+            join: StampJoin::default(),
+            seen: [0, 0],
+        }
+    }
+
+    pub fn offer(&mut self, event: &InputEvent) -> Result<Option<CloudPair>> {
+        let InputEvent::Message { channel, data, .. } = event else {
+            return Ok(None);
+        };
+        let is_first = channel.topic == self.first_topic;
+        if !is_first && channel.topic != self.second_topic {
+            return Ok(None);
+        }
+        check_point_cloud_channel(channel)?;
+        let slot = if is_first { 0 } else { 1 };
+        let what = format!("{} message {}", channel.topic, self.seen[slot]);
+        self.seen[slot] += 1;
+        let decoded = decode_cloud(data, &what)?;
+        let stamp = decoded.timestamp_nanos;
+        let joined = if is_first {
+            self.join.first(stamp, decoded.cloud)
+        } else {
+            self.join.second(stamp, decoded.cloud)
+        };
+        Ok(joined.map(|(first, second)| CloudPair {
+            timestamp_nanos: stamp,
+            first,
+            second,
+        }))
+    }
+
+    /// Ends the stream: errors if a topic never appeared; reports timestamps left unpaired.
+    pub fn finish(self) -> Result<Unpaired> {
+        for (topic, n) in [
+            (&self.first_topic, self.seen[0]),
+            (&self.second_topic, self.seen[1]),
+        ] {
+            if n == 0 {
+                return Err(Error::invalid(format!("no messages on {topic}")));
+            }
+        }
+        Ok(self.join.finish())
+    }
+}
+
+/// Reads every pair of `first_topic` / `second_topic` clouds of a file, calling `f` per pair.
+pub fn for_each_pair(
+    input: &Path,
+    first_topic: &str,
+    second_topic: &str,
+    mut f: impl FnMut(CloudPair) -> Result<()>,
+) -> Result<Unpaired> {
+    let mut pairer = TopicPairer::new(first_topic, second_topic);
+    for_each_event(input, |event| {
+        if let Some(pair) = pairer.offer(&event)? {
+            f(pair)?;
+        }
+        Ok(())
+    })?;
+    pairer.finish()
+}
+
+/// A scan read back from MCAP with its pose.
+#[derive(Debug, Clone)]
+pub struct PosedScan {
+    /// Header of the PointCloud message (its log time, sequence, channel).
+    pub header: MessageHeader,
+    pub frame_id: String,
+    pub timestamp_nanos: u64,
+    pub world_from_lidar: Pose,
+    pub cloud: Cloud,
+}
+
+/// Pairs the scans of a topic with their `world → sensor` transforms on `/tf`, which ingest
+/// writes right after each scan and other producers may put before it.
+pub struct ScanPairer {
+    topic: String,
+    join: StampJoin<(MessageHeader, String, Cloud), Pose>,
+    seen_scans: u64,
+    matched: bool,
+}
+
+impl ScanPairer {
+    pub fn new(topic: &str) -> Self {
+        Self {
+            topic: topic.to_string(),
+            join: StampJoin::default(),
+            seen_scans: 0,
+            matched: false,
+        }
+    }
+
+    /// Whether this channel carries the scans.
+    pub fn is_scan_channel(&self, channel: &ChannelInfo) -> bool {
+        channel.topic == self.topic
+    }
+
+    /// Offers an event; returns a scan when one is complete. A scan whose transform does not
+    /// come within the window is an error; a transform no scan asked for is dropped.
+    pub fn offer(&mut self, event: &InputEvent) -> Result<Option<PosedScan>> {
+        let InputEvent::Message {
+            channel,
+            header,
+            data,
+        } = event
+        else {
+            return Ok(None);
+        };
+        let joined = if channel.topic == self.topic {
+            self.matched = true;
+            check_point_cloud_channel(channel)?;
+            let what = format!("{} message {}", channel.topic, self.seen_scans);
+            self.seen_scans += 1;
+            let decoded = decode_cloud(data, &what)?;
+            let stamp = decoded.timestamp_nanos;
+            let joined = self
+                .join
+                .first(stamp, (*header, decoded.frame_id, decoded.cloud));
+            if let Some(&first) = self.join.given_up().first_only.first() {
+                return Err(Error::invalid(format!(
+                    "{}: {} scans have no {} transform with the same timestamp (first at {} ns)",
+                    self.topic,
+                    self.join.waiting_first() + self.join.given_up().first_only.len(),
+                    TRANSFORMS,
+                    first
+                )));
+            }
+            joined.map(|item| (stamp, item))
+        } else if channel.topic == TRANSFORMS && channel.schema_name() == FRAME_TRANSFORM_SCHEMA {
+            let tf = decode_transform(data, TRANSFORMS)?;
+            self.join
+                .second(tf.timestamp_nanos, tf.parent_from_child)
+                .map(|item| (tf.timestamp_nanos, item))
+        } else {
+            None
+        };
+        Ok(joined.map(
+            |(timestamp_nanos, ((header, frame_id, cloud), world_from_lidar))| PosedScan {
+                header,
+                frame_id,
+                timestamp_nanos,
+                world_from_lidar,
+                cloud,
+            },
+        ))
+    }
+
+    /// Call at the end of the input: errors if no scan channel existed or scans lacked poses.
+    pub fn finish(&self) -> Result<()> {
+        if !self.matched {
+            return Err(Error::invalid(format!(
+                "no messages on {} (a foxglove.PointCloud topic)",
+                self.topic
+            )));
+        }
+        if let Some(stamp) = self.join.oldest_first() {
+            return Err(Error::invalid(format!(
+                "{} scans on {} have no {} transform (first at {} ns)",
+                self.join.waiting_first(),
+                self.topic,
+                TRANSFORMS,
+                stamp
+            )));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn joins_in_either_order_and_gives_up_the_oldest_beyond_the_window() {
+        let mut join: StampJoin<&str, u32> = StampJoin::new(2);
+        assert!(join.first(10, "a").is_none());
+        assert_eq!(join.second(10, 1), Some(("a", 1)));
+        assert!(join.second(20, 2).is_none());
+        assert_eq!(join.first(20, "b"), Some(("b", 2)));
+        for stamp in [30, 40, 50] {
+            assert!(join.first(stamp, "x").is_none());
+        }
+        assert_eq!(join.given_up().first_only, vec![30]);
+        assert_eq!(join.waiting_first(), 2);
+        assert!(join.second(5, 9).is_none());
+        let unpaired = join.finish();
+        assert_eq!(unpaired.first_only, vec![30, 40, 50]);
+        assert_eq!(unpaired.second_only, vec![5]);
+    }
+}

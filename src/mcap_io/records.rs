@@ -1,0 +1,400 @@
+//! The metadata records the stages write, as typed structs: one struct per record, used both to
+//! write it ([`McapOutput::write_record`](super::McapOutput::write_record)) and to read it back
+//! (`info`, `eval`), so a key is spelled once.
+//!
+//! MCAP metadata is a map of strings. Each field becomes the entry named after it, its value
+//! written as Rust's `Display` prints it (`50`, `0.1`, `true`); `Option` fields are left out
+//! when `None`, [`OrNone`] fields read `none`, [`Decimals`] fields have a fixed number of
+//! decimals and [`CommaList`] fields are comma-joined. `tool_version` is added to every record
+//! by the writer. These spellings are an interface (users' scripts read them): add, never
+//! rename.
+
+use std::collections::BTreeMap;
+use std::fmt::Display;
+use std::str::FromStr;
+
+use super::topics::{COMPLETION_METADATA, DATASET_METADATA, EVAL_METADATA, MAP_METADATA};
+
+/// The key every record carries: the version of the tool that wrote it.
+pub const TOOL_VERSION_KEY: &str = "tool_version";
+
+/// `lidar-mcap X.Y.Z`, the value of [`TOOL_VERSION_KEY`].
+pub fn tool_version() -> String {
+    format!("lidar-mcap {}", env!("CARGO_PKG_VERSION"))
+}
+
+/// A metadata record: its name and its conversion to and from MCAP's string map.
+pub trait MetadataRecord: Sized {
+    /// The record's name in the file (`lidar-mcap.map`).
+    const NAME: &'static str;
+    /// The record's entries, without `tool_version`.
+    fn to_metadata(&self) -> BTreeMap<String, String>;
+    /// Parses a record; an error names the entry that is missing or malformed.
+    fn from_metadata(metadata: &BTreeMap<String, String>) -> Result<Self, String>;
+    /// The entries in declaration order, for display.
+    fn keys() -> &'static [&'static str];
+}
+
+/// How one field is written as a metadata value and parsed back.
+pub trait MetadataValue: Sized {
+    /// `None` leaves the entry out.
+    fn to_value(&self) -> Option<String>;
+    /// `None` for an entry that is not there.
+    fn from_value(value: Option<&str>) -> Result<Self, String>;
+}
+
+macro_rules! display_values {
+    ($($t:ty),*) => {$(
+        impl MetadataValue for $t {
+            fn to_value(&self) -> Option<String> {
+                Some(self.to_string())
+            }
+            fn from_value(value: Option<&str>) -> Result<Self, String> {
+                parse(value.ok_or("missing")?)
+            }
+        }
+    )*};
+}
+display_values!(String, bool, u32, u64, usize, f32, f64);
+
+fn parse<T: FromStr>(value: &str) -> Result<T, String>
+where
+    T::Err: Display,
+{
+    value.parse().map_err(|e| format!("{value:?}: {e}"))
+}
+
+impl<T: MetadataValue> MetadataValue for Option<T> {
+    fn to_value(&self) -> Option<String> {
+        self.as_ref().and_then(T::to_value)
+    }
+    fn from_value(value: Option<&str>) -> Result<Self, String> {
+        value.map(|v| T::from_value(Some(v))).transpose()
+    }
+}
+
+/// An optional value that is written as `none` when absent (the map's `max_z`, `cell_size`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OrNone<T>(pub Option<T>);
+
+impl<T: MetadataValue> MetadataValue for OrNone<T> {
+    fn to_value(&self) -> Option<String> {
+        Some(
+            self.0
+                .as_ref()
+                .and_then(T::to_value)
+                .unwrap_or_else(|| "none".into()),
+        )
+    }
+    fn from_value(value: Option<&str>) -> Result<Self, String> {
+        match value.ok_or("missing")? {
+            "none" => Ok(Self(None)),
+            v => T::from_value(Some(v)).map(|t| Self(Some(t))),
+        }
+    }
+}
+
+/// A number written with `N` decimals (timings, means).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decimals<const N: usize>(pub f64);
+
+impl<const N: usize> MetadataValue for Decimals<N> {
+    fn to_value(&self) -> Option<String> {
+        Some(format!("{:.*}", N, self.0))
+    }
+    fn from_value(value: Option<&str>) -> Result<Self, String> {
+        parse(value.ok_or("missing")?).map(Self)
+    }
+}
+
+/// A list written comma-joined (`999,874,749`); empty is the empty string.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct CommaList<T>(pub Vec<T>);
+
+impl<T: Display + FromStr> MetadataValue for CommaList<T>
+where
+    T::Err: Display,
+{
+    fn to_value(&self) -> Option<String> {
+        Some(
+            self.0
+                .iter()
+                .map(T::to_string)
+                .collect::<Vec<_>>()
+                .join(","),
+        )
+    }
+    fn from_value(value: Option<&str>) -> Result<Self, String> {
+        let value = value.ok_or("missing")?;
+        if value.is_empty() {
+            return Ok(Self(Vec::new()));
+        }
+        value
+            .split(',')
+            .map(parse)
+            .collect::<Result<_, _>>()
+            .map(Self)
+    }
+}
+
+/// Declares a record struct whose fields are its entries, in this order.
+macro_rules! metadata_record {
+    (
+        $(#[$meta:meta])*
+        pub struct $name:ident = $record:expr;
+        { $($(#[$field_meta:meta])* pub $field:ident : $ty:ty,)* }
+        $(extra $(#[$extra_meta:meta])* $extra:ident with prefix $prefix:literal)?
+    ) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, PartialEq)]
+        pub struct $name {
+            $($(#[$field_meta])* pub $field: $ty,)*
+            $($(#[$extra_meta])* pub $extra: BTreeMap<String, String>,)?
+        }
+
+        impl MetadataRecord for $name {
+            const NAME: &'static str = $record;
+
+            fn to_metadata(&self) -> BTreeMap<String, String> {
+                let mut m = BTreeMap::new();
+                $(if let Some(v) = MetadataValue::to_value(&self.$field) {
+                    m.insert(stringify!($field).to_string(), v);
+                })*
+                $(for (k, v) in &self.$extra {
+                    m.insert(format!("{}{k}", $prefix), v.clone());
+                })?
+                m
+            }
+
+            fn from_metadata(m: &BTreeMap<String, String>) -> Result<Self, String> {
+                Ok(Self {
+                    $($field: MetadataValue::from_value(
+                        m.get(stringify!($field)).map(String::as_str),
+                    )
+                    .map_err(|e| format!("{} {}: {e}", $record, stringify!($field)))?,)*
+                    $($extra: m
+                        .iter()
+                        .filter(|(k, _)| {
+                            k.as_str() != TOOL_VERSION_KEY && !Self::keys().contains(&k.as_str())
+                        })
+                        .filter_map(|(k, v)| Some((k.strip_prefix($prefix)?.to_string(), v.clone())))
+                        .collect(),)?
+                })
+            }
+
+            fn keys() -> &'static [&'static str] {
+                &[$(stringify!($field)),*]
+            }
+        }
+    };
+}
+
+metadata_record! {
+    /// `lidar-mcap.dataset`, written by `ingest`: where the scans came from.
+    pub struct DatasetRecord = DATASET_METADATA;
+    {
+        /// `semantickitti` or `kitti360`.
+        pub dataset: String,
+        pub sequence: String,
+        /// `first..last+1` of the scans read.
+        pub frame_range: String,
+        pub scan_count: usize,
+        pub labels: bool,
+        /// Scans skipped as unreadable, by number.
+        pub skipped_frames: CommaList<usize>,
+    }
+    extra
+    /// The sequence's calibration matrices (row-major 3×4, `calibration.NAME`).
+    calibration with prefix "calibration."
+}
+
+metadata_record! {
+    /// `lidar-mcap.map`, written by `map`: the settings of the map and what it kept.
+    pub struct MapRecord = MAP_METADATA;
+    {
+        pub voxel_size: f32,
+        /// `first` or `centroid`.
+        pub voxel_mode: String,
+        pub min_range: f32,
+        pub min_scans_per_voxel: u32,
+        /// `1 < label < 252`, or `none (no labels)`.
+        pub label_filter: String,
+        pub radius: f32,
+        pub min_z: f32,
+        pub max_z: OrNone<f32>,
+        pub cell_size: OrNone<f32>,
+        pub scans: usize,
+        pub points_in: u64,
+        pub points_kept: u64,
+        pub map_points: usize,
+        pub ground_truth_points_mean: Decimals<1>,
+    }
+}
+
+metadata_record! {
+    /// `lidar-mcap.completion`, written by `complete`: the model, the sampler and, with
+    /// `--record-timing`, the timings.
+    pub struct CompletionRecord = COMPLETION_METADATA;
+    {
+        pub model: String,
+        pub model_sha256: String,
+        /// `teacher` or `student`.
+        pub role: String,
+        pub preset: String,
+        pub steps: usize,
+        pub timesteps: CommaList<usize>,
+        pub cfg_weight: f32,
+        /// The DPM-Solver++ variant (`DpmSolverPp2MSde`).
+        pub solver: String,
+        pub seed: u64,
+        pub scan_points: usize,
+        pub scene_points: usize,
+        pub scans: usize,
+        pub refiner: Option<String>,
+        pub refiner_sha256: Option<String>,
+        pub refiner_preset: Option<String>,
+        pub upsampling: Option<usize>,
+        pub coarse_topic: Option<String>,
+        pub seconds_per_scan_median: Option<Decimals<3>>,
+        pub refine_seconds_per_scan_median: Option<Decimals<3>>,
+        pub seconds_total: Option<Decimals<3>>,
+    }
+}
+
+metadata_record! {
+    /// `lidar-mcap.eval`, written by `eval --write`: the topics compared and the sequence
+    /// metrics (every column of the summary, as JSON values).
+    pub struct EvalRecord = EVAL_METADATA;
+    {
+        pub prediction_topic: String,
+        pub ground_truth_topic: String,
+        pub emd_points: usize,
+    }
+    extra
+    /// The sequence summary's columns (`cd`, `fscore`, `iou_0.5`, ...).
+    metrics with prefix ""
+}
+
+/// The entries of a record read back in its declared order, then any others (a newer tool's,
+/// or `tool_version`) in name order; `None` when the record does not parse as `R`.
+pub fn ordered_entries<R: MetadataRecord>(
+    metadata: &BTreeMap<String, String>,
+) -> Option<Vec<(String, String)>> {
+    let record = R::from_metadata(metadata).ok()?;
+    let mut entries = record.to_metadata();
+    let mut out: Vec<(String, String)> = R::keys()
+        .iter()
+        .filter_map(|k| entries.remove_entry(*k))
+        .collect();
+    for (k, v) in metadata {
+        if !R::keys().contains(&k.as_str()) {
+            out.push((k.clone(), v.clone()));
+        }
+    }
+    Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn completion() -> CompletionRecord {
+        CompletionRecord {
+            model: "embedded:lite-student".into(),
+            model_sha256: "ab".into(),
+            role: "student".into(),
+            preset: "lite".into(),
+            steps: 8,
+            timesteps: CommaList(vec![999, 874, 749]),
+            cfg_weight: 2.0,
+            solver: "DpmSolverPp2MSde".into(),
+            seed: 0,
+            scan_points: 2500,
+            scene_points: 25000,
+            scans: 3,
+            refiner: None,
+            refiner_sha256: None,
+            refiner_preset: None,
+            upsampling: None,
+            coarse_topic: None,
+            seconds_per_scan_median: Some(Decimals(1.25)),
+            refine_seconds_per_scan_median: None,
+            seconds_total: None,
+        }
+    }
+
+    #[test]
+    fn records_round_trip_with_the_written_spellings() {
+        let record = completion();
+        let m = record.to_metadata();
+        assert_eq!(m["timesteps"], "999,874,749");
+        assert_eq!(m["cfg_weight"], "2");
+        assert_eq!(m["seconds_per_scan_median"], "1.250");
+        assert!(!m.contains_key("refiner"), "None is left out");
+        assert_eq!(CompletionRecord::from_metadata(&m).unwrap(), record);
+
+        let map = MapRecord {
+            voxel_size: 0.1,
+            voxel_mode: "first".into(),
+            min_range: 3.5,
+            min_scans_per_voxel: 1,
+            label_filter: "none (no labels)".into(),
+            radius: 50.0,
+            min_z: -4.0,
+            max_z: OrNone(None),
+            cell_size: OrNone(Some(0.25)),
+            scans: 6,
+            points_in: 10,
+            points_kept: 9,
+            map_points: 8,
+            ground_truth_points_mean: Decimals(1234.0),
+        };
+        let m = map.to_metadata();
+        assert_eq!(m["radius"], "50");
+        assert_eq!(m["max_z"], "none");
+        assert_eq!(m["cell_size"], "0.25");
+        assert_eq!(m["ground_truth_points_mean"], "1234.0");
+        assert_eq!(MapRecord::from_metadata(&m).unwrap(), map);
+    }
+
+    #[test]
+    fn prefixed_entries_and_errors_name_the_entry() {
+        let mut calibration = BTreeMap::new();
+        calibration.insert("Tr".to_string(), "1 0 0 0".to_string());
+        let record = DatasetRecord {
+            dataset: "semantickitti".into(),
+            sequence: "00".into(),
+            frame_range: "0..6".into(),
+            scan_count: 6,
+            labels: true,
+            skipped_frames: CommaList(Vec::new()),
+            calibration,
+        };
+        let mut m = record.to_metadata();
+        assert_eq!(m["calibration.Tr"], "1 0 0 0");
+        assert_eq!(m["skipped_frames"], "");
+        assert_eq!(DatasetRecord::from_metadata(&m).unwrap(), record);
+        m.insert("scan_count".into(), "six".into());
+        let e = DatasetRecord::from_metadata(&m).unwrap_err();
+        assert!(e.contains("lidar-mcap.dataset scan_count"), "{e}");
+        m.remove("scan_count");
+        assert!(
+            DatasetRecord::from_metadata(&m)
+                .unwrap_err()
+                .contains("missing")
+        );
+    }
+
+    #[test]
+    fn ordered_entries_follow_the_declaration_then_the_rest() {
+        let mut m = completion().to_metadata();
+        m.insert(TOOL_VERSION_KEY.into(), tool_version());
+        let entries = ordered_entries::<CompletionRecord>(&m).unwrap();
+        assert_eq!(entries[0].0, "model");
+        assert_eq!(entries[2].0, "role");
+        assert_eq!(entries.last().unwrap().0, TOOL_VERSION_KEY);
+        assert_eq!(entries.len(), m.len());
+        m.remove("model");
+        assert!(ordered_entries::<CompletionRecord>(&m).is_none());
+    }
+}

@@ -1,0 +1,244 @@
+use super::*;
+use crate::model::checkpoint::parameter_values;
+use crate::model::config::Preset;
+use crate::model::synthetic::synthetic_pair;
+use crate::model::train::TrainingPair;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn tiny_teacher(dir: &Path) -> PathBuf {
+    let config = ModelConfig::preset(Preset::Tiny);
+    let network = DiffusionNetwork::new(&config, 7, &Device::flex()).unwrap();
+    let path = dir.join("teacher.safetensors");
+    let sidecar = Sidecar {
+        format: SIDECAR_FORMAT.to_string(),
+        role: ModelRole::Teacher,
+        config,
+        training: None,
+    };
+    checkpoint::save(&network, &sidecar, &path).unwrap();
+    path
+}
+
+fn pairs() -> Vec<TrainingPair> {
+    (0..2).map(|s| synthetic_pair(s, 10.0, 0.25, 16)).collect()
+}
+
+#[test]
+fn surrogate_gradient_equals_g_and_the_research_codes_is_zero() {
+    let device = training_device();
+    let x0: Vec<f32> = (0..12).map(|i| (i as f32 * 0.37).sin() * 4.0).collect();
+    let g: Vec<f32> = (0..12).map(|i| (i as f32 * 0.91).cos() - 0.2).collect();
+    let x = Tensor::<2>::from_data(TensorData::new(x0.clone(), [4, 3]), &device).require_grad();
+    let gt = Tensor::<2>::from_data(TensorData::new(g.clone(), [4, 3]), &device);
+    let grads = gradient_surrogate(x.clone(), gt).backward();
+    let found = tensor_values(x.grad(&grads).unwrap()).unwrap();
+    for (a, b) in found.iter().zip(&g) {
+        assert!((a - b).abs() < 1e-6, "{found:?} vs {g:?}");
+    }
+    // ScoreLiDAR's public surrogate ((ε_θ − ε_φ)·(x_t − x0)).mean() with x_t = x0 + σε:
+    // the ε predictions are constants, and x_t − x0 does not depend on x0.
+    let x = Tensor::<2>::from_data(TensorData::new(x0, [4, 3]), &device).require_grad();
+    let noise = Tensor::<2>::from_data(TensorData::new(vec![0.5f32; 12], [4, 3]), &device);
+    let eps_difference = Tensor::<2>::from_data(TensorData::new(g, [4, 3]), &device);
+    let x_t = x.clone() + noise * 0.9;
+    let public = (eps_difference * (x_t - x.clone())).mean();
+    let grads = public.backward();
+    let zero = x
+        .grad(&grads)
+        .map(|t| tensor_values(t).unwrap())
+        .unwrap_or_else(|| vec![0.0; 12]);
+    assert!(zero.iter().all(|&v| v == 0.0), "{zero:?}");
+}
+
+#[test]
+fn the_training_sampler_is_the_one_step_completion() {
+    let dir = tempfile::tempdir().unwrap();
+    let teacher = tiny_teacher(dir.path());
+    let model = CompletionModel::load(&teacher).unwrap();
+    let pair = &pairs()[0];
+    let mut options = SampleOptions::new(1);
+    options.cfg_weight = 1.0;
+    options.seed = 11;
+    let completed = model.complete(&pair.scan, &options).unwrap();
+    // complete()'s inputs for this seed: the prepared scan, and y from seed + 1.
+    let config = model.config();
+    let prepared = model.prepare_scan(&pair.scan, 11).unwrap();
+    let x_init = repeat_to_count(&prepared, config.scene_points);
+    let y = standard_normal(x_init.len() * 3, &mut ChaCha8Rng::seed_from_u64(12));
+    let condition = model
+        .network()
+        .condition_encoder
+        .encode(&prepared, config, &Device::flex())
+        .unwrap();
+    let sampled = one_step_sample(
+        &model.network().denoiser,
+        &x_init,
+        &y,
+        &condition,
+        config,
+        model.schedule(),
+    )
+    .unwrap();
+    let sampled = points_from_values(&tensor_values(sampled).unwrap());
+    assert_eq!(sampled.len(), completed.len());
+    let worst = sampled
+        .iter()
+        .zip(&completed)
+        .flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs()))
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-4, "largest difference {worst} m");
+}
+
+#[test]
+fn distilling_a_tiny_teacher_runs_saves_and_reloads_as_a_student() {
+    let dir = tempfile::tempdir().unwrap();
+    let teacher = tiny_teacher(dir.path());
+    let output = dir.path().join("student.safetensors");
+    let mut config = DistillConfig::new(4, &output);
+    config.run.checkpoint_every = 2;
+    config.run.learning_rate = 1e-3;
+    config.artifacts.loss_csv = Some(dir.path().join("losses.csv"));
+    config.artifacts.loss_plot = Some(dir.path().join("losses.png"));
+    let mut distiller = Distiller::new(&teacher, config).unwrap();
+    let initial = parameter_values(&distiller.student);
+    let pairs = pairs();
+    for i in 0..4 {
+        let pair = &pairs[i % pairs.len()];
+        let losses = distiller.step(&pair.scan, &pair.ground_truth).unwrap();
+        eprintln!("{losses}");
+        assert_eq!(losses.step, i + 1);
+        assert!(losses.auxiliary.is_finite() && losses.kl.is_finite());
+        assert!(losses.scene_wise.is_finite() && losses.scene_wise > 0.0);
+        let point = losses.point_wise.unwrap();
+        assert!(point.is_finite() && point > 0.0);
+        // tiny: 2048 scene points → at most 68 key points.
+        assert!(losses.keypoints > 0 && losses.keypoints <= 68);
+        assert!(losses.total_student.is_finite());
+    }
+    assert!(distiller.is_finished());
+    let pair = &pairs[0];
+    assert!(distiller.step(&pair.scan, &pair.ground_truth).is_err());
+    assert_ne!(parameter_values(&distiller.student), initial);
+
+    // The checkpoint loads as a student and samples in 1, 2, 4 and 8 steps.
+    let student = CompletionModel::load(&output).unwrap();
+    assert_eq!(student.role(), ModelRole::Student);
+    assert_eq!(student.sidecar().training.as_ref().unwrap().step, 4);
+    for steps in [1, 2, 4, 8] {
+        let mut options = SampleOptions::new(steps);
+        options.cfg_weight = 2.0;
+        let completed = student.complete(&pair.scan, &options).unwrap();
+        assert_eq!(completed.len(), student.config().scene_points);
+        assert!(completed.iter().flatten().all(|v| v.is_finite()));
+    }
+    let one = distiller.student_sample(&pair.scan, 1, 3).unwrap();
+    let mut options = SampleOptions::new(1);
+    options.cfg_weight = 1.0;
+    options.seed = 3;
+    assert_eq!(one, student.complete(&pair.scan, &options).unwrap());
+    // The condition encoder stayed the teacher's.
+    let teacher_model = CompletionModel::load(&teacher).unwrap();
+    assert_eq!(
+        parameter_values(&student.network().condition_encoder),
+        parameter_values(&teacher_model.network().condition_encoder)
+    );
+    let csv = std::fs::read_to_string(dir.path().join("losses.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 5);
+    assert!(
+        std::fs::metadata(dir.path().join("losses.png"))
+            .unwrap()
+            .len()
+            > 1000
+    );
+    assert!(auxiliary_path(&output).exists());
+    assert_eq!(read_state(&output).unwrap().step, 4);
+    // A student is not a teacher.
+    assert!(
+        Distiller::new(
+            &output,
+            DistillConfig::new(4, dir.path().join("x.safetensors"))
+        )
+        .is_err()
+    );
+}
+
+#[test]
+fn the_kl_term_alone_changes_the_student() {
+    let dir = tempfile::tempdir().unwrap();
+    let teacher = tiny_teacher(dir.path());
+    let mut config = DistillConfig::new(2, dir.path().join("student.safetensors"));
+    config.structural = false;
+    config.run.learning_rate = 1e-2;
+    config.run.checkpoint_every = 0;
+    let mut distiller = Distiller::new(&teacher, config).unwrap();
+    let initial = parameter_values(&distiller.student.denoiser);
+    let pair = &pairs()[0];
+    for _ in 0..2 {
+        let losses = distiller.step(&pair.scan, &pair.ground_truth).unwrap();
+        assert_eq!(losses.point_wise, None);
+        assert_eq!(losses.keypoints, 0);
+        assert!(losses.kl > 0.0);
+        assert_eq!(losses.total_student, losses.kl);
+    }
+    let after = parameter_values(&distiller.student.denoiser);
+    let change = initial
+        .iter()
+        .zip(&after)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(change > 1e-7, "largest weight change {change}");
+}
+
+#[test]
+fn resuming_reproduces_an_uninterrupted_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let teacher = tiny_teacher(dir.path());
+    let pairs = pairs();
+    // One iteration per scan, cycling: the scan follows from the iteration number.
+    let run_until = |distiller: &mut Distiller, until: usize| {
+        while distiller.completed_steps() < until {
+            let pair = &pairs[distiller.completed_steps() % pairs.len()];
+            distiller.step(&pair.scan, &pair.ground_truth).unwrap();
+        }
+    };
+    let mut straight = DistillConfig::new(4, dir.path().join("straight.safetensors"));
+    straight.run.learning_rate = 1e-3;
+    straight.run.checkpoint_every = 2;
+    let mut straight_run = Distiller::new(&teacher, straight.clone()).unwrap();
+    run_until(&mut straight_run, 4);
+
+    let mut half = straight.clone();
+    half.artifacts.output = dir.path().join("half.safetensors");
+    half.artifacts.loss_csv = Some(dir.path().join("half.csv"));
+    let mut stopped = Distiller::new(&teacher, half.clone()).unwrap();
+    run_until(&mut stopped, 3);
+    // Interrupted after iteration 3: the checkpoint on disk is iteration 2's.
+    drop(stopped);
+    let mut resumed = half.clone();
+    resumed.artifacts.resume = Some(half.artifacts.output.clone());
+    let mut resumed_run = Distiller::new(&teacher, resumed).unwrap();
+    assert_eq!(resumed_run.first_step(), 2);
+    run_until(&mut resumed_run, 4);
+    assert_eq!(
+        parameter_values(&straight_run.student),
+        parameter_values(&resumed_run.student)
+    );
+    assert_eq!(
+        parameter_values(&straight_run.auxiliary),
+        parameter_values(&resumed_run.auxiliary)
+    );
+    // The resumed log keeps rows 1-2 and continues; row 3 of the interrupted run is gone.
+    let csv = std::fs::read_to_string(dir.path().join("half.csv")).unwrap();
+    let steps: Vec<&str> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert_eq!(steps, vec!["1", "2", "3", "4"]);
+    assert_eq!(resumed_run.history().len(), 4);
+    // A finished run cannot be resumed.
+    let mut again = half.clone();
+    again.artifacts.resume = Some(half.artifacts.output.clone());
+    assert!(Distiller::new(&teacher, again).is_err());
+}

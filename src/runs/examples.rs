@@ -1,0 +1,94 @@
+//! Training examples read from MCAP files: scan / ground-truth pairs of `map` outputs for the
+//! teacher and the student, and coarse completion / scan / ground-truth triples of `complete`
+//! outputs for the refiner, cropped as the networks use them so that hundreds of scans fit in
+//! memory. One streaming pass per file, joined by timestamp through [`crate::mcap_io::pairing`].
+
+use std::path::Path;
+
+use crate::error::{Error, Result};
+use crate::geometry::Point;
+use crate::mcap_io::InputEvent;
+use crate::mcap_io::pairing::{CloudPair, StampJoin, TopicPairer, Unpaired, for_each_pair};
+use crate::mcap_io::pointcloud::{check_point_cloud_channel, decode_cloud};
+use crate::mcap_io::read::for_each_event;
+use crate::model::preprocess::{crop_ground_truth, crop_scan};
+use crate::model::{ModelConfig, RefinerConfig, RefinerExample, TrainingPair};
+
+/// Scan / ground-truth pairs of a file, cropped to what `config`'s model uses (so hundreds of
+/// scans fit in memory), appended to `pairs`. Returns the timestamps left without a partner.
+pub fn load_training_pairs(
+    input: &Path,
+    scan_topic: &str,
+    ground_truth_topic: &str,
+    config: &ModelConfig,
+    pairs: &mut Vec<TrainingPair>,
+) -> Result<Unpaired> {
+    for_each_pair(input, scan_topic, ground_truth_topic, |pair| {
+        pairs.push(TrainingPair {
+            scan: crop_scan(&pair.first.points, config),
+            ground_truth: crop_ground_truth(&pair.second.points, config),
+        });
+        Ok(())
+    })
+}
+
+/// Refiner training examples of a `complete` output: each coarse completion (`coarse_topic`)
+/// with the scan (`scan_topic`) and ground truth (`ground_truth_topic`) of the same timestamp,
+/// the scan and ground truth cropped to the refiner's range. One streaming pass: completions are
+/// paired with their ground truth as [`for_each_pair`] does, and scans wait by timestamp for
+/// their pair (or a pair for its scan). Returns the number of completions left without a scan or
+/// ground truth.
+pub fn load_refiner_examples(
+    input: &Path,
+    coarse_topic: &str,
+    scan_topic: &str,
+    ground_truth_topic: &str,
+    config: &RefinerConfig,
+    examples: &mut Vec<RefinerExample>,
+) -> Result<usize> {
+    let before = examples.len();
+    let mut pairer = TopicPairer::new(coarse_topic, ground_truth_topic);
+    // Scans (cropped) joined with coarse / ground-truth pairs.
+    let mut scans: StampJoin<Vec<Point>, CloudPair> = StampJoin::default();
+    let mut seen_scans = 0usize;
+    for_each_event(input, |event| {
+        if let InputEvent::Message { channel, data, .. } = &event
+            && channel.topic == scan_topic
+        {
+            check_point_cloud_channel(channel)?;
+            let scan = decode_cloud(data, &format!("{scan_topic} message {seen_scans}"))?;
+            seen_scans += 1;
+            let cropped = config.crop_scan(&scan.cloud.points);
+            if let Some((scan, pair)) = scans.first(scan.timestamp_nanos, cropped) {
+                examples.push(refiner_example(pair, scan, config));
+            }
+            return Ok(());
+        }
+        if let Some(pair) = pairer.offer(&event)?
+            && let Some((scan, pair)) = scans.second(pair.timestamp_nanos, pair)
+        {
+            examples.push(refiner_example(pair, scan, config));
+        }
+        Ok(())
+    })?;
+    let unpaired = pairer.finish()?;
+    if seen_scans == 0 {
+        return Err(Error::invalid(format!("no messages on {scan_topic}")));
+    }
+    if examples.len() == before {
+        return Err(Error::invalid(format!(
+            "{}: no {coarse_topic} message has a {scan_topic} scan and {ground_truth_topic} \
+             with its timestamp (is it a `complete` output of a `map` output?)",
+            input.display()
+        )));
+    }
+    Ok(unpaired.first_only.len() + scans.finish().second_only.len())
+}
+
+fn refiner_example(pair: CloudPair, scan: Vec<Point>, config: &RefinerConfig) -> RefinerExample {
+    RefinerExample {
+        coarse: pair.first.points,
+        scan,
+        ground_truth: config.crop_ground_truth(&pair.second.points),
+    }
+}

@@ -18,6 +18,33 @@ pub struct AtomicFile {
     path: PathBuf,
 }
 
+/// Errors when `output` is the same file as one of `inputs` (same device and inode, so links
+/// and other spellings of the path count): the rename would replace an input, and a stage that
+/// streams its input would read its own output.
+pub fn refuse_overwriting_inputs<'a>(
+    output: &Path,
+    inputs: impl IntoIterator<Item = &'a Path>,
+) -> Result<()> {
+    use std::os::unix::fs::MetadataExt;
+    let Ok(out) = std::fs::metadata(output) else {
+        return Ok(()); // a new file cannot be an input
+    };
+    for input in inputs {
+        if let Ok(meta) = std::fs::metadata(input)
+            && (meta.dev(), meta.ino()) == (out.dev(), out.ino())
+        {
+            return Err(Error::format(
+                output,
+                format!(
+                    "the output is the input {}; refusing to overwrite it",
+                    input.display()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 impl AtomicFile {
     /// A temporary file beside `path` (`.NAME.XXXXXX.partial.EXT`). The folder must exist.
     pub fn create(path: &Path) -> Result<Self> {

@@ -7,6 +7,23 @@ use nalgebra::{Matrix3, Matrix4, UnitQuaternion, Vector3};
 /// A point in metres.
 pub type Point = [f32; 3];
 
+/// The largest coordinate magnitude a scan, map or pose may have, metres. No LiDAR measures
+/// beyond a few hundred metres and no driving log spans 100 km from its origin; a larger
+/// value is corrupt input (a `1e30` would pass every later stage as a finite number).
+pub const MAX_COORDINATE_M: f64 = 1.0e5;
+
+/// The index and value of the first point that is non-finite or beyond
+/// [`MAX_COORDINATE_M`], if any.
+pub fn first_bad_point(points: &[Point]) -> Option<(usize, Point)> {
+    points
+        .iter()
+        .position(|p| {
+            p.iter()
+                .any(|c| !c.is_finite() || (*c as f64).abs() > MAX_COORDINATE_M)
+        })
+        .map(|i| (i, points[i]))
+}
+
 /// A rigid transform `target_from_source`, stored as a 4×4 homogeneous matrix in `f64`.
 ///
 /// KITTI's poses are 3×4 matrices that are only approximately orthonormal; we keep them as given

@@ -18,7 +18,10 @@ pub mod bench;
 pub mod cloud;
 pub mod dataset;
 pub mod error;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod geometry;
+pub mod input;
 pub mod labels;
 pub mod map;
 pub mod mcap_io;

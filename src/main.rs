@@ -6,7 +6,7 @@ mod cli;
 
 fn main() -> std::process::ExitCode {
     let parsed = cli::Cli::parse();
-    match cli::run(parsed) {
+    match cli::run(parsed).and_then(|()| cli::output::flush()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(err) => {
             // A closed pipe (`lidar-mcap info x | head`) is not an error worth reporting.

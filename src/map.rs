@@ -53,6 +53,43 @@ impl Default for MapConfig {
     }
 }
 
+impl MapConfig {
+    /// Errors on a setting no map can be built with, naming its flag (an infinite radius
+    /// would never finish cropping, a zero voxel would never merge a point).
+    pub fn validate(&self) -> crate::Result<()> {
+        let bad = |flag: &str, value: f32, rule: &str| {
+            Err(crate::Error::invalid(format!(
+                "--{flag} {value}: must be {rule}"
+            )))
+        };
+        for (flag, value) in [
+            ("voxel-size", self.voxel_size),
+            ("radius", self.radius),
+            ("cell-size", self.cell_size.unwrap_or(1.0)),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return bad(flag, value, "finite and above 0");
+            }
+        }
+        if !(self.min_range.is_finite() && self.min_range >= 0.0) {
+            return bad("min-range", self.min_range, "finite and at least 0");
+        }
+        if !self.min_z.is_finite() {
+            return bad("min-z", self.min_z, "finite");
+        }
+        if let Some(max_z) = self.max_z
+            && !(max_z.is_finite() && max_z > self.min_z)
+        {
+            return bad(
+                "max-z",
+                max_z,
+                &format!("finite and above --min-z {}", self.min_z),
+            );
+        }
+        Ok(())
+    }
+}
+
 /// 28 bytes per voxel: the map is the one thing whose memory grows with the sequence.
 #[derive(Debug, Clone, Copy)]
 struct Voxel {

@@ -4,6 +4,8 @@ mod util;
 
 mod complete;
 mod eval;
+mod fuzz_smoke;
+mod hostile;
 mod ingest;
 mod map;
 mod model;

@@ -108,3 +108,22 @@ pub fn assert_only(dir: &Path, allowed: &[&str]) {
     allowed.sort();
     assert_eq!(names, allowed, "unexpected files in {}", dir.display());
 }
+
+/// The simulated SemanticKITTI fixture ingested and mapped in a fresh temp folder:
+/// (folder, ingested MCAP, map MCAP).
+pub fn ingested_and_mapped() -> (tempfile::TempDir, PathBuf, PathBuf) {
+    let dir = tempdir();
+    let scans = dir.path().join("sim.mcap");
+    let map = dir.path().join("map.mcap");
+    run_ok(&[
+        "ingest",
+        "semantickitti",
+        s(&fixtures().join("semantickitti-sim")),
+        "--sequence",
+        "00",
+        "-o",
+        s(&scans),
+    ]);
+    run_ok(&["map", s(&scans), s(&map)]);
+    (dir, scans, map)
+}

@@ -1,3 +1,4 @@
+use super::output::outln;
 use std::path::PathBuf;
 
 use clap::{Args, Subcommand};
@@ -77,14 +78,14 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
 
 pub fn print_rows(rows: &[BenchRow], json: bool) -> anyhow::Result<()> {
     if json {
-        println!("{}", serde_json::to_string_pretty(rows)?);
+        outln!("{}", serde_json::to_string_pretty(rows)?);
         return Ok(());
     }
-    println!("| benchmark | median | unit | runs | notes |");
-    println!("| --- | ---: | --- | --- | --- |");
+    outln!("| benchmark | median | unit | runs | notes |");
+    outln!("| --- | ---: | --- | --- | --- |");
     for r in rows {
         let runs: Vec<String> = r.runs.iter().map(|v| format!("{v:.4}")).collect();
-        println!(
+        outln!(
             "| {} | {:.4} | {} | {} | {} |",
             r.name,
             r.median,

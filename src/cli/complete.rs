@@ -54,7 +54,7 @@ pub struct CompleteArgs {
     /// Classifier-free guidance weight w in ε_u + w·(ε_c − ε_u); 1 disables guidance.
     /// Default: 4 for a teacher (best of 2-5 on held-out scans), 2 for a student (best of 1-4 on
     /// validation scans).
-    #[arg(long)]
+    #[arg(long, value_parser = super::numbers::non_negative)]
     pub cfg: Option<f32>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,

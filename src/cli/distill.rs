@@ -32,10 +32,10 @@ pub struct DistillArgs {
     #[command(flatten)]
     pub run: RunArgs,
     /// λ_scene.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = super::numbers::non_negative)]
     pub scene_weight: f32,
     /// λ_point.
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = 0.01, value_parser = super::numbers::non_negative)]
     pub point_weight: f32,
     /// Ablation: the KL term alone.
     #[arg(long)]
@@ -50,10 +50,10 @@ pub struct DistillArgs {
     #[arg(long, default_value = "curvature")]
     pub keypoints: KeypointMode,
     /// Fraction of ground-truth points drawn as key-point candidates.
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = 0.1, value_parser = super::numbers::fraction)]
     pub keypoint_fraction: f32,
     /// Fraction of candidates kept by curvature.
-    #[arg(long, default_value_t = 1.0 / 3.0)]
+    #[arg(long, default_value_t = 1.0 / 3.0, value_parser = super::numbers::fraction)]
     pub curvature_keep: f32,
     /// Neighbours of the curvature covariance.
     #[arg(long, default_value_t = 180)]

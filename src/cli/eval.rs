@@ -1,3 +1,4 @@
+use super::output::outln;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
@@ -130,18 +131,26 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             }
             json_out.push(v);
         } else {
-            println!(
+            outln!(
                 "{} ({} vs {}):",
                 input.display(),
                 a.prediction,
                 a.ground_truth
             );
-            println!("| metric | value |\n| --- | ---: |");
+            outln!("| metric | value |\n| --- | ---: |");
             for (k, v) in summary.to_json() {
-                println!("| {k} | {v} |");
+                outln!("| {k} | {v} |");
             }
             for s in metrics.skipped() {
-                println!("skipped {} ns: {}", s.timestamp_nanos, s.reason);
+                outln!("skipped {} ns: {}", s.timestamp_nanos, s.reason);
+            }
+            if summary.no_prediction > 0 {
+                outln!(
+                    "{} {} scans have no {} (not completed, e.g. after `complete --limit`); not evaluated",
+                    summary.no_prediction,
+                    a.ground_truth,
+                    a.prediction
+                );
             }
         }
     }
@@ -151,7 +160,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         } else {
             serde_json::Value::Array(json_out)
         };
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        outln!("{}", serde_json::to_string_pretty(&v)?);
     }
     if let Some(path) = &a.plot_runs {
         anyhow::ensure!(
@@ -179,34 +188,22 @@ pub struct MetricsArgs {
     pub metric: MetricArgs,
 }
 
-fn load_bin(path: &Path) -> anyhow::Result<Vec<[f32; 3]>> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    anyhow::ensure!(
-        bytes.len() % 16 == 0,
-        "{}: {} bytes is not a multiple of 16",
-        path.display(),
-        bytes.len()
-    );
-    Ok(bytes
-        .chunks_exact(16)
-        .map(|c| {
-            let f =
-                |i: usize| f32::from_le_bytes([c[4 * i], c[4 * i + 1], c[4 * i + 2], c[4 * i + 3]]);
-            [f(0), f(1), f(2)]
-        })
-        .collect())
-}
-
 pub fn run_metrics(a: MetricsArgs) -> anyhow::Result<()> {
-    let pred = load_bin(&a.prediction)?;
-    let gt = load_bin(&a.ground_truth)?;
-    let frame = evaluate_scan(&pred, &gt, &a.metric.config())?;
+    let pred = lidar_mcap::dataset::read_scan_bin(&a.prediction)?.points;
+    let gt = lidar_mcap::dataset::read_scan_bin(&a.ground_truth)?.points;
+    let frame = evaluate_scan(&pred, &gt, &a.metric.config()).with_context(|| {
+        format!(
+            "comparing {} (prediction) with {} (ground truth)",
+            a.prediction.display(),
+            a.ground_truth.display()
+        )
+    })?;
     if a.json {
-        println!("{}", serde_json::Value::Object(frame.to_json()));
+        outln!("{}", serde_json::Value::Object(frame.to_json()));
     } else {
-        println!("| metric | value |\n| --- | ---: |");
+        outln!("| metric | value |\n| --- | ---: |");
         for (k, v) in frame.to_json() {
-            println!("| {k} | {v} |");
+            outln!("| {k} | {v} |");
         }
     }
     Ok(())

@@ -1,3 +1,4 @@
+use super::output::outln;
 use std::path::PathBuf;
 
 use clap::Args;
@@ -20,31 +21,45 @@ pub struct InfoArgs {
 pub fn run(args: InfoArgs) -> anyhow::Result<()> {
     let s = summarize(&args.file)?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&s)?);
+        outln!("{}", serde_json::to_string_pretty(&s)?);
         return Ok(());
     }
-    println!("file:      {} ({:.2} MB)", s.path, s.bytes as f64 / 1e6);
-    println!(
-        "messages:  {} in {} chunks, {} attachments",
-        s.messages, s.chunks, s.attachments
-    );
-    println!(
+    outln!("file:      {} ({:.2} MB)", s.path, s.bytes as f64 / 1e6);
+    if s.indexed {
+        outln!(
+            "messages:  {} in {} chunks, {} attachments",
+            s.messages,
+            s.chunks,
+            s.attachments
+        );
+    } else {
+        outln!(
+            "messages:  {}, {} attachments (no summary section: counted in one pass)",
+            s.messages,
+            s.attachments
+        );
+    }
+    outln!(
         "time:      {:.9} .. {:.9} s ({:.3} s)",
         s.start_time_ns as f64 / 1e9,
         s.end_time_ns as f64 / 1e9,
         s.duration_s
     );
-    println!("channels:");
+    outln!("channels:");
     for c in &s.channels {
-        println!(
+        outln!(
             "  {:>3} {:<28} {:>7} msgs  {} ({})",
-            c.id, c.topic, c.messages, c.schema, c.message_encoding
+            c.id,
+            c.topic,
+            c.messages,
+            c.schema,
+            c.message_encoding
         );
     }
     for (name, values) in &s.metadata {
-        println!("metadata {name}:");
+        outln!("metadata {name}:");
         for (k, v) in record_entries(name, values) {
-            println!("  {k} = {v}");
+            outln!("  {k} = {v}");
         }
     }
     Ok(())

@@ -37,30 +37,30 @@ pub struct MapArgs {
     #[arg(long, default_value = SCAN_POINTS)]
     pub topic: String,
     /// Map voxel edge in metres.
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = 0.1, value_parser = super::numbers::positive)]
     pub voxel_size: f32,
     #[arg(long, value_enum, default_value_t = VoxelModeArg::First)]
     pub voxel_mode: VoxelModeArg,
     /// Points closer than this to the sensor (the ego vehicle) are not mapped.
-    #[arg(long, default_value_t = 3.5)]
+    #[arg(long, default_value_t = 3.5, value_parser = super::numbers::non_negative)]
     pub min_range: f32,
     /// Scans without labels: keep voxels observed in at least this many scans.
     #[arg(long, default_value_t = 1)]
     pub min_scans: u32,
     /// Ground-truth radius around the sensor, metres (3-D distance).
-    #[arg(long, default_value_t = 50.0)]
+    #[arg(long, default_value_t = 50.0, value_parser = super::numbers::positive)]
     pub radius: f32,
     /// Ground truth keeps z > this (sensor frame).
-    #[arg(long, default_value_t = -4.0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = -4.0, allow_hyphen_values = true, value_parser = super::numbers::finite)]
     pub min_z: f32,
     /// Ground truth keeps z < this (LiDiff's evaluation band uses 4.4).
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = super::numbers::finite)]
     pub max_z: Option<f32>,
     /// Shorthand for --max-z 4.4.
     #[arg(long, conflicts_with = "max_z")]
     pub eval_band: bool,
     /// Ground truth keeps only map points in the (x, y) cells of this size that the scan occupies.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = super::numbers::positive)]
     pub cell_size: f32,
     /// Do not restrict ground truth to the cells the scan occupies.
     #[arg(long)]

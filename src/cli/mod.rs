@@ -8,6 +8,7 @@ mod eval;
 mod info;
 mod ingest;
 mod map;
+pub mod output;
 mod plot_log;
 mod progress;
 mod run_args;
@@ -84,5 +85,94 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(args) => eval::run(args),
         Command::Metrics(args) => eval::run_metrics(args),
         Command::View(args) => view::run(args),
+    }
+}
+
+/// clap value parsers for float flags: every float option is checked when it is parsed, and
+/// the error (exit status 2) names the flag, so `--radius inf` cannot hang a stage.
+pub mod numbers {
+    fn parse<T: std::str::FromStr + Copy + Into<f64>>(s: &str) -> Result<T, String> {
+        let v: T = s
+            .trim()
+            .parse()
+            .map_err(|_| format!("{s:?} is not a number"))?;
+        if !v.into().is_finite() {
+            return Err(format!("{s:?} is not finite"));
+        }
+        Ok(v)
+    }
+
+    /// Any finite number.
+    pub fn finite(s: &str) -> Result<f32, String> {
+        parse(s)
+    }
+
+    /// A finite number above 0.
+    pub fn positive(s: &str) -> Result<f32, String> {
+        let v: f32 = parse(s)?;
+        if v > 0.0 {
+            Ok(v)
+        } else {
+            Err(format!("{s} must be above 0"))
+        }
+    }
+
+    /// A finite number of at least 0.
+    pub fn non_negative(s: &str) -> Result<f32, String> {
+        let v: f32 = parse(s)?;
+        if v >= 0.0 {
+            Ok(v)
+        } else {
+            Err(format!("{s} must be at least 0"))
+        }
+    }
+
+    /// A fraction in (0, 1].
+    pub fn fraction(s: &str) -> Result<f32, String> {
+        let v: f32 = parse(s)?;
+        if v > 0.0 && v <= 1.0 {
+            Ok(v)
+        } else {
+            Err(format!("{s} must be above 0 and at most 1"))
+        }
+    }
+
+    /// A finite `f64` above 0 (learning rates).
+    pub fn positive_f64(s: &str) -> Result<f64, String> {
+        let v: f64 = parse(s)?;
+        if v > 0.0 {
+            Ok(v)
+        } else {
+            Err(format!("{s} must be above 0"))
+        }
+    }
+
+    /// A lattice spacing in metres: at least 1 cm, so that a typo cannot ask for billions of
+    /// points.
+    pub fn spacing(s: &str) -> Result<f32, String> {
+        let v = positive(s)?;
+        if v >= 0.01 {
+            Ok(v)
+        } else {
+            Err(format!("{s} m is below the 0.01 m minimum"))
+        }
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        #[test]
+        fn refuse_non_finite_and_out_of_range_values() {
+            for bad in ["inf", "-inf", "NaN", "x", ""] {
+                assert!(finite(bad).is_err(), "{bad}");
+            }
+            assert_eq!(finite("-4").unwrap(), -4.0);
+            assert!(positive("0").is_err() && positive("1e-3").is_ok());
+            assert!(non_negative("-0.1").is_err() && non_negative("0").is_ok());
+            assert!(fraction("0").is_err() && fraction("1").is_ok() && fraction("1.5").is_err());
+            assert!(positive_f64("1e400").is_err());
+            assert!(spacing("0.001").is_err() && spacing("0.05").is_ok());
+        }
     }
 }

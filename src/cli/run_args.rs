@@ -24,7 +24,7 @@ pub struct RunArgs {
     pub steps: Option<usize>,
     /// Peak learning rate. Default: train 1e-4 (Adam), distill 3e-5 (SGD, the paper's),
     /// train-refiner 1e-3 (Adam).
-    #[arg(long, visible_alias = "lr")]
+    #[arg(long, visible_alias = "lr", value_parser = super::numbers::positive_f64)]
     pub learning_rate: Option<f64>,
     /// Linear warm-up steps before the cosine decay (train, train-refiner).
     /// Default: train 100, train-refiner 50.

@@ -43,7 +43,7 @@ pub struct SimulateArgs {
     #[arg(long)]
     pub dense_truth: bool,
     /// Dense truth lattice spacing, metres.
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = 0.05, value_parser = super::numbers::spacing)]
     pub dense_truth_spacing: f32,
     /// KITTI-360: give every frame a pose (the default leaves some out, as the real data does).
     #[arg(long)]
@@ -64,19 +64,6 @@ pub fn run(a: SimulateArgs) -> anyhow::Result<()> {
             a.sequence.unwrap_or_else(|| "0000".into()),
         ),
     };
-    let target = match layout {
-        Layout::SemanticKitti => a.out_dir.join("sequences").join(&sequence),
-        Layout::Kitti360 => a
-            .out_dir
-            .join("data_3d_raw")
-            .join(lidar_mcap::dataset::kitti360::drive_name(&sequence)),
-    };
-    if !a.overwrite && target.read_dir().is_ok_and(|mut d| d.next().is_some()) {
-        anyhow::bail!(
-            "{} already has files (an earlier run's scans would stay behind); remove it or pass --overwrite",
-            target.display()
-        );
-    }
     let options = SimulateOptions {
         out_dir: a.out_dir.clone(),
         layout,
@@ -89,6 +76,13 @@ pub fn run(a: SimulateArgs) -> anyhow::Result<()> {
         pose_gaps: !a.no_pose_gaps,
         ..Default::default()
     };
+    let target = options.sequence_dir();
+    if !a.overwrite && target.read_dir().is_ok_and(|mut d| d.next().is_some()) {
+        anyhow::bail!(
+            "{} already has files (an earlier run's scans would stay behind); remove it or pass --overwrite",
+            target.display()
+        );
+    }
     let pb = super::progress::bar(a.frames, "simulate", "scans");
     let summary = simulate(&options, &mut |done, _| pb.set_position(done as u64))
         .with_context(|| format!("simulate into {} failed", a.out_dir.display()))?;

@@ -25,7 +25,7 @@ pub struct TrainRefinerArgs {
     #[arg(long, default_value = "lite")]
     pub preset: Preset,
     /// Largest offset of a refined point from its coarse point, per axis, metres (tanh bound).
-    #[arg(long)]
+    #[arg(long, value_parser = super::numbers::positive)]
     pub offset_bound: Option<f32>,
     /// Train LiDiff's plain refiner, which sees only the coarse completion (no scan offsets).
     #[arg(long)]

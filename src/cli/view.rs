@@ -1,3 +1,4 @@
+use super::output::outln;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -57,10 +58,10 @@ pub fn run(a: ViewArgs) -> anyhow::Result<()> {
     let open = format!("{} {} {}", a.rerun, rrd.display(), rbl.display());
     lidar_mcap::atomic::write_file(&rbl, BLUEPRINT)?;
     if !on_path(&a.rerun) {
-        println!(
+        outln!(
             "rerun is not installed; with `pip install rerun-sdk==0.41.0`, run:\n  {convert}\n  {open}"
         );
-        println!("(blueprint written to {})", rbl.display());
+        outln!("(blueprint written to {})", rbl.display());
         return Ok(());
     }
     let status = Command::new(&a.rerun)
@@ -73,7 +74,7 @@ pub fn run(a: ViewArgs) -> anyhow::Result<()> {
     anyhow::ensure!(status.success(), "`{convert}` failed ({status})");
     eprintln!("wrote {} and {}", rrd.display(), rbl.display());
     if a.no_launch {
-        println!("{open}");
+        outln!("{open}");
         return Ok(());
     }
     let status = Command::new(&a.rerun)

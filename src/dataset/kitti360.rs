@@ -64,6 +64,12 @@ impl Kitti360Sequence {
         let pose_from_velo = pose_from_cam0.compose(&cam0_from_velo);
 
         let mut scans = SelectedScans::new(sequence);
+        scans.other_files = vec![
+            timestamps_path.clone(),
+            poses_path.clone(),
+            cam_to_velo_path,
+            cam_to_pose_path,
+        ];
         let mut skipped = Vec::new();
         for (frame, path) in selected {
             let Some(stamp) = timestamps.get(frame) else {
@@ -93,6 +99,7 @@ impl Kitti360Sequence {
                 "none of the selected frames has a pose",
             ));
         }
+        scans.check_times_increase(&timestamps_path)?;
         let mut calibration = cameras;
         calibration.push(("cam0_to_velo".to_string(), velo_from_cam0));
         calibration.push(("velo_to_pose".to_string(), pose_from_velo));
@@ -132,7 +139,11 @@ pub fn parse_timestamp(text: &str) -> Option<u64> {
 }
 
 fn read_timestamps(path: &Path) -> Result<Vec<u64>> {
-    let text = read_text(path)?;
+    parse_timestamps(path, &read_text(path)?)
+}
+
+/// [`read_timestamps`] of text already read; `path` names the file in errors.
+pub fn parse_timestamps(path: &Path, text: &str) -> Result<Vec<u64>> {
     text.lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
@@ -153,7 +164,11 @@ fn read_timestamps(path: &Path) -> Result<Vec<u64>> {
 
 /// `frame r11 r12 r13 t1 r21 r22 r23 t2 r31 r32 r33 t3` per line.
 fn read_frame_poses(path: &Path) -> Result<BTreeMap<usize, Pose>> {
-    let text = read_text(path)?;
+    parse_frame_poses(path, &read_text(path)?)
+}
+
+/// [`read_frame_poses`] of text already read; `path` names the file in errors.
+pub fn parse_frame_poses(path: &Path, text: &str) -> Result<BTreeMap<usize, Pose>> {
     let mut out = BTreeMap::new();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {
@@ -181,7 +196,11 @@ fn read_frame_poses(path: &Path) -> Result<BTreeMap<usize, Pose>> {
 }
 
 fn read_single_matrix(path: &Path) -> Result<Pose> {
-    let text = read_text(path)?;
+    parse_single_matrix(path, &read_text(path)?)
+}
+
+/// [`read_single_matrix`] of text already read; `path` names the file in errors.
+pub fn parse_single_matrix(path: &Path, text: &str) -> Result<Pose> {
     let lines: Vec<(usize, &str)> = text
         .lines()
         .enumerate()
@@ -200,8 +219,12 @@ fn read_single_matrix(path: &Path) -> Result<Pose> {
 }
 
 fn read_cam_to_pose(path: &Path) -> Result<Vec<(String, Pose)>> {
-    let text = read_text(path)?;
-    keyed_lines(path, &text, "image_0N: 12 numbers")?
+    parse_cam_to_pose(path, &read_text(path)?)
+}
+
+/// [`read_cam_to_pose`] of text already read; `path` names the file in errors.
+pub fn parse_cam_to_pose(path: &Path, text: &str) -> Result<Vec<(String, Pose)>> {
+    keyed_lines(path, text, "image_0N: 12 numbers")?
         .into_iter()
         .map(|(line, key, rest)| Ok((key.to_string(), pose_from_3x4(path, line, rest)?)))
         .collect()

@@ -9,11 +9,12 @@ use crate::geometry::Pose;
 
 /// Reads a `.bin` scan: little-endian float32 `x, y, z, reflectance` per point.
 pub fn read_scan_bin(path: &Path) -> Result<Cloud> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::input::read(path, crate::input::MAX_SCAN_BYTES, "scan")?;
     decode_scan_bin(path, &bytes)
 }
 
-pub(crate) fn decode_scan_bin(path: &Path, bytes: &[u8]) -> Result<Cloud> {
+/// [`read_scan_bin`] of bytes already read; `path` names the file in errors.
+pub fn decode_scan_bin(path: &Path, bytes: &[u8]) -> Result<Cloud> {
     if !bytes.len().is_multiple_of(16) {
         return Err(Error::format(
             path,
@@ -41,6 +42,20 @@ pub(crate) fn decode_scan_bin(path: &Path, bytes: &[u8]) -> Result<Cloud> {
                 ),
             ));
         }
+        if p.iter()
+            .any(|c| (*c as f64).abs() > crate::geometry::MAX_COORDINATE_M)
+        {
+            return Err(Error::format(
+                path,
+                format!(
+                    "point {i} is ({}, {}, {}): beyond ±{} m, not a LiDAR measurement",
+                    p[0],
+                    p[1],
+                    p[2],
+                    crate::geometry::MAX_COORDINATE_M
+                ),
+            ));
+        }
         points.push(p);
         intensity.push(r);
     }
@@ -53,7 +68,12 @@ pub(crate) fn decode_scan_bin(path: &Path, bytes: &[u8]) -> Result<Cloud> {
 
 /// Reads a `.label` file (uint32 per point) and checks it has one entry per scan point.
 pub fn read_labels(path: &Path, expected_points: usize) -> Result<Vec<u32>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::input::read(path, crate::input::MAX_SCAN_BYTES, "label file")?;
+    decode_labels(path, &bytes, expected_points)
+}
+
+/// [`read_labels`] of bytes already read; `path` names the file in errors.
+pub fn decode_labels(path: &Path, bytes: &[u8], expected_points: usize) -> Result<Vec<u32>> {
     if !bytes.len().is_multiple_of(4) {
         return Err(Error::format(
             path,
@@ -115,7 +135,7 @@ pub fn pose_from_3x4(path: &Path, line_no: usize, text: &str) -> Result<Pose> {
 }
 
 pub fn read_text(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| Error::io(path, e))
+    crate::input::read_text(path, "dataset text file")
 }
 
 pub fn require_dir(path: &Path, what: &str) -> Result<()> {

@@ -14,7 +14,7 @@ use crate::cloud::{Cloud, Scan};
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
 
-pub use kitti_files::{read_labels, read_scan_bin};
+pub use kitti_files::{decode_labels, decode_scan_bin, read_labels, read_scan_bin};
 pub use kitti360::Kitti360Sequence;
 pub use semantickitti::SemanticKittiSequence;
 
@@ -122,6 +122,8 @@ pub struct SelectedScans {
     pub timestamps_nanos: Vec<u64>,
     /// Total bytes of the scan files.
     pub input_bytes: u64,
+    /// Every other file the reader reads (labels, calibration, poses, times).
+    pub other_files: Vec<PathBuf>,
 }
 
 impl SelectedScans {
@@ -148,6 +150,19 @@ impl SelectedScans {
         self.world_from_lidar.push(world_from_lidar);
         self.timestamps_nanos.push(timestamp_nanos);
         Ok(())
+    }
+
+    /// Errors at the first scan whose stamp is before its predecessor's, naming the line of
+    /// `times` (one line per frame) that holds it: MCAP consumers play scans in time order.
+    pub fn check_times_increase(&self, times: &Path) -> Result<()> {
+        match self.timestamps_nanos.windows(2).position(|w| w[1] < w[0]) {
+            Some(w) => Err(Error::parse(
+                times,
+                self.frames[w + 1] + 1,
+                "times go backwards",
+            )),
+            None => Ok(()),
+        }
     }
 
     /// The `position`-th selected scan, its cloud read from its file by `read`.
@@ -190,5 +205,15 @@ pub trait Sequence: Send + Sync {
     /// Total bytes of the scan files that will be read (for throughput reports).
     fn input_bytes(&self) -> u64 {
         self.scans().input_bytes
+    }
+    /// Every file the sequence reads: an output must be none of them.
+    fn input_files(&self) -> Vec<&Path> {
+        let scans = self.scans();
+        scans
+            .scan_paths
+            .iter()
+            .chain(&scans.other_files)
+            .map(PathBuf::as_path)
+            .collect()
     }
 }

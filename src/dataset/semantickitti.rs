@@ -110,6 +110,10 @@ impl SemanticKittiSequence {
         }
 
         let mut scans = SelectedScans::new(sequence);
+        scans.other_files = [calib_path, poses_path, times_path.clone()]
+            .into_iter()
+            .chain(label_paths.iter().flatten().cloned())
+            .collect();
         for (frame, path) in selected {
             let world_from_lidar = lidar_from_camera
                 .compose(&camera_poses[frame])
@@ -125,13 +129,7 @@ impl SemanticKittiSequence {
             let stamp = epoch + (secs * 1e9).round() as u64;
             scans.push(frame, path, world_from_lidar, stamp)?;
         }
-        if let Some(w) = scans.timestamps_nanos.windows(2).position(|w| w[1] < w[0]) {
-            return Err(Error::parse(
-                &times_path,
-                scans.frames[w + 1] + 1,
-                "times go backwards",
-            ));
-        }
+        scans.check_times_increase(&times_path)?;
         Ok(Self {
             scans,
             directory,
@@ -183,10 +181,14 @@ impl Sequence for SemanticKittiSequence {
 
 /// Reads `calib.txt`: `P0:`..`P3:` projections (kept for the metadata) and `Tr:`.
 pub fn read_calib(path: &Path) -> Result<(Pose, Vec<(String, Pose)>)> {
-    let text = read_text(path)?;
+    parse_calib(path, &read_text(path)?)
+}
+
+/// [`read_calib`] of text already read; `path` names the file in errors.
+pub fn parse_calib(path: &Path, text: &str) -> Result<(Pose, Vec<(String, Pose)>)> {
     let mut tr = None;
     let mut projections = Vec::new();
-    for (line, key, rest) in keyed_lines(path, &text, "KEY: 12 numbers")? {
+    for (line, key, rest) in keyed_lines(path, text, "KEY: 12 numbers")? {
         match key {
             "Tr" => tr = Some(pose_from_3x4(path, line, rest)?),
             "P0" | "P1" | "P2" | "P3" => {
@@ -206,7 +208,11 @@ pub fn read_calib(path: &Path) -> Result<(Pose, Vec<(String, Pose)>)> {
 
 /// Reads `poses.txt`: one 3×4 camera-0 pose per line.
 pub fn read_poses(path: &Path) -> Result<Vec<Pose>> {
-    let text = read_text(path)?;
+    parse_poses(path, &read_text(path)?)
+}
+
+/// [`read_poses`] of text already read; `path` names the file in errors.
+pub fn parse_poses(path: &Path, text: &str) -> Result<Vec<Pose>> {
     text.lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
@@ -216,7 +222,11 @@ pub fn read_poses(path: &Path) -> Result<Vec<Pose>> {
 
 /// Reads `times.txt`: seconds since the sequence start, one per line.
 pub fn read_times(path: &Path) -> Result<Vec<f64>> {
-    let text = read_text(path)?;
+    parse_times(path, &read_text(path)?)
+}
+
+/// [`read_times`] of text already read; `path` names the file in errors.
+pub fn parse_times(path: &Path, text: &str) -> Result<Vec<f64>> {
     text.lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())

@@ -239,6 +239,12 @@ pub fn cloud_from_message(msg: &PointCloud, what: &str) -> Result<DecodedCloud> 
             })
             .collect(),
     };
+    if let Some((i, p)) = crate::geometry::first_bad_point(&points) {
+        return Err(bad(format!(
+            "point {i} is {p:?}; coordinates must be finite and within ±{} m",
+            crate::geometry::MAX_COORDINATE_M
+        )));
+    }
     let intensity =
         intensity_field.map(|(o, r)| (0..n).map(|i| r(&data[i * stride + o..]) as f32).collect());
     let labels = label_field.map(|(o, r)| {

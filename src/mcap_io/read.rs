@@ -63,18 +63,40 @@ pub struct McapInput<R: Read> {
 
 impl McapInput<File> {
     pub fn open(path: &Path) -> Result<Self> {
-        let file = File::open(path).map_err(|e| Error::io(path, e))?;
-        Ok(Self::new(file, path.display().to_string()))
+        let (file, len) = crate::input::open(path)?;
+        Ok(Self::with_limit(
+            file,
+            path.display().to_string(),
+            record_limit(len),
+        ))
     }
 }
 
+/// The longest record (or decompressed chunk) a file of `file_bytes` may hold: no record is
+/// longer than its file, and a chunk decompresses to at most a few times its size, so a record
+/// declaring 2^60 bytes is an error before anything is allocated.
+pub fn record_limit(file_bytes: u64) -> usize {
+    usize::try_from(file_bytes.max(MIN_RECORD_LIMIT)).unwrap_or(usize::MAX)
+}
+
+/// The record limit of small files (and of sources of unknown size): room for any chunk a
+/// writer makes (the `mcap` crate's default chunk is 4 MiB, ours 4 MiB).
+const MIN_RECORD_LIMIT: u64 = 64 << 20;
+
 impl<R: Read> McapInput<R> {
-    /// `name` is used in error messages.
+    /// `name` is used in error messages. Records are limited to [`record_limit`] of an unknown
+    /// size.
     pub fn new(source: R, name: String) -> Self {
+        Self::with_limit(source, name, record_limit(0))
+    }
+
+    /// A reader that refuses records longer than `record_limit` bytes.
+    pub fn with_limit(source: R, name: String, record_limit: usize) -> Self {
         let options = LinearReaderOptions::default()
             .with_validate_chunk_crcs(true)
             .with_validate_data_section_crc(true)
-            .with_validate_summary_section_crc(true);
+            .with_validate_summary_section_crc(true)
+            .with_record_length_limit(record_limit);
         Self {
             source,
             reader: LinearReader::new_with_options(options),
@@ -106,6 +128,13 @@ impl<R: Read> McapInput<R> {
                         }
                         Err(e) => return Some(Err(Error::io(&self.name, e))),
                     }
+                }
+                // Opcode 0 is reserved and no writer emits it: a run of them is zero-filled
+                // garbage (2 GB of zeros would otherwise be 238 million empty records).
+                LinearReadEvent::Record { opcode: 0, .. } => {
+                    return Some(Err(
+                        self.fail("a record with the reserved opcode 0x00 (zero-filled data?)")
+                    ));
                 }
                 LinearReadEvent::Record { opcode, data } => {
                     match mcap::parse_record(opcode, data) {

@@ -3,7 +3,6 @@
 //! stages need before their streaming pass (message counts for progress, the ids in use).
 
 use std::collections::BTreeMap;
-use std::fs::File;
 use std::path::Path;
 
 use crate::error::{Error, Result};
@@ -31,18 +30,23 @@ pub struct FileSummary {
     pub duration_s: f64,
     pub channels: Vec<ChannelSummary>,
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Whether the counts come from the summary section; false for a file without one, read
+    /// in a linear pass (channels without messages are then not listed, chunks not counted).
+    pub indexed: bool,
 }
 
+/// What `info` reports, from the summary section, or from one linear pass over a file that
+/// has none.
 pub fn summarize(path: &Path) -> Result<FileSummary> {
     let bytes = std::fs::metadata(path)
         .map_err(|e| Error::io(path, e))?
         .len();
-    let (summary, metadata) = read_summary_and_metadata(path)?
-        .ok_or_else(|| Error::format(path, "no summary section (was the file finished?)"))?;
-    let stats = summary
-        .stats
-        .clone()
-        .ok_or_else(|| Error::format(path, "the summary has no statistics record"))?;
+    let Some((summary, metadata)) = read_summary_and_metadata(path)? else {
+        return summarize_linearly(path, bytes);
+    };
+    let Some(stats) = summary.stats.clone() else {
+        return summarize_linearly(path, bytes);
+    };
     let mut channels: Vec<ChannelSummary> = summary
         .channels
         .values()
@@ -78,6 +82,7 @@ pub fn summarize(path: &Path) -> Result<FileSummary> {
             / 1e9,
         channels,
         metadata,
+        indexed: true,
     })
 }
 
@@ -126,20 +131,129 @@ pub fn read_metadata(path: &Path) -> Result<Vec<mcap::records::Metadata>> {
 pub fn read_summary_and_metadata(
     path: &Path,
 ) -> Result<Option<(mcap::Summary, Vec<mcap::records::Metadata>)>> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let (file, _) = crate::input::open(path)?;
     // SAFETY: the map is read-only and lives only inside this function; a concurrent truncation by
     // another process would fault, which is the accepted risk of every mmap-based MCAP reader.
     let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
+    summary_and_metadata_of(path, &map)
+}
+
+/// [`read_summary_and_metadata`] of a file's bytes; `path` names it in errors.
+pub fn summary_and_metadata_of(
+    path: &Path,
+    map: &[u8],
+) -> Result<Option<(mcap::Summary, Vec<mcap::records::Metadata>)>> {
     let not_mcap = |e: mcap::McapError| {
         Error::invalid(format!("{}: not a readable MCAP file: {e}", path.display()))
     };
-    let Some(summary) = mcap::Summary::read(&map).map_err(not_mcap)? else {
+    if !check_framing(path, map)? {
+        return Ok(None);
+    }
+    let Some(summary) = mcap::Summary::read(map).map_err(not_mcap)? else {
         return Ok(None);
     };
     let metadata = summary
         .metadata_indexes
         .iter()
-        .map(|idx| mcap::read::metadata(&map, idx).map_err(not_mcap))
+        .map(|idx| mcap::read::metadata(map, idx).map_err(not_mcap))
         .collect::<Result<Vec<_>>>()?;
     Ok(Some((summary, metadata)))
+}
+
+/// Bytes of a footer record: opcode, length, summary start, summary offset start, summary CRC.
+const FOOTER_BYTES: usize = 1 + 8 + 8 + 8 + 4;
+
+/// Checks what `mcap::Summary::read` takes on trust: the magic at the start, and the summary
+/// section's CRC where the footer records one. Returns false for a file without the closing
+/// magic and footer (a recording cut short), which has no summary to read.
+fn check_framing(path: &Path, map: &[u8]) -> Result<bool> {
+    let bad = |what: String| Error::format(path, format!("not a readable MCAP file: {what}"));
+    if !map.starts_with(mcap::MAGIC) {
+        return Err(bad("no MCAP magic at the start".into()));
+    }
+    let magic = mcap::MAGIC.len();
+    if map.len() < 2 * magic + FOOTER_BYTES || !map.ends_with(mcap::MAGIC) {
+        return Ok(false);
+    }
+    let footer_at = map.len() - magic - FOOTER_BYTES;
+    let footer = &map[footer_at..map.len() - magic];
+    let u64_at = |i: usize| u64::from_le_bytes(footer[i..i + 8].try_into().unwrap_or([0; 8]));
+    if footer[0] != 0x02 || u64_at(1) != 20 {
+        return Err(bad("no footer record before the closing magic".into()));
+    }
+    let summary_start = u64_at(9);
+    let stored = u32::from_le_bytes(footer[25..29].try_into().unwrap_or([0; 4]));
+    if summary_start == 0 || stored == 0 {
+        return Ok(true);
+    }
+    // The CRC covers the summary section and the footer up to (not including) the CRC itself.
+    let crc_end = footer_at + FOOTER_BYTES - 4;
+    let Some(covered) = usize::try_from(summary_start)
+        .ok()
+        .filter(|&start| start <= footer_at)
+        .map(|start| &map[start..crc_end])
+    else {
+        return Err(bad(format!(
+            "the footer puts the summary at byte {summary_start}, past the footer at {footer_at}"
+        )));
+    };
+    let computed = crc32fast::hash(covered);
+    if computed != stored {
+        return Err(bad(format!(
+            "summary section CRC mismatch (stored {stored:#010x}, computed {computed:#010x})"
+        )));
+    }
+    Ok(true)
+}
+
+/// `info`'s report of a file without a summary section, from one linear pass (what `mcap info`
+/// does for unindexed files). Chunks are not counted.
+fn summarize_linearly(path: &Path, bytes: u64) -> Result<FileSummary> {
+    use super::read::{InputEvent, for_each_event};
+    use mcap::records::Record;
+    let mut channels: BTreeMap<u16, ChannelSummary> = BTreeMap::new();
+    let mut metadata = BTreeMap::new();
+    let (mut messages, mut attachments) = (0u64, 0u32);
+    let (mut start, mut end) = (u64::MAX, 0u64);
+    for_each_event(path, |event| {
+        match event {
+            InputEvent::Message {
+                channel, header, ..
+            } => {
+                messages += 1;
+                start = start.min(header.log_time);
+                end = end.max(header.log_time);
+                channels
+                    .entry(channel.id)
+                    .or_insert_with(|| ChannelSummary {
+                        id: channel.id,
+                        topic: channel.topic.clone(),
+                        schema: channel.schema_name().to_string(),
+                        message_encoding: channel.message_encoding.clone(),
+                        messages: 0,
+                    })
+                    .messages += 1;
+            }
+            InputEvent::Record(Record::Metadata(m)) => {
+                metadata.insert(m.name, m.metadata);
+            }
+            InputEvent::Record(Record::Attachment { .. }) => attachments += 1,
+            InputEvent::Record(_) => {}
+        }
+        Ok(())
+    })?;
+    let start = if messages == 0 { 0 } else { start };
+    Ok(FileSummary {
+        path: path.display().to_string(),
+        bytes,
+        messages,
+        chunks: 0,
+        attachments,
+        start_time_ns: start,
+        end_time_ns: end,
+        duration_s: end.saturating_sub(start) as f64 / 1e9,
+        channels: channels.into_values().collect(),
+        metadata,
+        indexed: false,
+    })
 }

@@ -51,6 +51,16 @@ pub fn decode_transform(bytes: &[u8], what: &str) -> Result<DecodedTransform> {
         z: 0.0,
         w: 1.0,
     });
+    let translation_ok = [t.x, t.y, t.z]
+        .iter()
+        .all(|c| c.is_finite() && c.abs() <= crate::geometry::MAX_COORDINATE_M);
+    let norm = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
+    if !(translation_ok && norm.is_finite() && norm > 1e-6) {
+        return Err(Error::invalid(format!(
+            "{what}: transform {} → {} is not a pose (translation ({}, {}, {}), rotation ({}, {}, {}, {}))",
+            msg.parent_frame_id, msg.child_frame_id, t.x, t.y, t.z, q.x, q.y, q.z, q.w
+        )));
+    }
     let rotation =
         nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z));
     Ok(DecodedTransform {

@@ -178,14 +178,14 @@ pub fn save_module<M: Module, S: Serialize>(module: &M, sidecar: &S, weights: &P
 /// Reads a sidecar from disk.
 pub fn read_sidecar(weights: &Path) -> Result<Sidecar> {
     let path = sidecar_path(weights);
-    let json = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    let json = crate::input::read_text(&path, "sidecar")?;
     Sidecar::parse(&json, &path)
 }
 
 /// Loads weights and sidecar onto `device`.
 pub fn load(weights: &Path, device: &Device) -> Result<(DiffusionNetwork, Sidecar)> {
     let sidecar = read_sidecar(weights)?;
-    let bytes = std::fs::read(weights).map_err(|e| Error::io(weights, e))?;
+    let bytes = crate::input::read(weights, crate::input::MAX_MODEL_BYTES, "weights file")?;
     let network = network_from_bytes(&bytes, &sidecar.config, device)
         .map_err(|e| Error::format(weights, e.to_string()))?;
     Ok((network, sidecar))

@@ -8,6 +8,14 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
+/// Upper bounds of a configuration (the `lidiff` preset has 4 stages, width 256, 2 blocks,
+/// 180,000 points and 1,000 steps).
+pub const MAX_STAGES: usize = 8;
+pub const MAX_WIDTH: usize = 1024;
+pub const MAX_BLOCKS: usize = 8;
+pub const MAX_POINTS: usize = 4_000_000;
+pub const MAX_DIFFUSION_STEPS: usize = 100_000;
+
 /// The named network sizes, shared by the diffusion model and the refiner: `tiny` (unit
 /// tests), `lite` (the CPU default) and `lidiff` (the paper's scale).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
@@ -159,6 +167,20 @@ impl ModelConfig {
         }
         if self.channels.contains(&0) {
             return fail("channels must be positive".into());
+        }
+        // Bounds far above the paper's sizes: a sidecar (user input) must not make the loader
+        // allocate terabytes before the weights are even compared.
+        if self.channels.len() > 2 * MAX_STAGES + 1
+            || self.channels.iter().any(|&c| c > MAX_WIDTH)
+            || self.head_hidden > MAX_WIDTH
+            || self.timestep_embedding > MAX_WIDTH
+            || self.residual_blocks > MAX_BLOCKS
+            || self.scene_points > MAX_POINTS
+            || self.diffusion_steps > MAX_DIFFUSION_STEPS
+        {
+            return fail(format!(
+                "sizes beyond any model this tool runs (at most {MAX_STAGES} stages, width {MAX_WIDTH}, {MAX_BLOCKS} residual blocks, {MAX_POINTS} scene points, {MAX_DIFFUSION_STEPS} diffusion steps)"
+            ));
         }
         if !(self.voxel_size.is_finite() && self.voxel_size > 0.0) {
             return fail(format!(

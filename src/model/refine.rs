@@ -120,6 +120,17 @@ impl RefinerConfig {
         if self.channels.contains(&0) || self.head_hidden == 0 || self.upsampling == 0 {
             return fail("channels, head_hidden and upsampling must be positive".into());
         }
+        use super::config::{MAX_BLOCKS, MAX_STAGES, MAX_WIDTH};
+        if self.channels.len() > 2 * MAX_STAGES + 1
+            || self.channels.iter().any(|&c| c > MAX_WIDTH)
+            || self.head_hidden > MAX_WIDTH
+            || self.residual_blocks > MAX_BLOCKS
+            || self.upsampling > 64
+        {
+            return fail(format!(
+                "sizes beyond any refiner this tool runs (at most {MAX_STAGES} stages, width {MAX_WIDTH}, {MAX_BLOCKS} residual blocks, 64× upsampling)"
+            ));
+        }
         if !(self.voxel_size.is_finite() && self.voxel_size > 0.0) {
             return fail(format!(
                 "voxel_size must be positive, got {}",
@@ -188,7 +199,7 @@ impl RefinerSidecar {
 
     pub fn read(weights: &Path) -> Result<Self> {
         let path = sidecar_path(weights);
-        let json = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        let json = crate::input::read_text(&path, "sidecar")?;
         Self::parse(&json, &path)
     }
 }
@@ -381,7 +392,7 @@ impl RefinerModel {
     /// Reads `X.safetensors` and its `X.json` sidecar.
     pub fn load(path: &Path) -> Result<Self> {
         let sidecar = RefinerSidecar::read(path)?;
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bytes = crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
         Self::from_sidecar(&bytes, sidecar).map_err(|e| Error::format(path, e.to_string()))
     }
 

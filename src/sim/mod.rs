@@ -345,14 +345,57 @@ enum Writer {
     Kitti360(Kitti360Writer),
 }
 
+impl SimulateOptions {
+    /// The folder the sequence's files go to (`OUT/sequences/00`, `OUT/data_3d_raw/..._drive_0000_sync`).
+    pub fn sequence_dir(&self) -> PathBuf {
+        match self.layout {
+            Layout::SemanticKitti => self.out_dir.join("sequences").join(&self.sequence),
+            Layout::Kitti360 => self
+                .out_dir
+                .join("data_3d_raw")
+                .join(crate::dataset::kitti360::drive_name(&self.sequence)),
+        }
+    }
+}
+
 /// Simulates `opts.frames` scans and writes them in `opts.layout`, calling `on_scan(done, total)`
-/// after each scan.
+/// after each scan. A failed run removes the folders it created, so it leaves no half-written
+/// sequence behind.
 pub fn simulate(
+    opts: &SimulateOptions,
+    on_scan: &mut dyn FnMut(usize, usize),
+) -> Result<SimulateSummary> {
+    // The outermost folder this run creates: the output folder itself, or the sequence folder
+    // inside an existing dataset root.
+    let created = if !opts.out_dir.exists() {
+        Some(opts.out_dir.clone())
+    } else {
+        let dir = opts.sequence_dir();
+        (!dir.exists()).then_some(dir)
+    };
+    let result = simulate_into(opts, on_scan);
+    if result.is_err()
+        && let Some(dir) = created
+    {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+    result
+}
+
+fn simulate_into(
     opts: &SimulateOptions,
     on_scan: &mut dyn FnMut(usize, usize),
 ) -> Result<SimulateSummary> {
     let start = Instant::now();
     check_sequence(&opts.sequence)?;
+    if opts.dense_truth
+        && !(opts.dense_truth_spacing.is_finite() && opts.dense_truth_spacing >= 0.01)
+    {
+        return Err(Error::invalid(format!(
+            "--dense-truth-spacing {}: must be a finite spacing of at least 0.01 m",
+            opts.dense_truth_spacing
+        )));
+    }
     let simulation = Simulation::new(
         opts.seed,
         opts.frames,

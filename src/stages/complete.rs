@@ -78,7 +78,7 @@ impl<M: Loadable> Named<M> {
     }
 
     pub fn load(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bytes = crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
         Ok(Self {
             name: path
                 .file_stem()
@@ -183,6 +183,11 @@ pub fn run_complete(
     options: &CompleteOptions,
     on_scan: &mut dyn FnMut(ScanProgress),
 ) -> Result<CompleteSummary> {
+    if options.limit == Some(0) {
+        return Err(Error::invalid(
+            "--limit 0 completes nothing; give at least 1 (or leave it out for every scan)",
+        ));
+    }
     let start = Instant::now();
     let sampling = model.model.sample_options(
         options.steps,
@@ -198,7 +203,11 @@ pub fn run_complete(
     if let Some(limit) = options.limit {
         total = total.min(limit);
     }
-    let mut out = input.output(output, &options.mcap)?;
+    let mut out = input.output(
+        output,
+        &options.mcap,
+        &[COMPLETION_POINTS, COMPLETION_COARSE_POINTS],
+    )?;
     let channel = out.add_foxglove_channel::<PointCloud>(COMPLETION_POINTS)?;
     // The refiner with the channel its coarse input goes to.
     let refining = match refiner {

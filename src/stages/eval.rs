@@ -45,11 +45,17 @@ pub fn run_eval(
     write: Option<&Path>,
     on_scan: &mut dyn FnMut(usize),
 ) -> Result<SequenceMetrics> {
+    if options.prediction_topic == options.ground_truth_topic {
+        return Err(Error::invalid(format!(
+            "--prediction and --ground-truth are both {}: compare two different topics",
+            options.prediction_topic
+        )));
+    }
     let mut metrics = SequenceMetrics::new();
     let mut pairer = TopicPairer::new(&options.prediction_topic, &options.ground_truth_topic);
     let input = StageInput::open(input)?;
     let mut out = match write {
-        Some(path) => Some(input.output(path, &McapOptions::default())?),
+        Some(path) => Some(input.output(path, &McapOptions::default(), &[EVAL_METRICS])?),
         None => None,
     };
     let channel = match out.as_mut() {
@@ -115,14 +121,13 @@ pub fn run_eval(
             ),
         );
     }
-    for stamp in unpaired.second_only {
-        metrics.skip(
-            stamp,
-            format!(
-                "no {} message with this timestamp",
-                options.prediction_topic
-            ),
-        );
+    // Ground truth without a prediction is a scan that was not completed (`complete --limit`),
+    // not a failed one; past `--max-scans` it was never asked for.
+    let stopped = options
+        .max_scans
+        .is_some_and(|n| done + metrics.skipped().len() >= n);
+    if !stopped {
+        metrics.count_without_prediction(unpaired.second_only.len());
     }
     if let Some(mut o) = out {
         let summary = metrics.summary()?;

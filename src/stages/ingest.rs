@@ -41,6 +41,7 @@ pub fn ingest(
     on_scan: &mut dyn FnMut(usize, usize),
 ) -> Result<IngestSummary> {
     let start = Instant::now();
+    crate::atomic::refuse_overwriting_inputs(output, sequence.input_files())?;
     let mut out = McapOutput::create(output, options)?;
     let points_channel = out.add_foxglove_channel::<PointCloud>(SCAN_POINTS)?;
     let tf_channel = out.add_foxglove_channel::<FrameTransform>(TRANSFORMS)?;
@@ -126,7 +127,7 @@ pub fn benchmark(
     let read_all = || -> Result<u64> {
         let mut n = 0u64;
         for f in scan_files {
-            n += std::fs::read(f).map_err(|e| crate::Error::io(f, e))?.len() as u64;
+            n += crate::input::read(f, crate::input::MAX_SCAN_BYTES, "scan")?.len() as u64;
         }
         Ok(n)
     };

@@ -39,6 +39,9 @@ impl Default for MapStageOptions {
     }
 }
 
+/// The channels `map` adds.
+const NEW_TOPICS: &[&str] = &[GROUND_TRUTH_POINTS, MAP_POINTS];
+
 /// Progress of the two passes.
 #[derive(Debug, Clone, Copy)]
 pub enum MapProgress {
@@ -91,6 +94,8 @@ pub fn run_map(
 ) -> Result<MapSummary> {
     let build_start = Instant::now();
     let input = StageInput::open(input)?;
+    options.config.validate()?;
+    input.check_output(output, NEW_TOPICS)?;
     let total = input.messages_on(&options.topic);
     let (map, scans, (points_in, points_kept)) = build_map(&input, options, &mut |scans| {
         on_progress(MapProgress::Build { scans, total })
@@ -104,7 +109,7 @@ pub fn run_map(
     let build_seconds = build_start.elapsed().as_secs_f64();
 
     let crop_start = Instant::now();
-    let mut out = input.output(output, &options.mcap)?;
+    let mut out = input.output(output, &options.mcap, NEW_TOPICS)?;
     let gt_channel = out.add_foxglove_channel::<PointCloud>(GROUND_TRUTH_POINTS)?;
     let map_channel = out.add_foxglove_channel::<PointCloud>(MAP_POINTS)?;
     let mut pairer = ScanPairer::new(&options.topic);

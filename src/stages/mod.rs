@@ -11,7 +11,7 @@ pub mod map;
 
 use std::path::Path;
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::mcap_io::summary::{messages_on, read_summary};
 use crate::mcap_io::{InputEvent, McapOptions, McapOutput, for_each_event};
 
@@ -44,8 +44,37 @@ impl<'a> StageInput<'a> {
         for_each_event(self.path, f)
     }
 
-    /// The stage's output at `path`: new channels numbered above this input's.
-    pub fn output(&self, path: &Path, options: &McapOptions) -> Result<McapOutput> {
+    /// The stage's output at `path`: new channels numbered above this input's. Refuses an
+    /// output that is the input, and an input that already has one of `new_topics` (a stage
+    /// run on its own output would write a second channel of the same name).
+    pub fn output(
+        &self,
+        path: &Path,
+        options: &McapOptions,
+        new_topics: &[&str],
+    ) -> Result<McapOutput> {
+        self.check_output(path, new_topics)?;
         McapOutput::after_input(self.summary.as_ref(), path, options)
+    }
+
+    /// The checks of [`Self::output`], for a stage that reads its input before it creates its
+    /// output (`map`).
+    pub fn check_output(&self, path: &Path, new_topics: &[&str]) -> Result<()> {
+        crate::atomic::refuse_overwriting_inputs(path, [self.path])?;
+        if let Some(summary) = &self.summary
+            && let Some(channel) = summary
+                .channels
+                .values()
+                .find(|c| new_topics.contains(&c.topic.as_str()))
+        {
+            return Err(Error::format(
+                self.path,
+                format!(
+                    "already has a {} channel (is it this stage's output?); run the stage on its input",
+                    channel.topic
+                ),
+            ));
+        }
+        Ok(())
     }
 }

@@ -335,7 +335,7 @@ impl<R: LossRow> RunLog<R> {
             None => None,
             Some(path) => {
                 if first_step > 0
-                    && let Ok(text) = std::fs::read_to_string(path)
+                    && let Ok(text) = crate::input::read_text(path, "loss log")
                 {
                     history = read_rows::<R>(&text, path)?;
                     history.retain(|row| row.step() <= first_step);

@@ -16,7 +16,7 @@ pub fn plot_log(csv: &Path, png: &Path) -> Result<usize> {
         plot_losses(&rows, png)?;
         Ok(rows.len())
     }
-    let text = std::fs::read_to_string(csv).map_err(|e| Error::io(csv, e))?;
+    let text = crate::input::read_text(csv, "loss log")?;
     match text.lines().next().unwrap_or_default() {
         super::teacher::TeacherLoss::HEADER => rows::<super::teacher::TeacherLoss>(&text, csv, png),
         super::distill::DistillLosses::HEADER => {

@@ -220,7 +220,7 @@ pub fn train_refiner(
             let state = sidecar
                 .training
                 .ok_or_else(|| Error::format(path, "checkpoint has no training state to resume"))?;
-            let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+            let bytes = crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
             let mut network = RefinerNetwork::new(config, 0, &device)?;
             checkpoint::load_weights(&mut network, &bytes, config.preset.name())
                 .map_err(|e| Error::format(path, e.to_string()))?;

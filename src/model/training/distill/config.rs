@@ -274,7 +274,7 @@ pub fn state_path(weights: &Path) -> PathBuf {
 /// Reads `X.distill.json` for the student `X.safetensors`.
 pub fn read_state(weights: &Path) -> Result<DistillState> {
     let path = state_path(weights);
-    let json = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    let json = crate::input::read_text(&path, "distillation state")?;
     let state: DistillState = serde_json::from_str(&json)
         .map_err(|e| Error::format(&path, format!("distillation state: {e}")))?;
     if state.format != DISTILL_FORMAT {

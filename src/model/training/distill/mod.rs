@@ -199,8 +199,11 @@ impl Distiller {
                 }
                 let state = read_state(path)?;
                 let auxiliary_file = path.with_file_name(&state.auxiliary);
-                let bytes =
-                    std::fs::read(&auxiliary_file).map_err(|e| Error::io(&auxiliary_file, e))?;
+                let bytes = crate::input::read(
+                    &auxiliary_file,
+                    crate::input::MAX_MODEL_BYTES,
+                    "weights file",
+                )?;
                 let auxiliary = network_from_bytes(&bytes, &model, &training)
                     .map_err(|e| Error::format(&auxiliary_file, e.to_string()))?;
                 (student, auxiliary, state.step, state.seconds)

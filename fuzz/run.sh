@@ -71,13 +71,21 @@ fi
 limit=(-max_total_time="$seconds")
 [[ -n ${RUNS:-} ]] && limit=(-runs="$RUNS")
 status=0
-printf '| target | executions | seconds | crashes |\n| --- | ---: | ---: | ---: |\n' > summary.md
+summary=${SUMMARY:-$here/summary.md}
+printf '| target | executions | seconds | crashes |\n| --- | ---: | ---: | ---: |\n' > "$summary"
 for t in $targets; do
   log="$here/artifacts/$t.log"
   mkdir -p "artifacts/$t"
   start=$(date +%s)
+  # Inputs up to 1 MiB for the MCAP readers; the model loader gets the sidecar and the start of
+  # the weights (building a network per input is its cost); the rest are small by nature.
+  case $t in
+    mcap_*) max_len=1048576 ;;
+    model_loader) max_len=16384 ;;
+    *) max_len=65536 ;;
+  esac
   if cargo +nightly fuzz run -O "$t" "corpus/$t" -- "${limit[@]}" -rss_limit_mb=2048 \
-      -max_len=1048576 -timeout=30 -print_final_stats=1 > "$log" 2>&1; then
+      -max_len=$max_len -timeout=30 -print_final_stats=1 > "$log" 2>&1; then
     crashes=0
   else
     crashes=$(ls "artifacts/$t" | grep -c -E '^(crash|oom|timeout|leak)-' || true)
@@ -85,7 +93,7 @@ for t in $targets; do
     status=1
   fi
   runs=$(grep -o 'stat::number_of_executed_units: [0-9]*' "$log" | tail -1 | grep -o '[0-9]*$' || echo "?")
-  printf '| %s | %s | %s | %s |\n' "$t" "$runs" "$(( $(date +%s) - start ))" "$crashes" >> summary.md
+  printf '| %s | %s | %s | %s |\n' "$t" "$runs" "$(( $(date +%s) - start ))" "$crashes" >> "$summary"
 done
-cat summary.md
+cat "$summary"
 exit $status

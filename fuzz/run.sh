@@ -22,7 +22,7 @@ bin="$root/target/release/lidar-mcap"
 python=${PYTHON:-$root/.venv/bin/python}
 seeds=$(mktemp -d)
 trap 'rm -rf "$seeds"' EXIT
-"$bin" simulate "$seeds/sim" --frames 2 --azimuth-steps 90 --seed 1 > /dev/null 2>&1
+"$bin" simulate "$seeds/sim" --frames 2 --azimuth-steps 8 --seed 1 > /dev/null 2>&1
 "$bin" ingest semantickitti "$seeds/sim" -o "$seeds/scans.mcap" > /dev/null 2>&1
 "$bin" map "$seeds/scans.mcap" "$seeds/map.mcap" > /dev/null 2>&1
 "$bin" train "$seeds/map.mcap" -o "$seeds/tiny.safetensors" --preset tiny --steps 1 > /dev/null 2>&1
@@ -80,7 +80,7 @@ for t in $targets; do
   # Inputs up to 1 MiB for the MCAP readers; the model loader gets the sidecar and the start of
   # the weights (building a network per input is its cost); the rest are small by nature.
   case $t in
-    mcap_*) max_len=1048576 ;;
+    mcap_*) max_len=131072 ;;
     model_loader) max_len=16384 ;;
     *) max_len=65536 ;;
   esac

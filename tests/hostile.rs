@@ -1039,3 +1039,41 @@ fn eval_after_a_limited_complete_reports_the_uncompleted_scans_in_one_line() {
         assert_eq!(json["summary"]["no_prediction"], expected, "{extra:?}");
     }
 }
+
+/// Inputs the fuzzer found (`fuzz/`): records of a few hundred bytes declaring a 4 GiB string,
+/// which `mcap`'s parser reserved up front. Under a 1.5 GB address-space limit the build before
+/// the fix aborted (status 134) on each; now each is an error naming the record.
+#[test]
+fn fuzzer_findings_are_errors_not_aborts() {
+    let tmp = crate::util::tempdir();
+    let dir = tmp.path();
+    for name in [
+        "mcap_summary-4gib-string.mcap",
+        "mcap_stream-4gib-string.mcap",
+    ] {
+        let input = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fuzz_regressions")
+            .join(name);
+        for command in ["info", "map"] {
+            let output = dir.join("out.mcap");
+            let script = format!(
+                "ulimit -v 1500000; exec {} {command} {} {}",
+                bin(),
+                s(&input),
+                if command == "map" { s(&output) } else { "" }
+            );
+            let out = Command::new("bash")
+                .arg("-c")
+                .arg(&script)
+                .output()
+                .unwrap();
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(1), "{name} {command}: {err}");
+            assert!(
+                err.contains(name) && err.contains("runs past the record"),
+                "{err}"
+            );
+            assert!(!output.exists());
+        }
+    }
+}

@@ -149,15 +149,44 @@ pub fn summary_and_metadata_of(
     if !check_framing(path, map)? {
         return Ok(None);
     }
+    // `mcap` reserves every declared string length before reading it: check them first.
+    let footer_at = map.len() - mcap::MAGIC.len() - FOOTER_BYTES;
+    let summary_start = u64::from_le_bytes(
+        map[footer_at + 9..footer_at + 17]
+            .try_into()
+            .unwrap_or([0; 8]),
+    );
+    if summary_start != 0 {
+        let section = usize::try_from(summary_start)
+            .ok()
+            .and_then(|start| map.get(start..footer_at))
+            .ok_or_else(|| not_mcap_text(path, "the summary section is outside the file"))?;
+        super::guard::check_section(section).map_err(|e| not_mcap_text(path, &e))?;
+    }
     let Some(summary) = mcap::Summary::read(map).map_err(not_mcap)? else {
         return Ok(None);
     };
     let metadata = summary
         .metadata_indexes
         .iter()
-        .map(|idx| mcap::read::metadata(map, idx).map_err(not_mcap))
+        .map(|idx| {
+            let record = usize::try_from(idx.offset)
+                .ok()
+                .zip(usize::try_from(idx.length).ok())
+                .and_then(|(at, len)| map.get(at..at.checked_add(len)?))
+                .ok_or_else(|| not_mcap_text(path, "a metadata index points outside the file"))?;
+            super::guard::check_section(record).map_err(|e| not_mcap_text(path, &e))?;
+            mcap::read::metadata(map, idx).map_err(not_mcap)
+        })
         .collect::<Result<Vec<_>>>()?;
     Ok(Some((summary, metadata)))
+}
+
+fn not_mcap_text(path: &Path, what: &str) -> Error {
+    Error::invalid(format!(
+        "{}: not a readable MCAP file: {what}",
+        path.display()
+    ))
 }
 
 /// Bytes of a footer record: opcode, length, summary start, summary offset start, summary CRC.

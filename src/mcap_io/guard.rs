@@ -1,0 +1,179 @@
+//! Length checks inside MCAP records, before the `mcap` crate parses them. Its parser reserves
+//! each string's and map's declared length up front, so a record of a few bytes that declares a
+//! 4 GiB string asks the allocator for 4 GiB (found by `fuzz/`: `mcap_summary`, `mcap_stream`).
+//! Every length prefix must fit in what is left of its record.
+
+/// Checks the length prefixes of the body of one record (`opcode` as in the MCAP spec).
+/// Records without variable-length fields, and unknown opcodes, pass.
+pub fn check_record(opcode: u8, body: &[u8]) -> Result<(), String> {
+    let mut w = Walk { body, at: 0 };
+    let what = |e: String| format!("record with opcode {opcode:#04x}: {e}");
+    match opcode {
+        0x01 => w.strings(2), // header
+        0x03 => w
+            .skip(2)
+            .and_then(|w| w.strings(2))
+            .and_then(|w| w.bytes_u32()), // schema
+        0x04 => w
+            .skip(4)
+            .and_then(|w| w.strings(2))
+            .and_then(|w| w.string_map()), // channel
+        0x06 => w
+            .skip(28)
+            .and_then(|w| w.string())
+            .and_then(|w| w.bytes_u64()), // chunk
+        0x07 => w.skip(2).and_then(|w| w.bytes_u32()), // message index
+        0x08 => w
+            .skip(32)
+            .and_then(|w| w.bytes_u32())
+            .and_then(|w| w.skip(8))
+            .and_then(|w| w.string()), // chunk index
+        0x09 => w
+            .skip(16)
+            .and_then(|w| w.strings(2))
+            .and_then(|w| w.bytes_u64()), // attachment
+        0x0A => w.skip(40).and_then(|w| w.strings(2)), // attachment index
+        0x0B => w.skip(42).and_then(|w| w.bytes_u32()), // statistics
+        0x0C => w.string().and_then(|w| w.string_map()), // metadata
+        0x0D => w.skip(16).and_then(|w| w.string()), // metadata index
+        _ => Ok(&mut w),
+    }
+    .map(|_| ())
+    .map_err(what)
+}
+
+/// Checks every record of a section (`opcode, u64 length, body` repeated) of `bytes`.
+pub fn check_section(bytes: &[u8]) -> Result<(), String> {
+    let mut at = 0usize;
+    while at < bytes.len() {
+        let header = bytes
+            .get(at..at + 9)
+            .ok_or_else(|| format!("a record header cut short at byte {at}"))?;
+        let opcode = header[0];
+        let len = u64::from_le_bytes(header[1..9].try_into().unwrap_or([0; 8]));
+        let body = usize::try_from(len)
+            .ok()
+            .and_then(|len| bytes.get(at + 9..(at + 9).checked_add(len)?))
+            .ok_or_else(|| {
+                format!("a record at byte {at} declares {len} bytes, past the end of its section")
+            })?;
+        check_record(opcode, body)?;
+        at += 9 + body.len();
+    }
+    Ok(())
+}
+
+struct Walk<'a> {
+    body: &'a [u8],
+    at: usize,
+}
+
+impl Walk<'_> {
+    fn skip(&mut self, n: u64) -> Result<&mut Self, String> {
+        let left = (self.body.len() - self.at) as u64;
+        if n > left {
+            return Err(format!(
+                "a field of {n} bytes at byte {} runs past the record's {} bytes",
+                self.at,
+                self.body.len()
+            ));
+        }
+        self.at += n as usize;
+        Ok(self)
+    }
+
+    fn u32(&mut self) -> Result<u64, String> {
+        let bytes = self
+            .body
+            .get(self.at..self.at + 4)
+            .ok_or("a length cut short")?;
+        self.at += 4;
+        Ok(u32::from_le_bytes(bytes.try_into().unwrap_or([0; 4])) as u64)
+    }
+
+    fn u64(&mut self) -> Result<u64, String> {
+        let bytes = self
+            .body
+            .get(self.at..self.at + 8)
+            .ok_or("a length cut short")?;
+        self.at += 8;
+        Ok(u64::from_le_bytes(bytes.try_into().unwrap_or([0; 8])))
+    }
+
+    /// A `u32`-prefixed string (or byte array).
+    fn string(&mut self) -> Result<&mut Self, String> {
+        let len = self.u32()?;
+        self.skip(len)
+    }
+
+    fn strings(&mut self, n: usize) -> Result<&mut Self, String> {
+        for _ in 0..n {
+            self.string()?;
+        }
+        Ok(self)
+    }
+
+    fn bytes_u32(&mut self) -> Result<&mut Self, String> {
+        self.string()
+    }
+
+    fn bytes_u64(&mut self) -> Result<&mut Self, String> {
+        let len = self.u64()?;
+        self.skip(len)
+    }
+
+    /// A `u32` byte length, then `string, string` pairs filling exactly that many bytes.
+    fn string_map(&mut self) -> Result<&mut Self, String> {
+        let len = self.u32()?;
+        let end = self.at as u64 + len;
+        if end > self.body.len() as u64 {
+            return Err(format!("a map of {len} bytes runs past the record"));
+        }
+        while (self.at as u64) < end {
+            self.string()?.string()?;
+        }
+        if self.at as u64 != end {
+            return Err("a map's entries overrun its length".into());
+        }
+        Ok(self)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn string(s: &[u8]) -> Vec<u8> {
+        let mut v = (s.len() as u32).to_le_bytes().to_vec();
+        v.extend_from_slice(s);
+        v
+    }
+
+    #[test]
+    fn accepts_real_records_and_refuses_lengths_past_the_record() {
+        // metadata: name, map { "k": "v" }
+        let mut map = string(b"k");
+        map.extend(string(b"v"));
+        let mut body = string(b"lidar-mcap.map");
+        body.extend((map.len() as u32).to_le_bytes());
+        body.extend(&map);
+        check_record(0x0C, &body).unwrap();
+        // The same record declaring a 4 GiB name.
+        let mut lying = body.clone();
+        lying[..4].copy_from_slice(&u32::MAX.to_le_bytes());
+        let e = check_record(0x0C, &lying).unwrap_err();
+        assert!(e.contains("0x0c") && e.contains("4294967295"), "{e}");
+        // A section of two good records, then one cut short.
+        let mut section = Vec::new();
+        for _ in 0..2 {
+            section.push(0x0C);
+            section.extend((body.len() as u64).to_le_bytes());
+            section.extend(&body);
+        }
+        check_section(&section).unwrap();
+        section.extend([0x0C, 0xff]);
+        assert!(check_section(&section).is_err());
+        // Messages carry no lengths to check.
+        check_record(0x05, &[0; 3]).unwrap();
+    }
+}

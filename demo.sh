@@ -19,9 +19,9 @@ $B info demo/scans.mcap
 $B map demo/scans.mcap demo/map.mcap
 $B complete demo/map.mcap demo/completed.mcap --steps "$STEPS" --limit "$SCANS"
 echo "== raw scan (do-nothing baseline) vs ground truth, first $SCANS scans"
-$B eval demo/completed.mcap --prediction /velodyne/points --max-frames "$SCANS"
+$B eval demo/completed.mcap --prediction /velodyne/points --max-scans "$SCANS"
 echo "== coarse completion (diffusion model, before refinement) vs ground truth, same scans"
-$B eval demo/completed.mcap --prediction /completion/coarse --max-frames "$SCANS"
+$B eval demo/completed.mcap --prediction /completion/coarse --max-scans "$SCANS"
 echo "== completion (refined) vs ground truth, same scans"
-$B eval demo/completed.mcap --max-frames "$SCANS" --plot demo/cd.png
+$B eval demo/completed.mcap --max-scans "$SCANS" --plot demo/cd.png
 echo "view: $B view demo/completed.mcap   (or open it in Foxglove with viewer/foxglove-layout.json)"

@@ -1041,8 +1041,9 @@ fn eval_after_a_limited_complete_reports_the_uncompleted_scans_in_one_line() {
 }
 
 /// Inputs the fuzzer found (`fuzz/`): records of a few hundred bytes declaring a 4 GiB string,
-/// which `mcap`'s parser reserved up front. Under a 1.5 GB address-space limit the build before
-/// the fix aborted (status 134) on each; now each is an error naming the record.
+/// which `mcap`'s parser reserved up front (under a 1.5 GB address-space limit the build before
+/// the fix aborted, status 134), and an attachment that ends before its CRC, on which the
+/// parser panicked (status 101). Now each is an error naming the record.
 #[test]
 fn fuzzer_findings_are_errors_not_aborts() {
     let tmp = crate::util::tempdir();

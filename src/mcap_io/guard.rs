@@ -1,7 +1,9 @@
 //! Length checks inside MCAP records, before the `mcap` crate parses them. Its parser reserves
 //! each string's and map's declared length up front, so a record of a few bytes that declares a
 //! 4 GiB string asks the allocator for 4 GiB (found by `fuzz/`: `mcap_summary`, `mcap_stream`).
-//! Every length prefix must fit in what is left of its record.
+//! Every length prefix must fit in what is left of its record, and so must the fixed fields the
+//! parser slices without checking (an attachment's CRC: a record that ends before it made the
+//! parser panic, also found by `mcap_stream`).
 
 /// Checks the length prefixes of the body of one record (`opcode` as in the MCAP spec).
 /// Records without variable-length fields, and unknown opcodes, pass.
@@ -31,7 +33,8 @@ pub fn check_record(opcode: u8, body: &[u8]) -> Result<(), String> {
         0x09 => w
             .skip(16)
             .and_then(|w| w.strings(2))
-            .and_then(|w| w.bytes_u64()), // attachment
+            .and_then(|w| w.bytes_u64())
+            .and_then(|w| w.skip(4)), // attachment, its data and CRC
         0x0A => w.skip(40).and_then(|w| w.strings(2)), // attachment index
         0x0B => w.skip(42).and_then(|w| w.bytes_u32()), // statistics
         0x0C => w.string().and_then(|w| w.string_map()), // metadata

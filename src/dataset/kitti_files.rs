@@ -42,9 +42,8 @@ pub fn decode_scan_bin(path: &Path, bytes: &[u8]) -> Result<Cloud> {
                 ),
             ));
         }
-        if p.iter()
-            .any(|c| (*c as f64).abs() > crate::geometry::MAX_COORDINATE_M)
-        {
+        // Finite by now, so only the bound can fail.
+        if crate::geometry::first_bad_point(std::slice::from_ref(&p)).is_some() {
             return Err(Error::format(
                 path,
                 format!(

@@ -146,23 +146,11 @@ pub fn summary_and_metadata_of(
     let not_mcap = |e: mcap::McapError| {
         Error::invalid(format!("{}: not a readable MCAP file: {e}", path.display()))
     };
-    if !check_framing(path, map)? {
+    let Some(section) = summary_section(path, map)? else {
         return Ok(None);
-    }
+    };
     // `mcap` reserves every declared string length before reading it: check them first.
-    let footer_at = map.len() - mcap::MAGIC.len() - FOOTER_BYTES;
-    let summary_start = u64::from_le_bytes(
-        map[footer_at + 9..footer_at + 17]
-            .try_into()
-            .unwrap_or([0; 8]),
-    );
-    if summary_start != 0 {
-        let section = usize::try_from(summary_start)
-            .ok()
-            .and_then(|start| map.get(start..footer_at))
-            .ok_or_else(|| not_mcap_text(path, "the summary section is outside the file"))?;
-        super::guard::check_section(section).map_err(|e| not_mcap_text(path, &e))?;
-    }
+    super::guard::check_section(section).map_err(|e| not_mcap_text(path, &e))?;
     let Some(summary) = mcap::Summary::read(map).map_err(not_mcap)? else {
         return Ok(None);
     };
@@ -192,17 +180,18 @@ fn not_mcap_text(path: &Path, what: &str) -> Error {
 /// Bytes of a footer record: opcode, length, summary start, summary offset start, summary CRC.
 const FOOTER_BYTES: usize = 1 + 8 + 8 + 8 + 4;
 
-/// Checks what `mcap::Summary::read` takes on trust: the magic at the start, and the summary
-/// section's CRC where the footer records one. Returns false for a file without the closing
-/// magic and footer (a recording cut short), which has no summary to read.
-fn check_framing(path: &Path, map: &[u8]) -> Result<bool> {
+/// The summary section of a file (empty when the footer records none), after checking what
+/// `mcap::Summary::read` takes on trust: the magic at the start, the footer, the section's
+/// bounds and its CRC where the footer records one. `None` for a file without the closing magic
+/// and footer (a recording cut short), which has no summary to read.
+fn summary_section<'a>(path: &Path, map: &'a [u8]) -> Result<Option<&'a [u8]>> {
     let bad = |what: String| Error::format(path, format!("not a readable MCAP file: {what}"));
     if !map.starts_with(mcap::MAGIC) {
         return Err(bad("no MCAP magic at the start".into()));
     }
     let magic = mcap::MAGIC.len();
     if map.len() < 2 * magic + FOOTER_BYTES || !map.ends_with(mcap::MAGIC) {
-        return Ok(false);
+        return Ok(None);
     }
     let footer_at = map.len() - magic - FOOTER_BYTES;
     let footer = &map[footer_at..map.len() - magic];
@@ -211,28 +200,28 @@ fn check_framing(path: &Path, map: &[u8]) -> Result<bool> {
         return Err(bad("no footer record before the closing magic".into()));
     }
     let summary_start = u64_at(9);
-    let stored = u32::from_le_bytes(footer[25..29].try_into().unwrap_or([0; 4]));
-    if summary_start == 0 || stored == 0 {
-        return Ok(true);
+    if summary_start == 0 {
+        return Ok(Some(&[]));
     }
-    // The CRC covers the summary section and the footer up to (not including) the CRC itself.
-    let crc_end = footer_at + FOOTER_BYTES - 4;
-    let Some(covered) = usize::try_from(summary_start)
+    let Some(start) = usize::try_from(summary_start)
         .ok()
         .filter(|&start| start <= footer_at)
-        .map(|start| &map[start..crc_end])
     else {
         return Err(bad(format!(
             "the footer puts the summary at byte {summary_start}, past the footer at {footer_at}"
         )));
     };
-    let computed = crc32fast::hash(covered);
-    if computed != stored {
-        return Err(bad(format!(
-            "summary section CRC mismatch (stored {stored:#010x}, computed {computed:#010x})"
-        )));
+    let stored = u32::from_le_bytes(footer[25..29].try_into().unwrap_or([0; 4]));
+    // The CRC covers the summary section and the footer up to (not including) the CRC itself.
+    if stored != 0 {
+        let computed = crc32fast::hash(&map[start..footer_at + FOOTER_BYTES - 4]);
+        if computed != stored {
+            return Err(bad(format!(
+                "summary section CRC mismatch (stored {stored:#010x}, computed {computed:#010x})"
+            )));
+        }
     }
-    Ok(true)
+    Ok(Some(&map[start..footer_at]))
 }
 
 /// `info`'s report of a file without a summary section, from one linear pass (what `mcap info`

@@ -25,6 +25,14 @@ pub struct EvalOptions {
     pub max_scans: Option<usize>,
 }
 
+impl EvalOptions {
+    /// Whether `--max-scans` scans have been evaluated or skipped: later pairs are not asked for.
+    fn reached_max_scans(&self, metrics: &SequenceMetrics) -> bool {
+        self.max_scans
+            .is_some_and(|n| metrics.scans().len() + metrics.skipped().len() >= n)
+    }
+}
+
 impl Default for EvalOptions {
     fn default() -> Self {
         Self {
@@ -74,10 +82,7 @@ pub fn run_eval(
         let Some(pair) = pairer.offer(&event)? else {
             return Ok(());
         };
-        if options
-            .max_scans
-            .is_some_and(|n| done + metrics.skipped().len() >= n)
-        {
+        if options.reached_max_scans(&metrics) {
             return Ok(());
         }
         let stamp = pair.timestamp_nanos;
@@ -123,10 +128,7 @@ pub fn run_eval(
     }
     // Ground truth without a prediction is a scan that was not completed (`complete --limit`),
     // not a failed one; past `--max-scans` it was never asked for.
-    let stopped = options
-        .max_scans
-        .is_some_and(|n| done + metrics.skipped().len() >= n);
-    if !stopped {
+    if !options.reached_max_scans(&metrics) {
         metrics.count_without_prediction(unpaired.second_only.len());
     }
     if let Some(mut o) = out {

@@ -3,7 +3,7 @@
 # table on held-out mapped sequences (outputs of `lidar-mcap map` on drives never trained on),
 # one run, one machine, one model after another so the timings are comparable.
 #
-#   [REFINER=R.safetensors] benches/distill_tables.sh TEACHER STUDENT HELD.mcap... [-- NAME=STUDENT...]
+#   [REFINER=R.safetensors] [FREE=F.safetensors] benches/distill_tables.sh TEACHER STUDENT HELD.mcap... [-- NAME=STUDENT...]
 #
 # Every configuration completes the first N scans (default 5) of every held-out file with
 # `complete --record-timing --refiner R` (R default: models/lite-refiner.safetensors; REFINER=none
@@ -11,7 +11,8 @@
 # /completion/coarse (the diffusion output of the same run) against the map's ground truth. The
 # raw scan (do-nothing baseline) is scored on the same scans. The teacher runs with guidance
 # w = TCFG (default 4), the students with w = SCFG (default 2) and also w = 1; the ablation
-# students after `--` (NAME=PATH) at 8 and 1 steps. s/scan: the median of the per-file medians;
+# students after `--` (NAME=PATH) at 8 and 1 steps; FREE, a guidance-free student (`distill
+# --teacher-cfg` or `--guided-regression`), at 8, 4, 2 and 1 steps with w = 1. s/scan: the median of the per-file medians;
 # a coarse row's time excludes the refiner's. IoU: the mean of the per-scan values.
 set -euo pipefail
 here=$(dirname "$0")
@@ -68,6 +69,9 @@ run "teacher@50 w=$TCFG" "$TEACHER" 50 "$TCFG"
 run "teacher@8 w=$TCFG" "$TEACHER" 8 "$TCFG"
 for s in 8 4 2 1; do run "student@$s w=$SCFG" "$STUDENT" "$s" "$SCFG"; done
 for s in 8 1; do run "student@$s w=1" "$STUDENT" "$s" 1; done
+if [[ -n ${FREE:-} ]]; then
+  for s in 8 4 2 1; do run "guidance-free student@$s w=1" "$FREE" "$s" 1; done
+fi
 for pair in "${ABLATIONS[@]}"; do
   name=${pair%%=*}
   for s in 8 1; do run "$name@$s w=$SCFG" "${pair#*=}" "$s" "$SCFG"; done

@@ -2,6 +2,13 @@
 //! The hashes were recorded with the binary of commit e4aa659, before the training code moved
 //! into `model::training` and every output went through `atomic::AtomicFile`; a change here
 //! is a change of behaviour and must be deliberate.
+//!
+//! Deliberate changes so far: the completion's hash, once, when inference moved to its own
+//! path (issue 15: plain rows and a register-tiled sparse convolution, the same network with
+//! its sums in another order; `inference_path_equals_burn_path_on_lite_and_lidiff_presets`
+//! holds the two to 1e-5 relative). That kernel picks AVX-512, AVX2 + FMA or the baseline at
+//! run time, and fused and unfused multiply-adds round differently, so the completion's bytes
+//! are pinned for AVX-512 CPUs (this project's CI machines) only.
 
 use sha2::{Digest, Sha256};
 
@@ -111,11 +118,27 @@ fn simulate_ingest_map_and_unrefined_complete_give_the_recorded_bytes() {
             "k360-map.mcap",
             "07be4c14a2de36459b8bf82791329dcb26188c3fa9bfb9ff1c85cad7e00a6429",
         ),
-        (
-            "sk-c1.mcap",
-            "eefc928930a27aec03f46f8b32e333c542fb78cd563e77079c8983cf1c7a0beb",
-        ),
     ] {
         assert_eq!(sha256(&d(file)), hash, "{file}");
+    }
+    let completion = sha256(&d("sk-c1.mcap"));
+    if avx512() {
+        assert_eq!(
+            completion, "1847c766689d12201bc5bd511a57bd0867ceeffc6acebfb0172f1fe863cb4218",
+            "sk-c1.mcap"
+        );
+    } else {
+        eprintln!("no AVX-512: the completion's bytes are not pinned for this CPU ({completion})");
+    }
+}
+
+fn avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }

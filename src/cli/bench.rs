@@ -44,10 +44,19 @@ pub enum BenchCommand {
         /// Second cloud (.bin).
         b: PathBuf,
     },
-    /// Model: forward at 20k / 100k points, training step, peak RSS, sparse-conv FLOP/s vs dense matmul.
+    /// Model: per-scan work outside the network, denoiser forwards (lite 25k / 100k beside
+    /// burn's path, lidiff 25k / 180k), refiner, training step, sparse-conv GFLOP/s vs burn's
+    /// path and a 2048^3 SGEMM, seconds per scan for student@8, student@1 and teacher@50, peak RSS.
     ///
-    /// Example: lidar-mcap bench model
-    Model,
+    /// Example: lidar-mcap bench model --teacher models/lite-teacher.safetensors
+    Model {
+        /// Student for the per-scan rows (default: the model compiled into the binary).
+        #[arg(long)]
+        student: Option<PathBuf>,
+        /// Teacher for the teacher@50 row (skipped when the file does not exist).
+        #[arg(long, default_value = "models/lite-teacher.safetensors")]
+        teacher: PathBuf,
+    },
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
@@ -71,7 +80,27 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             let b = lidar_mcap::dataset::read_scan_bin(&b)?.points;
             lidar_mcap::metrics::benchmark(&a, &b, args.runs)?
         }
-        BenchCommand::Model => lidar_mcap::model::benchmark(args.runs)?,
+        BenchCommand::Model { student, teacher } => {
+            let student =
+                match student {
+                    Some(path) => Some(lidar_mcap::model::CompletionModel::load(&path)?),
+                    None => lidar_mcap::stages::complete::Named::<
+                        lidar_mcap::model::CompletionModel,
+                    >::embedded()?
+                    .map(|named| named.model),
+                };
+            let teacher = if teacher.is_file() {
+                Some(lidar_mcap::model::CompletionModel::load(&teacher)?)
+            } else {
+                eprintln!(
+                    "no teacher at {}: teacher@50 row skipped",
+                    teacher.display()
+                );
+                None
+            };
+            let models = lidar_mcap::model::benchmark::PerScanModels { student, teacher };
+            lidar_mcap::model::benchmark(args.runs, &models)?
+        }
     };
     print_rows(&rows, args.json)
 }

@@ -53,7 +53,8 @@ pub struct CompleteArgs {
     pub steps: Option<usize>,
     /// Classifier-free guidance weight w in ε_u + w·(ε_c − ε_u); 1 disables guidance.
     /// Default: 4 for a teacher (best of 2-5 on held-out scans), 2 for a student (best of 1-4 on
-    /// validation scans).
+    /// validation scans), 1 for a guidance-free student (its sidecar records the teacher_cfg it
+    /// was distilled with).
     #[arg(long, value_parser = super::numbers::non_negative)]
     pub cfg: Option<f32>,
     #[arg(long, default_value_t = 0)]

@@ -31,6 +31,20 @@ pub struct DistillArgs {
     /// this scale), seed, checkpoints, resume, logs.
     #[command(flatten)]
     pub run: RunArgs,
+    /// Guidance weight W of the teacher score the student learns, ε_u + W·(ε_c − ε_u). With
+    /// W ≠ 1 the student samples with w = 1 (one forward per step), and its sidecar records W.
+    #[arg(long, default_value_t = 1.0, value_parser = super::numbers::non_negative)]
+    pub teacher_cfg: f32,
+    /// Guidance distillation instead of score distillation: the student's conditional
+    /// prediction regresses onto the frozen --teacher's guided one at W = --teacher-cfg, at
+    /// noisy ground truth of the 8 sampling timesteps. --teacher may then be a student (a
+    /// guided student becomes a guidance-free one); no auxiliary model, no structural loss.
+    #[arg(long)]
+    pub guided_regression: bool,
+    /// Start the student from this checkpoint (same configuration as the teacher) instead of
+    /// the teacher, e.g. a guidance-free student from the unguided one.
+    #[arg(long)]
+    pub student_init: Option<PathBuf>,
     /// λ_scene.
     #[arg(long, default_value_t = 0.5, value_parser = super::numbers::non_negative)]
     pub scene_weight: f32,
@@ -87,6 +101,9 @@ pub fn run(a: DistillArgs) -> anyhow::Result<()> {
         artifacts,
         ..defaults
     };
+    config.teacher_cfg = a.teacher_cfg;
+    config.student_init = a.student_init;
+    config.guided_regression = a.guided_regression;
     config.scene_weight = a.scene_weight;
     config.point_weight = a.point_weight;
     config.structural = !a.no_structural;

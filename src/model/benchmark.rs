@@ -1,6 +1,8 @@
-//! `lidar-mcap bench` rows for the model: forward time at 20k and 100k points, training step
-//! time, peak RSS, and the sparse convolution's FLOP/s next to a dense matmul of the same
-//! FLOP count measured in the same run.
+//! `lidar-mcap bench` rows for the model, each beside a baseline from the same run: the
+//! per-scan work outside the network, denoiser forwards (inference path and burn's reference
+//! path; `lite` and `lidiff`), the refiner, a training step, the sparse convolution's GFLOP/s
+//! against burn's path and a 2048³ SGEMM, seconds per completed scan for the student and the
+//! teacher, and peak RSS.
 
 use std::hint::black_box;
 
@@ -17,14 +19,18 @@ use crate::model::config::Preset;
 
 use super::config::ModelConfig;
 use super::diffusion::NoiseSchedule;
-use super::network::DiffusionNetwork;
-use super::network::{KernelMap, SparseConv, VoxelSet, submanifold_table};
+use super::network::cpu::{Rows, sgemm_seconds};
+use super::network::{
+    DiffusionNetwork, KernelMap, SparseConv, VoxelSet, submanifold_table,
+    with_reference_convolution,
+};
 use super::preprocess::{crop_scan, farthest_point_sample, resample_to_count};
 use super::refine::{RefinerConfig, RefinerModel, RefinerNetwork, RefinerSidecar};
 use super::synthetic::synthetic_pair;
 use super::tensor_values;
 use super::train::{TrainingExample, example_loss};
 use super::training::training_device;
+use super::{CompletionModel, Solver};
 
 fn noisy(points: &[Point], sigma: f32, rng: &mut ChaCha8Rng) -> Vec<Point> {
     points
@@ -55,8 +61,16 @@ fn time_fallible<T>(runs: usize, mut f: impl FnMut() -> Result<T>) -> Result<Vec
     }
 }
 
-/// Runs every model benchmark `runs` times (median reported) with the `lite` preset.
-pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
+/// The trained models whose seconds per scan `bench model` reports (rows skipped for `None`).
+#[derive(Debug, Default)]
+pub struct PerScanModels {
+    pub student: Option<CompletionModel>,
+    pub teacher: Option<CompletionModel>,
+}
+
+/// Runs every model benchmark `runs` times (median reported) with the `lite` preset, plus the
+/// `lidiff` forwards and the per-scan rows of `models`.
+pub fn benchmark(runs: usize, models: &PerScanModels) -> Result<Vec<BenchRow>> {
     let runs = runs.max(1);
     let config = ModelConfig::preset(Preset::Lite);
     let schedule = NoiseSchedule::from_config(&config);
@@ -101,25 +115,72 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
         "once per scan",
     ));
 
-    for n in [20_000usize, 100_000] {
+    for n in [25_000usize, 100_000] {
         let x_t = noisy(
             &resample_to_count(&pair.ground_truth, n, &mut rng),
             schedule.sigma(500) as f32,
             &mut rng,
         );
-        let seconds = time_fallible(runs, || {
+        let forward = || {
             network
                 .denoiser
                 .forward(&x_t, 500, &condition, &config)
                 .and_then(tensor_values)
-        })?;
+        };
+        let seconds = time_fallible(runs, forward)?;
+        let reference = time_fallible(runs, || with_reference_convolution(forward))?;
+        let ratio = crate::bench::median(&reference) / crate::bench::median(&seconds);
         rows.push(BenchRow::new(
             format!("denoiser forward, {n} points (lite)"),
             "s",
             seconds,
             format!(
-                "voxel {} m, channels {:?}, no autodiff",
+                "voxel {} m, channels {:?}, inference path; {ratio:.2}x faster than burn's path below",
                 config.voxel_size, config.channels
+            ),
+        ));
+        rows.push(BenchRow::new(
+            format!("denoiser forward, {n} points (lite, burn path, baseline)"),
+            "s",
+            reference,
+            "the same network through burn's tensor ops (the training path)",
+        ));
+    }
+
+    // LiDiff's own sizes: 0.05 m voxels, channels up to 256, 180,000 scene points.
+    let lidiff = ModelConfig::preset(Preset::Lidiff);
+    let lidiff_network = DiffusionNetwork::new(&lidiff, 0, &device)?;
+    let lidiff_scan = farthest_point_sample(
+        &crop_scan(&pair.scan, &lidiff),
+        lidiff.scan_points,
+        &mut rng,
+    );
+    let lidiff_condition =
+        lidiff_network
+            .condition_encoder
+            .encode(&lidiff_scan, &lidiff, &device)?;
+    let lidiff_schedule = NoiseSchedule::from_config(&lidiff);
+    for n in [25_000usize, 180_000] {
+        let x_t = noisy(
+            &resample_to_count(&pair.ground_truth, n, &mut rng),
+            lidiff_schedule.sigma(500) as f32,
+            &mut rng,
+        );
+        // One run at 180,000 points: it takes minutes on 2 cores.
+        let repeats = if n > 100_000 { 1 } else { runs.min(3) };
+        let seconds = time_fallible(repeats, || {
+            lidiff_network
+                .denoiser
+                .forward(&x_t, 500, &lidiff_condition, &lidiff)
+                .and_then(tensor_values)
+        })?;
+        rows.push(BenchRow::new(
+            format!("denoiser forward, {n} points (lidiff)"),
+            "s",
+            seconds,
+            format!(
+                "voxel {} m, channels {:?}, inference path",
+                lidiff.voxel_size, lidiff.channels
             ),
         ));
     }
@@ -205,7 +266,11 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
     );
     let products = taps;
     let flops = 2.0 * (products * channels * channels) as f64;
-    let conv_seconds = time_fallible(runs, || tensor_values(conv.forward(features.clone(), &map)))?;
+    let rows_in = Rows::from_tensor(features.clone());
+    let conv_seconds = time_fallible(runs, || Ok(conv.infer(&rows_in, &map)))?;
+    let reference_seconds = time_fallible(runs, || {
+        with_reference_convolution(|| tensor_values(conv.forward(features.clone(), &map)))
+    })?;
     let a = Tensor::<2>::random(
         [products, channels],
         burn::tensor::Distribution::Default,
@@ -217,27 +282,84 @@ pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
         &device,
     );
     let dense_seconds = time_fallible(runs, || tensor_values(a.clone().matmul(b.clone())))?;
+    const SGEMM: usize = 2048;
+    sgemm_seconds(SGEMM);
+    let sgemm: Vec<f64> = (0..runs).map(|_| sgemm_seconds(SGEMM)).collect();
+    let sgemm_flops = 2.0 * (SGEMM * SGEMM * SGEMM) as f64;
+    let gflops = |seconds: &[f64], flops: f64| -> Vec<f64> {
+        seconds.iter().map(|s| flops / s / 1e9).collect()
+    };
+    let conv_rate = crate::bench::median(&gflops(&conv_seconds, flops));
+    let sgemm_rate = crate::bench::median(&gflops(&sgemm, sgemm_flops));
+    let reference_median = crate::bench::median(&reference_seconds);
     let conv_median = crate::bench::median(&conv_seconds);
-    let dense_median = crate::bench::median(&dense_seconds);
     rows.push(BenchRow::new(
         format!(
             "sparse conv 3x3x3 {channels}->{channels}, {} voxels",
             voxels.len()
         ),
         "GFLOP/s",
-        conv_seconds.iter().map(|s| flops / s / 1e9).collect(),
+        gflops(&conv_seconds, flops),
         format!(
-            "{products} gathered rows, {:.1} ms median; {:.2}x the dense matmul below",
+            "{products} taps, {:.1} ms median; {:.0}% of the 2048^3 SGEMM below, {:.2}x burn's path",
             conv_median * 1e3,
-            dense_median / conv_median
+            100.0 * conv_rate / sgemm_rate,
+            reference_median / conv_median
+        ),
+    ));
+    rows.push(BenchRow::new(
+        format!(
+            "sparse conv 3x3x3 {channels}->{channels}, {} voxels (burn path, baseline)",
+            voxels.len()
+        ),
+        "GFLOP/s",
+        gflops(&reference_seconds, flops),
+        format!(
+            "per-offset gather, matmul, scatter-add tensors: {:.1} ms median",
+            reference_median * 1e3
         ),
     ));
     rows.push(BenchRow::new(
         format!("dense matmul [{products}x{channels}]@[{channels}x{channels}] (baseline)"),
         "GFLOP/s",
-        dense_seconds.iter().map(|s| flops / s / 1e9).collect(),
-        format!("same FLOP count, {:.1} ms median", dense_median * 1e3),
+        gflops(&dense_seconds, flops),
+        format!(
+            "burn, same FLOP count, {:.1} ms median",
+            crate::bench::median(&dense_seconds) * 1e3
+        ),
     ));
+    rows.push(BenchRow::new(
+        format!("SGEMM {SGEMM}^3 (baseline)"),
+        "GFLOP/s",
+        gflops(&sgemm, sgemm_flops),
+        "gemm crate on every thread: this CPU's dense ceiling, same run",
+    ));
+
+    // Seconds per completed scan (crop, FPS, encoder, every step; no refiner) of the trained
+    // models, on the synthetic sweep.
+    let per_scan = [
+        (models.student.as_ref(), "student", 8usize),
+        (models.student.as_ref(), "student", 1),
+        (models.teacher.as_ref(), "teacher", 50),
+    ];
+    for (model, role, steps) in per_scan {
+        let Some(model) = model else { continue };
+        let options = model.sample_options(Some(steps), None, 0, Solver::default())?;
+        let cfg = options.cfg_weight;
+        let seconds = time_fallible(if steps > 8 { runs.min(3) } else { runs }, || {
+            model.complete(&pair.scan, &options)
+        })?;
+        rows.push(BenchRow::new(
+            format!("complete, {role}@{steps} w={cfg} (lite), per scan"),
+            "s",
+            seconds,
+            format!(
+                "{} network forwards of {} points; crop, FPS and encoder included",
+                steps * if cfg == 1.0 { 1 } else { 2 },
+                model.config().scene_points
+            ),
+        ));
+    }
     if let Some(rss) = peak_rss_mib() {
         rows.push(BenchRow::new(
             "model benchmark peak RSS",

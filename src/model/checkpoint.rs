@@ -47,14 +47,21 @@ impl ModelRole {
         }
     }
 
-    /// Classifier-free guidance weight when the user names none. The student is distilled
-    /// without guidance, but its unconditional branch (the teacher's, untouched by
-    /// distillation) still sharpens it: on held-out validation scans w = 2 beat w = 1, 3 and 4
-    /// (README, "The distilled student"), within the paper's 2.0-3.5.
-    pub fn default_cfg(self) -> f32 {
-        match self {
-            Self::Teacher => 4.0,
-            Self::Student => 2.0,
+    /// Classifier-free guidance weight when the user names none, for a network of this role
+    /// distilled against a teacher guided with `teacher_cfg` (the sidecar's record; `None`
+    /// for a teacher and for students that predate it).
+    ///
+    /// - A teacher samples at LiDiff's w = 4.
+    /// - A student distilled from the guided score `ε_u + W (ε_c − ε_u)` with W ≠ 1 carries
+    ///   the guidance in its conditional branch, so it samples with w = 1: one forward a step.
+    /// - A student distilled from the unguided teacher still gains from its unconditional
+    ///   branch (the teacher's, untouched by distillation): on validation scans w = 2 beat
+    ///   w = 1, 3 and 4 (README, "The distilled student"), within the paper's 2.0-3.5.
+    pub fn default_cfg(self, teacher_cfg: Option<f32>) -> f32 {
+        match (self, teacher_cfg) {
+            (Self::Teacher, _) => 4.0,
+            (Self::Student, Some(w)) if w != 1.0 => 1.0,
+            (Self::Student, _) => 2.0,
         }
     }
 }
@@ -87,6 +94,18 @@ pub struct Sidecar {
     pub config: ModelConfig,
     #[serde(default)]
     pub training: Option<TrainingState>,
+    /// For a student, the guidance weight W of the teacher score it was distilled from
+    /// (`distill --teacher-cfg`); it sets the student's default guidance
+    /// ([`ModelRole::default_cfg`]). Absent in teachers and in students that predate it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub teacher_cfg: Option<f32>,
+}
+
+impl Sidecar {
+    /// The guidance weight this network samples with when the user names none.
+    pub fn default_cfg(&self) -> f32 {
+        self.role.default_cfg(self.teacher_cfg)
+    }
 }
 
 impl Sidecar {

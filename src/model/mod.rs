@@ -61,7 +61,7 @@ impl SampleOptions {
     pub fn new(steps: usize) -> Self {
         Self {
             timesteps: evenly_spaced_timesteps(1000, steps),
-            cfg_weight: ModelRole::Teacher.default_cfg(),
+            cfg_weight: ModelRole::Teacher.default_cfg(None),
             seed: 0,
             solver: Solver::DpmSolverPp2MSde,
         }
@@ -146,7 +146,7 @@ impl CompletionModel {
     }
 
     /// Sampling options with the role's defaults for what the caller leaves out (steps and
-    /// guidance: [`ModelRole::default_steps`], [`ModelRole::default_cfg`]); the one place the
+    /// guidance: [`ModelRole::default_steps`], [`Sidecar::default_cfg`]); the one place the
     /// CLI, Python and the stage resolve them.
     pub fn sample_options(
         &self,
@@ -158,7 +158,7 @@ impl CompletionModel {
         let steps = steps.unwrap_or(self.role().default_steps());
         Ok(SampleOptions {
             timesteps: self.timesteps(steps)?,
-            cfg_weight: cfg_weight.unwrap_or(self.role().default_cfg()),
+            cfg_weight: cfg_weight.unwrap_or(self.sidecar.default_cfg()),
             seed,
             solver,
         })

@@ -42,6 +42,14 @@ pub fn crop(cloud: &[Point], min_range: Option<f32>, max_range: f32, min_z: f32)
 /// chosen, starting from a seeded random point. Returns all points when there are not more
 /// than `count`. Spreads the samples evenly over space, unlike a random subset, which keeps the
 /// LiDAR's dense near rings and loses the far ones.
+///
+/// Exact, and faster than a pass over every point per sample: the points are sorted into
+/// spatially compact blocks (Morton order), and a block is skipped when the new sample cannot
+/// be nearer to any of its points than they already are to the chosen ones (the squared
+/// distance from the sample to the block's bounding box is at least the block's largest
+/// nearest distance). Float subtraction, squares and sums are monotone, so the box bound holds
+/// for the rounded distances too, and the result is the point-by-point algorithm's: ties go to
+/// the lowest index, whatever the blocks and threads.
 pub fn farthest_point_sample(points: &[Point], count: usize, rng: &mut ChaCha8Rng) -> Vec<Point> {
     let n = points.len();
     if n <= count {
@@ -50,56 +58,224 @@ pub fn farthest_point_sample(points: &[Point], count: usize, rng: &mut ChaCha8Rn
     if count == 0 {
         return Vec::new();
     }
-    const CHUNK: usize = 16_384;
-    // Structure of arrays and squared distances compared as their bit patterns: for
-    // non-negative floats the u32 order is the float order, and integer min/max loops
-    // vectorise where float reductions would not (3-4x faster than a branchy scalar loop).
-    let xs: Vec<f32> = points.iter().map(|p| p[0]).collect();
-    let ys: Vec<f32> = points.iter().map(|p| p[1]).collect();
-    let zs: Vec<f32> = points.iter().map(|p| p[2]).collect();
-    let mut nearest = vec![f32::INFINITY.to_bits(); n];
-    let mut chosen = Vec::with_capacity(count);
     let mut current = rng.random_range(0..n);
+    // Structure of arrays in Morton order, and squared distances compared as their bit
+    // patterns: for non-negative floats the u32 order is the float order, and integer min/max
+    // loops vectorise where float reductions would not.
+    let order = morton_order(points);
+    let xs: Vec<f32> = order.iter().map(|&i| points[i as usize][0]).collect();
+    let ys: Vec<f32> = order.iter().map(|&i| points[i as usize][1]).collect();
+    let zs: Vec<f32> = order.iter().map(|&i| points[i as usize][2]).collect();
+    let mut nearest = vec![f32::INFINITY.to_bits(); n];
+    let mut blocks: Vec<Block> = (0..n.div_ceil(BLOCK))
+        .map(|b| Block::new(b * BLOCK, ((b + 1) * BLOCK).min(n), &xs, &ys, &zs))
+        .collect();
+    let mut chosen = Vec::with_capacity(count);
+    let mut touched: Vec<usize> = Vec::with_capacity(blocks.len());
     for _ in 0..count {
         chosen.push(points[current]);
         let c = points[current];
-        // Each chunk updates its distances and reports its farthest point; the overall
-        // farthest is the next sample. Ties go to the lowest index, so the result is the
-        // same for any thread count.
-        let (best_index, _) = nearest
-            .par_chunks_mut(CHUNK)
-            .enumerate()
-            .map(|(chunk_index, chunk)| {
-                let offset = chunk_index * CHUNK;
-                let range = offset..offset + chunk.len();
-                let (x, y, z) = (&xs[range.clone()], &ys[range.clone()], &zs[range]);
-                let mut farthest = 0u32;
-                for i in 0..chunk.len() {
-                    let (dx, dy, dz) = (x[i] - c[0], y[i] - c[1], z[i] - c[2]);
-                    let d2 = (dx * dx + dy * dy + dz * dz).to_bits();
-                    let d = chunk[i].min(d2);
-                    chunk[i] = d;
-                    farthest = farthest.max(d);
-                }
-                let first = chunk.iter().position(|&d| d == farthest).unwrap_or(0);
-                (offset + first, farthest)
-            })
-            .reduce(
-                || (usize::MAX, 0u32),
-                |a, b| {
-                    if b.1 > a.1 || (b.1 == a.1 && b.0 < a.0) {
-                        b
-                    } else {
-                        a
-                    }
-                },
+        touched.clear();
+        touched.extend(
+            (0..blocks.len()).filter(|&b| box_distance_bits(&blocks[b], c) < blocks[b].farthest),
+        );
+        let work: usize = touched
+            .iter()
+            .map(|&b| blocks[b].end - blocks[b].start)
+            .sum();
+        let lower = |block: &mut Block, near: &mut [u32]| {
+            let r = block.start..block.end;
+            block.lower(
+                near,
+                &xs[r.clone()],
+                &ys[r.clone()],
+                &zs[r.clone()],
+                &order[r],
+                c,
             );
-        if best_index == usize::MAX {
-            break;
+        };
+        // Early samples lower most blocks: split those over the threads; later ones lower a
+        // few, where handing work to another thread costs more than doing it.
+        if work >= PARALLEL_POINTS {
+            blocks
+                .par_iter_mut()
+                .zip(nearest.par_chunks_mut(BLOCK))
+                .for_each(|(block, near)| {
+                    if box_distance_bits(block, c) < block.farthest {
+                        lower(block, near);
+                    }
+                });
+        } else {
+            for &b in &touched {
+                let block = &mut blocks[b];
+                lower(block, &mut nearest[block.start..block.end]);
+            }
         }
-        current = best_index;
+        let best = blocks
+            .iter()
+            .max_by(|a, b| {
+                a.farthest
+                    .cmp(&b.farthest)
+                    .then(b.farthest_index.cmp(&a.farthest_index))
+            })
+            .map(|b| b.farthest_index);
+        match best {
+            Some(i) if (i as usize) < n => current = i as usize,
+            _ => break,
+        }
     }
     chosen
+}
+
+/// Points per block of [`farthest_point_sample`]: small enough that a sample skips most of a
+/// scene, large enough that the box tests stay a small part of the work.
+const BLOCK: usize = 512;
+
+/// Points to lower in one sample above which the blocks are split over the threads.
+const PARALLEL_POINTS: usize = 32_768;
+
+/// A run of Morton-ordered points: their bounding box, and the largest nearest distance
+/// among them (bits) with the lowest original index that has it.
+#[derive(Debug, Clone, Copy)]
+struct Block {
+    start: usize,
+    end: usize,
+    min: Point,
+    max: Point,
+    farthest: u32,
+    farthest_index: u32,
+}
+
+impl Block {
+    fn new(start: usize, end: usize, xs: &[f32], ys: &[f32], zs: &[f32]) -> Self {
+        let mut min = [f32::INFINITY; 3];
+        let mut max = [f32::NEG_INFINITY; 3];
+        for i in start..end {
+            for (a, v) in [xs[i], ys[i], zs[i]].into_iter().enumerate() {
+                min[a] = min[a].min(v);
+                max[a] = max[a].max(v);
+            }
+        }
+        Self {
+            start,
+            end,
+            min,
+            max,
+            farthest: f32::INFINITY.to_bits(),
+            farthest_index: 0,
+        }
+    }
+
+    /// Lowers the block's nearest distances (`near`, its slice) to the sample `c` and
+    /// refreshes its farthest point.
+    fn lower(
+        &mut self,
+        near: &mut [u32],
+        xs: &[f32],
+        ys: &[f32],
+        zs: &[f32],
+        order: &[u32],
+        c: Point,
+    ) {
+        let farthest = update(near, xs, ys, zs, c);
+        self.farthest = farthest;
+        self.farthest_index = near
+            .iter()
+            .zip(order)
+            .filter(|(d, _)| **d == farthest)
+            .map(|(_, &i)| i)
+            .min()
+            .unwrap_or(u32::MAX);
+    }
+}
+
+/// Squared distance (bits) from `c` to the block's box, computed as a point's is, so that no
+/// point of the block has a smaller rounded squared distance.
+fn box_distance_bits(block: &Block, c: Point) -> u32 {
+    let axis = |a: usize| {
+        if c[a] < block.min[a] {
+            block.min[a] - c[a]
+        } else if c[a] > block.max[a] {
+            c[a] - block.max[a]
+        } else {
+            0.0
+        }
+    };
+    let (dx, dy, dz) = (axis(0), axis(1), axis(2));
+    (dx * dx + dy * dy + dz * dz).to_bits()
+}
+
+/// Indices of `points` in Morton (Z-curve) order of a 2^10 grid over their bounding box; ties
+/// in index order, so the order is a function of the points alone.
+fn morton_order(points: &[Point]) -> Vec<u32> {
+    let mut min = [f32::INFINITY; 3];
+    let mut max = [f32::NEG_INFINITY; 3];
+    for p in points {
+        for a in 0..3 {
+            min[a] = min[a].min(p[a]);
+            max[a] = max[a].max(p[a]);
+        }
+    }
+    let scale: [f32; 3] = [0, 1, 2].map(|a| 1023.0 / (max[a] - min[a]).max(f32::MIN_POSITIVE));
+    let spread = |v: u32| -> u64 {
+        let mut x = v as u64 & 0x3ff;
+        x = (x | (x << 16)) & 0x0300_00ff;
+        x = (x | (x << 8)) & 0x0300_f00f;
+        x = (x | (x << 4)) & 0x030c_30c3;
+        (x | (x << 2)) & 0x0924_9249
+    };
+    let mut keyed: Vec<u64> = points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let q = [0, 1, 2].map(|a| (((p[a] - min[a]) * scale[a]) as u32).min(1023));
+            let code = spread(q[0]) | (spread(q[1]) << 1) | (spread(q[2]) << 2);
+            (code << 32) | i as u64
+        })
+        .collect();
+    keyed.par_sort_unstable();
+    keyed.into_iter().map(|k| k as u32).collect()
+}
+
+/// Lowers each squared distance (as bits) in `nearest` to the distance from `c`; returns the
+/// largest. The same arithmetic whichever instruction set runs it (no fused multiply-add), so
+/// the samples do not depend on the CPU; AVX-512 or AVX2 where present make it several times
+/// faster than the baseline's four lanes.
+fn update(nearest: &mut [u32], x: &[f32], y: &[f32], z: &[f32], c: Point) -> u32 {
+    #[inline(always)]
+    fn body(nearest: &mut [u32], x: &[f32], y: &[f32], z: &[f32], c: Point) -> u32 {
+        let n = nearest.len().min(x.len()).min(y.len()).min(z.len());
+        let (nearest, x, y, z) = (&mut nearest[..n], &x[..n], &y[..n], &z[..n]);
+        let mut farthest = 0u32;
+        for i in 0..n {
+            let (dx, dy, dz) = (x[i] - c[0], y[i] - c[1], z[i] - c[2]);
+            let d2 = (dx * dx + dy * dy + dz * dz).to_bits();
+            let d = nearest[i].min(d2);
+            nearest[i] = d;
+            farthest = farthest.max(d);
+        }
+        farthest
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f,avx2")]
+        fn avx512(n: &mut [u32], x: &[f32], y: &[f32], z: &[f32], c: Point) -> u32 {
+            body(n, x, y, z, c)
+        }
+        #[target_feature(enable = "avx2")]
+        fn avx2(n: &mut [u32], x: &[f32], y: &[f32], z: &[f32], c: Point) -> u32 {
+            body(n, x, y, z, c)
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: AVX-512F was detected on this CPU just above.
+            return unsafe { avx512(nearest, x, y, z, c) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 was detected on this CPU just above.
+            return unsafe { avx2(nearest, x, y, z, c) };
+        }
+    }
+    body(nearest, x, y, z, c)
 }
 
 /// Exactly `count` points: a random subset when there are more, otherwise whole copies of the

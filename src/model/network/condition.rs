@@ -12,7 +12,9 @@ use crate::error::Result;
 use crate::geometry::Point;
 use crate::spatial::KdTree;
 
+use super::cpu::Rows;
 use super::hierarchy::SparseHierarchy;
+use super::sparse_conv::uses_inference_path;
 use super::unet::SparseEncoder;
 use super::voxels::index_tensor;
 use crate::model::config::ModelConfig;
@@ -56,6 +58,22 @@ impl Condition {
         };
         let (rows, offsets) = nearest_with_offsets(index, queries, self.cell);
         (index_tensor(&rows, device), offsets_tensor(offsets, device))
+    }
+
+    /// [`nearest_rows`](Self::nearest_rows) on the CPU: rows and `[n, 3]` offsets.
+    pub fn nearest(&self, queries: &[Point]) -> (Vec<usize>, Vec<f32>) {
+        match &self.centers {
+            Some(index) => nearest_with_offsets(index, queries, self.cell),
+            None => (vec![0; queries.len()], vec![0.0; queries.len() * 3]),
+        }
+    }
+
+    /// [`scan_offsets`](Self::scan_offsets) on the CPU, `[n, 3]` row-major.
+    pub fn scan_offset_values(&self, queries: &[Point]) -> Vec<f32> {
+        match &self.points {
+            Some(index) => nearest_with_offsets(index, queries, self.cell).1,
+            None => vec![0.0; queries.len() * 3],
+        }
     }
 
     /// For each query, the offset from its nearest scan point, `[n, 3]` (zeros without a
@@ -116,12 +134,24 @@ impl ConditionEncoder {
         device: &Device,
     ) -> Result<Condition> {
         let h = SparseHierarchy::new(scan, config, device)?;
-        let mut x = self.backbone.forward_stem(&h);
-        for l in 0..config.stages() {
-            x = self.backbone.forward_stage(l, x, &h);
-        }
+        let features = if uses_inference_path(&h.features, &self.backbone.stem[0].conv.weight.val())
+        {
+            let mut x = self
+                .backbone
+                .infer_stem(&Rows::from_tensor(h.features.clone()), &h);
+            for l in 0..config.stages() {
+                x = self.backbone.infer_stage(l, &x, &h);
+            }
+            x.into_tensor(device)
+        } else {
+            let mut x = self.backbone.forward_stem(&h);
+            for l in 0..config.stages() {
+                x = self.backbone.forward_stage(l, x, &h);
+            }
+            x
+        };
         Ok(Condition {
-            features: x,
+            features,
             centers: Some(Arc::new(KdTree::new(&h.centers[config.stages()]))),
             points: Some(Arc::new(KdTree::new(scan))),
             cell: condition_cell(config),

@@ -4,6 +4,7 @@
 //! | --- | --- |
 //! | `voxels.rs` | voxel sets, the 27-offset kernel maps, downsampling tables |
 //! | `sparse_conv.rs` | the layers: sparse convolution, dense, norm, conv / resample / residual blocks |
+//! | `cpu.rs` | the sparse convolution's inference kernel: tiled gather → GEMM → add |
 //! | `hierarchy.rs` | [`SparseHierarchy`]: every stride's voxels and kernel maps for one cloud |
 //! | `condition.rs` | the condition encoder on the scan and the nearest-voxel lookup ([`Condition`]) |
 //! | `unet.rs` | the sparse UNet ([`SparseEncoder`], [`UpStage`]), timestep modulation, [`Denoiser`], [`DiffusionNetwork`] |
@@ -11,12 +12,14 @@
 //! The refiner (`model::refine`) is built from the same encoder and blocks.
 
 pub mod condition;
+pub mod cpu;
 pub mod hierarchy;
 pub mod sparse_conv;
 pub mod unet;
 pub mod voxels;
 
 pub use condition::{Condition, ConditionEncoder, condition_cell};
+pub use cpu::with_reference_convolution;
 pub use hierarchy::{INPUT_FEATURES, SparseHierarchy};
 pub use sparse_conv::{
     ConvBlock, Dense, ResampleBlock, ResidualBlock, SparseConv, VoxelNorm, constant_param,

@@ -1,15 +1,30 @@
-//! Sparse voxel convolution from burn primitives: kernel maps are computed in Rust from a hash
-//! map over integer voxel coordinates, and each kernel offset is one gather → matmul →
-//! scatter-add. That decomposition backpropagates at the speed of its parts, whereas one big
-//! gather followed by `narrow` per offset is pathologically slow in burn's autodiff.
+//! Sparse voxel convolution. Kernel maps are computed in Rust from a hash map over integer voxel
+//! coordinates. Without autodiff (every forward of `complete`, the frozen teacher in
+//! distillation) the layer runs the tiled gather-GEMM kernel of
+//! [`cpu`](super::cpu). With autodiff it is built from burn primitives, each
+//! kernel offset one gather → matmul → scatter-add: that decomposition backpropagates at the
+//! speed of its parts, whereas one big gather followed by `narrow` per offset is
+//! pathologically slow in burn's autodiff. Both paths read the same weight parameter.
 
 use burn::module::{Module, Param};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, IndexingUpdateOp, Tensor, TensorData};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
+use rayon::prelude::*;
 
+use super::cpu::{Rows, TILE, gathered_conv, matmul, reference_requested, tensor_vec};
 use super::voxels::{CENTER_OFFSET, KernelMap};
+
+/// Whether a layer called with burn tensors takes the inference path: neither the input nor
+/// the layer's weights carry autodiff, and the caller did not ask for burn's path
+/// ([`with_reference_convolution`](super::cpu::with_reference_convolution)).
+pub fn uses_inference_path<const A: usize, const B: usize>(
+    input: &Tensor<A>,
+    weight: &Tensor<B>,
+) -> bool {
+    !(input.is_autodiff() || weight.is_autodiff() || reference_requested())
+}
 
 /// Normal(0, std) weights from a seeded generator, as a parameter.
 pub fn normal_param<const D: usize>(
@@ -64,10 +79,16 @@ impl SparseConv {
     /// Submanifold or down convolution: `features` `[map.inputs, in]` → `[map.outputs, out]`.
     pub fn forward(&self, features: Tensor<2>, map: &KernelMap) -> Tensor<2> {
         let weight = self.weight.val();
+        if uses_inference_path(&features, &weight) {
+            return self
+                .infer(&Rows::from_tensor(features), map)
+                .into_tensor(&weight.device());
+        }
         let [offsets, cin, cout] = weight.dims();
         debug_assert_eq!(offsets, map.offsets);
         let offset_weight = |k: usize| weight.clone().narrow(0, k, 1).reshape([cin, cout]);
-        if let Some(table) = &map.table {
+        if map.is_down() {
+            let table = map.table();
             let zero = Tensor::zeros([1, cin], &features.device());
             let padded = Tensor::cat(vec![features, zero], 0);
             let gathered = padded
@@ -76,7 +97,7 @@ impl SparseConv {
             return gathered.matmul(weight.reshape([offsets * cin, cout]));
         }
         let mut out = features.clone().matmul(offset_weight(CENTER_OFFSET));
-        for pairs in &map.pairs {
+        for pairs in map.pairs() {
             let contribution = features
                 .clone()
                 .select(0, pairs.input.clone())
@@ -84,6 +105,38 @@ impl SparseConv {
             out = out.select_assign(0, pairs.output.clone(), contribution, IndexingUpdateOp::Add);
         }
         out
+    }
+
+    /// The inference path: `[map.inputs, in]` rows → `[map.outputs, out]`, one tiled
+    /// gather-GEMM ([`gathered_conv`]).
+    pub fn infer(&self, x: &Rows, map: &KernelMap) -> Rows {
+        let [offsets, cin, cout] = self.weight.dims();
+        debug_assert_eq!(offsets, map.offsets);
+        debug_assert_eq!((x.len(), x.cols), (map.inputs, cin));
+        let w = tensor_vec(self.weight.val());
+        Rows::new(
+            gathered_conv(&x.values, cin, &map.neighbours, offsets, &w, cout),
+            cout,
+        )
+    }
+
+    /// The inference path of [`forward_transposed`](Self::forward_transposed): each fine voxel
+    /// reads its parent through its child slot's weight, an 8-tap gather-GEMM with one tap.
+    pub fn infer_transposed(&self, x: &Rows, map: &KernelMap) -> Rows {
+        let [offsets, cin, cout] = self.weight.dims();
+        debug_assert_eq!((x.len(), x.cols), (map.outputs, cin));
+        let w = tensor_vec(self.weight.val());
+        Rows::new(
+            gathered_conv(
+                &x.values,
+                cin,
+                map.transposed_neighbours(),
+                offsets,
+                &w,
+                cout,
+            ),
+            cout,
+        )
     }
 
     /// Transposed k=2 convolution along the down map `map`: coarse `features`
@@ -125,6 +178,18 @@ impl Dense {
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         x.matmul(self.weight.val()) + self.bias.val().unsqueeze_dim(0)
     }
+
+    pub fn infer(&self, x: &Rows) -> Rows {
+        let [_, cout] = self.weight.dims();
+        let mut out = matmul(x, &tensor_vec(self.weight.val()), cout);
+        let bias = tensor_vec(self.bias.val());
+        for row in out.values.chunks_exact_mut(cout) {
+            for (v, b) in row.iter_mut().zip(&bias) {
+                *v += b;
+            }
+        }
+        out
+    }
 }
 
 /// Per-channel normalisation over all voxels of the scene, with a learned scale and shift.
@@ -149,6 +214,57 @@ impl VoxelNorm {
         let normalised = (x - mean) / (var + 1e-5).sqrt();
         normalised * self.gamma.val().unsqueeze_dim(0) + self.beta.val().unsqueeze_dim(0)
     }
+
+    /// The inference path, in place, with the ReLU that follows most norms fused in
+    /// (`relu` false for the norms before a residual sum). The statistics are summed in f64
+    /// in two passes, so they are at least as exact as burn's f32 reduction.
+    pub fn infer(&self, x: &mut Rows, relu: bool) {
+        let c = x.cols;
+        let n = x.len().max(1) as f64;
+        let sums = |mean: Option<&[f64]>| -> Vec<f64> {
+            x.values
+                .par_chunks(TILE * c)
+                .map(|chunk| {
+                    let mut acc = vec![0.0f64; c];
+                    for row in chunk.chunks_exact(c) {
+                        match mean {
+                            None => acc.iter_mut().zip(row).for_each(|(a, &v)| *a += v as f64),
+                            Some(mean) => acc
+                                .iter_mut()
+                                .zip(row)
+                                .zip(mean)
+                                .for_each(|((a, &v), m)| *a += (v as f64 - m).powi(2)),
+                        }
+                    }
+                    acc
+                })
+                .reduce(
+                    || vec![0.0; c],
+                    |mut a, b| {
+                        a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+                        a
+                    },
+                )
+        };
+        let mean: Vec<f64> = sums(None).iter().map(|s| s / n).collect();
+        let var: Vec<f64> = sums(Some(&mean)).iter().map(|s| s / n).collect();
+        let gamma = tensor_vec(self.gamma.val());
+        let beta = tensor_vec(self.beta.val());
+        let scale: Vec<f32> = (0..c)
+            .map(|j| (gamma[j] as f64 / (var[j] + 1e-5).sqrt()) as f32)
+            .collect();
+        let shift: Vec<f32> = (0..c)
+            .map(|j| (beta[j] as f64 - mean[j] * scale[j] as f64) as f32)
+            .collect();
+        x.values.par_chunks_mut(TILE * c).for_each(|chunk| {
+            for row in chunk.chunks_exact_mut(c) {
+                for ((v, s), t) in row.iter_mut().zip(&scale).zip(&shift) {
+                    let y = *v * s + t;
+                    *v = if relu { y.max(0.0) } else { y };
+                }
+            }
+        });
+    }
 }
 
 /// Submanifold conv → norm → ReLU.
@@ -168,6 +284,12 @@ impl ConvBlock {
 
     pub fn forward(&self, x: Tensor<2>, map: &KernelMap) -> Tensor<2> {
         relu(self.norm.forward(self.conv.forward(x, map)))
+    }
+
+    pub fn infer(&self, x: &Rows, map: &KernelMap) -> Rows {
+        let mut y = self.conv.infer(x, map);
+        self.norm.infer(&mut y, true);
+        y
     }
 }
 
@@ -194,6 +316,18 @@ impl ResampleBlock {
     /// Transposed (up) convolution back along the down map `map`.
     pub fn forward_transposed(&self, x: Tensor<2>, map: &KernelMap) -> Tensor<2> {
         relu(self.norm.forward(self.conv.forward_transposed(x, map)))
+    }
+
+    pub fn infer(&self, x: &Rows, map: &KernelMap) -> Rows {
+        let mut y = self.conv.infer(x, map);
+        self.norm.infer(&mut y, true);
+        y
+    }
+
+    pub fn infer_transposed(&self, x: &Rows, map: &KernelMap) -> Rows {
+        let mut y = self.conv.infer_transposed(x, map);
+        self.norm.infer(&mut y, true);
+        y
     }
 }
 
@@ -237,6 +371,27 @@ impl ResidualBlock {
             _ => x,
         };
         relu(main + skip)
+    }
+
+    pub fn infer(&self, x: &Rows, map: &KernelMap) -> Rows {
+        let mut main = self.conv1.infer(x, map);
+        self.norm1.infer(&mut main, true);
+        let mut main = self.conv2.infer(&main, map);
+        self.norm2.infer(&mut main, false);
+        let projected;
+        let skip = match (&self.projection, &self.projection_norm) {
+            (Some(projection), Some(norm)) => {
+                let mut p = projection.infer(x);
+                norm.infer(&mut p, false);
+                projected = p;
+                &projected
+            }
+            _ => x,
+        };
+        for (m, s) in main.values.iter_mut().zip(&skip.values) {
+            *m = (*m + s).max(0.0);
+        }
+        main
     }
 }
 

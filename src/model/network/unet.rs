@@ -5,14 +5,17 @@ use burn::module::Module;
 use burn::tensor::activation::leaky_relu;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 
 use crate::error::Result;
 use crate::geometry::Point;
 
 use super::condition::{Condition, ConditionEncoder};
+use super::cpu::Rows;
 use super::hierarchy::{INPUT_FEATURES, SparseHierarchy};
 use super::sparse_conv::{
     ConvBlock, Dense, ResampleBlock, ResidualBlock, constant_param, normal_param,
+    uses_inference_path,
 };
 use crate::model::config::ModelConfig;
 
@@ -92,6 +95,25 @@ impl SparseEncoder {
         }
         x
     }
+
+    /// The inference path of [`forward_stem_on`](Self::forward_stem_on).
+    pub fn infer_stem(&self, features: &Rows, h: &SparseHierarchy) -> Rows {
+        let mut x = self.stem[0].infer(features, &h.submanifold[0]);
+        for block in &self.stem[1..] {
+            x = block.infer(&x, &h.submanifold[0]);
+        }
+        x
+    }
+
+    /// The inference path of [`forward_stage`](Self::forward_stage).
+    pub fn infer_stage(&self, l: usize, x: &Rows, h: &SparseHierarchy) -> Rows {
+        let stage = &self.stages[l];
+        let mut x = stage.down.infer(x, &h.down[l]);
+        for block in &stage.blocks {
+            x = block.infer(&x, &h.submanifold[l + 1]);
+        }
+        x
+    }
 }
 
 pub fn residual_stack(
@@ -162,6 +184,30 @@ impl Modulation {
         let weights = self.out.forward(leaky_relu(c + d + t, 0.1));
         x * weights
     }
+
+    /// The inference path, in place: `condition` holds the condition features, `rows` and
+    /// `offsets` each voxel's nearest condition row and offset, `tau` the timestep features.
+    fn infer(&self, x: &mut Rows, condition: &Rows, rows: &[usize], offsets: &[f32], tau: &Rows) {
+        let c = self.condition.infer(condition);
+        let t = self.timestep.infer(tau);
+        let mut h = self.offset.infer(&Rows::new(offsets.to_vec(), 3));
+        let width = h.cols;
+        h.values
+            .par_chunks_mut(width)
+            .zip(rows.par_iter())
+            .for_each(|(hidden, &row)| {
+                let c = c.row(row);
+                for j in 0..width {
+                    let v = c[j] + hidden[j] + t.values[j];
+                    hidden[j] = if v < 0.0 { v * 0.1 } else { v };
+                }
+            });
+        let weights = self.out.infer(&h);
+        x.values
+            .par_chunks_mut(4096)
+            .zip(weights.values.par_chunks(4096))
+            .for_each(|(x, w)| x.iter_mut().zip(w).for_each(|(v, w)| *v *= w));
+    }
 }
 
 /// The denoising UNet: `forward(x_t, timestep, condition) → ε̂`.
@@ -231,6 +277,11 @@ impl Denoiser {
         config: &ModelConfig,
     ) -> Tensor<2> {
         let device = condition.features.device();
+        if uses_inference_path(&condition.features, &self.head_out.weight.val()) {
+            return self
+                .infer_hierarchy(h, timestep, condition, config)
+                .into_tensor(&device);
+        }
         let k = config.stages();
         let embedding = timestep_embedding(timestep, config.timestep_embedding, &device);
         let tau = self
@@ -268,8 +319,71 @@ impl Denoiser {
     }
 }
 
+impl Denoiser {
+    /// The inference path of [`forward_hierarchy`](Self::forward_hierarchy): the same layers in
+    /// the same order on plain rows.
+    pub fn infer_hierarchy(
+        &self,
+        h: &SparseHierarchy,
+        timestep: usize,
+        condition: &Condition,
+        config: &ModelConfig,
+    ) -> Rows {
+        let k = config.stages();
+        let embedding = Rows::new(
+            timestep_values(timestep, config.timestep_embedding),
+            config.timestep_embedding,
+        );
+        let mut hidden = self.timestep_hidden.infer(&embedding);
+        hidden.leaky_relu(0.1);
+        let tau = self.timestep_out.infer(&hidden);
+        let condition_features = Rows::from_tensor(condition.features.clone());
+        let rows: Vec<(Vec<usize>, Vec<f32>)> =
+            h.centers.iter().map(|c| condition.nearest(c)).collect();
+        let modulate = |i: usize, level: usize, x: &mut Rows| {
+            let (r, o) = &rows[level];
+            self.modulations[i].infer(x, &condition_features, r, o, &tau);
+        };
+
+        let mut x = self
+            .encoder
+            .infer_stem(&Rows::from_tensor(h.features.clone()), h);
+        let mut skips = Vec::with_capacity(k);
+        for l in 0..k {
+            skips.push(x.clone());
+            modulate(l, l, &mut x);
+            x = self.encoder.infer_stage(l, &x, h);
+        }
+        for j in 0..k {
+            let level = k - j;
+            modulate(k + j, level, &mut x);
+            let stage = &self.up[j];
+            let up = stage.up.infer_transposed(&x, &h.down[level - 1]);
+            x = Rows::concat_cols(&[&up, &skips[level - 1]]);
+            for block in &stage.blocks {
+                x = block.infer(&x, &h.submanifold[level - 1]);
+            }
+        }
+        let per_point = x.select(&h.point_voxels);
+        let point_offsets = Rows::from_tensor(h.point_offsets.clone());
+        let scan_offsets = Rows::new(condition.scan_offset_values(&h.cloud), 3);
+        let head_input = Rows::concat_cols(&[&per_point, &point_offsets, &scan_offsets]);
+        let mut hidden = self.head_hidden.infer(&head_input);
+        hidden.leaky_relu(0.1);
+        self.head_out.infer(&hidden)
+    }
+}
+
 /// The sinusoidal embedding `[sin(τ f_i), cos(τ f_i)]`, `f_i = 10000^(−i/(half−1))`, as `[1, dim]`.
 pub fn timestep_embedding(timestep: usize, dim: usize, device: &Device) -> Tensor<2> {
+    Tensor::from_data(
+        TensorData::new(timestep_values(timestep, dim), [1, dim]),
+        device,
+    )
+}
+
+/// The values of [`timestep_embedding`].
+fn timestep_values(timestep: usize, dim: usize) -> Vec<f32> {
     let half = dim / 2;
     let scale = (10_000f64).ln() / (half.max(2) - 1) as f64;
     let mut values = vec![0.0f32; dim];
@@ -278,7 +392,7 @@ pub fn timestep_embedding(timestep: usize, dim: usize, device: &Device) -> Tenso
         values[i] = angle.sin() as f32;
         values[half + i] = angle.cos() as f32;
     }
-    Tensor::from_data(TensorData::new(values, [1, dim]), device)
+    values
 }
 
 /// The whole network: condition encoder plus denoiser. Kept as two modules so distillation can
@@ -506,5 +620,65 @@ mod tests {
                 .unwrap(),
         );
         assert_ne!(a, c, "the condition must change the prediction");
+    }
+
+    /// The inference path (plain rows, the tiled convolution kernel) against burn's path on
+    /// the same module tree: the condition encoder and the denoiser at a high- and a
+    /// low-noise timestep, for the shipped `lite` sizes and LiDiff's own.
+    #[test]
+    fn inference_path_equals_burn_path_on_lite_and_lidiff_presets() {
+        use crate::model::diffusion::NoiseSchedule;
+        use crate::model::network::with_reference_convolution;
+        use crate::model::preprocess::{crop_scan, farthest_point_sample, resample_to_count};
+        use crate::model::synthetic::synthetic_pair;
+        let device = Device::flex();
+        let pair = synthetic_pair(1, 25.0, 0.1, 24);
+        let relative = |a: &[f32], b: &[f32]| {
+            assert_eq!(a.len(), b.len());
+            let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
+            a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs())) / scale
+        };
+        for preset in [Preset::Lite, Preset::Lidiff] {
+            let config = ModelConfig::preset(preset);
+            let schedule = NoiseSchedule::from_config(&config);
+            let mut rng = ChaCha8Rng::seed_from_u64(2);
+            let network = DiffusionNetwork::new(&config, 4, &device).unwrap();
+            let scan = farthest_point_sample(&crop_scan(&pair.scan, &config), 1500, &mut rng);
+            let encode = || {
+                network
+                    .condition_encoder
+                    .encode(&scan, &config, &device)
+                    .unwrap()
+            };
+            let condition = encode();
+            let reference_condition = with_reference_convolution(encode);
+            let error = relative(
+                &values(condition.features.clone()),
+                &values(reference_condition.features.clone()),
+            );
+            assert!(error < 1e-5, "{preset} condition: {error:e}");
+            for timestep in [900, 50] {
+                let sigma = schedule.sigma(timestep) as f32;
+                let x_t: Vec<Point> = resample_to_count(&pair.ground_truth, 6000, &mut rng)
+                    .into_iter()
+                    .map(|p| p.map(|v| v + sigma * rng.random_range(-1.0..1.0f32)))
+                    .collect();
+                let forward = || {
+                    values(
+                        network
+                            .denoiser
+                            .forward(&x_t, timestep, &reference_condition, &config)
+                            .unwrap(),
+                    )
+                };
+                let fast = forward();
+                let reference = with_reference_convolution(forward);
+                let error = relative(&fast, &reference);
+                assert!(
+                    error < 1e-5,
+                    "{preset} denoiser at t = {timestep}: {error:e}"
+                );
+            }
+        }
     }
 }

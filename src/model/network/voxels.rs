@@ -3,6 +3,7 @@
 
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hasher};
+use std::sync::{Arc, OnceLock};
 
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rayon::prelude::*;
@@ -102,20 +103,52 @@ pub fn kernel_offsets() -> [[i32; 3]; 27] {
 pub const CENTER_OFFSET: usize = 13;
 
 /// Submanifold 3×3×3 neighbour table, `[voxels * 27]` row-major: entry `j * 27 + k` is the
-/// voxel at `key[j] + offset[k]`, or `voxels.len()` (a zero row) where there is none.
-pub fn submanifold_table(voxels: &VoxelSet) -> Vec<usize> {
-    let offsets = kernel_offsets();
-    let missing = voxels.len();
-    voxels
-        .keys
-        .par_iter()
-        .flat_map_iter(|key| {
-            offsets.iter().map(move |o| {
-                let neighbour = [key[0] + o[0], key[1] + o[1], key[2] + o[2]];
-                voxels.lookup.get(&neighbour).copied().unwrap_or(missing)
-            })
-        })
-        .collect()
+/// voxel at `key[j] + offset[k]`, or `voxels.len()` (a zero row) where there is none. `u32`:
+/// half the memory of `usize` to fill and read, and a level never holds 2³² voxels.
+///
+/// The voxels are sorted into columns (same x and y, ascending z), so a voxel's 27
+/// neighbours take 9 column lookups and a short scan each, instead of 27 hash lookups that
+/// mostly miss: this table was the largest part of building a hierarchy.
+pub fn submanifold_table(voxels: &VoxelSet) -> Vec<u32> {
+    let n = voxels.len();
+    let keys = &voxels.keys;
+    let mut order: Vec<usize> = (0..n).collect();
+    order.par_sort_unstable_by_key(|&i| keys[i]);
+    let mut columns: HashMap<[i32; 2], (usize, usize), BuildHasherDefault<VoxelKeyHasher>> =
+        HashMap::with_capacity_and_hasher(n, Default::default());
+    let mut start = 0;
+    while start < n {
+        let k = keys[order[start]];
+        let mut end = start + 1;
+        while end < n && keys[order[end]][..2] == k[..2] {
+            end += 1;
+        }
+        columns.insert([k[0], k[1]], (start, end));
+        start = end;
+    }
+    let mut table = vec![n as u32; n * 27];
+    table
+        .par_chunks_mut(27)
+        .zip(keys.par_iter())
+        .for_each(|(row, key)| {
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    let Some(&(start, end)) = columns.get(&[key[0] + dx, key[1] + dy]) else {
+                        continue;
+                    };
+                    let column = &order[start..end];
+                    let first = column.partition_point(|&i| keys[i][2] < key[2] - 1);
+                    for &i in &column[first..] {
+                        let dz = keys[i][2] - key[2];
+                        if dz > 1 {
+                            break;
+                        }
+                        row[((dx + 1) * 9 + (dy + 1) * 3 + (dz + 1)) as usize] = i as u32;
+                    }
+                }
+            }
+        });
+    table
 }
 
 /// Stride-2, k=2 table from a fine level to its coarse level, `[coarse * 8]`: entry
@@ -139,23 +172,40 @@ pub struct OffsetPairs {
 
 /// A kernel map ready for the convolution layers.
 ///
-/// Submanifold maps run one gather → matmul → scatter-add per non-empty offset: at the
-/// model's resolutions most voxels are isolated, so skipping missing taps beats gathering all
-/// 27 taps of every voxel into one dense matmul (measured 2-3× slower here). Down maps gather
-/// the 8 child slots of every parent at once (one matmul, no scatter).
+/// The inference kernel reads the CPU neighbour table alone. burn's autodiff path needs index
+/// tensors, built on first use and kept: submanifold maps run one gather → matmul →
+/// scatter-add per non-empty offset (at the model's resolutions most voxels are isolated, so
+/// skipping missing taps beats gathering all 27 taps of every voxel into one dense matmul,
+/// measured 2-3× slower there); down maps gather the 8 child slots of every parent at once
+/// (one matmul, no scatter). Building those tensors for every forward cost as much as the
+/// whole inference convolution, hence lazily.
 #[derive(Debug, Clone)]
 pub struct KernelMap {
     pub inputs: usize,
     pub outputs: usize,
     /// Taps per output (27 or 8).
     pub offsets: usize,
-    /// Down maps: `[outputs * 8]` input rows, `inputs` for an empty slot.
-    pub table: Option<Tensor<1, Int>>,
-    /// Submanifold maps: the pairs of each non-centre offset with any.
-    pub pairs: Vec<OffsetPairs>,
+    /// `[outputs * offsets]` input rows (`inputs` for a missing tap) on the CPU, for the
+    /// inference kernel ([`gathered_conv`](super::cpu::gathered_conv)).
+    pub neighbours: Arc<Vec<u32>>,
     /// Down maps: `[inputs]` rows `parent * 8 + slot`, which the transposed (up) convolution
     /// reads.
     pub child_rows: Option<Tensor<1, Int>>,
+    /// Down maps: `child_rows` on the CPU.
+    child_slots: Option<Arc<[u32]>>,
+    /// Down maps, inference: the transposed table, `[inputs * 8]` with the parent row in each
+    /// fine voxel's child slot and `outputs` (missing) in the other seven.
+    transposed: OnceLock<Arc<[u32]>>,
+    device: Device,
+    /// Submanifold maps, burn path: the pairs of each non-centre offset with any.
+    pairs: OnceLock<Arc<Vec<OffsetPairs>>>,
+    /// Down maps, burn path: the neighbour table as an index tensor.
+    table: OnceLock<Tensor<1, Int>>,
+}
+
+/// A neighbour table as the inference kernel reads it.
+fn compact(table: &[usize]) -> Vec<u32> {
+    table.iter().map(|&i| i as u32).collect()
 }
 
 /// An index tensor on `device`.
@@ -169,31 +219,17 @@ impl KernelMap {
     /// The submanifold 3×3×3 map of one level.
     pub fn submanifold(voxels: &VoxelSet, device: &Device) -> Self {
         let n = voxels.len();
-        let table = submanifold_table(voxels);
-        let pairs = (0..27)
-            .into_par_iter()
-            .filter(|&k| k != CENTER_OFFSET)
-            .filter_map(|k| {
-                let (input, output): (Vec<usize>, Vec<usize>) = (0..n)
-                    .filter_map(|j| Some((table[j * 27 + k], j)).filter(|p| p.0 != n))
-                    .unzip();
-                (!input.is_empty()).then_some((k, input, output))
-            })
-            .collect::<Vec<_>>()
-            .into_iter()
-            .map(|(offset, input, output)| OffsetPairs {
-                offset,
-                input: index_tensor(&input, device),
-                output: index_tensor(&output, device),
-            })
-            .collect();
         Self {
             inputs: n,
             outputs: n,
             offsets: 27,
-            table: None,
-            pairs,
+            neighbours: Arc::new(submanifold_table(voxels)),
             child_rows: None,
+            child_slots: None,
+            transposed: OnceLock::new(),
+            device: device.clone(),
+            pairs: OnceLock::new(),
+            table: OnceLock::new(),
         }
     }
 
@@ -213,18 +249,78 @@ impl KernelMap {
             inputs: parent_of.len(),
             outputs: coarse,
             offsets: 8,
-            table: Some(index_tensor(
-                &downsample_table(parent_of, slots, coarse),
-                device,
-            )),
-            pairs: Vec::new(),
+            neighbours: Arc::new(compact(&downsample_table(parent_of, slots, coarse))),
             child_rows: Some(index_tensor(&child_rows, device)),
+            child_slots: Some(compact(&child_rows).into()),
+            transposed: OnceLock::new(),
+            device: device.clone(),
+            pairs: OnceLock::new(),
+            table: OnceLock::new(),
         }
     }
 
+    /// Whether this is a down map (8 child slots per output) rather than a submanifold one.
+    pub fn is_down(&self) -> bool {
+        self.child_rows.is_some()
+    }
+
+    /// Down maps: the table of the transposed (up) convolution for the inference kernel, which
+    /// reads it as an 8-tap convolution from the coarse level to the fine one.
+    pub fn transposed_neighbours(&self) -> &[u32] {
+        self.transposed.get_or_init(|| {
+            let slots = self
+                .child_slots
+                .as_deref()
+                .unwrap_or_else(|| unreachable!("transposed convolution needs a down map"));
+            let mut table = vec![self.outputs as u32; self.inputs * 8];
+            for (fine, &row) in slots.iter().enumerate() {
+                table[fine * 8 + (row % 8) as usize] = row / 8;
+            }
+            table.into()
+        })
+    }
+
+    /// Down maps: the neighbour table as an index tensor (burn path).
+    pub fn table(&self) -> &Tensor<1, Int> {
+        self.table.get_or_init(|| {
+            let rows: Vec<usize> = self.neighbours.iter().map(|&i| i as usize).collect();
+            index_tensor(&rows, &self.device)
+        })
+    }
+
+    /// Submanifold maps: the input → output pairs of every non-centre offset with any (burn
+    /// path).
+    pub fn pairs(&self) -> &[OffsetPairs] {
+        self.pairs.get_or_init(|| {
+            let n = self.inputs as u32;
+            let table = &self.neighbours;
+            let pairs = (0..27)
+                .into_par_iter()
+                .filter(|&k| k != CENTER_OFFSET)
+                .filter_map(|k| {
+                    let (input, output): (Vec<usize>, Vec<usize>) = (0..self.outputs)
+                        .filter_map(|j| {
+                            let i = table[j * 27 + k];
+                            (i != n).then_some((i as usize, j))
+                        })
+                        .unzip();
+                    (!input.is_empty()).then_some((k, input, output))
+                })
+                .collect::<Vec<_>>()
+                .into_iter()
+                .map(|(offset, input, output)| OffsetPairs {
+                    offset,
+                    input: index_tensor(&input, &self.device),
+                    output: index_tensor(&output, &self.device),
+                })
+                .collect();
+            Arc::new(pairs)
+        })
+    }
+
     /// Multiply-adds per channel pair that hit an existing voxel (the useful work).
-    pub fn taps(table: &[usize], inputs: usize) -> usize {
-        table.iter().filter(|&&i| i != inputs).count()
+    pub fn taps(table: &[u32], inputs: usize) -> usize {
+        table.iter().filter(|&&i| i as usize != inputs).count()
     }
 }
 
@@ -254,12 +350,12 @@ pub(crate) mod tests {
         let table = submanifold_table(&voxels);
         let offsets = kernel_offsets();
         let n = voxels.len();
-        let mut expected = vec![n; n * 27];
+        let mut expected = vec![n as u32; n * 27];
         for (j, kj) in voxels.keys.iter().enumerate() {
             for (i, ki) in voxels.keys.iter().enumerate() {
                 let d = [ki[0] - kj[0], ki[1] - kj[1], ki[2] - kj[2]];
                 if let Some(k) = offsets.iter().position(|o| *o == d) {
-                    expected[j * 27 + k] = i;
+                    expected[j * 27 + k] = i as u32;
                 }
             }
         }

@@ -348,6 +348,7 @@ fn save_training_checkpoint(
         role: ModelRole::Teacher,
         config: config.clone(),
         training: Some(log.training_state(optimizer_file, checkpoint::param_ids(network))),
+        teacher_cfg: None,
     };
     checkpoint::save(&network.valid(), &sidecar, output)
 }

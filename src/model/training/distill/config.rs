@@ -23,6 +23,23 @@ pub struct DistillConfig {
     /// constant: no warm-up), seed and checkpoint period.
     #[serde(flatten)]
     pub run: RunConfig,
+    /// Guidance weight W of the teacher score the student learns, `ε_u + W (ε_c − ε_u)`
+    /// (`--teacher-cfg`; 1: the conditional score, as the paper). With W ≠ 1 the guidance is
+    /// distilled into the student, which then samples with w = 1: one forward a step.
+    #[serde(default = "unguided")]
+    pub teacher_cfg: f32,
+    /// Guidance distillation instead of score distillation (`--guided-regression`): the
+    /// student's conditional noise prediction regresses onto the frozen model's guided one,
+    /// `ε_u + W (ε_c − ε_u)` with W = `teacher_cfg`, at noisy ground truth of the sampling
+    /// timesteps (Meng et al. 2023, stage one). No auxiliary model, no structural loss. The
+    /// frozen model may be a student: a guided few-step student becomes a guidance-free one.
+    #[serde(default)]
+    pub guided_regression: bool,
+    /// A student checkpoint to start from instead of the teacher (`--student-init`): a
+    /// guidance-free student can start from an unguided one. The auxiliary model still
+    /// starts as the teacher.
+    #[serde(default)]
+    pub student_init: Option<PathBuf>,
     /// `λ_scene` (paper: 0.5).
     pub scene_weight: f32,
     /// `λ_point` (paper: 0.01).
@@ -59,6 +76,9 @@ impl DistillConfig {
     pub fn new(steps: usize, output: impl Into<PathBuf>) -> Self {
         Self {
             run: RunConfig::distill(steps),
+            teacher_cfg: 1.0,
+            guided_regression: false,
+            student_init: None,
             scene_weight: 0.5,
             point_weight: 0.01,
             structural: true,
@@ -102,6 +122,7 @@ impl DistillConfig {
         }
         self.run.validate()?;
         for (name, weight) in [
+            ("teacher guidance", self.teacher_cfg),
             ("scene-wise", self.scene_weight),
             ("point-wise", self.point_weight),
         ] {
@@ -120,6 +141,10 @@ impl DistillConfig {
         }
         .validate()
     }
+}
+
+fn unguided() -> f32 {
+    1.0
 }
 
 /// Key points per iteration by default: `scene_points / 30` (see
@@ -150,10 +175,19 @@ pub struct DistillLosses {
     pub keypoints: usize,
     /// Wall-clock seconds of this iteration.
     pub seconds: f64,
+    /// `--guided-regression`: mean squared difference from the guided target (the only term).
+    pub guidance: Option<f64>,
 }
 
 impl fmt::Display for DistillLosses {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if let Some(guidance) = self.guidance {
+            return write!(
+                f,
+                "guidance {guidance:.4} at t = {} ({:.2} s)",
+                self.student_timestep, self.seconds
+            );
+        }
         write!(
             f,
             "auxiliary {:.4} kl {:.3e} scene {:.4}",
@@ -171,9 +205,15 @@ impl fmt::Display for DistillLosses {
     }
 }
 
+impl DistillLosses {
+    /// The header of logs written before the `guidance` column (the shipped student's).
+    pub const HEADER_V1: &'static str = "step,auxiliary,kl,scene_wise,point_wise,total_student,\
+auxiliary_timestep,student_timestep,keypoints,seconds";
+}
+
 impl LossRow for DistillLosses {
     const HEADER: &'static str = "step,auxiliary,kl,scene_wise,point_wise,total_student,\
-auxiliary_timestep,student_timestep,keypoints,seconds";
+auxiliary_timestep,student_timestep,keypoints,seconds,guidance";
     const TITLE: &'static str = "distillation losses";
 
     fn step(&self) -> usize {
@@ -189,18 +229,23 @@ auxiliary_timestep,student_timestep,keypoints,seconds";
     }
 
     fn series(&self) -> Vec<(&'static str, Option<f64>)> {
+        // A guidance-regression row has no score-distillation terms to draw.
+        if self.guidance.is_some() {
+            return vec![("guidance", self.guidance)];
+        }
         vec![
             ("auxiliary", Some(self.auxiliary)),
             ("kl", Some(self.kl)),
             ("scene-wise", Some(self.scene_wise)),
             ("point-wise", self.point_wise),
             ("total student", Some(self.total_student)),
+            ("guidance", self.guidance),
         ]
     }
 
     fn to_csv(&self) -> String {
         format!(
-            "{},{},{},{},{},{},{},{},{},{:.4}",
+            "{},{},{},{},{},{},{},{},{},{:.4},{}",
             self.step,
             self.auxiliary,
             self.kl,
@@ -210,17 +255,19 @@ auxiliary_timestep,student_timestep,keypoints,seconds";
             self.auxiliary_timestep,
             self.student_timestep,
             self.keypoints,
-            self.seconds
+            self.seconds,
+            self.guidance.map(|v| v.to_string()).unwrap_or_default()
         )
     }
 
     fn from_csv(line: &str, path: &Path, line_number: usize) -> Result<Self> {
         let fields: Vec<&str> = line.split(',').collect();
-        if fields.len() != 10 {
+        // Logs written before `guidance` existed have 10 fields.
+        if !(fields.len() == 10 || fields.len() == 11) {
             return Err(Error::parse(
                 path,
                 line_number,
-                format!("expected 10 fields, got {}", fields.len()),
+                format!("expected 11 fields, got {}", fields.len()),
             ));
         }
         let float = |i: usize, name: &str| csv_field::<f64>(&fields, i, name, path, line_number);
@@ -241,6 +288,10 @@ auxiliary_timestep,student_timestep,keypoints,seconds";
             student_timestep: integer(7, "student_timestep")?,
             keypoints: integer(8, "keypoints")?,
             seconds: float(9, "seconds")?,
+            guidance: match fields.get(10) {
+                Some(field) if !field.is_empty() => Some(float(10, "guidance")?),
+                _ => None,
+            },
         })
     }
 }

@@ -54,7 +54,9 @@ use crate::model::diffusion::{NoiseSchedule, denoising_loss};
 use crate::model::network::{Condition, Denoiser, DiffusionNetwork, SparseHierarchy};
 use crate::model::preprocess::{
     Augmentation, crop_ground_truth, crop_scan, farthest_point_sample, repeat_to_count,
+    resample_to_count,
 };
+use crate::model::sampler::evenly_spaced_timesteps;
 use crate::model::{CompletionModel, SampleOptions, tensor_values};
 use crate::spatial::KdTree;
 
@@ -166,7 +168,7 @@ impl Distiller {
         let plain = Device::flex();
         let training = training_device();
         let (teacher_network, teacher_sidecar) = checkpoint::load(teacher, &plain)?;
-        if teacher_sidecar.role != ModelRole::Teacher {
+        if teacher_sidecar.role != ModelRole::Teacher && !config.guided_regression {
             return Err(Error::invalid(format!(
                 "{}: is a {:?} checkpoint; distillation needs a teacher",
                 teacher.display(),
@@ -176,7 +178,17 @@ impl Distiller {
         let model = teacher_sidecar.config.clone();
         let (student, auxiliary, first_step, seconds_before) = match &config.artifacts.resume {
             None => {
-                let (student, _) = checkpoint::load(teacher, &training)?;
+                let start = config.student_init.as_deref().unwrap_or(teacher);
+                let (student, sidecar) = checkpoint::load(start, &training)?;
+                if sidecar.config != model {
+                    return Err(Error::format(
+                        start,
+                        format!(
+                            "student has a different configuration from the teacher (preset {:?} vs {:?})",
+                            sidecar.config.preset, model.preset
+                        ),
+                    ));
+                }
                 let (auxiliary, _) = checkpoint::load(teacher, &training)?;
                 (student, auxiliary, 0, 0.0)
             }
@@ -271,6 +283,26 @@ impl Distiller {
         let iteration = self.log.completed_steps() + 1;
         let lr = self.log.learning_rate();
         let example = self.prepare(scan, ground_truth, &mut rng)?;
+        if self.config.guided_regression {
+            let (value, timestep) = self.regression_step(&example, lr, iteration, &mut rng)?;
+            let losses = DistillLosses {
+                step: iteration,
+                auxiliary: 0.0,
+                kl: 0.0,
+                scene_wise: 0.0,
+                point_wise: None,
+                total_student: value,
+                auxiliary_timestep: 0,
+                student_timestep: timestep,
+                keypoints: 0,
+                seconds: start.elapsed().as_secs_f64(),
+                guidance: Some(value),
+            };
+            if self.log.record(losses.clone())? {
+                self.save()?;
+            }
+            return Ok(losses);
+        }
 
         // 1. The student's one-step sample.
         let x_init = repeat_to_count(&example.scan, self.model.scene_points);
@@ -325,6 +357,7 @@ impl Distiller {
             student_timestep,
             keypoints: structural.keypoints,
             seconds: start.elapsed().as_secs_f64(),
+            guidance: None,
         };
         if self.log.record(losses.clone())? {
             self.save()?;
@@ -369,6 +402,48 @@ impl Distiller {
         })
     }
 
+    /// `--guided-regression`: one SGD step of the student's conditional prediction towards the
+    /// frozen model's guided one, `ε_u + W (ε_c − ε_u)`, at `x_t = x0 + σ_t ε` for the
+    /// augmented ground truth `x0` and one of the 8 sampling timesteps (where the student
+    /// runs by default; 999 is also the one-step student's). Returns the loss and timestep.
+    fn regression_step(
+        &mut self,
+        example: &Example,
+        lr: f64,
+        iteration: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(f64, usize)> {
+        let model = &self.model;
+        let timesteps = evenly_spaced_timesteps(model.diffusion_steps, 8);
+        let timestep = timesteps[rng.random_range(0..timesteps.len())];
+        let x0 = resample_to_count(&example.ground_truth, model.scene_points, rng);
+        let noise = standard_normal(x0.len() * 3, rng);
+        let x_t = add_noise(&x0, &noise, self.schedule.sigma(timestep) as f32);
+        let hierarchy = SparseHierarchy::new(&x_t, model, &self.plain)?;
+        let frozen = &self.teacher.denoiser;
+        let conditional = frozen.forward_hierarchy(&hierarchy, timestep, &example.condition, model);
+        let unconditional = Condition::unconditional(model, &self.plain);
+        let unguided = frozen.forward_hierarchy(&hierarchy, timestep, &unconditional, model);
+        let w = self.config.teacher_cfg;
+        let target = tensor_values(unguided.clone() + (conditional - unguided) * w)?;
+        let predicted =
+            self.student
+                .denoiser
+                .forward(&x_t, timestep, &example.training_condition, model)?;
+        let target =
+            Tensor::<2>::from_data(TensorData::new(target, [x_t.len(), 3]), &predicted.device());
+        let loss = (predicted - target).square().mean();
+        let value = loss.clone().into_scalar::<f32>() as f64;
+        if !value.is_finite() {
+            return Err(Error::Model(format!(
+                "guidance regression loss became {value} at iteration {iteration}"
+            )));
+        }
+        let grads = GradientsParams::from_grads(loss.backward(), &self.student);
+        self.student = self.student_optimizer.step(lr, self.student.clone(), grads);
+        Ok((value, timestep))
+    }
+
     /// One SGD step of the auxiliary model on the denoising loss of the *detached* `x̂0` at a
     /// uniform timestep; returns the loss and the timestep.
     fn auxiliary_step(
@@ -404,7 +479,10 @@ impl Distiller {
     }
 
     /// The KL term at one noisy `x̂_t` of a uniform timestep: `g = (ε_θ − ε_φ) / points` on
-    /// `x̂0`, from the teacher and the auxiliary model on one shared voxel hierarchy.
+    /// `x̂0`, from the teacher and the auxiliary model on one shared voxel hierarchy. With
+    /// `--teacher-cfg W ≠ 1` the teacher's score is the guided `ε_u + W (ε_c − ε_u)`, so the
+    /// student learns the guided distribution (the auxiliary model, which only tracks the
+    /// student, stays conditional).
     fn kl_gradient(
         &self,
         x0: &[Point],
@@ -416,11 +494,17 @@ impl Distiller {
         let noise = standard_normal(x0.len() * 3, rng);
         let x_t = add_noise(x0, &noise, self.schedule.sigma(timestep) as f32);
         let hierarchy = SparseHierarchy::new(&x_t, model, &self.plain)?;
-        let eps_teacher = tensor_values(
-            self.teacher
-                .denoiser
-                .forward_hierarchy(&hierarchy, timestep, condition, model),
-        )?;
+        let teacher = &self.teacher.denoiser;
+        let conditional = teacher.forward_hierarchy(&hierarchy, timestep, condition, model);
+        let w = self.config.teacher_cfg;
+        let guided = if w == 1.0 {
+            conditional
+        } else {
+            let unconditional = Condition::unconditional(model, &self.plain);
+            let unguided = teacher.forward_hierarchy(&hierarchy, timestep, &unconditional, model);
+            unguided.clone() + (conditional - unguided) * w
+        };
+        let eps_teacher = tensor_values(guided)?;
         let eps_auxiliary = tensor_values(
             self.auxiliary
                 .denoiser
@@ -494,6 +578,7 @@ impl Distiller {
                 self.log
                     .training_state(None, checkpoint::param_ids(&self.student)),
             ),
+            teacher_cfg: Some(self.config.teacher_cfg),
         }
     }
 
@@ -503,8 +588,8 @@ impl Distiller {
     }
 
     /// The current student's completion of a raw scan in `steps` steps (1, 2, 4 or 8 in the
-    /// paper) on the evenly spaced timesteps from 999, without guidance (the student is trained
-    /// without it). For other options use [`student_model`](Self::student_model).
+    /// paper) on the evenly spaced timesteps from 999, without guidance (the one-step sample
+    /// it is trained on has none). For other options use [`student_model`](Self::student_model).
     pub fn student_sample(&self, scan: &[Point], steps: usize, seed: u64) -> Result<Vec<Point>> {
         let mut options = SampleOptions::new(steps);
         options.cfg_weight = 1.0;

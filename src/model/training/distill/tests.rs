@@ -15,6 +15,7 @@ fn tiny_teacher(dir: &Path) -> PathBuf {
         role: ModelRole::Teacher,
         config,
         training: None,
+        teacher_cfg: None,
     };
     checkpoint::save(&network, &sidecar, &path).unwrap();
     path
@@ -241,4 +242,83 @@ fn resuming_reproduces_an_uninterrupted_run() {
     let mut again = half.clone();
     again.artifacts.resume = Some(half.artifacts.output.clone());
     assert!(Distiller::new(&teacher, again).is_err());
+}
+
+/// `--teacher-cfg`: the KL term is taken against the guided teacher score, so the first
+/// iteration (student = auxiliary = teacher) already has a KL gradient, and the student's
+/// sidecar records W, which makes it sample without guidance by default.
+#[test]
+fn a_guided_teacher_score_drives_the_student_and_is_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let teacher = tiny_teacher(dir.path());
+    let pair = &pairs()[0];
+    let kl_at = |w: f32, name: &str| {
+        let output = dir.path().join(name);
+        let mut config = DistillConfig::new(1, &output);
+        config.teacher_cfg = w;
+        config.run.checkpoint_every = 0;
+        let mut distiller = Distiller::new(&teacher, config).unwrap();
+        let losses = distiller.step(&pair.scan, &pair.ground_truth).unwrap();
+        (losses.kl, CompletionModel::load(&output).unwrap())
+    };
+    let (unguided, plain) = kl_at(1.0, "plain.safetensors");
+    let (guided, student) = kl_at(3.0, "guided.safetensors");
+    // Identical networks: the only KL of the unguided run comes from the auxiliary model's
+    // one step, the guided run adds (W − 1)(ε_c − ε_u).
+    assert!(
+        guided > 10.0 * unguided.max(1e-12),
+        "{guided} vs {unguided}"
+    );
+    assert_eq!(plain.sidecar().teacher_cfg, Some(1.0));
+    assert_eq!(student.sidecar().teacher_cfg, Some(3.0));
+    let defaults = |m: &CompletionModel| {
+        m.sample_options(None, None, 0, crate::model::Solver::default())
+            .unwrap()
+            .cfg_weight
+    };
+    assert_eq!(defaults(&plain), 2.0);
+    assert_eq!(defaults(&student), 1.0);
+    assert_eq!(defaults(&CompletionModel::load(&teacher).unwrap()), 4.0);
+}
+
+/// `--guided-regression` from a student: the student's conditional prediction moves towards
+/// the frozen model's guided one (the loss falls on a fixed example), and the result is a
+/// student that records W.
+#[test]
+fn guided_regression_turns_a_guided_student_into_a_guidance_free_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let teacher = tiny_teacher(dir.path());
+    // A student to start from: one plain distillation iteration.
+    let first = dir.path().join("first.safetensors");
+    let mut config = DistillConfig::new(1, &first);
+    config.run.checkpoint_every = 0;
+    let pair = &pairs()[0];
+    Distiller::new(&teacher, config)
+        .unwrap()
+        .step(&pair.scan, &pair.ground_truth)
+        .unwrap();
+    // Plain distillation refuses a student as the frozen model; guidance regression takes it.
+    let plain = DistillConfig::new(1, dir.path().join("x.safetensors"));
+    assert!(Distiller::new(&first, plain).is_err());
+    let output = dir.path().join("free.safetensors");
+    let mut config = DistillConfig::new(12, &output);
+    config.guided_regression = true;
+    config.teacher_cfg = 2.0;
+    config.student_init = Some(first.clone());
+    config.run.learning_rate = 3e-2;
+    config.run.checkpoint_every = 0;
+    let mut distiller = Distiller::new(&first, config).unwrap();
+    let mut losses = Vec::new();
+    for _ in 0..12 {
+        let row = distiller.step(&pair.scan, &pair.ground_truth).unwrap();
+        assert_eq!(row.guidance, Some(row.total_student));
+        assert!(row.total_student.is_finite());
+        losses.push(row.total_student);
+    }
+    let start: f64 = losses[..4].iter().sum();
+    let end: f64 = losses[8..].iter().sum();
+    assert!(end < start, "guidance loss did not fall: {losses:?}");
+    let free = CompletionModel::load(&output).unwrap();
+    assert_eq!(free.role(), ModelRole::Student);
+    assert_eq!(free.sidecar().teacher_cfg, Some(2.0));
 }

@@ -270,6 +270,40 @@ fn conv_tile<const FMA: bool>(c: &Conv<'_>, first: usize, out: &mut [f32]) {
     }
 }
 
+/// One tap's share of an output row's channels `d0..d0 + B`: `x_row · w_k[:, d0..d0 + B]`,
+/// even input channels into `even`, odd ones into `odd` (two independent chains of
+/// multiply-adds; one chain waits on the latency of every add).
+#[inline(always)]
+fn add_tap<const B: usize, const FMA: bool>(
+    even: &mut [f32; B],
+    odd: &mut [f32; B],
+    x_row: &[f32],
+    w_k: &[f32],
+    cout: usize,
+    d0: usize,
+) {
+    let step = |acc: &mut [f32; B], xv: f32, ch: usize| {
+        let w: &[f32; B] = w_k[ch * cout + d0..ch * cout + d0 + B]
+            .try_into()
+            .unwrap_or_else(|_| unreachable!("a block of B channels"));
+        for d in 0..B {
+            acc[d] = if FMA {
+                xv.mul_add(w[d], acc[d])
+            } else {
+                acc[d] + xv * w[d]
+            };
+        }
+    };
+    let cin = x_row.len();
+    for p in 0..cin / 2 {
+        step(even, x_row[2 * p], 2 * p);
+        step(odd, x_row[2 * p + 1], 2 * p + 1);
+    }
+    if cin % 2 == 1 {
+        step(even, x_row[cin - 1], cin - 1);
+    }
+}
+
 /// Output channels `d0..d0 + B` of every row of the tile, in the order that suits the tile's
 /// density: row by row where voxels have few neighbours (the fine levels of a noisy scene,
 /// where a row's few taps hit weights already in L1), tap by tap where they have many (the
@@ -306,18 +340,6 @@ fn channel_block_by_row<const B: usize, const FMA: bool>(
     d0: usize,
 ) {
     let (cin, cout, taps) = (c.cin, c.cout, c.taps);
-    let step = |acc: &mut [f32; B], xv: f32, w: &[f32]| {
-        let w: &[f32; B] = w
-            .try_into()
-            .unwrap_or_else(|_| unreachable!("a block of B channels"));
-        for d in 0..B {
-            acc[d] = if FMA {
-                xv.mul_add(w[d], acc[d])
-            } else {
-                acc[d] + xv * w[d]
-            };
-        }
-    };
     for (local, out_row) in out.chunks_exact_mut(cout).enumerate() {
         let j = first + local;
         let mut even = [0.0f32; B];
@@ -327,18 +349,15 @@ fn channel_block_by_row<const B: usize, const FMA: bool>(
                 continue;
             }
             let i = i as usize;
-            let x_row = &c.x[i * cin..(i + 1) * cin];
             let w_k = &c.weight[k * cin * cout..(k + 1) * cin * cout];
-            let pairs = cin / 2;
-            for p in 0..pairs {
-                let (a, b) = (2 * p, 2 * p + 1);
-                step(&mut even, x_row[a], &w_k[a * cout + d0..a * cout + d0 + B]);
-                step(&mut odd, x_row[b], &w_k[b * cout + d0..b * cout + d0 + B]);
-            }
-            if cin % 2 == 1 {
-                let a = cin - 1;
-                step(&mut even, x_row[a], &w_k[a * cout + d0..a * cout + d0 + B]);
-            }
+            add_tap::<B, FMA>(
+                &mut even,
+                &mut odd,
+                &c.x[i * cin..(i + 1) * cin],
+                w_k,
+                cout,
+                d0,
+            );
         }
         for d in 0..B {
             out_row[d0 + d] = even[d] + odd[d];
@@ -361,18 +380,6 @@ fn channel_block_by_tap<const B: usize, const FMA: bool>(
 ) {
     let (cin, cout, taps) = (c.cin, c.cout, c.taps);
     let rows = out.len() / cout;
-    let step = |acc: &mut [f32; B], xv: f32, w: &[f32]| {
-        let w: &[f32; B] = w
-            .try_into()
-            .unwrap_or_else(|_| unreachable!("a block of B channels"));
-        for d in 0..B {
-            acc[d] = if FMA {
-                xv.mul_add(w[d], acc[d])
-            } else {
-                acc[d] + xv * w[d]
-            };
-        }
-    };
     for k in 0..taps {
         let w_k = &c.weight[k * cin * cout..(k + 1) * cin * cout];
         for local in 0..rows {
@@ -387,15 +394,7 @@ fn channel_block_by_tap<const B: usize, const FMA: bool>(
                 .try_into()
                 .unwrap_or_else(|_| unreachable!("a block of B channels"));
             let mut odd = [0.0f32; B];
-            for p in 0..cin / 2 {
-                let (a, b) = (2 * p, 2 * p + 1);
-                step(&mut even, x_row[a], &w_k[a * cout + d0..a * cout + d0 + B]);
-                step(&mut odd, x_row[b], &w_k[b * cout + d0..b * cout + d0 + B]);
-            }
-            if cin % 2 == 1 {
-                let a = cin - 1;
-                step(&mut even, x_row[a], &w_k[a * cout + d0..a * cout + d0 + B]);
-            }
+            add_tap::<B, FMA>(&mut even, &mut odd, x_row, w_k, cout, d0);
             for d in 0..B {
                 target[d] = even[d] + odd[d];
             }

@@ -77,6 +77,20 @@ pub fn gradient_surrogate(x: Tensor<2>, gradient: Tensor<2>) -> Tensor<1> {
     (x - target).square().sum() * 0.5
 }
 
+/// A student (to start from or to resume) must have the teacher's configuration.
+fn same_configuration(path: &Path, student: &ModelConfig, teacher: &ModelConfig) -> Result<()> {
+    if student == teacher {
+        return Ok(());
+    }
+    Err(Error::format(
+        path,
+        format!(
+            "student has a different configuration from the teacher (preset {:?} vs {:?})",
+            student.preset, teacher.preset
+        ),
+    ))
+}
+
 fn points_from_values(values: &[f32]) -> Vec<Point> {
     values.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
 }
@@ -180,15 +194,7 @@ impl Distiller {
             None => {
                 let start = config.student_init.as_deref().unwrap_or(teacher);
                 let (student, sidecar) = checkpoint::load(start, &training)?;
-                if sidecar.config != model {
-                    return Err(Error::format(
-                        start,
-                        format!(
-                            "student has a different configuration from the teacher (preset {:?} vs {:?})",
-                            sidecar.config.preset, model.preset
-                        ),
-                    ));
-                }
+                same_configuration(start, &sidecar.config, &model)?;
                 let (auxiliary, _) = checkpoint::load(teacher, &training)?;
                 (student, auxiliary, 0, 0.0)
             }
@@ -200,15 +206,7 @@ impl Distiller {
                         "not a student checkpoint: cannot resume distillation from it",
                     ));
                 }
-                if sidecar.config != model {
-                    return Err(Error::format(
-                        path,
-                        format!(
-                            "student has a different configuration from the teacher (preset {:?} vs {:?})",
-                            sidecar.config.preset, model.preset
-                        ),
-                    ));
-                }
+                same_configuration(path, &sidecar.config, &model)?;
                 let state = read_state(path)?;
                 let auxiliary_file = path.with_file_name(&state.auxiliary);
                 let bytes = crate::input::read(

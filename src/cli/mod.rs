@@ -107,44 +107,38 @@ pub mod numbers {
         parse(s)
     }
 
-    /// A finite number above 0.
-    pub fn positive(s: &str) -> Result<f32, String> {
-        let v: f32 = parse(s)?;
-        if v > 0.0 {
+    /// A finite number for which `ok` holds, else "`s` must be `what`".
+    fn checked<T: std::str::FromStr + Copy + Into<f64>>(
+        s: &str,
+        ok: impl Fn(T) -> bool,
+        what: &str,
+    ) -> Result<T, String> {
+        let v: T = parse(s)?;
+        if ok(v) {
             Ok(v)
         } else {
-            Err(format!("{s} must be above 0"))
+            Err(format!("{s} must be {what}"))
         }
+    }
+
+    /// A finite number above 0.
+    pub fn positive(s: &str) -> Result<f32, String> {
+        checked(s, |v: f32| v > 0.0, "above 0")
     }
 
     /// A finite number of at least 0.
     pub fn non_negative(s: &str) -> Result<f32, String> {
-        let v: f32 = parse(s)?;
-        if v >= 0.0 {
-            Ok(v)
-        } else {
-            Err(format!("{s} must be at least 0"))
-        }
+        checked(s, |v: f32| v >= 0.0, "at least 0")
     }
 
     /// A fraction in (0, 1].
     pub fn fraction(s: &str) -> Result<f32, String> {
-        let v: f32 = parse(s)?;
-        if v > 0.0 && v <= 1.0 {
-            Ok(v)
-        } else {
-            Err(format!("{s} must be above 0 and at most 1"))
-        }
+        checked(s, |v: f32| v > 0.0 && v <= 1.0, "above 0 and at most 1")
     }
 
     /// A finite `f64` above 0 (learning rates).
     pub fn positive_f64(s: &str) -> Result<f64, String> {
-        let v: f64 = parse(s)?;
-        if v > 0.0 {
-            Ok(v)
-        } else {
-            Err(format!("{s} must be above 0"))
-        }
+        checked(s, |v: f64| v > 0.0, "above 0")
     }
 
     /// A lattice spacing in metres: at least 1 cm, so that a typo cannot ask for billions of

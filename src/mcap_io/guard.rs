@@ -85,22 +85,22 @@ impl Walk<'_> {
         Ok(self)
     }
 
-    fn u32(&mut self) -> Result<u64, String> {
+    /// The next `N` bytes of a length field.
+    fn bytes<const N: usize>(&mut self) -> Result<[u8; N], String> {
         let bytes = self
             .body
-            .get(self.at..self.at + 4)
+            .get(self.at..self.at + N)
             .ok_or("a length cut short")?;
-        self.at += 4;
-        Ok(u32::from_le_bytes(bytes.try_into().unwrap_or([0; 4])) as u64)
+        self.at += N;
+        Ok(bytes.try_into().unwrap_or([0; N]))
+    }
+
+    fn u32(&mut self) -> Result<u64, String> {
+        Ok(u32::from_le_bytes(self.bytes()?) as u64)
     }
 
     fn u64(&mut self) -> Result<u64, String> {
-        let bytes = self
-            .body
-            .get(self.at..self.at + 8)
-            .ok_or("a length cut short")?;
-        self.at += 8;
-        Ok(u64::from_le_bytes(bytes.try_into().unwrap_or([0; 8])))
+        Ok(u64::from_le_bytes(self.bytes()?))
     }
 
     /// A `u32`-prefixed string (or byte array).

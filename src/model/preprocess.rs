@@ -71,18 +71,15 @@ pub fn farthest_point_sample(points: &[Point], count: usize, rng: &mut ChaCha8Rn
         .map(|b| Block::new(b * BLOCK, ((b + 1) * BLOCK).min(n), &xs, &ys, &zs))
         .collect();
     let mut chosen = Vec::with_capacity(count);
-    let mut touched: Vec<usize> = Vec::with_capacity(blocks.len());
+    let mut lowers = vec![false; blocks.len()];
     for _ in 0..count {
         chosen.push(points[current]);
         let c = points[current];
-        touched.clear();
-        touched.extend(
-            (0..blocks.len()).filter(|&b| box_distance_bits(&blocks[b], c) < blocks[b].farthest),
-        );
-        let work: usize = touched
-            .iter()
-            .map(|&b| blocks[b].end - blocks[b].start)
-            .sum();
+        let mut work = 0;
+        for (block, lower) in blocks.iter().zip(&mut lowers) {
+            *lower = box_distance_bits(block, c) < block.farthest;
+            work += if *lower { block.end - block.start } else { 0 };
+        }
         let lower = |block: &mut Block, near: &mut [u32]| {
             let r = block.start..block.end;
             block.lower(
@@ -96,20 +93,19 @@ pub fn farthest_point_sample(points: &[Point], count: usize, rng: &mut ChaCha8Rn
         };
         // Early samples lower most blocks: split those over the threads; later ones lower a
         // few, where handing work to another thread costs more than doing it.
+        let to_lower = blocks
+            .iter_mut()
+            .zip(nearest.chunks_mut(BLOCK))
+            .zip(&lowers)
+            .filter(|(_, lower)| **lower)
+            .map(|(pair, _)| pair);
         if work >= PARALLEL_POINTS {
-            blocks
-                .par_iter_mut()
-                .zip(nearest.par_chunks_mut(BLOCK))
-                .for_each(|(block, near)| {
-                    if box_distance_bits(block, c) < block.farthest {
-                        lower(block, near);
-                    }
-                });
+            to_lower
+                .collect::<Vec<_>>()
+                .into_par_iter()
+                .for_each(|(block, near)| lower(block, near));
         } else {
-            for &b in &touched {
-                let block = &mut blocks[b];
-                lower(block, &mut nearest[block.start..block.end]);
-            }
+            to_lower.for_each(|(block, near)| lower(block, near));
         }
         let best = blocks
             .iter()

@@ -114,7 +114,17 @@ pub fn matmul(x: &Rows, w: &[f32], cout: usize) -> Rows {
         let block = x.len().div_ceil(2 * rayon::current_num_threads()).max(TILE);
         out.par_chunks_mut(block * cout)
             .zip(x.values.par_chunks(block * cin))
-            .for_each(|(dst, lhs)| matmul_into(dst, lhs, w, lhs.len() / cin, cin, cout, false));
+            .for_each(|(dst, lhs)| {
+                let rows = lhs.len() / cin;
+                matmul_into(
+                    dst,
+                    lhs,
+                    w,
+                    [rows, cin, cout],
+                    false,
+                    gemm::Parallelism::None,
+                )
+            });
     }
     Rows::new(out, cout)
 }
@@ -270,40 +280,6 @@ fn conv_tile<const FMA: bool>(c: &Conv<'_>, first: usize, out: &mut [f32]) {
     }
 }
 
-/// One tap's share of an output row's channels `d0..d0 + B`: `x_row · w_k[:, d0..d0 + B]`,
-/// even input channels into `even`, odd ones into `odd` (two independent chains of
-/// multiply-adds; one chain waits on the latency of every add).
-#[inline(always)]
-fn add_tap<const B: usize, const FMA: bool>(
-    even: &mut [f32; B],
-    odd: &mut [f32; B],
-    x_row: &[f32],
-    w_k: &[f32],
-    cout: usize,
-    d0: usize,
-) {
-    let step = |acc: &mut [f32; B], xv: f32, ch: usize| {
-        let w: &[f32; B] = w_k[ch * cout + d0..ch * cout + d0 + B]
-            .try_into()
-            .unwrap_or_else(|_| unreachable!("a block of B channels"));
-        for d in 0..B {
-            acc[d] = if FMA {
-                xv.mul_add(w[d], acc[d])
-            } else {
-                acc[d] + xv * w[d]
-            };
-        }
-    };
-    let cin = x_row.len();
-    for p in 0..cin / 2 {
-        step(even, x_row[2 * p], 2 * p);
-        step(odd, x_row[2 * p + 1], 2 * p + 1);
-    }
-    if cin % 2 == 1 {
-        step(even, x_row[cin - 1], cin - 1);
-    }
-}
-
 /// Output channels `d0..d0 + B` of every row of the tile, in the order that suits the tile's
 /// density: row by row where voxels have few neighbours (the fine levels of a noisy scene,
 /// where a row's few taps hit weights already in L1), tap by tap where they have many (the
@@ -340,6 +316,18 @@ fn channel_block_by_row<const B: usize, const FMA: bool>(
     d0: usize,
 ) {
     let (cin, cout, taps) = (c.cin, c.cout, c.taps);
+    let step = |acc: &mut [f32; B], xv: f32, w: &[f32]| {
+        let w: &[f32; B] = w
+            .try_into()
+            .unwrap_or_else(|_| unreachable!("a block of B channels"));
+        for d in 0..B {
+            acc[d] = if FMA {
+                xv.mul_add(w[d], acc[d])
+            } else {
+                acc[d] + xv * w[d]
+            };
+        }
+    };
     for (local, out_row) in out.chunks_exact_mut(cout).enumerate() {
         let j = first + local;
         let mut even = [0.0f32; B];
@@ -349,15 +337,18 @@ fn channel_block_by_row<const B: usize, const FMA: bool>(
                 continue;
             }
             let i = i as usize;
+            let x_row = &c.x[i * cin..(i + 1) * cin];
             let w_k = &c.weight[k * cin * cout..(k + 1) * cin * cout];
-            add_tap::<B, FMA>(
-                &mut even,
-                &mut odd,
-                &c.x[i * cin..(i + 1) * cin],
-                w_k,
-                cout,
-                d0,
-            );
+            let pairs = cin / 2;
+            for p in 0..pairs {
+                let (a, b) = (2 * p, 2 * p + 1);
+                step(&mut even, x_row[a], &w_k[a * cout + d0..a * cout + d0 + B]);
+                step(&mut odd, x_row[b], &w_k[b * cout + d0..b * cout + d0 + B]);
+            }
+            if cin % 2 == 1 {
+                let a = cin - 1;
+                step(&mut even, x_row[a], &w_k[a * cout + d0..a * cout + d0 + B]);
+            }
         }
         for d in 0..B {
             out_row[d0 + d] = even[d] + odd[d];
@@ -380,6 +371,18 @@ fn channel_block_by_tap<const B: usize, const FMA: bool>(
 ) {
     let (cin, cout, taps) = (c.cin, c.cout, c.taps);
     let rows = out.len() / cout;
+    let step = |acc: &mut [f32; B], xv: f32, w: &[f32]| {
+        let w: &[f32; B] = w
+            .try_into()
+            .unwrap_or_else(|_| unreachable!("a block of B channels"));
+        for d in 0..B {
+            acc[d] = if FMA {
+                xv.mul_add(w[d], acc[d])
+            } else {
+                acc[d] + xv * w[d]
+            };
+        }
+    };
     for k in 0..taps {
         let w_k = &c.weight[k * cin * cout..(k + 1) * cin * cout];
         for local in 0..rows {
@@ -394,7 +397,15 @@ fn channel_block_by_tap<const B: usize, const FMA: bool>(
                 .try_into()
                 .unwrap_or_else(|_| unreachable!("a block of B channels"));
             let mut odd = [0.0f32; B];
-            add_tap::<B, FMA>(&mut even, &mut odd, x_row, w_k, cout, d0);
+            for p in 0..cin / 2 {
+                let (a, b) = (2 * p, 2 * p + 1);
+                step(&mut even, x_row[a], &w_k[a * cout + d0..a * cout + d0 + B]);
+                step(&mut odd, x_row[b], &w_k[b * cout + d0..b * cout + d0 + B]);
+            }
+            if cin % 2 == 1 {
+                let a = cin - 1;
+                step(&mut even, x_row[a], &w_k[a * cout + d0..a * cout + d0 + B]);
+            }
             for d in 0..B {
                 target[d] = even[d] + odd[d];
             }
@@ -402,52 +413,35 @@ fn channel_block_by_tap<const B: usize, const FMA: bool>(
     }
 }
 
-/// GFLOP/s of one `n`×`n`×`n` SGEMM through the same `gemm` crate on every thread: the
+/// Seconds of one `n`×`n`×`n` SGEMM through the same `gemm` crate on every thread: the
 /// ceiling `bench model` sets the convolution against, measured in the same run.
 pub fn sgemm_seconds(n: usize) -> f64 {
     let a: Vec<f32> = (0..n * n).map(|i| (i % 7) as f32 * 0.1).collect();
     let b: Vec<f32> = (0..n * n).map(|i| (i % 5) as f32 * 0.1).collect();
     let mut c = vec![0.0f32; n * n];
     let start = std::time::Instant::now();
-    // SAFETY: the three buffers hold n×n row-major elements each, as the strides address.
-    unsafe {
-        gemm::gemm(
-            n,
-            n,
-            n,
-            c.as_mut_ptr(),
-            1,
-            n as isize,
-            false,
-            a.as_ptr(),
-            1,
-            n as isize,
-            b.as_ptr(),
-            1,
-            n as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::Rayon(0),
-        );
-    }
+    matmul_into(
+        &mut c,
+        &a,
+        &b,
+        [n, n, n],
+        false,
+        gemm::Parallelism::Rayon(0),
+    );
     let seconds = start.elapsed().as_secs_f64();
     std::hint::black_box(c);
     seconds
 }
 
-/// `dst[m, n] (+)= lhs[m, k] · rhs[k, n]`, all row-major and contiguous, single-threaded (the
-/// tiles are the parallelism).
+/// `dst[m, n] (+)= lhs[m, k] · rhs[k, n]` for `[m, k, n]`, all row-major and contiguous;
+/// `Parallelism::None` inside already parallel tiles.
 fn matmul_into(
     dst: &mut [f32],
     lhs: &[f32],
     rhs: &[f32],
-    m: usize,
-    k: usize,
-    n: usize,
+    [m, k, n]: [usize; 3],
     accumulate: bool,
+    parallelism: gemm::Parallelism,
 ) {
     assert!(dst.len() >= m * n && lhs.len() >= m * k && rhs.len() >= k * n);
     // SAFETY: the three slices hold at least the m×n, m×k and k×n row-major elements the
@@ -472,7 +466,7 @@ fn matmul_into(
             false,
             false,
             false,
-            gemm::Parallelism::None,
+            parallelism,
         );
     }
 }

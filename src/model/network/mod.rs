@@ -3,11 +3,11 @@
 //! | file | what it holds |
 //! | --- | --- |
 //! | `voxels.rs` | voxel sets, the 27-offset kernel maps, downsampling tables |
-//! | `sparse_conv.rs` | the layers: sparse convolution, dense, norm, conv / resample / residual blocks |
+//! | `sparse_conv/` | the layers: sparse convolution, dense, norm, conv / resample / residual blocks |
 //! | `cpu.rs` | the sparse convolution's inference kernel: tiled gather → GEMM → add |
 //! | `hierarchy.rs` | [`SparseHierarchy`]: every stride's voxels and kernel maps for one cloud |
 //! | `condition.rs` | the condition encoder on the scan and the nearest-voxel lookup ([`Condition`]) |
-//! | `unet.rs` | the sparse UNet ([`SparseEncoder`], [`UpStage`]), timestep modulation, [`Denoiser`], [`DiffusionNetwork`] |
+//! | `unet/` | the sparse UNet ([`SparseEncoder`], [`UpStage`]), timestep modulation, [`Denoiser`], [`DiffusionNetwork`] |
 //!
 //! The refiner (`model::refine`) is built from the same encoder and blocks.
 

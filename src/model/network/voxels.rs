@@ -153,11 +153,11 @@ pub fn submanifold_table(voxels: &VoxelSet) -> Vec<u32> {
 
 /// Stride-2, k=2 table from a fine level to its coarse level, `[coarse * 8]`: entry
 /// `p * 8 + slot` is the fine voxel in that child slot of parent `p`, or `fine` (a zero row).
-pub fn downsample_table(parent_of: &[usize], slots: &[usize], coarse: usize) -> Vec<usize> {
-    let fine = parent_of.len();
+pub fn downsample_table(parent_of: &[usize], slots: &[usize], coarse: usize) -> Vec<u32> {
+    let fine = parent_of.len() as u32;
     let mut table = vec![fine; coarse * 8];
     for (f, (&parent, &slot)) in parent_of.iter().zip(slots).enumerate() {
-        table[parent * 8 + slot] = f;
+        table[parent * 8 + slot] = f as u32;
     }
     table
 }
@@ -189,10 +189,10 @@ pub struct KernelMap {
     /// inference kernel ([`gathered_conv`](super::cpu::gathered_conv)).
     pub neighbours: Arc<Vec<u32>>,
     /// Down maps: `[inputs]` rows `parent * 8 + slot`, which the transposed (up) convolution
-    /// reads.
-    pub child_rows: Option<Tensor<1, Int>>,
-    /// Down maps: `child_rows` on the CPU.
+    /// reads; `None` for a submanifold map.
     child_slots: Option<Arc<[u32]>>,
+    /// Down maps, burn path: `child_slots` as an index tensor.
+    child_rows: OnceLock<Tensor<1, Int>>,
     /// Down maps, inference: the transposed table, `[inputs * 8]` with the parent row in each
     /// fine voxel's child slot and `outputs` (missing) in the other seven.
     transposed: OnceLock<Arc<[u32]>>,
@@ -201,11 +201,6 @@ pub struct KernelMap {
     pairs: OnceLock<Arc<Vec<OffsetPairs>>>,
     /// Down maps, burn path: the neighbour table as an index tensor.
     table: OnceLock<Tensor<1, Int>>,
-}
-
-/// A neighbour table as the inference kernel reads it.
-fn compact(table: &[usize]) -> Vec<u32> {
-    table.iter().map(|&i| i as u32).collect()
 }
 
 /// An index tensor on `device`.
@@ -224,8 +219,8 @@ impl KernelMap {
             outputs: n,
             offsets: 27,
             neighbours: Arc::new(submanifold_table(voxels)),
-            child_rows: None,
             child_slots: None,
+            child_rows: OnceLock::new(),
             transposed: OnceLock::new(),
             device: device.clone(),
             pairs: OnceLock::new(),
@@ -240,18 +235,18 @@ impl KernelMap {
         coarse: usize,
         device: &Device,
     ) -> Self {
-        let child_rows: Vec<usize> = parent_of
+        let child_slots: Arc<[u32]> = parent_of
             .iter()
             .zip(slots)
-            .map(|(&p, &s)| p * 8 + s)
+            .map(|(&p, &s)| (p * 8 + s) as u32)
             .collect();
         Self {
             inputs: parent_of.len(),
             outputs: coarse,
             offsets: 8,
-            neighbours: Arc::new(compact(&downsample_table(parent_of, slots, coarse))),
-            child_rows: Some(index_tensor(&child_rows, device)),
-            child_slots: Some(compact(&child_rows).into()),
+            neighbours: Arc::new(downsample_table(parent_of, slots, coarse)),
+            child_slots: Some(child_slots),
+            child_rows: OnceLock::new(),
             transposed: OnceLock::new(),
             device: device.clone(),
             pairs: OnceLock::new(),
@@ -261,7 +256,22 @@ impl KernelMap {
 
     /// Whether this is a down map (8 child slots per output) rather than a submanifold one.
     pub fn is_down(&self) -> bool {
-        self.child_rows.is_some()
+        self.child_slots.is_some()
+    }
+
+    /// Down maps: the rows `parent * 8 + slot` of every fine voxel as an index tensor (burn
+    /// path of the transposed convolution).
+    pub fn child_rows(&self) -> &Tensor<1, Int> {
+        self.child_rows.get_or_init(|| {
+            let rows: Vec<usize> = self
+                .child_slots
+                .as_deref()
+                .unwrap_or_else(|| unreachable!("transposed convolution needs a down map"))
+                .iter()
+                .map(|&r| r as usize)
+                .collect();
+            index_tensor(&rows, &self.device)
+        })
     }
 
     /// Down maps: the table of the transposed (up) convolution for the inference kernel, which
@@ -372,6 +382,7 @@ pub(crate) mod tests {
         let table = downsample_table(&parent_of, &slots, coarse.len());
         let mut seen = vec![false; voxels.len()];
         for (entry, &fine) in table.iter().enumerate() {
+            let fine = fine as usize;
             if fine == voxels.len() {
                 continue;
             }

@@ -8,6 +8,9 @@
 # trade time for quality.
 set -euo pipefail
 cd "$(dirname "$0")"
+# plotters draws plot text through fontconfig: needed to build (pkg-config, the -dev package)
+# and to run (a font).
+bash scripts/debian-packages.sh pkg-config libfontconfig1-dev fonts-dejavu-core
 cargo build --release --quiet
 B=target/release/lidar-mcap
 STEPS=${STEPS:-8}

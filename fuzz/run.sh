@@ -12,7 +12,7 @@ set -euo pipefail
 seconds=${1:-20}
 here=$(cd "$(dirname "$0")" && pwd)
 root=$(cd "$here/.." && pwd)
-targets=${TARGETS:-"mcap_stream mcap_summary point_cloud frame_transform kitti_binary kitti_text model_loader"}
+targets=${TARGETS:-"mcap_stream mcap_summary point_cloud frame_transform point_cloud2 tf_message kitti_binary kitti_text model_loader"}
 cd "$here"
 
 # Seeds: a small simulated drive run through ingest and map, its messages, the fixtures' files,
@@ -45,6 +45,28 @@ with open(src, "rb") as f:
             seen[channel.topic] = seen.get(channel.topic, 0) + 1
             with open(os.path.join(corpus, target, f"{channel.topic.strip('/').replace('/', '_')}-{seen[channel.topic]}"), "wb") as out:
                 out.write(message.data)
+EOF
+  # ROS 2 seeds, serialized by rosbags (an independent CDR writer), in both byte orders.
+  "$python" - "$here/corpus" <<'EOF' || true
+import os, sys
+import numpy as np
+from rosbags.typesys import Stores, get_typestore
+corpus = sys.argv[1]
+ts = get_typestore(Stores.ROS2_HUMBLE)
+T = ts.types
+header = lambda frame: T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=5, nanosec=7), frame_id=frame)
+fields = [T["sensor_msgs/msg/PointField"](name=n, offset=4 * i, datatype=7, count=1) for i, n in enumerate(["x", "y", "z", "intensity"])]
+cloud = T["sensor_msgs/msg/PointCloud2"](header=header("velodyne"), height=1, width=3, fields=fields, is_bigendian=False,
+                                         point_step=16, row_step=48, data=np.arange(48, dtype=np.uint8), is_dense=False)
+tf = T["tf2_msgs/msg/TFMessage"](transforms=[T["geometry_msgs/msg/TransformStamped"](
+    header=header("map"), child_frame_id="base_link", transform=T["geometry_msgs/msg/Transform"](
+        translation=T["geometry_msgs/msg/Vector3"](x=1.0, y=2.0, z=0.5),
+        rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)))])
+for target, msg in [("point_cloud2", cloud), ("tf_message", tf)]:
+    if os.path.isdir(os.path.join(corpus, target)):
+        for little in (True, False):
+            with open(os.path.join(corpus, target, f"seed-{'le' if little else 'be'}"), "wb") as out:
+                out.write(bytes(ts.serialize_cdr(msg, msg.__msgtype__, little_endian=little)))
 EOF
 fi
 sk="$root/fixtures/semantickitti-sim/sequences/00"

@@ -16,11 +16,13 @@ use crate::model::{CompletionModel, RefinerModel};
 pub type Target = fn(&[u8]);
 
 /// Every target, by name (the names of the `fuzz/` binaries).
-pub const TARGETS: [(&str, Target); 7] = [
+pub const TARGETS: [(&str, Target); 9] = [
     ("mcap_stream", mcap_stream),
     ("mcap_summary", mcap_summary),
     ("point_cloud", point_cloud),
     ("frame_transform", frame_transform),
+    ("point_cloud2", point_cloud2),
+    ("tf_message", tf_message),
     ("kitti_binary", kitti_binary),
     ("kitti_text", kitti_text),
     ("model_loader", model_loader),
@@ -57,6 +59,28 @@ pub fn point_cloud(data: &[u8]) {
 /// The foxglove.FrameTransform decoder.
 pub fn frame_transform(data: &[u8]) {
     let _ = crate::mcap_io::transform::decode_transform(data, "fuzz");
+}
+
+/// The ROS 2 `sensor_msgs/msg/PointCloud2` (CDR) decoder.
+pub fn point_cloud2(data: &[u8]) {
+    let _ = crate::mcap_io::ros2::decode_point_cloud2(data, "fuzz");
+}
+
+/// The ROS 2 `tf2_msgs/msg/TFMessage` (CDR) decoder, and the tf2 tree built from its
+/// transforms and queried from every frame it names.
+pub fn tf_message(data: &[u8]) {
+    let Ok(transforms) = crate::mcap_io::ros2::decode_tf_message(data, "fuzz") else {
+        return;
+    };
+    let mut tree = crate::mcap_io::ros2::TfTree::default();
+    for (i, tf) in transforms.iter().enumerate() {
+        let _ = tree.insert(tf.clone(), i % 2 == 0, "fuzz");
+    }
+    tree.sort();
+    for tf in &transforms {
+        let _ = tree.world_frame(None, &tf.child);
+        let _ = tree.lookup(&tf.parent, &tf.child, tf.timestamp_nanos.wrapping_add(1));
+    }
 }
 
 /// The KITTI `.bin` scan and `.label` decoders.

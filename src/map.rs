@@ -192,11 +192,17 @@ impl GroundTruthMap {
         } else {
             config.min_scans_per_voxel.max(1)
         };
+        self.freeze_where(config, |_, scans| scans >= min_scans)
+    }
+
+    /// [`Self::freeze`] keeping the voxels for which `keep(first point, scans that put a point
+    /// in it)` holds, instead of the `min_scans_per_voxel` rule.
+    pub fn freeze_where(self, config: &MapConfig, keep: impl Fn(Point, u32) -> bool) -> FrozenMap {
         let sums = self.sums;
         let mut entries: Vec<(VoxelKey, Voxel)> = self
             .voxels
             .into_iter()
-            .filter(|(_, v)| v.scans >= min_scans)
+            .filter(|(_, v)| keep(v.first, v.scans))
             .collect();
         entries.sort_unstable_by_key(|(k, _)| *k);
         let mut points = Vec::with_capacity(entries.len());

@@ -52,6 +52,12 @@ pub struct Scan {
     /// float64 array (4, 4): world_from_lidar.
     #[pyo3(get)]
     pose: Py<PyArray2<f64>>,
+    /// The cloud's frame (`velodyne`, or a ROS 2 cloud's `header.frame_id`).
+    #[pyo3(get)]
+    frame_id: String,
+    /// The frame `pose` maps into (`world`, or the fixed frame of a ROS 2 log's tf2 tree).
+    #[pyo3(get)]
+    world_frame: String,
 }
 
 #[pymethods]
@@ -89,6 +95,8 @@ fn to_python(py: Python<'_>, scan: PosedScan) -> PyResult<Scan> {
                 .unbind()
         }),
         pose: pose.into_pyarray(py).unbind(),
+        frame_id: scan.frame_id,
+        world_frame: scan.world_frame,
     })
 }
 
@@ -141,15 +149,20 @@ impl ScanIterator {
     }
 }
 
-/// Iterates over the scans (PointCloud + matching /tf pose) of an MCAP file.
+/// Iterates over the scans of an MCAP file with their poses: foxglove.PointCloud with the
+/// matching /tf transform, or ROS 2 PointCloud2 placed by the tf2 tree from `world_frame`
+/// (default world, then map, then odom).
 #[pyfunction]
-#[pyo3(signature = (path, topic = SCAN_POINTS))]
-fn read_scans(path: PathBuf, topic: &str) -> PyResult<ScanIterator> {
+#[pyo3(signature = (path, topic = SCAN_POINTS, world_frame = None))]
+fn read_scans(path: PathBuf, topic: &str, world_frame: Option<&str>) -> PyResult<ScanIterator> {
+    let pairer = crate::stages::StageInput::open(&path)
+        .and_then(|input| input.scan_pairer(topic, world_frame))
+        .map_err(py_err)?;
     let input = McapInput::open(&path).map_err(py_err)?;
     Ok(ScanIterator {
         reader: Mutex::new(ScanReader {
             input,
-            pairer: ScanPairer::new(topic),
+            pairer,
             done: false,
         }),
     })

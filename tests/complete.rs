@@ -306,8 +306,79 @@ fn bad_inputs_fail_cleanly_without_output() {
     }
     let err = run_err(&["complete", s(&wrong), s(&out)]);
     assert!(
-        err.contains("is not a protobuf foxglove.PointCloud"),
+        err.contains(
+            "is neither a protobuf foxglove.PointCloud nor a CDR sensor_msgs/msg/PointCloud2"
+        ),
         "{err}"
     );
     assert_only(&out_dir, &[]);
+}
+
+#[test]
+fn accumulate_puts_every_completion_into_one_world_voxel_map() {
+    use std::collections::{HashMap, HashSet};
+
+    use lidar_mcap::mcap_io::decode_cloud;
+    use lidar_mcap::mcap_io::transform::decode_transform;
+
+    let (dir, _, map) = ingested_and_mapped();
+    let out = dir.path().join("acc.mcap");
+    let stderr = run(&[
+        "complete",
+        s(&map),
+        s(&out),
+        "--steps",
+        "1",
+        "--no-refine",
+        "--accumulate",
+        "--map-voxel-size",
+        "0.2",
+    ]);
+    assert!(
+        stderr.status.success(),
+        "{}",
+        String::from_utf8_lossy(&stderr.stderr)
+    );
+    let msgs = messages(&out);
+    // Each completion (sensor frame) moved by its scan's /tf pose, one voxel per 0.2 m cell,
+    // points within the map's 3.5 m ego range left out: computed here from the messages alone.
+    let poses: HashMap<u64, lidar_mcap::geometry::Pose> = msgs
+        .iter()
+        .filter(|m| m.0 == "/tf")
+        .map(|m| {
+            let tf = decode_transform(&m.5, "tf").unwrap();
+            (tf.timestamp_nanos, tf.parent_from_child)
+        })
+        .collect();
+    let mut expected = HashSet::new();
+    let completions: Vec<_> = msgs
+        .iter()
+        .filter(|m| m.0 == "/completion/points")
+        .collect();
+    assert_eq!(completions.len(), 4);
+    for m in &completions {
+        let c = decode_cloud(&m.5, "completion").unwrap();
+        let pose = poses[&c.timestamp_nanos];
+        for p in &c.cloud.points {
+            if lidar_mcap::geometry::norm(*p) <= 3.5 {
+                continue;
+            }
+            expected.insert(lidar_mcap::geometry::voxel_at_point(
+                pose.transform_point(*p),
+                0.2,
+            ));
+        }
+    }
+    let map_msgs: Vec<_> = msgs.iter().filter(|m| m.0 == "/completion/map").collect();
+    assert_eq!(map_msgs.len(), 1, "one message below 2M points");
+    let accumulated = decode_cloud(&map_msgs[0].5, "map").unwrap();
+    assert_eq!(accumulated.frame_id, "world");
+    let got: HashSet<_> = accumulated
+        .cloud
+        .points
+        .iter()
+        .map(|p| lidar_mcap::geometry::voxel_at_point(*p, 0.2))
+        .collect();
+    assert_eq!(got.len(), accumulated.cloud.len(), "one point per voxel");
+    assert_eq!(got, expected);
 }

@@ -65,6 +65,35 @@ fn seeds_for(target: &str, dir: &Path, map: &Path) -> Vec<Vec<u8>> {
                 .map(|m| m.5)
                 .collect()
         }
+        "point_cloud2" => {
+            use lidar_mcap::cloud::Cloud;
+            use lidar_mcap::mcap_io::Coloring;
+            use lidar_mcap::mcap_io::ros2::encode_point_cloud2;
+            let cloud = Cloud {
+                points: vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]],
+                intensity: Some(vec![0.5, 0.25]),
+                labels: Some(vec![40, 10]),
+            };
+            vec![encode_point_cloud2(&cloud, "velodyne", 7, Coloring::Auto).unwrap()]
+        }
+        "tf_message" => {
+            use lidar_mcap::geometry::Pose;
+            use lidar_mcap::mcap_io::ros2::tf::encode_tf_message;
+            use lidar_mcap::mcap_io::transform::DecodedTransform;
+            let edge = |parent: &str, child: &str, stamp| DecodedTransform {
+                parent: parent.into(),
+                child: child.into(),
+                timestamp_nanos: stamp,
+                parent_from_child: Pose::identity(),
+            };
+            vec![
+                encode_tf_message(&[
+                    edge("map", "base_link", 5),
+                    edge("base_link", "velodyne", 5),
+                ])
+                .unwrap(),
+            ]
+        }
         "kitti_binary" => vec![
             read(&sk.join("velodyne/000000.bin")),
             read(&sk.join("labels/000000.label")),

@@ -197,6 +197,90 @@ fn crafted_mcap(path: &Path, points: &[[f32; 3]], translation_x: f64) -> PathBuf
     path.to_path_buf()
 }
 
+/// A ROS 2 log: one PointCloud2 on /points (the CDR bytes `cloud`, in frame `velodyne`) and the
+/// tf2 chain map → base_link → `tf_child` on /tf_static.
+fn crafted_ros2(path: &Path, cloud: &[u8], tf_child: &str) -> PathBuf {
+    use lidar_mcap::geometry::Pose;
+    use lidar_mcap::mcap_io::ros2::{self, tf};
+    use lidar_mcap::mcap_io::transform::DecodedTransform;
+    use lidar_mcap::mcap_io::{McapOptions, McapOutput};
+    let mut out = McapOutput::create(path, &McapOptions::default()).unwrap();
+    let w = out.writer();
+    let tf_schema = w
+        .add_schema(
+            ros2::TF_MESSAGE_SCHEMA,
+            ros2::ROS2MSG,
+            b"geometry_msgs/TransformStamped[] transforms",
+        )
+        .unwrap();
+    let tf_channel = w
+        .add_channel(tf_schema, "/tf_static", ros2::CDR, &Default::default())
+        .unwrap();
+    let cloud_schema = w
+        .add_schema(
+            ros2::POINT_CLOUD2_SCHEMA,
+            ros2::ROS2MSG,
+            ros2::POINT_CLOUD2_DEFINITION.as_bytes(),
+        )
+        .unwrap();
+    let cloud_channel = w
+        .add_channel(cloud_schema, "/points", ros2::CDR, &Default::default())
+        .unwrap();
+    let edge = |parent: &str, child: &str| DecodedTransform {
+        parent: parent.into(),
+        child: child.into(),
+        timestamp_nanos: 1_000_000_000,
+        parent_from_child: Pose::identity(),
+    };
+    let tf =
+        tf::encode_tf_message(&[edge("map", "base_link"), edge("base_link", tf_child)]).unwrap();
+    let header = |channel_id| mcap::records::MessageHeader {
+        channel_id,
+        sequence: 0,
+        log_time: 1_000_000_000,
+        publish_time: 1_000_000_000,
+    };
+    w.write_to_known_channel(&header(tf_channel), &tf).unwrap();
+    w.write_to_known_channel(&header(cloud_channel), cloud)
+        .unwrap();
+    out.finish().unwrap();
+    path.to_path_buf()
+}
+
+/// CDR bytes of a PointCloud2 of `n` points (x, y, z FLOAT32), changed by `edit`.
+fn point_cloud2(
+    n: usize,
+    edit: impl FnOnce(&mut lidar_mcap::mcap_io::ros2::point_cloud2::PointCloud2),
+) -> Vec<u8> {
+    use lidar_mcap::mcap_io::ros2::point_cloud2::{FLOAT32, PointCloud2, PointField};
+    use lidar_mcap::mcap_io::ros2::{Header, Time, to_cdr};
+    let data: Vec<u8> = (0..n * 3)
+        .flat_map(|i| (5.0 + i as f32).to_le_bytes())
+        .collect();
+    let field = |name: &str, offset| PointField {
+        name: name.into(),
+        offset,
+        datatype: FLOAT32,
+        count: 1,
+    };
+    let mut msg = PointCloud2 {
+        header: Header {
+            stamp: Time { sec: 1, nanosec: 0 },
+            frame_id: "velodyne".into(),
+        },
+        height: 1,
+        width: n as u32,
+        fields: vec![field("x", 0), field("y", 4), field("z", 8)],
+        is_bigendian: false,
+        point_step: 12,
+        row_step: 12 * n as u32,
+        data: &data,
+        is_dense: true,
+    };
+    edit(&mut msg);
+    to_cdr(&msg).unwrap()
+}
+
 /// A copy of `from` with the 8-byte length of the record at `offset` set to 2^60.
 fn lying_length(from: &Path, to: &Path, offset: u64) -> PathBuf {
     let mut bytes = std::fs::read(from).unwrap();
@@ -299,6 +383,24 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
     let zeros = write_file(&d.join("zeros.mcap"), &zeros);
     let nan_points = crafted_mcap(&d.join("nan-points.mcap"), &[[f32::NAN, 0.0, 0.0]], 0.0);
     let nan_tf = crafted_mcap(&d.join("nan-tf.mcap"), &[[1.0, 2.0, 0.0]], f64::NAN);
+    let good_cloud = point_cloud2(100, |_| {});
+    let ros2_truncated = crafted_ros2(
+        &d.join("ros2-truncated.mcap"),
+        &good_cloud[..good_cloud.len() / 2],
+        "velodyne",
+    );
+    let ros2_step0 = crafted_ros2(
+        &d.join("ros2-step0.mcap"),
+        &point_cloud2(100, |m| m.point_step = 0),
+        "velodyne",
+    );
+    let ros2_field = crafted_ros2(
+        &d.join("ros2-field.mcap"),
+        &point_cloud2(100, |m| m.fields[2].offset = 10),
+        "velodyne",
+    );
+    let ros2_no_tf = crafted_ros2(&d.join("ros2-no-tf.mcap"), &good_cloud, "camera");
+    let ros2_good = crafted_ros2(&d.join("ros2-good.mcap"), &good_cloud, "velodyne");
     let fifo = mkfifo(&d.join("fifo.mcap"));
     let fifo_bin = mkfifo(&d.join("fifo.bin"));
     let own_map = d.join("own-map.mcap");
@@ -537,6 +639,91 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
             a!["map", &sim, "/dev/full"],
             1,
             &["/dev/full", "not a regular file"],
+        ),
+        // ROS 2 logs
+        case(
+            "map: truncated PointCloud2 CDR",
+            a!["map", s(&ros2_truncated), &o_, "--topic", "/points"],
+            1,
+            &["/points message 0", "CDR"],
+        ),
+        case(
+            "map: PointCloud2 point_step 0",
+            a!["map", s(&ros2_step0), &o_, "--topic", "/points"],
+            1,
+            &["/points message 0", "point_step is 0"],
+        ),
+        case(
+            "map: PointCloud2 field past point_step",
+            a!["map", s(&ros2_field), &o_, "--topic", "/points"],
+            1,
+            &[
+                "/points message 0",
+                "field z",
+                "does not fit in point_step 12",
+            ],
+        ),
+        case(
+            "map: no tf2 transform reaches the cloud's frame",
+            a!["map", s(&ros2_no_tf), &o_, "--topic", "/points"],
+            1,
+            &["/points message 0", "\"velodyne\"", "--world-frame"],
+        ),
+        case(
+            "map: --world-frame not in the tree",
+            a![
+                "map",
+                s(&ros2_good),
+                &o_,
+                "--topic",
+                "/points",
+                "--world-frame",
+                "odom"
+            ],
+            1,
+            &["--world-frame \"odom\"", "map → base_link → velodyne"],
+        ),
+        case(
+            "complete: truncated PointCloud2 CDR",
+            a![
+                "complete",
+                s(&ros2_truncated),
+                &o_,
+                "--topic",
+                "/points",
+                "--steps",
+                "1"
+            ],
+            1,
+            &["/points message 0", "CDR"],
+        ),
+        case(
+            "complete --accumulate: no tf2 transform reaches the cloud's frame",
+            a![
+                "complete",
+                s(&ros2_no_tf),
+                &o_,
+                "--topic",
+                "/points",
+                "--steps",
+                "1",
+                "--accumulate"
+            ],
+            1,
+            &["/points message 0", "\"velodyne\""],
+        ),
+        case(
+            "eval: truncated PointCloud2 CDR",
+            a![
+                "eval",
+                s(&ros2_truncated),
+                "--prediction",
+                "/points",
+                "--ground-truth",
+                "/points2"
+            ],
+            1,
+            &["/points message 0", "CDR"],
         ),
         // complete
         case(

@@ -8,21 +8,11 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 # pkg-config + libfontconfig1-dev + fonts-dejavu-core: plotters renders plot text through
 # fontconfig (build and run time). libusb-1.0-0: open3d, the reference for the metrics
-# cross-checks, imports only with it.
-need=()
-for pkg in pkg-config libfontconfig1-dev fonts-dejavu-core libusb-1.0-0; do
-  dpkg -s "$pkg" > /dev/null 2>&1 || need+=("$pkg")
-done
-if [ ${#need[@]} -gt 0 ]; then
-  if [ "$(id -u)" = 0 ] && command -v apt-get > /dev/null; then
-    echo "tests: installing ${need[*]}" >&2
-    DEBIAN_FRONTEND=noninteractive apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" > /dev/null
-  else
-    echo "tests: missing Debian packages: ${need[*]}; run: sudo apt-get install ${need[*]}" >&2
-    exit 1
-  fi
-fi
+# cross-checks, imports only with it. python3-venv: the test environment on a Debian python.
+pkgs=(pkg-config libfontconfig1-dev fonts-dejavu-core libusb-1.0-0)
+python3 -c 'import ensurepip' 2> /dev/null || pkgs+=(python3-venv)
+command -v npm > /dev/null || pkgs+=(npm)
+bash scripts/debian-packages.sh "${pkgs[@]}"
 cargo test --release
 # The extension module, built into the same target folder (no second dependency build), then
 # placed next to the Python sources exactly where `maturin develop` would put it.
@@ -30,10 +20,20 @@ cargo build --release -p lidar-mcap-python
 cp target/release/lib_native.so python/lidar_mcap/_native.abi3.so
 PY=${PYTHON:-.venv/bin/python}
 if [ ! -x "$PY" ]; then
+  echo "tests: creating .venv (numpy, scipy, open3d, mcap, rosbags, rerun-sdk, ...)" >&2
   python3 -m venv .venv
   .venv/bin/pip install -q --upgrade pip
-  .venv/bin/pip install -q -r tests/python/requirements.txt
   PY=.venv/bin/python
+fi
+# Idempotent, so an older .venv gets what the tests added since (a few seconds when satisfied).
+"$PY" -m pip install -q -r tests/python/requirements.txt
+# The TypeScript readers Foxglove uses (@mcap/core, protobufjs), pinned by package-lock.json.
+if command -v npm > /dev/null; then
+  if [ ! -d tests/node/node_modules/@mcap/core ]; then
+    npm ci --prefix tests/node --no-audit --no-fund --loglevel=error > /dev/null
+  fi
+else
+  echo "tests: npm not found: the @mcap/core reader test will be skipped" >&2
 fi
 export LIDAR_MCAP_BIN="$PWD/target/release/lidar-mcap"
 export PYTHONPATH="$PWD/python${PYTHONPATH:+:$PYTHONPATH}"

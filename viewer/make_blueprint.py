@@ -3,7 +3,10 @@
 
 One 3D view whose target frame is `world` (rerun's MCAP importer attaches each PointCloud to its
 `frame_id`, and /tf places `velodyne` in `world`), showing scans, ground truth, the refined
-completion and map, with the coarse completion (before refinement) listed but hidden: a toggle.
+completion, the map and the completed whole-drive map (`complete --accumulate`), with the
+coarse completion (before refinement) listed but hidden: a toggle.
+A second blueprint, viewer/lidar-mcap-ros2.rbl, is for ROS 2 logs: every entity, target frame
+`map` (REP 105's fixed frame; kitti2mcap and most bags put the clouds below it).
 usage: python viewer/make_blueprint.py   (needs rerun-sdk 0.41)
 """
 import pathlib
@@ -19,7 +22,7 @@ blueprint = rrb.Blueprint(
             name="world",
             origin="/",
             contents=["/velodyne/points", "/ground_truth/points", "/completion/points", "/completion/coarse",
-                      "/map/points", "/tf"],
+                      "/map/points", "/completion/map", "/tf"],
             overrides={"/completion/coarse": rrb.EntityBehavior(visible=False)},
             spatial_information=SpatialInformation(target_frame="world", show_axes=True),
         ),
@@ -35,3 +38,15 @@ blueprint = rrb.Blueprint(
     collapse_panels=True,
 )
 blueprint.save(APPLICATION_ID, str(pathlib.Path(__file__).with_name("lidar-mcap.rbl")))
+
+ros2 = rrb.Blueprint(
+    rrb.Spatial3DView(
+        name="map",
+        origin="/",
+        contents=["/**"],
+        overrides={"/completion/coarse": rrb.EntityBehavior(visible=False)},
+        spatial_information=SpatialInformation(target_frame="map", show_axes=True),
+    ),
+    collapse_panels=True,
+)
+ros2.save(APPLICATION_ID, str(pathlib.Path(__file__).with_name("lidar-mcap-ros2.rbl")))

@@ -21,13 +21,17 @@ class Scan:
     intensity: Optional[npt.NDArray[np.float32]]  # (N,)
     labels: Optional[npt.NDArray[np.uint16]]  # (N,) semantic labels
     pose: npt.NDArray[np.float64]  # (4, 4) world_from_lidar
+    frame_id: str  # the cloud's frame
+    world_frame: str  # the frame pose maps into
 
 class ScanIterator(Iterator[Scan]):
     def __iter__(self) -> "ScanIterator": ...
     def __next__(self) -> Scan: ...
 
-def read_scans(path: _Path, topic: str = "/velodyne/points") -> ScanIterator:
-    """Streams the scans of an MCAP file (one in memory at a time)."""
+def read_scans(path: _Path, topic: str = "/velodyne/points", world_frame: Optional[str] = None) -> ScanIterator:
+    """Streams the scans of an MCAP file (one in memory at a time): foxglove.PointCloud with
+    /tf poses, or ROS 2 PointCloud2 placed by the tf2 tree from world_frame (default world,
+    then map, then odom)."""
 
 def ingest_semantickitti(root: _Path, sequence: str, out: _Path, frames: Optional[str] = None,
                          allow_missing_labels: bool = False) -> dict[str, Any]:

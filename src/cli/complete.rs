@@ -3,9 +3,13 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 
+use lidar_mcap::map::MapConfig;
+use lidar_mcap::mcap_io::CloudEncoding;
 use lidar_mcap::mcap_io::topics::SCAN_POINTS;
 use lidar_mcap::model::Solver;
-use lidar_mcap::stages::complete::{CompleteOptions, NamedModel, NamedRefiner, run_complete};
+use lidar_mcap::stages::complete::{
+    AccumulateOptions, CompleteOptions, NamedModel, NamedRefiner, run_complete,
+};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum SolverArg {
@@ -28,10 +32,15 @@ pub enum SolverArg {
 /// and /completion/coarse the diffusion output. --no-refine writes the diffusion output on
 /// /completion/points and no coarse channel.
 ///
+/// ROS 2 logs work the same: scans may be sensor_msgs/msg/PointCloud2 (CDR), and the new
+/// channels then are too (--output-encoding to choose). --accumulate also moves every
+/// completion into the world frame (ingest's /tf, or a ROS 2 log's tf2 tree from
+/// --world-frame) and writes the drive's voxel map of them on /completion/map.
+///
 /// Example: lidar-mcap complete 00-map.mcap 00-completed.mcap --steps 8 --seed 0
 #[derive(Debug, Args)]
 pub struct CompleteArgs {
-    /// Input MCAP with foxglove.PointCloud scans.
+    /// Input MCAP with foxglove.PointCloud or sensor_msgs/msg/PointCloud2 scans.
     pub input: PathBuf,
     /// Output MCAP.
     pub output: PathBuf,
@@ -68,6 +77,31 @@ pub struct CompleteArgs {
     /// reads). Off by default so that the same input and seed give byte-identical files.
     #[arg(long)]
     pub record_timing: bool,
+    /// Encoding of the new cloud channels. Default: the scans' own (ros2 for a ROS 2 log).
+    #[arg(long, value_enum)]
+    pub output_encoding: Option<EncodingArg>,
+    /// Also accumulate every completion, in the world frame, into one voxel map (the one `map`
+    /// builds) written on /completion/map at the end. Memory grows with the map, not the drive.
+    #[arg(long)]
+    pub accumulate: bool,
+    /// Voxel size of /completion/map, metres.
+    #[arg(long, default_value_t = 0.1, requires = "accumulate", value_parser = super::numbers::positive)]
+    pub map_voxel_size: f32,
+    /// Keep a voxel of /completion/map when at least this share of the completions whose range
+    /// covers it put a point in it (0 keeps every voxel any completion reached).
+    #[arg(long, default_value_t = lidar_mcap::stages::accumulate::DEFAULT_MIN_FRACTION, requires = "accumulate", value_parser = super::numbers::share)]
+    pub map_min_fraction: f32,
+    #[command(flatten)]
+    pub world: super::map::WorldFrameArg,
+}
+
+/// The encodings a cloud channel can take.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum EncodingArg {
+    /// foxglove.PointCloud (protobuf), what `ingest` writes.
+    Protobuf,
+    /// sensor_msgs/msg/PointCloud2 (CDR), for ROS 2 tools (`ros2 bag play`, RViz).
+    Ros2,
 }
 
 pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
@@ -105,6 +139,19 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         },
         limit: a.limit,
         record_timing: a.record_timing,
+        output_encoding: a.output_encoding.map(|e| match e {
+            EncodingArg::Protobuf => CloudEncoding::Protobuf,
+            EncodingArg::Ros2 => CloudEncoding::Ros2,
+        }),
+        accumulate: a.accumulate.then(|| AccumulateOptions {
+            config: MapConfig {
+                voxel_size: a.map_voxel_size,
+                ..MapConfig::default()
+            },
+            min_fraction: a.map_min_fraction,
+            ..Default::default()
+        }),
+        world_frame: a.world.world_frame,
         ..Default::default()
     };
     let pb = super::progress::bar(0, "complete", "scans");
@@ -143,5 +190,14 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         a.output.display(),
         summary.output_bytes as f64 / 1e6
     );
+    if let Some(points) = summary.map_points {
+        eprintln!("/completion/map: {points} points");
+    }
+    if summary.dropped_non_finite_points > 0 {
+        eprintln!(
+            "dropped {} points with a non-finite coordinate (is_dense: false clouds)",
+            summary.dropped_non_finite_points
+        );
+    }
     Ok(())
 }

@@ -26,10 +26,14 @@ pub enum VoxelModeArg {
 /// same timestamp): map points within --radius of the sensor, z > --min-z, in the 10 m cells the
 /// scan occupies; then /map/points (frame "world") and a "lidar-mcap.map" metadata record.
 ///
+/// A ROS 2 log works too: sensor_msgs/msg/PointCloud2 scans (--topic) placed by the tf2 tree
+/// on /tf and /tf_static, from --world-frame down to each cloud's frame_id; /map/points is then
+/// in that frame.
+///
 /// Example: lidar-mcap map 00.mcap 00-map.mcap --radius 50
 #[derive(Debug, Args)]
 pub struct MapArgs {
-    /// Input MCAP written by `lidar-mcap ingest`.
+    /// Input MCAP written by `lidar-mcap ingest`, or a ROS 2 log (PointCloud2 and tf2).
     pub input: PathBuf,
     /// Output MCAP (the input's records plus the map channels).
     pub output: PathBuf,
@@ -68,6 +72,17 @@ pub struct MapArgs {
     /// Split /map/points into messages of at most this many points.
     #[arg(long, default_value_t = 2_000_000)]
     pub max_map_message_points: usize,
+    #[command(flatten)]
+    pub world: WorldFrameArg,
+}
+
+/// The fixed frame of a ROS 2 log, shared by the stages that place scans.
+#[derive(Debug, Clone, Args)]
+pub struct WorldFrameArg {
+    /// The fixed frame of a ROS 2 log's tf2 tree (/tf, /tf_static) that scans are placed in.
+    /// Default: world, falling back to map, then odom. (Files from `ingest` have only world.)
+    #[arg(long)]
+    pub world_frame: Option<String>,
 }
 
 pub fn run(a: MapArgs) -> anyhow::Result<()> {
@@ -88,6 +103,7 @@ pub fn run(a: MapArgs) -> anyhow::Result<()> {
             cell_size: (!a.all_cells).then_some(a.cell_size),
         },
         topic: a.topic,
+        world_frame: a.world.world_frame,
         max_points_per_map_message: a.max_map_message_points,
         mcap: McapOptions::default(),
     };
@@ -131,5 +147,11 @@ pub fn run(a: MapArgs) -> anyhow::Result<()> {
         a.output.display(),
         summary.output_bytes as f64 / 1e6
     );
+    if summary.dropped_non_finite_points > 0 {
+        eprintln!(
+            "dropped {} points with a non-finite coordinate (is_dense: false clouds)",
+            summary.dropped_non_finite_points
+        );
+    }
     Ok(())
 }

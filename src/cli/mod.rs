@@ -136,6 +136,11 @@ pub mod numbers {
         checked(s, |v: f32| v > 0.0 && v <= 1.0, "above 0 and at most 1")
     }
 
+    /// A share in [0, 1].
+    pub fn share(s: &str) -> Result<f32, String> {
+        checked(s, |v: f32| (0.0..=1.0).contains(&v), "between 0 and 1")
+    }
+
     /// A finite `f64` above 0 (learning rates).
     pub fn positive_f64(s: &str) -> Result<f64, String> {
         checked(s, |v: f64| v > 0.0, "above 0")

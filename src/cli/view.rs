@@ -8,13 +8,15 @@ use clap::Args;
 /// The rerun blueprint shipped with the tool (viewer/lidar-mcap.rbl): a 3D view with target frame
 /// `world` plus a sensor-frame view of scan and completion.
 const BLUEPRINT: &[u8] = include_bytes!("../../viewer/lidar-mcap.rbl");
+/// The blueprint for ROS 2 logs (viewer/lidar-mcap-ros2.rbl): every entity, target frame `map`.
+const ROS2_BLUEPRINT: &[u8] = include_bytes!("../../viewer/lidar-mcap-ros2.rbl");
 /// Blueprints apply to recordings of this application id.
 const APPLICATION_ID: &str = "lidar-mcap";
 
 /// Open an MCAP file in rerun with the lidar-mcap blueprint.
 ///
 /// Converts FILE.mcap to FILE.rrd (`rerun mcap convert --application-id lidar-mcap`), writes the
-/// blueprint next to it as FILE.rbl, and launches `rerun FILE.rrd FILE.rbl`. Without rerun on the
+/// blueprint next to it as FILE.rbl (target frame `world`; `map` for a ROS 2 log with tf2), and launches `rerun FILE.rrd FILE.rbl`. Without rerun on the
 /// PATH (pip install rerun-sdk) it prints the exact commands instead. For Foxglove, open the MCAP
 /// directly and import viewer/foxglove-layout.json.
 ///
@@ -56,7 +58,13 @@ pub fn run(a: ViewArgs) -> anyhow::Result<()> {
         rrd.display()
     );
     let open = format!("{} {} {}", a.rerun, rrd.display(), rbl.display());
-    lidar_mcap::atomic::write_file(&rbl, BLUEPRINT)?;
+    // A ROS 2 log (tf2 transforms) gets the blueprint whose target frame is `map`.
+    let is_ros2 = lidar_mcap::mcap_io::summary::read_summary(&a.file)?.is_some_and(|s| {
+        s.schemas
+            .values()
+            .any(|schema| schema.name == lidar_mcap::mcap_io::ros2::TF_MESSAGE_SCHEMA)
+    });
+    lidar_mcap::atomic::write_file(&rbl, if is_ros2 { ROS2_BLUEPRINT } else { BLUEPRINT })?;
     if !on_path(&a.rerun) {
         outln!(
             "rerun is not installed; with `pip install rerun-sdk==0.41.0`, run:\n  {convert}\n  {open}"

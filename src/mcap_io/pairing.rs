@@ -8,14 +8,15 @@
 //! [`TopicPairer`] reports it as unpaired, [`ScanPairer`] calls a scan without a pose an error
 //! and drops transforms that no scan asked for.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use mcap::records::MessageHeader;
 
-use super::pointcloud::{check_point_cloud_channel, decode_cloud};
+use super::pointcloud::decode_message;
 use super::read::for_each_event;
-use super::topics::{FRAME_TRANSFORM_SCHEMA, TRANSFORMS};
+use super::ros2::{self, TfTree};
+use super::topics::{FRAME_TRANSFORM_SCHEMA, TRANSFORMS, WORLD_FRAME};
 use super::transform::decode_transform;
 use super::{ChannelInfo, InputEvent};
 use crate::cloud::Cloud;
@@ -151,11 +152,10 @@ impl TopicPairer {
         if !is_first && channel.topic != self.second_topic {
             return Ok(None);
         }
-        check_point_cloud_channel(channel)?;
         let slot = if is_first { 0 } else { 1 };
         let what = format!("{} message {}", channel.topic, self.seen[slot]);
         self.seen[slot] += 1;
-        let decoded = decode_cloud(data, &what)?;
+        let decoded = decode_message(channel, data, &what)?;
         let stamp = decoded.timestamp_nanos;
         let joined = if is_first {
             self.join.first(stamp, decoded.cloud)
@@ -203,31 +203,87 @@ pub fn for_each_pair(
 /// A scan read back from MCAP with its pose.
 #[derive(Debug, Clone)]
 pub struct PosedScan {
-    /// Header of the PointCloud message (its log time, sequence, channel).
+    /// Header of the cloud message (its log time, sequence, channel).
     pub header: MessageHeader,
     pub frame_id: String,
     pub timestamp_nanos: u64,
+    /// The fixed frame the pose is in (`world` for ingest's files; for a ROS 2 log the frame
+    /// `--world-frame` names or the fallback found).
+    pub world_frame: String,
     pub world_from_lidar: Pose,
     pub cloud: Cloud,
 }
 
-/// Pairs the scans of a topic with their `world → sensor` transforms on `/tf`, which ingest
-/// writes right after each scan and other producers may put before it.
+/// Where the scans' poses come from.
+enum ScanPoses {
+    /// `foxglove.FrameTransform` on `/tf` with each scan's timestamp (ingest's convention),
+    /// joined while streaming.
+    Stamped(StampJoin<(MessageHeader, String, Cloud), Pose>),
+    /// The log's tf2 tree, read before the scans: each scan's pose is the chain from the world
+    /// frame to its `frame_id`, interpolated at its stamp.
+    Tree {
+        tree: TfTree,
+        requested_world: Option<String>,
+        /// The world frame of each cloud frame, resolved once.
+        worlds: HashMap<String, String>,
+    },
+}
+
+/// Pairs the scans of a topic with their poses: the `world → sensor` transforms on `/tf`, which
+/// ingest writes right after each scan and other producers may put before it, or, in a ROS 2
+/// log, the tf2 tree.
 pub struct ScanPairer {
     topic: String,
-    join: StampJoin<(MessageHeader, String, Cloud), Pose>,
+    poses: ScanPoses,
     seen_scans: u64,
     matched: bool,
+    dropped_non_finite: u64,
 }
 
 impl ScanPairer {
+    /// A pairer for ingest's convention only (stamped `foxglove.FrameTransform`).
     pub fn new(topic: &str) -> Self {
         Self {
             topic: topic.to_string(),
-            join: StampJoin::default(),
+            poses: ScanPoses::Stamped(StampJoin::default()),
             seen_scans: 0,
             matched: false,
+            dropped_non_finite: 0,
         }
+    }
+
+    /// The pairer for `input`: the tf2 tree when the file has `tf2_msgs/msg/TFMessage`
+    /// messages (read now, in one pass), else stamped transforms. `world_frame` is the fixed
+    /// frame of a tf2 tree (`None`: world, then map, then odom).
+    pub fn for_input(
+        input: &Path,
+        summary: Option<&mcap::Summary>,
+        topic: &str,
+        world_frame: Option<&str>,
+    ) -> Result<Self> {
+        let mut pairer = Self::new(topic);
+        let may_have_tree = summary.is_none_or(|s| {
+            s.channels.values().any(|c| {
+                c.schema
+                    .as_ref()
+                    .is_some_and(|schema| schema.name == ros2::TF_MESSAGE_SCHEMA)
+            })
+        });
+        if may_have_tree && let Some(tree) = TfTree::read(input)? {
+            pairer.poses = ScanPoses::Tree {
+                tree,
+                requested_world: world_frame.map(str::to_string),
+                worlds: HashMap::new(),
+            };
+        } else if let Some(world) = world_frame
+            && world != WORLD_FRAME
+        {
+            return Err(Error::invalid(format!(
+                "{}: --world-frame {world:?}: the file has no tf2 transforms; its poses are {WORLD_FRAME} → sensor on {TRANSFORMS}",
+                input.display()
+            )));
+        }
+        Ok(pairer)
     }
 
     /// Whether this channel carries the scans.
@@ -235,8 +291,14 @@ impl ScanPairer {
         channel.topic == self.topic
     }
 
+    /// Points dropped so far for a non-finite coordinate.
+    pub fn dropped_non_finite(&self) -> u64 {
+        self.dropped_non_finite
+    }
+
     /// Offers an event; returns a scan when one is complete. A scan whose transform does not
-    /// come within the window is an error; a transform no scan asked for is dropped.
+    /// come within the window (or that the tree cannot place) is an error; a transform no scan
+    /// asked for is dropped.
     pub fn offer(&mut self, event: &InputEvent) -> Result<Option<PosedScan>> {
         let InputEvent::Message {
             channel,
@@ -246,63 +308,106 @@ impl ScanPairer {
         else {
             return Ok(None);
         };
-        let joined = if channel.topic == self.topic {
+        if channel.topic == self.topic {
             self.matched = true;
-            check_point_cloud_channel(channel)?;
             let what = format!("{} message {}", channel.topic, self.seen_scans);
             self.seen_scans += 1;
-            let decoded = decode_cloud(data, &what)?;
+            let decoded = decode_message(channel, data, &what)?;
+            self.dropped_non_finite += decoded.dropped_non_finite as u64;
             let stamp = decoded.timestamp_nanos;
-            let joined = self
-                .join
-                .first(stamp, (*header, decoded.frame_id, decoded.cloud));
-            if let Some(&first) = self.join.given_up().first_only.first() {
-                return Err(Error::invalid(format!(
-                    "{}: {} scans have no {} transform with the same timestamp (first at {} ns)",
-                    self.topic,
-                    self.join.waiting_first() + self.join.given_up().first_only.len(),
-                    TRANSFORMS,
-                    first
-                )));
-            }
-            joined.map(|item| (stamp, item))
-        } else if channel.topic == TRANSFORMS && channel.schema_name() == FRAME_TRANSFORM_SCHEMA {
+            return match &mut self.poses {
+                ScanPoses::Stamped(join) => {
+                    let joined = join.first(stamp, (*header, decoded.frame_id, decoded.cloud));
+                    if let Some(&first) = join.given_up().first_only.first() {
+                        return Err(Error::invalid(format!(
+                            "{}: {} scans have no {} transform with the same timestamp (first at {} ns)",
+                            self.topic,
+                            join.waiting_first() + join.given_up().first_only.len(),
+                            TRANSFORMS,
+                            first
+                        )));
+                    }
+                    Ok(joined.map(|item| posed(stamp, WORLD_FRAME.into(), item)))
+                }
+                ScanPoses::Tree {
+                    tree,
+                    requested_world,
+                    worlds,
+                } => {
+                    let frame = decoded.frame_id;
+                    let place = |e: Error| {
+                        Error::invalid(format!("{what} at {stamp} ns in frame {frame:?}: {e}"))
+                    };
+                    if frame.is_empty() {
+                        return Err(place(Error::invalid("the cloud has no frame_id")));
+                    }
+                    let world = match worlds.get(&frame) {
+                        Some(w) => w.clone(),
+                        None => {
+                            let w = tree
+                                .world_frame(requested_world.as_deref(), &frame)
+                                .map_err(place)?;
+                            worlds.insert(frame.clone(), w.clone());
+                            w
+                        }
+                    };
+                    let pose = tree.lookup(&world, &frame, stamp).map_err(place)?;
+                    Ok(Some(posed(
+                        stamp,
+                        world,
+                        ((*header, frame, decoded.cloud), pose),
+                    )))
+                }
+            };
+        }
+        if let ScanPoses::Stamped(join) = &mut self.poses
+            && channel.topic == TRANSFORMS
+            && channel.schema_name() == FRAME_TRANSFORM_SCHEMA
+        {
             let tf = decode_transform(data, TRANSFORMS)?;
-            self.join
-                .second(tf.timestamp_nanos, tf.parent_from_child)
-                .map(|item| (tf.timestamp_nanos, item))
-        } else {
-            None
-        };
-        Ok(joined.map(
-            |(timestamp_nanos, ((header, frame_id, cloud), world_from_lidar))| PosedScan {
-                header,
-                frame_id,
-                timestamp_nanos,
-                world_from_lidar,
-                cloud,
-            },
-        ))
+            let stamp = tf.timestamp_nanos;
+            return Ok(join
+                .second(stamp, tf.parent_from_child)
+                .map(|item| posed(stamp, WORLD_FRAME.into(), item)));
+        }
+        Ok(None)
     }
 
     /// Call at the end of the input: errors if no scan channel existed or scans lacked poses.
     pub fn finish(&self) -> Result<()> {
         if !self.matched {
             return Err(Error::invalid(format!(
-                "no messages on {} (a foxglove.PointCloud topic)",
+                "no messages on {} (a foxglove.PointCloud or sensor_msgs/msg/PointCloud2 topic)",
                 self.topic
             )));
         }
-        if let Some(stamp) = self.join.oldest_first() {
+        if let ScanPoses::Stamped(join) = &self.poses
+            && let Some(stamp) = join.oldest_first()
+        {
             return Err(Error::invalid(format!(
                 "{} scans on {} have no {} transform (first at {} ns)",
-                self.join.waiting_first(),
+                join.waiting_first(),
                 self.topic,
                 TRANSFORMS,
                 stamp
             )));
         }
         Ok(())
+    }
+}
+
+fn posed(
+    timestamp_nanos: u64,
+    world_frame: String,
+    ((header, frame_id, cloud), world_from_lidar): ((MessageHeader, String, Cloud), Pose),
+) -> PosedScan {
+    PosedScan {
+        header,
+        frame_id,
+        timestamp_nanos,
+        world_frame,
+        world_from_lidar,
+        cloud,
     }
 }
 

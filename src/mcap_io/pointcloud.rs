@@ -86,10 +86,6 @@ pub fn encode_cloud(
     fields.push(field("blue", offset + 2, NumericType::Uint8));
     let stride = offset + 3;
 
-    let (zmin, zmax) = match coloring {
-        Coloring::Height { min, max } => (min, max),
-        _ => (-3.0, 5.0),
-    };
     let mut data = Vec::with_capacity(n * stride as usize);
     for i in 0..n {
         let p = cloud.points[i];
@@ -105,13 +101,7 @@ pub fn encode_cloud(
             data.extend_from_slice(&labels::semantic(raw).to_le_bytes());
             data.extend_from_slice(&labels::instance(raw).to_le_bytes());
         }
-        let rgb = match (coloring, raw_label, intensity) {
-            (Coloring::Uniform(c), _, _) => c,
-            (Coloring::Auto, Some(raw), _) => labels::color(labels::semantic(raw)),
-            (Coloring::Auto, None, Some(v)) => labels::intensity_color(v),
-            _ => labels::ramp((p[2] - zmin) / (zmax - zmin)),
-        };
-        data.extend_from_slice(&rgb);
+        data.extend_from_slice(&point_color(cloud, i, coloring));
     }
     debug_assert_eq!(data.len(), n * stride as usize);
     debug_assert!(color_offset + 3 == stride);
@@ -125,12 +115,51 @@ pub fn encode_cloud(
     }
 }
 
+/// The colour of point `i` of `cloud` under `coloring`, whichever encoding carries it.
+pub fn point_color(cloud: &Cloud, i: usize, coloring: Coloring) -> [u8; 3] {
+    let raw_label = cloud.labels.as_ref().map(|v| v[i]);
+    let intensity = cloud.intensity.as_ref().map(|v| v[i]);
+    let (zmin, zmax) = match coloring {
+        Coloring::Height { min, max } => (min, max),
+        _ => (-3.0, 5.0),
+    };
+    match (coloring, raw_label, intensity) {
+        (Coloring::Uniform(c), _, _) => c,
+        (Coloring::Auto, Some(raw), _) => labels::color(labels::semantic(raw)),
+        (Coloring::Auto, None, Some(v)) => labels::intensity_color(v),
+        _ => labels::ramp((cloud.points[i][2] - zmin) / (zmax - zmin)),
+    }
+}
+
+/// How a channel's clouds are encoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CloudEncoding {
+    /// `foxglove.PointCloud` in protobuf (what `ingest` writes).
+    Protobuf,
+    /// `sensor_msgs/msg/PointCloud2` in CDR (ROS 2 logs).
+    Ros2,
+}
+
+/// Decodes a cloud message of either encoding, after checking its channel.
+pub fn decode_message(
+    channel: &super::ChannelInfo,
+    data: &[u8],
+    what: &str,
+) -> Result<DecodedCloud> {
+    match check_point_cloud_channel(channel)? {
+        CloudEncoding::Protobuf => decode_cloud(data, what),
+        CloudEncoding::Ros2 => super::ros2::decode_point_cloud2(data, what),
+    }
+}
+
 /// A decoded PointCloud: the cloud in `frame_id` coordinates (the message's pose applied).
 #[derive(Debug, Clone)]
 pub struct DecodedCloud {
     pub frame_id: String,
     pub timestamp_nanos: u64,
     pub cloud: Cloud,
+    /// Points dropped for a non-finite coordinate (a PointCloud2 with `is_dense: false`).
+    pub dropped_non_finite: usize,
 }
 
 /// A field's byte size and a reader of its little-endian value as f64.
@@ -153,20 +182,19 @@ fn reader_for(ty: i32) -> Option<FieldReader> {
     })
 }
 
-/// Errors unless `channel` carries protobuf `foxglove.PointCloud`, the cloud encoding every
-/// stage reads, naming the topic and what it carries instead.
-pub fn check_point_cloud_channel(channel: &super::ChannelInfo) -> Result<()> {
-    if channel.schema_name() != super::topics::POINT_CLOUD_SCHEMA
-        || channel.message_encoding != super::topics::PROTOBUF
-    {
-        return Err(Error::invalid(format!(
-            "{}: schema {:?} ({}) is not a protobuf foxglove.PointCloud",
-            channel.topic,
-            channel.schema_name(),
-            channel.message_encoding
-        )));
+/// The encoding of `channel`'s clouds: protobuf `foxglove.PointCloud` or CDR
+/// `sensor_msgs/msg/PointCloud2`. Anything else is an error naming the topic and what it
+/// carries instead.
+pub fn check_point_cloud_channel(channel: &super::ChannelInfo) -> Result<CloudEncoding> {
+    use super::{ros2, topics};
+    match (channel.schema_name(), channel.message_encoding.as_str()) {
+        (topics::POINT_CLOUD_SCHEMA, topics::PROTOBUF) => Ok(CloudEncoding::Protobuf),
+        (ros2::POINT_CLOUD2_SCHEMA, ros2::CDR) => Ok(CloudEncoding::Ros2),
+        (name, encoding) => Err(Error::invalid(format!(
+            "{}: schema {name:?} ({encoding}) is neither a protobuf foxglove.PointCloud nor a CDR sensor_msgs/msg/PointCloud2",
+            channel.topic
+        ))),
     }
-    Ok(())
 }
 
 /// Decodes a PointCloud message body. `what` names the message in errors ("/velodyne/points message 3").
@@ -274,6 +302,7 @@ pub fn cloud_from_message(msg: &PointCloud, what: &str) -> Result<DecodedCloud> 
         frame_id: msg.frame_id.clone(),
         timestamp_nanos,
         cloud,
+        dropped_non_finite: 0,
     })
 }
 

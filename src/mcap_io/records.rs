@@ -258,6 +258,13 @@ metadata_record! {
         pub seconds_per_scan_median: Option<Decimals<3>>,
         pub refine_seconds_per_scan_median: Option<Decimals<3>>,
         pub seconds_total: Option<Decimals<3>>,
+        /// `complete --accumulate`: the topic, frame, voxel size and size of the drive's map.
+        pub map_topic: Option<String>,
+        pub world_frame: Option<String>,
+        pub map_voxel_size: Option<f32>,
+        pub map_points: Option<usize>,
+        /// Points dropped for a non-finite coordinate (left out when none were).
+        pub dropped_non_finite_points: Option<u64>,
     }
 }
 
@@ -320,6 +327,11 @@ mod tests {
             seconds_per_scan_median: Some(Decimals(1.25)),
             refine_seconds_per_scan_median: None,
             seconds_total: None,
+            map_topic: None,
+            world_frame: None,
+            map_voxel_size: None,
+            map_points: None,
+            dropped_non_finite_points: None,
         }
     }
 

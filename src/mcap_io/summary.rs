@@ -120,6 +120,30 @@ pub fn read_summary(path: &Path) -> Result<Option<mcap::Summary>> {
     Ok(read_summary_and_metadata(path)?.map(|(summary, _)| summary))
 }
 
+/// The summary section and the header's profile (`ros2` for a rosbag2 file, empty for
+/// ingest's; an output of the file keeps it), from one open of the file. The profile is empty
+/// when the header cannot be read: the streaming pass reports why.
+pub fn read_summary_and_profile(path: &Path) -> Result<(Option<mcap::Summary>, String)> {
+    let (file, _) = crate::input::open(path)?;
+    // SAFETY: as in `read_summary_and_metadata`.
+    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
+    let profile = profile_of(&map[..map.len().min(4096)]).unwrap_or_default();
+    let summary = summary_and_metadata_of(path, &map)?.map(|(summary, _)| summary);
+    Ok((summary, profile))
+}
+
+/// Magic, then the Header record (opcode 0x01, u64 length) whose first field is the profile.
+fn profile_of(head: &[u8]) -> Option<String> {
+    let rest = head.strip_prefix(mcap::MAGIC)?;
+    let (&opcode, rest) = rest.split_first()?;
+    let (_, rest) = rest.split_first_chunk::<8>()?;
+    let (len, rest) = rest.split_first_chunk::<4>()?;
+    let profile = rest.get(..u32::from_le_bytes(*len) as usize)?;
+    (opcode == 0x01)
+        .then(|| String::from_utf8(profile.to_vec()).ok())
+        .flatten()
+}
+
 /// Metadata records named in the summary's metadata index, read by offset.
 pub fn read_metadata(path: &Path) -> Result<Vec<mcap::records::Metadata>> {
     Ok(read_summary_and_metadata(path)?
@@ -274,4 +298,21 @@ fn summarize_linearly(path: &Path, bytes: u64) -> Result<FileSummary> {
         metadata,
         indexed: false,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_the_profile_of_a_header_and_nothing_of_garbage() {
+        let mut head = mcap::MAGIC.to_vec();
+        head.push(0x01);
+        head.extend_from_slice(&20u64.to_le_bytes());
+        head.extend_from_slice(&4u32.to_le_bytes());
+        head.extend_from_slice(b"ros2");
+        assert_eq!(profile_of(&head).as_deref(), Some("ros2"));
+        assert_eq!(profile_of(&head[..head.len() - 1]), None);
+        assert_eq!(profile_of(b"not an mcap file"), None);
+    }
 }

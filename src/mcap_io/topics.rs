@@ -14,6 +14,9 @@ pub const MAP_POINTS: &str = "/map/points";
 pub const COMPLETION_POINTS: &str = "/completion/points";
 /// The diffusion model's coarse completion before refinement (only when a refiner ran).
 pub const COMPLETION_COARSE_POINTS: &str = "/completion/coarse";
+/// The whole drive's completions in the world frame, accumulated in `map`'s voxel map
+/// (`complete --accumulate`), written at the end in messages of at most 2M points.
+pub const COMPLETION_MAP_POINTS: &str = "/completion/map";
 /// Per-frame metric values written by `eval --write`.
 pub const EVAL_METRICS: &str = "/eval/metrics";
 /// The student's completed scene during distillation.

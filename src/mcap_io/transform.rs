@@ -51,25 +51,46 @@ pub fn decode_transform(bytes: &[u8], what: &str) -> Result<DecodedTransform> {
         z: 0.0,
         w: 1.0,
     });
-    let translation_ok = [t.x, t.y, t.z]
-        .iter()
-        .all(|c| c.is_finite() && c.abs() <= crate::geometry::MAX_COORDINATE_M);
-    let norm = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
-    if !(translation_ok && norm.is_finite() && norm > 1e-6) {
-        return Err(Error::invalid(format!(
-            "{what}: transform {} → {} is not a pose (translation ({}, {}, {}), rotation ({}, {}, {}, {}))",
-            msg.parent_frame_id, msg.child_frame_id, t.x, t.y, t.z, q.x, q.y, q.z, q.w
-        )));
-    }
-    let rotation =
-        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z));
+    let parent_from_child = checked_rigid(
+        [t.x, t.y, t.z],
+        [q.x, q.y, q.z, q.w],
+        &msg.parent_frame_id,
+        &msg.child_frame_id,
+        what,
+    )?;
     Ok(DecodedTransform {
         parent: msg.parent_frame_id,
         child: msg.child_frame_id,
         timestamp_nanos: msg.timestamp.map(|t| t.total_nanos()).unwrap_or(0),
-        parent_from_child: Pose::from_translation_rotation(
-            nalgebra::Vector3::new(t.x, t.y, t.z),
-            rotation,
-        ),
+        parent_from_child,
     })
+}
+
+/// The pose of a translation and an (unnormalised) quaternion `[x, y, z, w]` as a message
+/// carries them, or an error naming the transform if they are not a pose (non-finite, beyond
+/// the coordinate bound, or a zero quaternion).
+pub fn checked_rigid(
+    translation: [f64; 3],
+    quaternion: [f64; 4],
+    parent: &str,
+    child: &str,
+    what: &str,
+) -> Result<Pose> {
+    let [x, y, z] = translation;
+    let [qx, qy, qz, qw] = quaternion;
+    let translation_ok = translation
+        .iter()
+        .all(|c| c.is_finite() && c.abs() <= crate::geometry::MAX_COORDINATE_M);
+    let norm = (qx * qx + qy * qy + qz * qz + qw * qw).sqrt();
+    if !(translation_ok && norm.is_finite() && norm > 1e-6) {
+        return Err(Error::invalid(format!(
+            "{what}: transform {parent} → {child} is not a pose (translation ({x}, {y}, {z}), rotation ({qx}, {qy}, {qz}, {qw}))"
+        )));
+    }
+    let rotation =
+        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(qw, qx, qy, qz));
+    Ok(Pose::from_translation_rotation(
+        nalgebra::Vector3::new(x, y, z),
+        rotation,
+    ))
 }

@@ -9,13 +9,17 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
 
+use foxglove::messages::PointCloud;
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
 
+use super::pointcloud::{CloudEncoding, Coloring, encode_cloud};
 use super::read::{InputEvent, copy_record};
 use super::records::{MetadataRecord, TOOL_VERSION_KEY, tool_version};
+use super::ros2;
 use super::summary::ids_above;
 use crate::atomic::AtomicFile;
+use crate::cloud::Cloud;
 use crate::error::{Error, Result};
 
 /// How outputs are chunked and compressed.
@@ -35,6 +39,13 @@ impl Default for McapOptions {
     }
 }
 
+/// A channel of point clouds and the encoding its messages take.
+#[derive(Debug, Clone, Copy)]
+pub struct CloudChannel {
+    pub id: u16,
+    pub encoding: CloudEncoding,
+}
+
 /// A seekable MCAP writer bound to a temp file that becomes `path` on success.
 ///
 /// Two ways to start one: [`McapOutput::create`] for a new file (the writer numbers schemas and
@@ -50,6 +61,12 @@ pub struct McapOutput {
 
 impl McapOutput {
     pub fn create(path: &Path, options: &McapOptions) -> Result<Self> {
+        Self::create_with_profile(path, options, "")
+    }
+
+    /// [`Self::create`] with the header's `profile` (`ros2` for an output of a rosbag2 file,
+    /// which ROS 2 readers such as `rosbags` require).
+    fn create_with_profile(path: &Path, options: &McapOptions, profile: &str) -> Result<Self> {
         let out = AtomicFile::create(path)?;
         let file = out
             .file()
@@ -60,6 +77,7 @@ impl McapOutput {
             .compression_level(options.zstd_level)
             .chunk_size(Some(options.chunk_size))
             .library(format!("lidar-mcap {}", env!("CARGO_PKG_VERSION")))
+            .profile(profile)
             .create(BufWriter::with_capacity(1 << 20, file))?;
         Ok(Self {
             writer,
@@ -68,15 +86,16 @@ impl McapOutput {
         })
     }
 
-    /// The output of a stage whose input has the summary `summary` (read once by the caller):
-    /// new schema and channel ids start above the input's.
+    /// The output of a stage whose input has the summary `summary` and header profile
+    /// `profile` (read once by the caller): new schema and channel ids start above the input's.
     pub fn after_input(
         summary: Option<&mcap::Summary>,
+        profile: &str,
         path: &Path,
         options: &McapOptions,
     ) -> Result<Self> {
         let (max_schema, max_channel) = ids_above(summary);
-        let mut output = Self::create(path, options)?;
+        let mut output = Self::create_with_profile(path, options, profile)?;
         output.next_ids = Some((max_schema.saturating_add(1), max_channel.saturating_add(1)));
         Ok(output)
     }
@@ -136,6 +155,59 @@ impl McapOutput {
         )?;
         self.next_ids = Some((schema_id.saturating_add(1), channel_id.saturating_add(1)));
         Ok(channel_id)
+    }
+
+    /// Registers a channel of point clouds on `topic` in `encoding`.
+    pub fn add_cloud_channel(
+        &mut self,
+        topic: &str,
+        encoding: CloudEncoding,
+    ) -> Result<CloudChannel> {
+        let id = match encoding {
+            CloudEncoding::Protobuf => self.add_foxglove_channel::<PointCloud>(topic)?,
+            CloudEncoding::Ros2 => self.add_channel(
+                topic,
+                ros2::POINT_CLOUD2_SCHEMA,
+                ros2::ROS2MSG,
+                ros2::POINT_CLOUD2_DEFINITION.as_bytes(),
+                ros2::CDR,
+            )?,
+        };
+        Ok(CloudChannel { id, encoding })
+    }
+
+    /// Writes `cloud` (in `frame_id`, stamped `timestamp_nanos`) on a cloud channel.
+    #[allow(clippy::too_many_arguments)]
+    pub fn write_cloud(
+        &mut self,
+        channel: CloudChannel,
+        sequence: u32,
+        log_time: u64,
+        cloud: &Cloud,
+        frame_id: &str,
+        timestamp_nanos: u64,
+        coloring: Coloring,
+    ) -> Result<()> {
+        let bytes = match channel.encoding {
+            CloudEncoding::Protobuf => prost::Message::encode_to_vec(&encode_cloud(
+                cloud,
+                frame_id,
+                timestamp_nanos,
+                coloring,
+            )),
+            CloudEncoding::Ros2 => {
+                ros2::encode_point_cloud2(cloud, frame_id, timestamp_nanos, coloring)?
+            }
+        };
+        self.write_raw(
+            &MessageHeader {
+                channel_id: channel.id,
+                sequence,
+                log_time,
+                publish_time: log_time,
+            },
+            &bytes,
+        )
     }
 
     /// Copies one input event unchanged (same ids, times and sequence numbers).

@@ -9,7 +9,7 @@ use crate::error::{Error, Result};
 use crate::geometry::Point;
 use crate::mcap_io::InputEvent;
 use crate::mcap_io::pairing::{CloudPair, StampJoin, TopicPairer, Unpaired, for_each_pair};
-use crate::mcap_io::pointcloud::{check_point_cloud_channel, decode_cloud};
+use crate::mcap_io::pointcloud::decode_message;
 use crate::mcap_io::read::for_each_event;
 use crate::model::preprocess::{crop_ground_truth, crop_scan};
 use crate::model::{ModelConfig, RefinerConfig, RefinerExample, TrainingPair};
@@ -55,8 +55,8 @@ pub fn load_refiner_examples(
         if let InputEvent::Message { channel, data, .. } = &event
             && channel.topic == scan_topic
         {
-            check_point_cloud_channel(channel)?;
-            let scan = decode_cloud(data, &format!("{scan_topic} message {seen_scans}"))?;
+            let scan =
+                decode_message(channel, data, &format!("{scan_topic} message {seen_scans}"))?;
             seen_scans += 1;
             let cropped = config.crop_scan(&scan.cloud.points);
             if let Some((scan, pair)) = scans.first(scan.timestamp_nanos, cropped) {

@@ -7,19 +7,21 @@
 use std::path::Path;
 use std::time::Instant;
 
-use foxglove::messages::PointCloud;
 use sha2::{Digest, Sha256};
 
 use crate::cloud::Cloud;
 use crate::error::{Error, Result};
-use crate::mcap_io::pointcloud::{check_point_cloud_channel, decode_cloud};
 use crate::mcap_io::records::{CommaList, CompletionRecord, Decimals};
 use crate::mcap_io::topics::{
-    COMPLETION_COARSE_POINTS, COMPLETION_POINTS, LIDAR_FRAME, SCAN_POINTS,
+    COMPLETION_COARSE_POINTS, COMPLETION_MAP_POINTS, COMPLETION_POINTS, LIDAR_FRAME, SCAN_POINTS,
 };
-use crate::mcap_io::{Coloring, InputEvent, McapOptions, encode_cloud};
+use crate::mcap_io::{
+    CloudEncoding, Coloring, DecodedCloud, InputEvent, McapOptions, decode_message,
+};
 use crate::model::{CompletionModel, RefinerModel, SampleOptions, Solver};
 use crate::stages::StageInput;
+pub use crate::stages::accumulate::AccumulateOptions;
+use crate::stages::accumulate::DriveMap;
 
 mod default_model {
     include!(concat!(env!("OUT_DIR"), "/default_model.rs"));
@@ -132,6 +134,15 @@ pub struct CompleteOptions {
     /// Write wall-clock timing into the metadata. Off by default: the same input and seed must
     /// give byte-identical files, and timings differ from run to run.
     pub record_timing: bool,
+    /// The encoding of the new cloud channels; `None`: the scans' own (protobuf when the
+    /// input's summary does not say).
+    pub output_encoding: Option<CloudEncoding>,
+    /// Accumulate every completion, moved into the world frame, into one voxel map written on
+    /// `/completion/map` at the end.
+    pub accumulate: Option<AccumulateOptions>,
+    /// The fixed frame of a ROS 2 log's tf2 tree (`None`: world, then map, then odom); used
+    /// only to place completions for `accumulate`.
+    pub world_frame: Option<String>,
     pub mcap: McapOptions,
 }
 
@@ -145,6 +156,9 @@ impl Default for CompleteOptions {
             solver: Solver::DpmSolverPp2MSde,
             limit: None,
             record_timing: false,
+            output_encoding: None,
+            accumulate: None,
+            world_frame: None,
             mcap: McapOptions::default(),
         }
     }
@@ -171,6 +185,10 @@ pub struct CompleteSummary {
     pub seconds_per_scan_median: f64,
     pub seconds: f64,
     pub output_bytes: u64,
+    /// Points of `/completion/map` (`accumulate` only).
+    pub map_points: Option<usize>,
+    /// Points dropped for a non-finite coordinate (ROS 2 clouds with `is_dense: false`).
+    pub dropped_non_finite_points: u64,
 }
 
 /// Completes every scan of `input` with `model` and, when given, refines each completion with
@@ -197,28 +215,51 @@ pub fn run_complete(
     )?;
     let steps = sampling.timesteps.len();
     // The input is opened twice: once here for its summary (new ids above the input's, the scan
-    // count), once for the streaming pass.
+    // count, the scans' encoding), once for the streaming pass; a third time for the tf2 tree
+    // of a ROS 2 log when accumulating.
     let input = StageInput::open(input)?;
     let mut total = input.messages_on(&options.topic);
     if let Some(limit) = options.limit {
         total = total.min(limit);
     }
+    let encoding = options
+        .output_encoding
+        .or_else(|| input.cloud_encoding(&options.topic))
+        .unwrap_or(CloudEncoding::Protobuf);
     let mut out = input.output(
         output,
         &options.mcap,
-        &[COMPLETION_POINTS, COMPLETION_COARSE_POINTS],
+        &[
+            COMPLETION_POINTS,
+            COMPLETION_COARSE_POINTS,
+            COMPLETION_MAP_POINTS,
+        ],
     )?;
-    let channel = out.add_foxglove_channel::<PointCloud>(COMPLETION_POINTS)?;
+    let channel = out.add_cloud_channel(COMPLETION_POINTS, encoding)?;
     // The refiner with the channel its coarse input goes to.
     let refining = match refiner {
         Some(r) => Some((
             r,
-            out.add_foxglove_channel::<PointCloud>(COMPLETION_COARSE_POINTS)?,
+            out.add_cloud_channel(COMPLETION_COARSE_POINTS, encoding)?,
         )),
+        None => None,
+    };
+    // Accumulating needs each scan's pose: scans then come through the pairer, completed when
+    // their pose is known; otherwise straight from their messages, and no pose is needed.
+    let mut accumulating = match &options.accumulate {
+        Some(acc) => {
+            acc.config.validate()?;
+            Some((
+                input.scan_pairer(&options.topic, options.world_frame.as_deref())?,
+                DriveMap::new(model.model.config().max_range),
+                out.add_cloud_channel(COMPLETION_MAP_POINTS, encoding)?,
+            ))
+        }
         None => None,
     };
     let mut scans = 0usize;
     let mut seen_topic = false;
+    let mut dropped = 0u64;
     let mut per_scan = Vec::new();
     let mut refine_seconds = Vec::new();
     input.stream(|event| {
@@ -231,44 +272,60 @@ pub fn run_complete(
         else {
             return Ok(());
         };
-        if ch.topic != options.topic {
-            return Ok(());
-        }
-        seen_topic = true;
+        let (header, scan, pose) = match accumulating.as_mut() {
+            Some((pairer, ..)) => {
+                seen_topic |= ch.topic == options.topic;
+                let Some(posed) = pairer.offer(&event)? else {
+                    return Ok(());
+                };
+                let pose = (posed.world_from_lidar, posed.world_frame);
+                let scan = DecodedCloud {
+                    frame_id: posed.frame_id,
+                    timestamp_nanos: posed.timestamp_nanos,
+                    cloud: posed.cloud,
+                    dropped_non_finite: 0,
+                };
+                (posed.header, scan, Some(pose))
+            }
+            None => {
+                if ch.topic != options.topic {
+                    return Ok(());
+                }
+                seen_topic = true;
+                if options.limit.is_some_and(|n| scans >= n) {
+                    return Ok(());
+                }
+                let scan = decode_message(ch, data, &format!("{} message {scans}", ch.topic))?;
+                dropped += scan.dropped_non_finite as u64;
+                (*header, scan, None)
+            }
+        };
         if options.limit.is_some_and(|n| scans >= n) {
             return Ok(());
         }
-        check_point_cloud_channel(ch)?;
         let t0 = Instant::now();
-        let scan = decode_cloud(data, &format!("{} message {scans}", ch.topic))?;
         let sample = SampleOptions {
             seed: options.seed.wrapping_add(scans as u64),
             ..sampling.clone()
         };
+        let at = |e: Error| {
+            Error::invalid(format!(
+                "{} message {scans} at {} ns: {e}",
+                options.topic, scan.timestamp_nanos
+            ))
+        };
         let completed = model
             .model
             .complete(&scan.cloud.points, &sample)
-            .map_err(|e| {
-                Error::invalid(format!(
-                    "{} message {scans} at {} ns: {e}",
-                    ch.topic, scan.timestamp_nanos
-                ))
-            })?;
+            .map_err(at)?;
         let frame = if scan.frame_id.is_empty() {
             LIDAR_FRAME
         } else {
             &scan.frame_id
         };
-        let encode = |points: Vec<crate::geometry::Point>| {
-            encode_cloud(
-                &Cloud::from_points(points),
-                frame,
-                scan.timestamp_nanos,
-                Coloring::Height {
-                    min: -3.0,
-                    max: 4.0,
-                },
-            )
+        let height = Coloring::Height {
+            min: -3.0,
+            max: 4.0,
         };
         let completed = match refining {
             Some((refiner, coarse_channel)) => {
@@ -276,24 +333,44 @@ pub fn run_complete(
                 let refined = refiner
                     .model
                     .refine(&completed, &scan.cloud.points)
-                    .map_err(|e| {
-                        Error::invalid(format!(
-                            "{} message {scans} at {} ns: refining: {e}",
-                            ch.topic, scan.timestamp_nanos
-                        ))
-                    })?;
+                    .map_err(|e| at(Error::invalid(format!("refining: {e}"))))?;
                 refine_seconds.push(t_refine.elapsed().as_secs_f64());
-                out.write_proto(
+                let coarse = Cloud::from_points(completed);
+                let stamp = scan.timestamp_nanos;
+                out.write_cloud(
                     coarse_channel,
                     scans as u32,
                     header.log_time,
-                    &encode(completed),
+                    &coarse,
+                    frame,
+                    stamp,
+                    height,
                 )?;
                 refined
             }
             None => completed,
         };
-        out.write_proto(channel, scans as u32, header.log_time, &encode(completed))?;
+        let completed = Cloud::from_points(completed);
+        out.write_cloud(
+            channel,
+            scans as u32,
+            header.log_time,
+            &completed,
+            frame,
+            scan.timestamp_nanos,
+            height,
+        )?;
+        if let (Some((_, drive, _)), Some((world_from_lidar, world)), Some(acc)) =
+            (accumulating.as_mut(), pose, &options.accumulate)
+        {
+            drive.insert(
+                &completed,
+                &world_from_lidar,
+                &world,
+                header.log_time,
+                &acc.config,
+            );
+        }
         let secs = t0.elapsed().as_secs_f64();
         per_scan.push(secs);
         scans += 1;
@@ -310,6 +387,25 @@ pub fn run_complete(
             input.path().display(),
             options.topic
         )));
+    }
+    let mut map_record = None;
+    if let (Some((pairer, drive, map_channel)), Some(acc)) = (accumulating, &options.accumulate) {
+        pairer.finish()?;
+        dropped += pairer.dropped_non_finite();
+        let (map, stamp, world) = drive
+            .finish(acc)
+            .ok_or_else(|| Error::invalid("--accumulate: no scan was completed"))?;
+        let chunk = acc.max_points_per_message.max(1);
+        for (i, start) in (0..map.len()).step_by(chunk).enumerate() {
+            let end = (start + chunk).min(map.len());
+            let cloud = Cloud::from_points(map.points[start..end].to_vec());
+            let height = Coloring::Height {
+                min: -3.0,
+                max: 4.0,
+            };
+            out.write_cloud(map_channel, i as u32, stamp, &cloud, &world, stamp, height)?;
+        }
+        map_record = Some((world, acc.config.voxel_size, map.len()));
     }
     let median = crate::bench::median(&per_scan);
     let config = model.model.config();
@@ -337,6 +433,11 @@ pub fn run_complete(
         refine_seconds_per_scan_median: refiner
             .and_then(|_| timing(crate::bench::median(&refine_seconds))),
         seconds_total: timing(start.elapsed().as_secs_f64()),
+        map_topic: map_record.as_ref().map(|_| COMPLETION_MAP_POINTS.into()),
+        world_frame: map_record.as_ref().map(|m| m.0.clone()),
+        map_voxel_size: map_record.as_ref().map(|m| m.1),
+        map_points: map_record.as_ref().map(|m| m.2),
+        dropped_non_finite_points: (dropped > 0).then_some(dropped),
     })?;
     let output_bytes = out.finish()?;
     Ok(CompleteSummary {
@@ -346,5 +447,7 @@ pub fn run_complete(
         seconds_per_scan_median: median,
         seconds: start.elapsed().as_secs_f64(),
         output_bytes,
+        map_points: map_record.map(|m| m.2),
+        dropped_non_finite_points: dropped,
     })
 }

@@ -5,16 +5,13 @@
 use std::path::Path;
 use std::time::Instant;
 
-use foxglove::messages::PointCloud;
-
 use crate::cloud::Cloud;
 use crate::error::{Error, Result};
 use crate::map::{FrozenMap, GroundTruthMap, MapConfig};
 use crate::mcap_io::McapOptions;
-use crate::mcap_io::pairing::ScanPairer;
 use crate::mcap_io::records::{Decimals, MapRecord, OrNone};
 use crate::mcap_io::topics::{GROUND_TRUTH_POINTS, LIDAR_FRAME, MAP_POINTS, WORLD_FRAME};
-use crate::mcap_io::{Coloring, InputEvent, encode_cloud};
+use crate::mcap_io::{CloudEncoding, Coloring, InputEvent};
 use crate::stages::StageInput;
 
 /// Options of the map stage.
@@ -23,6 +20,8 @@ pub struct MapStageOptions {
     pub config: MapConfig,
     /// Topic of the input scans.
     pub topic: String,
+    /// The fixed frame of a ROS 2 log's tf2 tree (`None`: world, then map, then odom).
+    pub world_frame: Option<String>,
     /// `/map/points` is split into messages of at most this many points (sorted by voxel).
     pub max_points_per_map_message: usize,
     pub mcap: McapOptions,
@@ -33,6 +32,7 @@ impl Default for MapStageOptions {
         Self {
             config: MapConfig::default(),
             topic: crate::mcap_io::topics::SCAN_POINTS.to_string(),
+            world_frame: None,
             max_points_per_map_message: 2_000_000,
             mcap: McapOptions::default(),
         }
@@ -59,6 +59,8 @@ pub struct MapSummary {
     pub points_kept: u64,
     pub map_points: usize,
     pub ground_truth_points_mean: f64,
+    /// Points dropped for a non-finite coordinate (ROS 2 clouds with `is_dense: false`).
+    pub dropped_non_finite_points: u64,
     pub build_seconds: f64,
     pub crop_seconds: f64,
     pub output_bytes: u64,
@@ -71,7 +73,7 @@ pub fn build_map(
     on_scan: &mut dyn FnMut(usize),
 ) -> Result<(FrozenMap, usize, (u64, u64))> {
     let mut map = GroundTruthMap::new();
-    let mut pairer = ScanPairer::new(&options.topic);
+    let mut pairer = input.scan_pairer(&options.topic, options.world_frame.as_deref())?;
     let mut scans = 0;
     input.stream(|event| {
         if let Some(scan) = pairer.offer(&event)? {
@@ -110,19 +112,27 @@ pub fn run_map(
 
     let crop_start = Instant::now();
     let mut out = input.output(output, &options.mcap, NEW_TOPICS)?;
-    let gt_channel = out.add_foxglove_channel::<PointCloud>(GROUND_TRUTH_POINTS)?;
-    let map_channel = out.add_foxglove_channel::<PointCloud>(MAP_POINTS)?;
-    let mut pairer = ScanPairer::new(&options.topic);
+    // In the scans' encoding: a ROS 2 log stays a ROS 2 log.
+    let encoding = input
+        .cloud_encoding(&options.topic)
+        .unwrap_or(CloudEncoding::Protobuf);
+    let gt_channel = out.add_cloud_channel(GROUND_TRUTH_POINTS, encoding)?;
+    let map_channel = out.add_cloud_channel(MAP_POINTS, encoding)?;
+    let mut pairer = input.scan_pairer(&options.topic, options.world_frame.as_deref())?;
     let mut done = 0usize;
     let mut gt_total = 0u64;
     let mut first_stamp = None;
+    let mut world_frame = WORLD_FRAME.to_string();
     input.stream(|event| {
         out.copy(&event)?;
         let InputEvent::Message { .. } = &event else {
             return Ok(());
         };
         if let Some(scan) = pairer.offer(&event)? {
-            first_stamp.get_or_insert(scan.timestamp_nanos);
+            if first_stamp.is_none() {
+                first_stamp = Some(scan.timestamp_nanos);
+                world_frame = scan.world_frame.clone();
+            }
             let (points, labels) = map
                 .crop(&scan.cloud.points, &scan.world_from_lidar, &options.config)
                 .ok_or_else(|| {
@@ -143,8 +153,15 @@ pub fn run_map(
             } else {
                 &scan.frame_id
             };
-            let msg = encode_cloud(&cloud, frame, scan.timestamp_nanos, Coloring::Auto);
-            out.write_proto(gt_channel, done as u32, scan.header.log_time, &msg)?;
+            out.write_cloud(
+                gt_channel,
+                done as u32,
+                scan.header.log_time,
+                &cloud,
+                frame,
+                scan.timestamp_nanos,
+                Coloring::Auto,
+            )?;
             done += 1;
             on_progress(MapProgress::Crop {
                 scans: done,
@@ -165,8 +182,15 @@ pub fn run_map(
             intensity: None,
             labels: has_labels.then(|| map.labels[start..end].to_vec()),
         };
-        let msg = encode_cloud(&cloud, WORLD_FRAME, stamp, Coloring::Auto);
-        out.write_proto(map_channel, i as u32, stamp, &msg)?;
+        out.write_cloud(
+            map_channel,
+            i as u32,
+            stamp,
+            &cloud,
+            &world_frame,
+            stamp,
+            Coloring::Auto,
+        )?;
     }
     let crop_seconds = crop_start.elapsed().as_secs_f64();
     let ground_truth_points_mean = if done > 0 {
@@ -202,6 +226,7 @@ pub fn run_map(
         points_kept,
         map_points: map.len(),
         ground_truth_points_mean,
+        dropped_non_finite_points: pairer.dropped_non_finite(),
         build_seconds,
         crop_seconds,
         output_bytes,

@@ -4,6 +4,7 @@
 //! channels go into an [`McapOutput::after_input`](crate::mcap_io::McapOutput::after_input),
 //! numbered above the input's and renamed into place only when complete.
 
+pub mod accumulate;
 pub mod complete;
 pub mod eval;
 pub mod ingest;
@@ -12,21 +13,28 @@ pub mod map;
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::mcap_io::summary::{messages_on, read_summary};
-use crate::mcap_io::{InputEvent, McapOptions, McapOutput, for_each_event};
+use crate::mcap_io::pairing::ScanPairer;
+use crate::mcap_io::ros2;
+use crate::mcap_io::summary::{messages_on, read_summary_and_profile};
+use crate::mcap_io::topics::{POINT_CLOUD_SCHEMA, PROTOBUF};
+use crate::mcap_io::{CloudEncoding, InputEvent, McapOptions, McapOutput, for_each_event};
 
 /// A stage's input: its path and its summary, read once when the stage starts.
 pub struct StageInput<'a> {
     path: &'a Path,
     summary: Option<mcap::Summary>,
+    /// The header's profile, which the output keeps.
+    profile: String,
 }
 
 impl<'a> StageInput<'a> {
     /// Reads the summary section (no chunk); a file without one streams all the same.
     pub fn open(path: &'a Path) -> Result<Self> {
+        let (summary, profile) = read_summary_and_profile(path)?;
         Ok(Self {
             path,
-            summary: read_summary(path)?,
+            summary,
+            profile,
         })
     }
 
@@ -37,6 +45,33 @@ impl<'a> StageInput<'a> {
     /// Messages on `topic` according to the summary (0 without statistics), for progress.
     pub fn messages_on(&self, topic: &str) -> usize {
         messages_on(self.summary.as_ref(), topic) as usize
+    }
+
+    pub fn summary(&self) -> Option<&mcap::Summary> {
+        self.summary.as_ref()
+    }
+
+    /// The encoding of the clouds on `topic`, from the summary's channel (`None` when the
+    /// summary does not have the topic, or has a schema that is no cloud).
+    pub fn cloud_encoding(&self, topic: &str) -> Option<CloudEncoding> {
+        let channel = self
+            .summary
+            .as_ref()?
+            .channels
+            .values()
+            .find(|c| c.topic == topic)?;
+        let schema = channel.schema.as_ref()?;
+        match (schema.name.as_str(), channel.message_encoding.as_str()) {
+            (POINT_CLOUD_SCHEMA, PROTOBUF) => Some(CloudEncoding::Protobuf),
+            (ros2::POINT_CLOUD2_SCHEMA, ros2::CDR) => Some(CloudEncoding::Ros2),
+            _ => None,
+        }
+    }
+
+    /// The pairer of this input's scans on `topic` with their poses (the tf2 tree of a ROS 2
+    /// log is read here, in one pass).
+    pub fn scan_pairer(&self, topic: &str, world_frame: Option<&str>) -> Result<ScanPairer> {
+        ScanPairer::for_input(self.path, self.summary.as_ref(), topic, world_frame)
     }
 
     /// One streaming pass over every record, in file order.
@@ -54,7 +89,7 @@ impl<'a> StageInput<'a> {
         new_topics: &[&str],
     ) -> Result<McapOutput> {
         self.check_output(path, new_topics)?;
-        McapOutput::after_input(self.summary.as_ref(), path, options)
+        McapOutput::after_input(self.summary.as_ref(), &self.profile, path, options)
     }
 
     /// The checks of [`Self::output`], for a stage that reads its input before it creates its

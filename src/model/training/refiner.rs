@@ -397,8 +397,11 @@ mod tests {
         let loss_of = |n: &RefinerNetwork| (n.forward(&input, &config) * weights.clone()).sum();
         let network = build(&head_out, &head_hidden);
         let grads = loss_of(&network).backward();
-        // Small steps: a larger one moves some pre-activations across LeakyReLU's kink.
-        let eps = 2e-3f32;
+        // The loss is f32, so a finite difference has rounding noise that grows as the step
+        // shrinks, and a large step moves some pre-activations across LeakyReLU's kink. Which
+        // step lands between the two depends on the GEMM kernel's summation order (AVX2 and
+        // AVX-512 differ), so the better of two steps is checked: a wrong gradient fails both.
+        let steps = [2e-3f32, 4e-3];
         let mut checked = 0;
         for which in 0..2 {
             let param = if which == 0 {
@@ -419,11 +422,19 @@ mod tests {
                     };
                     loss_of(&n).into_scalar::<f32>() as f64
                 };
-                let numeric = (at(eps) - at(-eps)) / (2.0 * eps as f64);
                 let analytic = grad[i] as f64;
-                let scale = numeric.abs().max(analytic.abs()).max(1e-2);
+                let error = |eps: f32| {
+                    let numeric = (at(eps) - at(-eps)) / (2.0 * eps as f64);
+                    let scale = numeric.abs().max(analytic.abs()).max(1e-2);
+                    ((numeric - analytic).abs() / scale, numeric)
+                };
+                let (best, numeric) = steps
+                    .iter()
+                    .map(|&eps| error(eps))
+                    .min_by(|a, b| a.0.total_cmp(&b.0))
+                    .unwrap();
                 assert!(
-                    (numeric - analytic).abs() / scale < 0.08,
+                    best < 0.08,
                     "parameter {which} [{i}]: autodiff {analytic} vs finite difference {numeric}"
                 );
                 checked += 1;

@@ -8,7 +8,8 @@
 set -euo pipefail
 need=()
 for pkg in "$@"; do
-  dpkg -s "$pkg" > /dev/null 2>&1 || need+=("$pkg")
+  # `dpkg -s` also succeeds for a removed package whose config files remain: ask for the state.
+  [ "$(dpkg-query -W -f='${Status}' "$pkg" 2> /dev/null)" = "install ok installed" ] || need+=("$pkg")
 done
 [ ${#need[@]} -eq 0 ] && exit 0
 if [ "$(id -u)" = 0 ] && command -v apt-get > /dev/null; then

@@ -43,7 +43,8 @@ pub struct DriveMap {
     positions: Vec<Point>,
     /// How far a completion reaches from its sensor (the model's `max_range`).
     range: f32,
-    /// The first completion's log time and world frame: the map's stamp and frame.
+    /// The first completion's scan stamp and world frame: the map's stamp (as `map` stamps
+    /// `/map/points`, so `eval` pairs the two maps) and frame.
     first: Option<(u64, String)>,
 }
 
@@ -57,20 +58,21 @@ impl DriveMap {
         }
     }
 
-    /// Adds a completion (sensor frame) taken at `world_from_lidar` in `world_frame`.
+    /// Adds a completion (sensor frame) of the scan stamped `timestamp_nanos`, taken at
+    /// `world_from_lidar` in `world_frame`.
     pub fn insert(
         &mut self,
         completion: &Cloud,
         world_from_lidar: &Pose,
         world_frame: &str,
-        log_time: u64,
+        timestamp_nanos: u64,
         config: &MapConfig,
     ) {
         self.map.insert_scan(completion, world_from_lidar, config);
         let t = world_from_lidar.translation();
         self.positions.push([t.x as f32, t.y as f32, t.z as f32]);
         self.first
-            .get_or_insert_with(|| (log_time, world_frame.to_string()));
+            .get_or_insert_with(|| (timestamp_nanos, world_frame.to_string()));
     }
 
     /// The voted map, with its stamp and frame (`None` if no completion was added).

@@ -367,7 +367,7 @@ pub fn run_complete(
                 &completed,
                 &world_from_lidar,
                 &world,
-                header.log_time,
+                scan.timestamp_nanos,
                 &acc.config,
             );
         }

@@ -1,13 +1,10 @@
 """`complete` on the ingested real scans, read back by independent readers: every input message
 byte-identical (Python mcap, CRCs validated) plus one refined and one coarse completion per scan;
 rerun converts and verifies the output."""
-import shutil
-import subprocess
 
-import pytest
 from mcap.reader import make_reader
 
-from conftest import run
+from conftest import rerun_verifies, run
 
 
 def all_messages(path):
@@ -29,11 +26,4 @@ def test_complete_real_scans_lossless_and_rerun_verifies(real_mcap, tmp_path):
         assert len(completions) == len(scans) == 6
         assert [c[2] for c in completions] == [s[2] for s in scans]
         assert all(c[1] == "foxglove.PointCloud" for c in completions)
-    exe = shutil.which("rerun")
-    if exe is None:
-        pytest.skip("rerun-sdk is not installed (.ci/run installs it)")
-    rrd = tmp_path / "completed.rrd"
-    res = subprocess.run([exe, "mcap", "convert", str(out), "-o", str(rrd)], capture_output=True, text=True)
-    assert res.returncode == 0, res.stderr
-    res = subprocess.run([exe, "rrd", "verify", str(rrd)], capture_output=True, text=True)
-    assert res.returncode == 0, res.stdout + res.stderr
+    rerun_verifies(out, tmp_path / "completed.rrd")

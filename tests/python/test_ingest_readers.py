@@ -1,15 +1,12 @@
 """Ingest output read back by independent readers: Python mcap (CRCs validated) with the Foxglove
 protobuf classes, numpy's own reading of the .bin/.label files, and rerun's MCAP importer."""
-import shutil
-import subprocess
 
 import numpy as np
-import pytest
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from mcap.reader import make_reader
 
-from conftest import run
+from conftest import rerun_verifies
 
 SEQ = "sequences/00"
 
@@ -73,18 +70,6 @@ def test_python_mcap_reads_everything_with_crcs(real_mcap, real_root):
         assert tm.log_time == cm.log_time == tf.timestamp.ToNanoseconds() == cloud.timestamp.ToNanoseconds()
 
 
-def rerun_binary():
-    exe = shutil.which("rerun")
-    if exe is None:
-        pytest.skip("rerun-sdk is not installed (.ci/run installs it)")
-    return exe
-
-
 def test_rerun_converts_and_verifies(real_mcap, tmp_path):
-    exe = rerun_binary()
-    rrd = tmp_path / "real.rrd"
-    res = subprocess.run([exe, "mcap", "convert", str(real_mcap), "-o", str(rrd)], capture_output=True, text=True)
-    assert res.returncode == 0, res.stderr
-    res = subprocess.run([exe, "rrd", "verify", str(rrd)], capture_output=True, text=True)
-    assert res.returncode == 0, res.stdout + res.stderr
+    rrd = rerun_verifies(real_mcap, tmp_path / "real.rrd")
     assert rrd.stat().st_size > 1_000_000

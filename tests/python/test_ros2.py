@@ -3,15 +3,13 @@ shared real frames goes through `map`, `complete` and `eval` and gives the same 
 protobuf path from `ingest`; the ROS 2 output reads back with `mcap-ros2-support` and `rosbags`
 and converts in rerun; hostile ROS 2 input gives errors that name the message, never a panic."""
 import json
-import shutil
-import subprocess
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from conftest import REAL, run
+from conftest import REAL, rerun_verifies, run
 from ros2_fixture import CLOUD_TOPIC, write_fixture
 
 SEQUENCE = REAL / "sequences" / "00"
@@ -42,8 +40,18 @@ def evaluate(path):
     return json.loads(res.stdout)
 
 
+def raw_messages(path):
+    with open(path, "rb") as f:
+        return [(ch.topic, m.log_time, m.publish_time, m.sequence, bytes(m.data))
+                for _, ch, m in make_reader(f, validate_crcs=True).iter_messages(log_time_order=False)]
+
+
 def test_ros2_log_completes_like_the_protobuf_path(ros2_bag, ros2_completed, real_mcap, tmp_path):
     mapped, completed = ros2_completed
+    # Every message of the bag comes through both stages byte for byte, times and sequence kept.
+    bag = raw_messages(ros2_bag)
+    ours = ["/ground_truth/points", "/map/points", "/completion/points", "/completion/coarse"]
+    assert [m for m in raw_messages(completed) if m[0] not in ours] == bag
     clouds = messages(ros2_bag, CLOUD_TOPIC)
     # One completion per cloud, at its stamp and in its frame, as PointCloud2 (CDR).
     for topic in ["/completion/points", "/completion/coarse"]:
@@ -86,14 +94,7 @@ def test_ros2_output_reads_back_with_rosbags_and_converts_in_rerun(ros2_complete
         assert len(conns) == 1 and conns[0].msgtype == "sensor_msgs/msg/PointCloud2"
         widths = [reader.deserialize(raw, c.msgtype).width for c, _, raw in reader.messages(connections=conns)]
     assert len(widths) == 6 and min(widths) > 1000
-    exe = shutil.which("rerun")
-    if exe is None:
-        pytest.skip("rerun-sdk is not installed (tests/run.sh installs it)")
-    rrd = tmp_path / "completed.rrd"
-    res = subprocess.run([exe, "mcap", "convert", str(completed), "-o", str(rrd)], capture_output=True, text=True)
-    assert res.returncode == 0, res.stderr
-    res = subprocess.run([exe, "rrd", "verify", str(rrd)], capture_output=True, text=True)
-    assert res.returncode == 0, res.stdout + res.stderr
+    rerun_verifies(completed, tmp_path / "completed.rrd")
 
 
 def test_big_endian_float64_clouds_with_nan_points_map_the_same(ros2_bag, ros2_completed, tmp_path):

@@ -237,6 +237,21 @@ impl GroundTruthMap {
 }
 
 impl FrozenMap {
+    /// The map as clouds of at most `max_points` points each (at least 1), in voxel order, with
+    /// their labels when `with_labels`: the messages `/map/points` and `/completion/map` are
+    /// split into.
+    pub fn clouds(&self, max_points: usize, with_labels: bool) -> impl Iterator<Item = Cloud> + '_ {
+        let chunk = max_points.max(1);
+        (0..self.len()).step_by(chunk).map(move |start| {
+            let end = (start + chunk).min(self.len());
+            Cloud {
+                points: self.points[start..end].to_vec(),
+                intensity: None,
+                labels: with_labels.then(|| self.labels[start..end].to_vec()),
+            }
+        })
+    }
+
     pub fn len(&self) -> usize {
         self.points.len()
     }

@@ -286,6 +286,27 @@ impl ScanPairer {
         Ok(pairer)
     }
 
+    /// A pairer with this one's topic and pose source (the tf2 tree is not read again) and
+    /// nothing offered yet, for a second pass over the same input.
+    pub fn restarted(&self) -> Self {
+        let poses = match &self.poses {
+            ScanPoses::Stamped(_) => ScanPoses::Stamped(StampJoin::default()),
+            ScanPoses::Tree {
+                tree,
+                requested_world,
+                worlds,
+            } => ScanPoses::Tree {
+                tree: tree.clone(),
+                requested_world: requested_world.clone(),
+                worlds: worlds.clone(),
+            },
+        };
+        Self {
+            poses,
+            ..Self::new(&self.topic)
+        }
+    }
+
     /// Whether this channel carries the scans.
     pub fn is_scan_channel(&self, channel: &ChannelInfo) -> bool {
         channel.topic == self.topic

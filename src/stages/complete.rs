@@ -27,6 +27,13 @@ mod default_model {
     include!(concat!(env!("OUT_DIR"), "/default_model.rs"));
 }
 
+/// How completions are coloured: by height, so that rerun shows them (it colours points only
+/// from red/green/blue fields).
+const HEIGHT: Coloring = Coloring::Height {
+    min: -3.0,
+    max: 4.0,
+};
+
 /// A network that can be loaded from a file or from embedded bytes.
 pub trait Loadable: Sized {
     fn load_path(path: &Path) -> Result<Self>;
@@ -323,10 +330,6 @@ pub fn run_complete(
         } else {
             &scan.frame_id
         };
-        let height = Coloring::Height {
-            min: -3.0,
-            max: 4.0,
-        };
         let completed = match refining {
             Some((refiner, coarse_channel)) => {
                 let t_refine = Instant::now();
@@ -344,7 +347,7 @@ pub fn run_complete(
                     &coarse,
                     frame,
                     stamp,
-                    height,
+                    HEIGHT,
                 )?;
                 refined
             }
@@ -358,7 +361,7 @@ pub fn run_complete(
             &completed,
             frame,
             scan.timestamp_nanos,
-            height,
+            HEIGHT,
         )?;
         if let (Some((_, drive, _)), Some((world_from_lidar, world)), Some(acc)) =
             (accumulating.as_mut(), pose, &options.accumulate)
@@ -395,15 +398,8 @@ pub fn run_complete(
         let (map, stamp, world) = drive
             .finish(acc)
             .ok_or_else(|| Error::invalid("--accumulate: no scan was completed"))?;
-        let chunk = acc.max_points_per_message.max(1);
-        for (i, start) in (0..map.len()).step_by(chunk).enumerate() {
-            let end = (start + chunk).min(map.len());
-            let cloud = Cloud::from_points(map.points[start..end].to_vec());
-            let height = Coloring::Height {
-                min: -3.0,
-                max: 4.0,
-            };
-            out.write_cloud(map_channel, i as u32, stamp, &cloud, &world, stamp, height)?;
+        for (i, cloud) in map.clouds(acc.max_points_per_message, false).enumerate() {
+            out.write_cloud(map_channel, i as u32, stamp, &cloud, &world, stamp, HEIGHT)?;
         }
         map_record = Some((world, acc.config.voxel_size, map.len()));
     }

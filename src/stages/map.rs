@@ -9,6 +9,7 @@ use crate::cloud::Cloud;
 use crate::error::{Error, Result};
 use crate::map::{FrozenMap, GroundTruthMap, MapConfig};
 use crate::mcap_io::McapOptions;
+use crate::mcap_io::pairing::ScanPairer;
 use crate::mcap_io::records::{Decimals, MapRecord, OrNone};
 use crate::mcap_io::topics::{GROUND_TRUTH_POINTS, LIDAR_FRAME, MAP_POINTS, WORLD_FRAME};
 use crate::mcap_io::{CloudEncoding, Coloring, InputEvent};
@@ -66,14 +67,14 @@ pub struct MapSummary {
     pub output_bytes: u64,
 }
 
-/// Builds the map of `input` (pass 1) without writing anything.
+/// Builds the map of `input` (pass 1) without writing anything, its scans paired by `pairer`.
 pub fn build_map(
     input: &StageInput,
+    mut pairer: ScanPairer,
     options: &MapStageOptions,
     on_scan: &mut dyn FnMut(usize),
 ) -> Result<(FrozenMap, usize, (u64, u64))> {
     let mut map = GroundTruthMap::new();
-    let mut pairer = input.scan_pairer(&options.topic, options.world_frame.as_deref())?;
     let mut scans = 0;
     input.stream(|event| {
         if let Some(scan) = pairer.offer(&event)? {
@@ -99,9 +100,12 @@ pub fn run_map(
     options.config.validate()?;
     input.check_output(output, NEW_TOPICS)?;
     let total = input.messages_on(&options.topic);
-    let (map, scans, (points_in, points_kept)) = build_map(&input, options, &mut |scans| {
-        on_progress(MapProgress::Build { scans, total })
-    })?;
+    // One pairer's pose source (a ROS 2 log's tf2 tree, read once) for both passes.
+    let pairer = input.scan_pairer(&options.topic, options.world_frame.as_deref())?;
+    let (map, scans, (points_in, points_kept)) =
+        build_map(&input, pairer.restarted(), options, &mut |scans| {
+            on_progress(MapProgress::Build { scans, total })
+        })?;
     if map.is_empty() {
         return Err(Error::invalid(format!(
             "{}: the map is empty: no point passed the label and range filters",
@@ -118,7 +122,7 @@ pub fn run_map(
         .unwrap_or(CloudEncoding::Protobuf);
     let gt_channel = out.add_cloud_channel(GROUND_TRUTH_POINTS, encoding)?;
     let map_channel = out.add_cloud_channel(MAP_POINTS, encoding)?;
-    let mut pairer = input.scan_pairer(&options.topic, options.world_frame.as_deref())?;
+    let mut pairer = pairer;
     let mut done = 0usize;
     let mut gt_total = 0u64;
     let mut first_stamp = None;
@@ -174,14 +178,8 @@ pub fn run_map(
 
     let stamp = first_stamp.unwrap_or(0);
     let has_labels = map.labels.iter().any(|l| *l != 0);
-    let chunk = options.max_points_per_map_message.max(1);
-    for (i, start) in (0..map.len()).step_by(chunk).enumerate() {
-        let end = (start + chunk).min(map.len());
-        let cloud = Cloud {
-            points: map.points[start..end].to_vec(),
-            intensity: None,
-            labels: has_labels.then(|| map.labels[start..end].to_vec()),
-        };
+    let chunk = options.max_points_per_map_message;
+    for (i, cloud) in map.clouds(chunk, has_labels).enumerate() {
         out.write_cloud(
             map_channel,
             i as u32,

@@ -47,6 +47,15 @@ pub fn read(path: &Path, limit: u64, what: &str) -> Result<Vec<u8>> {
     Ok(bytes)
 }
 
+/// sha256 of `bytes`, as lower-case hex (model weights, an input's summary).
+pub fn hex_sha256(bytes: &[u8]) -> String {
+    use sha2::{Digest, Sha256};
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
 /// [`read`] as UTF-8 text.
 pub fn read_text(path: &Path, what: &str) -> Result<String> {
     let bytes = read(path, MAX_TEXT_BYTES, what)?;

@@ -8,6 +8,7 @@ mod fuzz_smoke;
 mod hostile;
 mod ingest;
 mod map;
+mod merge;
 mod model;
 mod pinned;
 mod simulate;

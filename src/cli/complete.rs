@@ -10,6 +10,7 @@ use lidar_mcap::model::Solver;
 use lidar_mcap::stages::complete::{
     AccumulateOptions, CompleteOptions, NamedModel, NamedRefiner, run_complete,
 };
+use lidar_mcap::stages::shard::ScanRange;
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum SolverArg {
@@ -73,6 +74,15 @@ pub struct CompleteArgs {
     /// Complete only the first N scans (the others are still copied), e.g. for a quick look.
     #[arg(long)]
     pub limit: Option<usize>,
+    /// Complete only the scans with index A ≤ i < B on --topic (file order; `A..` to the end).
+    /// A scan's seed is --seed plus its index, so any split gives the unsharded run's messages.
+    #[arg(long, value_name = "A..B")]
+    pub scans: Option<ScanRange>,
+    /// Write only the channels this stage adds, their schemas and the completion record, plus a
+    /// lidar-mcap.shard record (the input's summary hash and the scan range): a shard for
+    /// `lidar-mcap merge`. No copy of the input.
+    #[arg(long, conflicts_with = "accumulate")]
+    pub new_channels_only: bool,
     /// Record seconds per scan in the lidar-mcap.completion metadata (what `eval --plot-runs`
     /// reads). Off by default so that the same input and seed give byte-identical files.
     #[arg(long)]
@@ -138,6 +148,8 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
             SolverArg::Ode => Solver::DpmSolverPp2M,
         },
         limit: a.limit,
+        scans: a.scans,
+        new_channels_only: a.new_channels_only,
         record_timing: a.record_timing,
         output_encoding: a.output_encoding.map(|e| match e {
             EncodingArg::Protobuf => CloudEncoding::Protobuf,

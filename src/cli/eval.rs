@@ -8,6 +8,7 @@ use lidar_mcap::mcap_io::records::{CompletionRecord, MetadataRecord};
 use lidar_mcap::mcap_io::topics::{COMPLETION_POINTS, GROUND_TRUTH_POINTS};
 use lidar_mcap::metrics::{MetricsConfig, RunPoint, evaluate_scan, plot_runs};
 use lidar_mcap::stages::eval::{EvalOptions, run_eval};
+use lidar_mcap::stages::shard::ScanRange;
 
 #[derive(Debug, Args)]
 pub struct MetricArgs {
@@ -70,6 +71,10 @@ pub struct EvalArgs {
     /// Evaluate only the first N scans that have both clouds (e.g. after `complete --limit N`).
     #[arg(long, visible_alias = "max-frames")]
     pub max_scans: Option<usize>,
+    /// Evaluate only the pairs with index A ≤ i < B (in file order), e.g. one shard's share of
+    /// a sequence: `--scans 0..100`. Pairs outside it are neither evaluated nor reported.
+    #[arg(long, value_name = "A..B")]
+    pub scans: Option<ScanRange>,
     #[command(flatten)]
     pub metric: MetricArgs,
 }
@@ -95,6 +100,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         ground_truth_topic: a.ground_truth.clone(),
         metrics: a.metric.config(),
         max_scans: a.max_scans,
+        scans: a.scans,
     };
     let mut json_out = Vec::new();
     let mut runs = Vec::new();

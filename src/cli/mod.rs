@@ -8,6 +8,7 @@ mod eval;
 mod info;
 mod ingest;
 mod map;
+mod merge;
 pub mod output;
 mod plot_log;
 mod progress;
@@ -57,6 +58,9 @@ pub enum Command {
     TrainRefiner(train_refiner::TrainRefinerArgs),
     /// Complete every scan of an MCAP into a dense scene (/completion/points).
     Complete(complete::CompleteArgs),
+    /// Merge an input and the shards `complete --scans A..B --new-channels-only` made of it
+    /// into the file the unsharded run writes.
+    Merge(merge::MergeArgs),
     /// Distil a teacher into a few-step student (ScoreLiDAR), with an optional MCAP trace.
     Distill(distill::DistillArgs),
     /// Redraw the loss plot of a training log (train, distill, train-refiner).
@@ -80,6 +84,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(args) => train::run(args),
         Command::TrainRefiner(args) => train_refiner::run(args),
         Command::Complete(args) => complete::run(args),
+        Command::Merge(args) => merge::run(args),
         Command::Distill(args) => distill::run(args),
         Command::PlotLog(args) => plot_log::run(args),
         Command::Eval(args) => eval::run(args),

@@ -13,7 +13,9 @@ use std::collections::BTreeMap;
 use std::fmt::Display;
 use std::str::FromStr;
 
-use super::topics::{COMPLETION_METADATA, DATASET_METADATA, EVAL_METADATA, MAP_METADATA};
+use super::topics::{
+    COMPLETION_METADATA, DATASET_METADATA, EVAL_METADATA, MAP_METADATA, SHARD_METADATA,
+};
 
 /// The key every record carries: the version of the tool that wrote it.
 pub const TOOL_VERSION_KEY: &str = "tool_version";
@@ -265,6 +267,32 @@ metadata_record! {
         pub map_points: Option<usize>,
         /// Points dropped for a non-finite coordinate (left out when none were).
         pub dropped_non_finite_points: Option<u64>,
+        /// `complete --scans A..B`: the scan indices completed (left out when every scan was).
+        pub scan_range: Option<String>,
+    }
+}
+
+metadata_record! {
+    /// `lidar-mcap.shard`, written by a stage run with `--new-channels-only`: the input it was
+    /// made from and the scans it covers, so that `merge` can refuse a shard of another input
+    /// or one that overlaps another.
+    pub struct ShardRecord = SHARD_METADATA;
+    {
+        /// The stage that made it (`complete`).
+        pub stage: String,
+        /// The input's file name (for messages; the hash is what is checked).
+        pub input: String,
+        /// sha256 of the input's summary section and footer (of the whole file when it has no
+        /// summary): a cheap fingerprint that changes with any record.
+        pub input_summary_sha256: String,
+        pub scan_topic: String,
+        /// `A..B`: the scan indices this shard was asked for, the end clamped to the input's
+        /// scans.
+        pub scan_range: String,
+        /// Messages on `scan_topic` in the input (its summary's statistics).
+        pub input_scans: usize,
+        /// Scans this shard completed.
+        pub scans: usize,
     }
 }
 
@@ -332,6 +360,7 @@ mod tests {
             map_voxel_size: None,
             map_points: None,
             dropped_non_finite_points: None,
+            scan_range: None,
         }
     }
 

@@ -132,6 +132,24 @@ pub fn read_summary_and_profile(path: &Path) -> Result<(Option<mcap::Summary>, S
     Ok((summary, profile))
 }
 
+/// sha256 (hex) of a file's summary section, summary offsets and footer, from one open: the
+/// fingerprint a shard records of its input. The summary holds every channel, the message
+/// counts and time range, and every chunk's offset and CRC, so any change to the data changes
+/// it; reading it costs no chunk. A file without a summary section is hashed whole.
+pub fn summary_sha256(path: &Path) -> Result<String> {
+    let (file, _) = crate::input::open(path)?;
+    // SAFETY: as in `read_summary_and_metadata`.
+    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
+    let hashed = match summary_section(path, &map)? {
+        Some(section) if !section.is_empty() => {
+            let start = section.as_ptr() as usize - map.as_ptr() as usize;
+            &map[start..]
+        }
+        _ => &map[..],
+    };
+    Ok(crate::input::hex_sha256(hashed))
+}
+
 /// Magic, then the Header record (opcode 0x01, u64 length) whose first field is the profile.
 fn profile_of(head: &[u8]) -> Option<String> {
     let rest = head.strip_prefix(mcap::MAGIC)?;

@@ -34,6 +34,8 @@ pub const DATASET_METADATA: &str = "lidar-mcap.dataset";
 pub const MAP_METADATA: &str = "lidar-mcap.map";
 pub const COMPLETION_METADATA: &str = "lidar-mcap.completion";
 pub const EVAL_METADATA: &str = "lidar-mcap.eval";
+/// What a shard (`--new-channels-only`) was made from and which scans it holds; `merge` reads it.
+pub const SHARD_METADATA: &str = "lidar-mcap.shard";
 
 /// Schema names and encodings of the Foxglove types we write.
 pub const POINT_CLOUD_SCHEMA: &str = "foxglove.PointCloud";

@@ -157,6 +157,32 @@ impl McapOutput {
         Ok(channel_id)
     }
 
+    /// Registers `channel` with its own schema and channel ids (`merge`, which puts a shard's
+    /// channels back with the ids the shard gave them). The schema is written once, however
+    /// many channels share it.
+    pub fn add_channel_as(&mut self, channel: &mcap::Channel) -> Result<()> {
+        let schema_id = match &channel.schema {
+            Some(schema) => {
+                self.writer.add_schema_with_id(
+                    schema.id,
+                    &schema.name,
+                    &schema.encoding,
+                    &schema.data,
+                )?;
+                schema.id
+            }
+            None => 0,
+        };
+        self.writer.add_channel_with_id(
+            channel.id,
+            schema_id,
+            &channel.topic,
+            &channel.message_encoding,
+            &channel.metadata,
+        )?;
+        Ok(())
+    }
+
     /// Registers a channel of point clouds on `topic` in `encoding`.
     pub fn add_cloud_channel(
         &mut self,

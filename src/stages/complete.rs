@@ -7,10 +7,9 @@
 use std::path::Path;
 use std::time::Instant;
 
-use sha2::{Digest, Sha256};
-
 use crate::cloud::Cloud;
 use crate::error::{Error, Result};
+use crate::input::hex_sha256;
 use crate::mcap_io::records::{CommaList, CompletionRecord, Decimals};
 use crate::mcap_io::topics::{
     COMPLETION_COARSE_POINTS, COMPLETION_MAP_POINTS, COMPLETION_POINTS, LIDAR_FRAME, SCAN_POINTS,
@@ -22,6 +21,7 @@ use crate::model::{CompletionModel, RefinerModel, SampleOptions, Solver};
 use crate::stages::StageInput;
 pub use crate::stages::accumulate::AccumulateOptions;
 use crate::stages::accumulate::DriveMap;
+use crate::stages::shard::{ScanRange, shard_record};
 
 mod default_model {
     include!(concat!(env!("OUT_DIR"), "/default_model.rs"));
@@ -119,13 +119,6 @@ impl Named<RefinerModel> {
     }
 }
 
-fn hex_sha256(bytes: &[u8]) -> String {
-    Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
-}
-
 /// Options of the stage.
 #[derive(Debug, Clone)]
 pub struct CompleteOptions {
@@ -138,6 +131,13 @@ pub struct CompleteOptions {
     pub solver: Solver,
     /// Complete only the first N scans (the rest are still copied); `None` completes all.
     pub limit: Option<usize>,
+    /// Complete only the scans with these indices on `topic` (`--scans A..B`; with `limit`,
+    /// both apply). A scan's seed and its messages' sequence numbers come from its index, so
+    /// completing a range gives the same messages as completing everything.
+    pub scans: Option<ScanRange>,
+    /// Write only the new channels and a `lidar-mcap.shard` record, no copy of the input: a
+    /// shard for `merge`.
+    pub new_channels_only: bool,
     /// Write wall-clock timing into the metadata. Off by default: the same input and seed must
     /// give byte-identical files, and timings differ from run to run.
     pub record_timing: bool,
@@ -153,6 +153,20 @@ pub struct CompleteOptions {
     pub mcap: McapOptions,
 }
 
+impl CompleteOptions {
+    /// The scans to complete: `--scans` and `--limit` together.
+    pub fn scan_range(&self) -> ScanRange {
+        let range = self.scans.unwrap_or(ScanRange::ALL);
+        match self.limit {
+            Some(n) => ScanRange {
+                end: Some(range.end.map_or(n, |end| end.min(n))),
+                ..range
+            },
+            None => range,
+        }
+    }
+}
+
 impl Default for CompleteOptions {
     fn default() -> Self {
         Self {
@@ -162,6 +176,8 @@ impl Default for CompleteOptions {
             seed: 0,
             solver: Solver::DpmSolverPp2MSde,
             limit: None,
+            scans: None,
+            new_channels_only: false,
             record_timing: false,
             output_encoding: None,
             accumulate: None,
@@ -213,6 +229,11 @@ pub fn run_complete(
             "--limit 0 completes nothing; give at least 1 (or leave it out for every scan)",
         ));
     }
+    if options.new_channels_only && options.accumulate.is_some() {
+        return Err(Error::invalid(
+            "--accumulate needs every scan's completion; a shard (--new-channels-only) has only its own",
+        ));
+    }
     let start = Instant::now();
     let sampling = model.model.sample_options(
         options.steps,
@@ -225,10 +246,9 @@ pub fn run_complete(
     // count, the scans' encoding), once for the streaming pass; a third time for the tf2 tree
     // of a ROS 2 log when accumulating.
     let input = StageInput::open(input)?;
-    let mut total = input.messages_on(&options.topic);
-    if let Some(limit) = options.limit {
-        total = total.min(limit);
-    }
+    let range = options.scan_range();
+    let input_scans = input.messages_on(&options.topic);
+    let total = range.len_of(input_scans);
     let encoding = options
         .output_encoding
         .or_else(|| input.cloud_encoding(&options.topic))
@@ -242,6 +262,7 @@ pub fn run_complete(
             COMPLETION_MAP_POINTS,
         ],
     )?;
+    let pass_through = !options.new_channels_only;
     let channel = out.add_cloud_channel(COMPLETION_POINTS, encoding)?;
     // The refiner with the channel its coarse input goes to.
     let refining = match refiner {
@@ -264,13 +285,17 @@ pub fn run_complete(
         }
         None => None,
     };
+    // `index`: scans seen on the topic so far (the next one's index); `scans`: completed.
+    let mut index = 0usize;
     let mut scans = 0usize;
     let mut seen_topic = false;
     let mut dropped = 0u64;
     let mut per_scan = Vec::new();
     let mut refine_seconds = Vec::new();
     input.stream(|event| {
-        out.copy(&event)?;
+        if pass_through {
+            out.copy(&event)?;
+        }
         let InputEvent::Message {
             channel: ch,
             header,
@@ -299,25 +324,28 @@ pub fn run_complete(
                     return Ok(());
                 }
                 seen_topic = true;
-                if options.limit.is_some_and(|n| scans >= n) {
+                if !range.contains(index) {
+                    index += 1;
                     return Ok(());
                 }
-                let scan = decode_message(ch, data, &format!("{} message {scans}", ch.topic))?;
+                let scan = decode_message(ch, data, &format!("{} message {index}", ch.topic))?;
                 dropped += scan.dropped_non_finite as u64;
                 (*header, scan, None)
             }
         };
-        if options.limit.is_some_and(|n| scans >= n) {
+        let this = index;
+        index += 1;
+        if !range.contains(this) {
             return Ok(());
         }
         let t0 = Instant::now();
         let sample = SampleOptions {
-            seed: options.seed.wrapping_add(scans as u64),
+            seed: options.seed.wrapping_add(this as u64),
             ..sampling.clone()
         };
         let at = |e: Error| {
             Error::invalid(format!(
-                "{} message {scans} at {} ns: {e}",
+                "{} message {this} at {} ns: {e}",
                 options.topic, scan.timestamp_nanos
             ))
         };
@@ -342,7 +370,7 @@ pub fn run_complete(
                 let stamp = scan.timestamp_nanos;
                 out.write_cloud(
                     coarse_channel,
-                    scans as u32,
+                    this as u32,
                     header.log_time,
                     &coarse,
                     frame,
@@ -356,7 +384,7 @@ pub fn run_complete(
         let completed = Cloud::from_points(completed);
         out.write_cloud(
             channel,
-            scans as u32,
+            this as u32,
             header.log_time,
             &completed,
             frame,
@@ -434,7 +462,21 @@ pub fn run_complete(
         map_voxel_size: map_record.as_ref().map(|m| m.1),
         map_points: map_record.as_ref().map(|m| m.2),
         dropped_non_finite_points: (dropped > 0).then_some(dropped),
+        scan_range: options.scans.map(|r| {
+            let (start, end) = r.clamped(index);
+            format!("{start}..{end}")
+        }),
     })?;
+    if options.new_channels_only {
+        out.write_record(&shard_record(
+            "complete",
+            input.path(),
+            &options.topic,
+            range,
+            index,
+            scans,
+        )?)?;
+    }
     let output_bytes = out.finish()?;
     Ok(CompleteSummary {
         scans,

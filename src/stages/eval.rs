@@ -11,6 +11,7 @@ use crate::mcap_io::records::EvalRecord;
 use crate::mcap_io::topics::EVAL_METRICS;
 use crate::metrics::{MetricsConfig, SequenceMetrics, evaluate_scan};
 use crate::stages::StageInput;
+use crate::stages::shard::ScanRange;
 
 /// JSON Schema of the `/eval/metrics` messages.
 pub const METRICS_JSON_SCHEMA: &str = include_str!("../../schemas/lidar-mcap.FrameMetrics.json");
@@ -23,6 +24,8 @@ pub struct EvalOptions {
     pub metrics: MetricsConfig,
     /// Evaluate only the first N pairs (in file order); later pairs are ignored.
     pub max_scans: Option<usize>,
+    /// Evaluate only the pairs with these indices (in file order; `--scans A..B`).
+    pub scans: Option<ScanRange>,
 }
 
 impl EvalOptions {
@@ -40,6 +43,7 @@ impl Default for EvalOptions {
             ground_truth_topic: crate::mcap_io::topics::GROUND_TRUTH_POINTS.to_string(),
             metrics: MetricsConfig::default(),
             max_scans: None,
+            scans: None,
         }
     }
 }
@@ -74,7 +78,10 @@ pub fn run_eval(
         )?),
         None => None,
     };
+    let range = options.scans.unwrap_or(ScanRange::ALL);
     let mut done = 0usize;
+    // Pairs seen so far, in file order (the next one's index).
+    let mut index = 0usize;
     input.stream(|event| {
         if let Some(o) = out.as_mut() {
             o.copy(&event)?;
@@ -82,7 +89,9 @@ pub fn run_eval(
         let Some(pair) = pairer.offer(&event)? else {
             return Ok(());
         };
-        if options.reached_max_scans(&metrics) {
+        let this = index;
+        index += 1;
+        if !range.contains(this) || options.reached_max_scans(&metrics) {
             return Ok(());
         }
         let stamp = pair.timestamp_nanos;
@@ -104,7 +113,7 @@ pub fn run_eval(
             o.write_raw(
                 &mcap::records::MessageHeader {
                     channel_id: ch,
-                    sequence: done as u32,
+                    sequence: this as u32,
                     log_time: stamp,
                     publish_time: stamp,
                 },
@@ -117,7 +126,13 @@ pub fn run_eval(
         Ok(())
     })?;
     let unpaired = pairer.finish()?;
-    for stamp in unpaired.first_only {
+    // Outside `--scans`, the unpaired are another shard's to report.
+    let unpaired_first: &[u64] = if options.scans.is_some() {
+        &[]
+    } else {
+        &unpaired.first_only
+    };
+    for &stamp in unpaired_first {
         metrics.skip(
             stamp,
             format!(
@@ -128,7 +143,7 @@ pub fn run_eval(
     }
     // Ground truth without a prediction is a scan that was not completed (`complete --limit`),
     // not a failed one; past `--max-scans` it was never asked for.
-    if !options.reached_max_scans(&metrics) {
+    if !options.reached_max_scans(&metrics) && options.scans.is_none() {
         metrics.count_without_prediction(unpaired.second_only.len());
     }
     if let Some(mut o) = out {

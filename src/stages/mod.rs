@@ -9,6 +9,8 @@ pub mod complete;
 pub mod eval;
 pub mod ingest;
 pub mod map;
+pub mod merge;
+pub mod shard;
 
 use std::path::Path;
 

@@ -1,0 +1,273 @@
+"""Run lidar-mcap's stages on a Ray cluster: one Ray task per shard or sequence.
+
+    python -m lidar_mcap.ray complete IN.mcap OUT.mcap --shards N [--address ADDR] [complete flags]
+    python -m lidar_mcap.ray ingest semantickitti ROOT --sequences 00,01 -o OUTDIR [ingest flags]
+    python -m lidar_mcap.ray map IN.mcap [IN.mcap ...] -o OUTDIR [map flags]
+
+`complete` splits the input's scans into N contiguous shards, runs `lidar-mcap complete IN
+SHARD --scans A..B --new-channels-only` in one task per shard, then `lidar-mcap merge` writes
+OUT: the file the unsharded `complete IN OUT` writes, byte for byte. `ingest` runs one task per
+sequence, `map` one per input. Flags this driver does not know go to the stage unchanged
+(`--steps 8 --seed 0 --model X.safetensors`).
+
+Ray does the scheduling and the retries: `ray.init()` starts a local Ray on this machine unless
+`--address` names a cluster. A task that fails (the stage exits non-zero, or its worker dies) is
+retried once; a shard that fails twice stops the run with its error, and no output is written.
+Tasks pass file paths, so every node must see the input, the output folder and the binary at
+the same paths (shared storage); no cloud data crosses Ray's object store.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+# The line each attempt of a task starts its log with (the driver counts them).
+_ATTEMPT = "--- lidar-mcap.ray attempt"
+
+# Flags the driver sets itself for each `complete` shard.
+_SHARD_FLAGS = ("--scans", "--new-channels-only", "--limit", "--accumulate")
+
+
+def _binary(given: str | None) -> str:
+    """The lidar-mcap binary: --binary, $LIDAR_MCAP_BIN, or `lidar-mcap` on PATH."""
+    exe = given or os.environ.get("LIDAR_MCAP_BIN") or shutil.which("lidar-mcap")
+    if not exe or not os.access(exe, os.X_OK):
+        raise SystemExit(
+            "lidar-mcap binary not found: pass --binary PATH, set LIDAR_MCAP_BIN, or put "
+            "lidar-mcap on PATH (cargo install --path .). Every Ray node needs it at the same path."
+        )
+    return str(Path(exe).resolve())
+
+
+def _scan_count(exe: str, mcap: Path, topic: str) -> int:
+    res = subprocess.run([exe, "info", "--json", str(mcap)], capture_output=True, text=True)
+    if res.returncode != 0:
+        raise SystemExit(res.stderr.strip())
+    info = json.loads(res.stdout)
+    return sum(c["messages"] for c in info["channels"] if c["topic"] == topic)
+
+
+def shard_ranges(scans: int, shards: int) -> list[tuple[int, int]]:
+    """`shards` contiguous ranges covering 0..scans, sizes differing by at most one."""
+    shards = max(1, min(shards, scans))
+    bounds = [scans * i // shards for i in range(shards + 1)]
+    return [(a, b) for a, b in zip(bounds, bounds[1:])]
+
+
+def _flag_value(args: list[str], flag: str, default: str) -> str:
+    for i, a in enumerate(args):
+        if a == flag and i + 1 < len(args):
+            return args[i + 1]
+        if a.startswith(flag + "="):
+            return a.split("=", 1)[1]
+    return default
+
+
+def _run_stage(argv: list[str], log: str, threads: int, inject: str | None) -> dict:
+    """Runs one stage command; the body of every Ray task. Raises with the log's tail when the
+    command fails, so Ray retries it. `inject` (tests only) is a marker-file prefix: while fewer
+    than the wanted markers exist, the task kills its command mid-run and its own worker."""
+    env = dict(os.environ)
+    env.setdefault("RAYON_NUM_THREADS", str(threads))
+    start = time.time()
+    with open(log, "ab") as err:
+        err.write(f"{_ATTEMPT} on {os.uname().nodename}, pid {os.getpid()}\n".encode())
+        err.flush()
+        proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=err, env=env)
+        if inject:
+            prefix, times = inject.rsplit(":", 1)
+            attempt = sum(1 for p in Path(prefix).parent.glob(Path(prefix).name + "*"))
+            if attempt < int(times):
+                Path(f"{prefix}{attempt}").touch()
+                time.sleep(1.0)  # mid-run: the stage has started writing its .partial
+                proc.send_signal(signal.SIGKILL)
+                proc.wait()
+                os._exit(1)  # the worker dies: a system failure, which Ray retries
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+    seconds = time.time() - start
+    if proc.returncode != 0:
+        tail = Path(log).read_text(errors="replace").strip().splitlines()[-5:]
+        raise RuntimeError(f"{' '.join(argv[:3])} … exited {proc.returncode}:\n" + "\n".join(tail))
+    # ru_maxrss is KiB on Linux.
+    return {"seconds": seconds, "peak_rss_mib": usage.ru_maxrss / 1024.0, "node": os.uname().nodename}
+
+
+def _run_tasks(ray, jobs: list[dict], cpus_per_task: float, threads: int, retries: int) -> list[dict]:
+    """One Ray task per job; returns the results in job order, or raises the first job's error
+    that failed after its retries (the other tasks are cancelled)."""
+    task = ray.remote(_run_stage).options(
+        num_cpus=cpus_per_task, max_retries=retries, retry_exceptions=True
+    )
+    refs = {task.remote(j["argv"], j["log"], threads, j.get("inject")): i for i, j in enumerate(jobs)}
+    results: list[dict | None] = [None] * len(jobs)
+    pending = list(refs)
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        i = refs[done[0]]
+        try:
+            results[i] = ray.get(done[0])
+        except Exception as e:  # RayTaskError, WorkerCrashedError: retries are spent
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise RuntimeError(f"{jobs[i]['name']} failed after {retries} retr{'y' if retries == 1 else 'ies'}: {e}") from None
+        r = results[i]
+        r["attempts"] = Path(jobs[i]["log"]).read_text(errors="replace").count(_ATTEMPT)
+        again = f", after {r['attempts'] - 1} retr{'y' if r['attempts'] == 2 else 'ies'}" if r["attempts"] > 1 else ""
+        print(
+            f"{jobs[i]['name']} done ({len(jobs) - len(pending)}/{len(jobs)}): "
+            f"{r['seconds']:.1f} s, peak RSS {r['peak_rss_mib']:.0f} MiB on {r['node']}{again}",
+            file=sys.stderr,
+        )
+    return results  # type: ignore[return-value]
+
+
+def _complete(ray, a, rest: list[str], exe: str) -> dict:
+    for flag in _SHARD_FLAGS:
+        if any(x == flag or x.startswith(flag + "=") for x in rest):
+            raise SystemExit(f"{flag}: the driver sets it for each shard; leave it out")
+    src, out = Path(a.input).resolve(), Path(a.output).resolve()
+    topic = _flag_value(rest, "--topic", "/velodyne/points")
+    scans = _scan_count(exe, src, topic)
+    if scans == 0:
+        raise SystemExit(f"{src}: no messages on {topic} in its summary (choose the topic with --topic)")
+    ranges = shard_ranges(scans, a.shards)
+    inject = None
+    if a.inject_failure:  # SHARD[:TIMES]
+        k, _, times = a.inject_failure.partition(":")
+        inject = (int(k), int(times or 1))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=f".{out.name}.shards-", dir=out.parent))
+    try:
+        jobs = []
+        for k, (lo, hi) in enumerate(ranges):
+            shard = work / f"shard-{k:04d}.mcap"
+            jobs.append({
+                "name": f"shard {k} (scans {lo}..{hi})",
+                "argv": [exe, "complete", str(src), str(shard), "--scans", f"{lo}..{hi}", "--new-channels-only", *rest],
+                "log": str(work / f"shard-{k:04d}.log"),
+                "shard": str(shard),
+                "inject": f"{work}/inject-{k}-:{inject[1]}" if inject and inject[0] == k else None,
+            })
+        t0 = time.time()
+        results = _run_tasks(ray, jobs, a.cpus_per_task, a.threads, a.retries)
+        stage_seconds = time.time() - t0
+        t1 = time.time()
+        res = subprocess.run([exe, "merge", str(src), *[j["shard"] for j in jobs], "-o", str(out)],
+                             capture_output=True, text=True)
+        if res.returncode != 0:
+            raise RuntimeError(res.stderr.strip())
+        merge_seconds = time.time() - t1
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return {
+        "stage": "complete", "input": str(src), "output": str(out), "scans": scans,
+        "shards": [{"scans": f"{lo}..{hi}", **r} for (lo, hi), r in zip(ranges, results)],
+        "stage_seconds": stage_seconds, "merge_seconds": merge_seconds,
+    }
+
+
+def _per_file(ray, a, jobs: list[dict]) -> dict:
+    """Runs independent jobs that each write one output; outputs are staged and moved into place
+    only when every job succeeded."""
+    outdir = Path(a.output).resolve()
+    outdir.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=".lidar-mcap-ray-", dir=outdir))
+    try:
+        for j in jobs:
+            j["argv"] = [str(work / j["out"]) if x == "{OUT}" else x for x in j["argv"]]
+            j["log"] = str(work / (j["out"] + ".log"))
+        t0 = time.time()
+        results = _run_tasks(ray, jobs, a.cpus_per_task, a.threads, a.retries)
+        for j in jobs:
+            os.replace(work / j["out"], outdir / j["out"])
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return {
+        "stage": a.stage, "outputs": [str(outdir / j["out"]) for j in jobs],
+        "tasks": [{"name": j["name"], **r} for j, r in zip(jobs, results)],
+        "stage_seconds": time.time() - t0,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m lidar_mcap.ray", description=__doc__.split("\n\n")[0])
+    p.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
+    p.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default: all)")
+    p.add_argument("--cpus-per-task", type=float, default=1, help="Ray CPUs each task asks for")
+    p.add_argument("--threads", type=int, help="threads per stage process (default: --cpus-per-task)")
+    p.add_argument("--retries", type=int, default=1, help="retries of a failed task (default 1)")
+    p.add_argument("--binary", help="the lidar-mcap binary (default: $LIDAR_MCAP_BIN, then PATH)")
+    p.add_argument("--json", action="store_true", help="print the run's timings as JSON on stdout")
+    sub = p.add_subparsers(dest="stage", required=True)
+    c = sub.add_parser("complete", help="one task per shard of the scans, then merge")
+    c.add_argument("input")
+    c.add_argument("output")
+    c.add_argument("--shards", type=int, required=True)
+    c.add_argument("--inject-failure", help=argparse.SUPPRESS)  # tests: SHARD[:TIMES]
+    i = sub.add_parser("ingest", help="one task per sequence")
+    i.add_argument("layout", choices=["semantickitti", "kitti360"])
+    i.add_argument("root")
+    i.add_argument("--sequences", required=True, help="comma-separated sequence names")
+    i.add_argument("-o", "--output", required=True, help="output folder (SEQ.mcap each)")
+    m = sub.add_parser("map", help="one task per input")
+    m.add_argument("inputs", nargs="+")
+    m.add_argument("-o", "--output", required=True, help="output folder (STEM-map.mcap each)")
+    a, rest = p.parse_known_args(argv)
+    if a.threads is None:
+        a.threads = max(1, int(a.cpus_per_task))
+    exe = _binary(a.binary)
+    try:
+        import ray
+    except ImportError:
+        raise SystemExit("Ray is not installed: pip install 'ray>=2.9' (or pip install 'lidar-mcap[ray]')")
+    # Ray prints its own news (a worker died, a task is retried) on stdout: while Ray runs,
+    # stdout is stderr, so that stdout carries the --json report alone.
+    sys.stdout.flush()
+    stdout = os.dup(1)
+    os.dup2(2, 1)
+    if a.address:
+        ray.init(address=a.address)
+    else:
+        ray.init(num_cpus=a.num_cpus, include_dashboard=False)
+    try:
+        if a.stage == "complete":
+            report = _complete(ray, a, rest, exe)
+        elif a.stage == "ingest":
+            root = str(Path(a.root).resolve())
+            report = _per_file(ray, a, [
+                {"name": f"sequence {s}", "out": f"{s}.mcap",
+                 "argv": [exe, "ingest", a.layout, root, "--sequence", s, "-o", "{OUT}", *rest]}
+                for s in a.sequences.split(",")
+            ])
+        else:
+            report = _per_file(ray, a, [
+                {"name": f"map {x}", "out": f"{Path(x).stem}-map.mcap",
+                 "argv": [exe, "map", str(Path(x).resolve()), "{OUT}", *rest]}
+                for x in a.inputs
+            ])
+    except RuntimeError as e:
+        print(f"error: {e}\nno output written", file=sys.stderr)
+        return 1
+    finally:
+        ray.shutdown()
+        sys.stdout.flush()
+        os.dup2(stdout, 1)
+    if a.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(f"{a.stage}: done in {report['stage_seconds']:.1f} s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

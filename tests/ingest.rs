@@ -192,7 +192,17 @@ fn ingest_is_byte_identical_across_runs_and_info_reads_the_summary() {
     let a = dir.path().join("a.mcap");
     let b = dir.path().join("b.mcap");
     let root = real_root();
-    for out in [&a, &b] {
+    // The same bytes whatever the thread count (scans encoded in parallel, chunks compressed
+    // by 1, 3 or 8 zstd workers); a chunk size that splits every scan across chunks gives
+    // other bytes, the same messages.
+    let runs = [
+        (&a, "1", "4194304"),
+        (&b, "3", "4194304"),
+        (&b, "8", "4194304"),
+        (&b, "2", "1048576"),
+    ];
+    let mut outputs = Vec::new();
+    for (out, threads, chunk) in runs {
         run_ok(&[
             "ingest",
             "semantickitti",
@@ -200,11 +210,38 @@ fn ingest_is_byte_identical_across_runs_and_info_reads_the_summary() {
             "--frames",
             "0..3",
             "--allow-missing-labels",
+            "--threads",
+            threads,
+            "--chunk-size",
+            chunk,
             "-o",
             s(out),
         ]);
+        outputs.push(std::fs::read(out).unwrap());
     }
-    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    assert_eq!(outputs[0], outputs[1], "1 vs 3 threads");
+    assert_eq!(outputs[0], outputs[2], "1 vs 8 threads");
+    assert_ne!(outputs[0], outputs[3], "another chunk size");
+    assert_eq!(
+        messages(&a),
+        messages(&b),
+        "the same messages in other chunks"
+    );
+    run_ok(&[
+        "ingest",
+        "semantickitti",
+        s(&root),
+        "--frames",
+        "0..3",
+        "--allow-missing-labels",
+        "-o",
+        s(&b),
+    ]);
+    assert_eq!(
+        std::fs::read(&a).unwrap(),
+        std::fs::read(&b).unwrap(),
+        "default threads"
+    );
 
     let json: serde_json::Value =
         serde_json::from_str(&run_ok(&["info", s(&a), "--json"])).unwrap();

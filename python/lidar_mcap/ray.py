@@ -92,14 +92,29 @@ def _run_stage(argv: list[str], log: str, threads: int, inject: str | None) -> d
                 proc.send_signal(signal.SIGKILL)
                 proc.wait()
                 os._exit(1)  # the worker dies: a system failure, which Ray retries
-        _, status, usage = os.wait4(proc.pid, 0)
-        proc.returncode = os.waitstatus_to_exitcode(status)
+        peak = _wait_peak_rss(proc)
     seconds = time.time() - start
     if proc.returncode != 0:
         tail = Path(log).read_text(errors="replace").strip().splitlines()[-5:]
         raise RuntimeError(f"{' '.join(argv[:3])} … exited {proc.returncode}:\n" + "\n".join(tail))
-    # ru_maxrss is KiB on Linux.
-    return {"seconds": seconds, "peak_rss_mib": usage.ru_maxrss / 1024.0, "node": os.uname().nodename}
+    return {"seconds": seconds, "peak_rss_mib": peak, "node": os.uname().nodename}
+
+
+def _wait_peak_rss(proc) -> float:
+    """Waits for `proc`; returns its peak RSS in MiB, polled from /proc/PID/status (VmHWM). A
+    child's `ru_maxrss` would not do: Linux carries the peak of the process it was spawned from
+    (here the Ray worker, over 100 MiB) across exec."""
+    peak = 0
+    status = Path(f"/proc/{proc.pid}/status")
+    while proc.poll() is None:
+        try:
+            for line in status.read_text().splitlines():
+                if line.startswith("VmHWM:"):
+                    peak = max(peak, int(line.split()[1]))
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.05)
+    return peak / 1024.0
 
 
 def _run_tasks(ray, jobs: list[dict], cpus_per_task: float, threads: int, retries: int) -> list[dict]:

@@ -7,6 +7,7 @@ use lidar_mcap::dataset::{
     FrameRange, Kitti360Sequence, ReadOptions, SemanticKittiSequence, Sequence,
 };
 use lidar_mcap::mcap_io::McapOptions;
+use lidar_mcap::mcap_io::write::default_threads;
 use lidar_mcap::stages::ingest::ingest;
 
 #[derive(Debug, Subcommand)]
@@ -45,6 +46,13 @@ pub struct CommonArgs {
     /// zstd compression level of the MCAP chunks.
     #[arg(long, default_value_t = 1)]
     pub zstd_level: u32,
+    /// Uncompressed bytes per MCAP chunk. With the level, this fixes the output's bytes.
+    #[arg(long, default_value_t = 4 * 1024 * 1024, value_parser = clap::value_parser!(u64).range(1024..=1 << 30))]
+    pub chunk_size: u64,
+    /// Threads reading and encoding scans, and zstd workers compressing chunks. Any count gives
+    /// the same output bytes. Default: every core.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=256))]
+    pub threads: Option<u32>,
 }
 
 #[derive(Debug, Args)]
@@ -94,7 +102,8 @@ pub fn run(cmd: IngestCommand) -> anyhow::Result<()> {
     let pb = super::progress::bar(sequence.frames().len(), "ingest", "scans");
     let options = McapOptions {
         zstd_level: common.zstd_level,
-        ..Default::default()
+        chunk_size: common.chunk_size,
+        compression_threads: common.threads.unwrap_or(default_threads() as u32),
     };
     let summary = ingest(
         sequence.as_ref(),

@@ -86,25 +86,40 @@ pub fn encode_cloud(
     fields.push(field("blue", offset + 2, NumericType::Uint8));
     let stride = offset + 3;
 
-    let mut data = Vec::with_capacity(n * stride as usize);
-    for i in 0..n {
+    // Each point's bytes written at fixed offsets of its slot (ingest encodes every scan here).
+    let mut data = vec![0u8; n * stride as usize];
+    // Labelled scans come in runs of one class: the last class's colour saves the table lookup.
+    let mut last_color: Option<(u16, [u8; 3])> = None;
+    for (i, slot) in data.chunks_exact_mut(stride as usize).enumerate() {
         let p = cloud.points[i];
-        data.extend_from_slice(&p[0].to_le_bytes());
-        data.extend_from_slice(&p[1].to_le_bytes());
-        data.extend_from_slice(&p[2].to_le_bytes());
-        let intensity = cloud.intensity.as_ref().map(|v| v[i]);
-        if let (Some(_), Some(v)) = (intensity_offset, intensity) {
-            data.extend_from_slice(&v.to_le_bytes());
+        slot[0..4].copy_from_slice(&p[0].to_le_bytes());
+        slot[4..8].copy_from_slice(&p[1].to_le_bytes());
+        slot[8..12].copy_from_slice(&p[2].to_le_bytes());
+        if let (Some(at), Some(v)) = (intensity_offset, &cloud.intensity) {
+            let at = at as usize;
+            slot[at..at + 4].copy_from_slice(&v[i].to_le_bytes());
         }
-        let raw_label = cloud.labels.as_ref().map(|v| v[i]);
-        if let (Some(_), Some(raw)) = (label_offset, raw_label) {
-            data.extend_from_slice(&labels::semantic(raw).to_le_bytes());
-            data.extend_from_slice(&labels::instance(raw).to_le_bytes());
-        }
-        data.extend_from_slice(&point_color(cloud, i, coloring));
+        let color = match (label_offset, &cloud.labels) {
+            (Some(at), Some(v)) => {
+                let (at, raw) = (at as usize, v[i]);
+                let semantic = labels::semantic(raw);
+                slot[at..at + 2].copy_from_slice(&semantic.to_le_bytes());
+                slot[at + 2..at + 4].copy_from_slice(&labels::instance(raw).to_le_bytes());
+                match (coloring, last_color) {
+                    (Coloring::Auto, Some((class, rgb))) if class == semantic => rgb,
+                    (Coloring::Auto, _) => {
+                        let rgb = labels::color(semantic);
+                        last_color = Some((semantic, rgb));
+                        rgb
+                    }
+                    _ => point_color(cloud, i, coloring),
+                }
+            }
+            _ => point_color(cloud, i, coloring),
+        };
+        let at = color_offset as usize;
+        slot[at..at + 3].copy_from_slice(&color);
     }
-    debug_assert_eq!(data.len(), n * stride as usize);
-    debug_assert!(color_offset + 3 == stride);
     PointCloud {
         timestamp: Some(timestamp(timestamp_nanos)),
         frame_id: frame_id.to_string(),

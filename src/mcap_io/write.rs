@@ -28,6 +28,9 @@ pub struct McapOptions {
     /// zstd level (1 is fast and already shrinks float point data well).
     pub zstd_level: u32,
     pub chunk_size: u64,
+    /// zstd worker threads compressing each chunk (at least 1). zstd's multi-threaded frames
+    /// do not depend on the worker count, so the output is the same bytes for any value.
+    pub compression_threads: u32,
 }
 
 impl Default for McapOptions {
@@ -35,8 +38,14 @@ impl Default for McapOptions {
         Self {
             zstd_level: 1,
             chunk_size: 4 * 1024 * 1024,
+            compression_threads: default_threads() as u32,
         }
     }
+}
+
+/// The machine's cores (1 where unknown).
+pub fn default_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 /// A channel of point clouds and the encoding its messages take.
@@ -75,6 +84,7 @@ impl McapOutput {
         let writer = WriteOptions::new()
             .compression(Some(Compression::Zstd))
             .compression_level(options.zstd_level)
+            .compression_threads(options.compression_threads.max(1))
             .chunk_size(Some(options.chunk_size))
             .library(format!("lidar-mcap {}", env!("CARGO_PKG_VERSION")))
             .profile(profile)

@@ -263,6 +263,9 @@ pub fn run_complete(
         ],
     )?;
     let pass_through = !options.new_channels_only;
+    // A shard stops reading after its last scan when the summary says how many there are
+    // (the shard record needs the count): the rest of the input is not decompressed.
+    let stop_early = !pass_through && input_scans > 0;
     let channel = out.add_cloud_channel(COMPLETION_POINTS, encoding)?;
     // The refiner with the channel its coarse input goes to.
     let refining = match refiner {
@@ -292,7 +295,10 @@ pub fn run_complete(
     let mut dropped = 0u64;
     let mut per_scan = Vec::new();
     let mut refine_seconds = Vec::new();
-    input.stream(|event| {
+    input.stream_while(|event| {
+        if stop_early && range.is_past(index) {
+            return Ok(false);
+        }
         if pass_through {
             out.copy(&event)?;
         }
@@ -302,13 +308,13 @@ pub fn run_complete(
             data,
         } = &event
         else {
-            return Ok(());
+            return Ok(true);
         };
         let (header, scan, pose) = match accumulating.as_mut() {
             Some((pairer, ..)) => {
                 seen_topic |= ch.topic == options.topic;
                 let Some(posed) = pairer.offer(&event)? else {
-                    return Ok(());
+                    return Ok(true);
                 };
                 let pose = (posed.world_from_lidar, posed.world_frame);
                 let scan = DecodedCloud {
@@ -321,12 +327,12 @@ pub fn run_complete(
             }
             None => {
                 if ch.topic != options.topic {
-                    return Ok(());
+                    return Ok(true);
                 }
                 seen_topic = true;
                 if !range.contains(index) {
                     index += 1;
-                    return Ok(());
+                    return Ok(true);
                 }
                 let scan = decode_message(ch, data, &format!("{} message {index}", ch.topic))?;
                 dropped += scan.dropped_non_finite as u64;
@@ -336,7 +342,7 @@ pub fn run_complete(
         let this = index;
         index += 1;
         if !range.contains(this) {
-            return Ok(());
+            return Ok(true);
         }
         let t0 = Instant::now();
         let sample = SampleOptions {
@@ -410,7 +416,7 @@ pub fn run_complete(
             total,
             seconds: secs,
         });
-        Ok(())
+        Ok(true)
     })?;
     if !seen_topic {
         return Err(Error::invalid(format!(
@@ -431,6 +437,8 @@ pub fn run_complete(
         }
         map_record = Some((world, acc.config.voxel_size, map.len()));
     }
+    // The scans on the topic: all were counted, unless the shard stopped early.
+    let seen = if stop_early { input_scans } else { index };
     let median = crate::bench::median(&per_scan);
     let config = model.model.config();
     let refiner_config = refiner.map(|r| r.model.config());
@@ -463,7 +471,7 @@ pub fn run_complete(
         map_points: map_record.as_ref().map(|m| m.2),
         dropped_non_finite_points: (dropped > 0).then_some(dropped),
         scan_range: options.scans.map(|r| {
-            let (start, end) = r.clamped(index);
+            let (start, end) = r.clamped(seen);
             format!("{start}..{end}")
         }),
     })?;
@@ -473,7 +481,7 @@ pub fn run_complete(
             input.path(),
             &options.topic,
             range,
-            index,
+            seen,
             scans,
         )?)?;
     }

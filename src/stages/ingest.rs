@@ -5,6 +5,8 @@ use std::path::Path;
 use std::time::Instant;
 
 use foxglove::messages::{FrameTransform, PointCloud};
+use mcap::records::MessageHeader;
+use rayon::prelude::*;
 
 use crate::dataset::Sequence;
 use crate::error::Result;
@@ -34,6 +36,11 @@ impl IngestSummary {
 }
 
 /// Writes `sequence` to `output` (atomically). `on_scan(done, total)` is called after each scan.
+///
+/// Scans are read and encoded on `options.compression_threads` threads, a few scans ahead of
+/// the writer, while zstd compresses each chunk on as many workers: on two cores the writer
+/// then waits on the compressor alone. Messages are written in scan order, so the output is the
+/// same bytes whatever the thread count.
 pub fn ingest(
     sequence: &dyn Sequence,
     output: &Path,
@@ -46,31 +53,46 @@ pub fn ingest(
     let points_channel = out.add_foxglove_channel::<PointCloud>(SCAN_POINTS)?;
     let tf_channel = out.add_foxglove_channel::<FrameTransform>(TRANSFORMS)?;
     let total = sequence.frames().len();
+    let threads = options.compression_threads.max(1) as usize;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| crate::Error::invalid(format!("ingest threads: {e}")))?;
     let mut points = 0u64;
-    for position in 0..total {
-        let scan = sequence.read(position)?;
-        points += scan.cloud.len() as u64;
-        let cloud = encode_cloud(
-            &scan.cloud,
-            LIDAR_FRAME,
-            scan.timestamp_nanos,
-            Coloring::Auto,
-        );
-        out.write_proto(
-            points_channel,
-            position as u32,
-            scan.timestamp_nanos,
-            &cloud,
-        )?;
-        let tf = encode_transform(
-            WORLD_FRAME,
-            LIDAR_FRAME,
-            &scan.world_from_lidar,
-            scan.timestamp_nanos,
-        );
-        out.write_proto(tf_channel, position as u32, scan.timestamp_nanos, &tf)?;
-        on_scan(position + 1, total);
-    }
+    std::thread::scope(|scope| -> Result<()> {
+        let (tx, rx) = std::sync::mpsc::sync_channel(2 * threads);
+        scope.spawn(move || {
+            let positions: Vec<usize> = (0..total).collect();
+            for window in positions.chunks(threads) {
+                let batch: Vec<Result<EncodedScan>> = pool.install(|| {
+                    window
+                        .par_iter()
+                        .map(|&p| EncodedScan::read(sequence, p))
+                        .collect()
+                });
+                for scan in batch {
+                    // The writer stopped (an error): nothing more is wanted.
+                    if tx.send(scan).is_err() {
+                        return;
+                    }
+                }
+            }
+        });
+        for (position, scan) in rx.into_iter().enumerate() {
+            let scan = scan?;
+            points += scan.points as u64;
+            let header = |channel_id| MessageHeader {
+                channel_id,
+                sequence: position as u32,
+                log_time: scan.timestamp_nanos,
+                publish_time: scan.timestamp_nanos,
+            };
+            out.write_raw(&header(points_channel), &scan.cloud)?;
+            out.write_raw(&header(tf_channel), &scan.transform)?;
+            on_scan(position + 1, total);
+        }
+        Ok(())
+    })?;
     out.write_record(&dataset_record(sequence))?;
     let output_bytes = out.finish()?;
     Ok(IngestSummary {
@@ -81,6 +103,38 @@ pub fn ingest(
         seconds: start.elapsed().as_secs_f64(),
         skipped: sequence.skipped().to_vec(),
     })
+}
+
+/// One scan's two messages, encoded.
+struct EncodedScan {
+    cloud: Vec<u8>,
+    transform: Vec<u8>,
+    timestamp_nanos: u64,
+    points: usize,
+}
+
+impl EncodedScan {
+    fn read(sequence: &dyn Sequence, position: usize) -> Result<Self> {
+        let scan = sequence.read(position)?;
+        let cloud = encode_cloud(
+            &scan.cloud,
+            LIDAR_FRAME,
+            scan.timestamp_nanos,
+            Coloring::Auto,
+        );
+        let tf = encode_transform(
+            WORLD_FRAME,
+            LIDAR_FRAME,
+            &scan.world_from_lidar,
+            scan.timestamp_nanos,
+        );
+        Ok(Self {
+            cloud: prost::Message::encode_to_vec(&cloud),
+            transform: prost::Message::encode_to_vec(&tf),
+            timestamp_nanos: scan.timestamp_nanos,
+            points: scan.cloud.len(),
+        })
+    }
 }
 
 fn matrix_text(pose: &Pose) -> String {
@@ -113,57 +167,148 @@ pub fn dataset_record(sequence: &dyn Sequence) -> DatasetRecord {
     }
 }
 
-/// Benchmark: ingest throughput next to the raw read speed of the same scan files, same run.
-/// Every output goes to a temp folder that is removed afterwards.
+/// Benchmark: ingest throughput next to zstd level 1 on the same scan bytes with as many
+/// threads (the `zstd` command when installed, and the zstd library `mcap` compresses with),
+/// zstd on the bytes ingest actually compresses (its messages: the floor of this format), and
+/// the raw read speed of the scan files. Rounds interleave the rows, so drifts in machine speed
+/// hit them alike. Every output goes to a temp folder that is removed afterwards.
 pub fn benchmark(
     sequence: &dyn Sequence,
     scan_files: &[std::path::PathBuf],
     runs: usize,
 ) -> Result<Vec<crate::bench::BenchRow>> {
-    use crate::bench::{BenchRow, median, time_runs};
-    let dir = tempfile::tempdir().map_err(|e| crate::Error::io(std::env::temp_dir(), e))?;
+    use crate::bench::{BenchRow, median};
+    use std::io::Write;
+    let io = |p: &Path, e: std::io::Error| crate::Error::io(p, e);
+    let dir = tempfile::tempdir().map_err(|e| io(&std::env::temp_dir(), e))?;
     let out = dir.path().join("bench.mcap");
-    let bytes = sequence.input_bytes() as f64 / 1e6;
-    let read_all = || -> Result<u64> {
-        let mut n = 0u64;
-        for f in scan_files {
-            n += crate::input::read(f, crate::input::MAX_SCAN_BYTES, "scan")?.len() as u64;
+    let mb = sequence.input_bytes() as f64 / 1e6;
+    let options = McapOptions::default();
+    let threads = options.compression_threads;
+    // The scan files back to back: what `zstd` compresses.
+    let concat = dir.path().join("scans.bin");
+    {
+        let mut f = std::fs::File::create(&concat).map_err(|e| io(&concat, e))?;
+        for path in scan_files {
+            let bytes = crate::input::read(path, crate::input::MAX_SCAN_BYTES, "scan")?;
+            f.write_all(&bytes).map_err(|e| io(&concat, e))?;
         }
-        Ok(n)
-    };
-    read_all()?; // warm the page cache
-    let mut ingest_secs = Vec::new();
-    let mut out_bytes = 0;
-    for _ in 0..runs {
-        let s = ingest(sequence, &out, &McapOptions::default(), &mut |_, _| {})?;
-        ingest_secs.push(s.seconds);
-        out_bytes = s.output_bytes;
     }
-    let (read_secs, _) = time_runs(runs.max(3), read_all);
-    let ingest_mbps: Vec<f64> = ingest_secs.iter().map(|s| bytes / s).collect();
-    let read_mbps: Vec<f64> = read_secs.iter().map(|s| bytes / s).collect();
-    let ratio = median(&ingest_mbps) / median(&read_mbps);
-    Ok(vec![
-        BenchRow::new(
-            format!(
-                "ingest {} scans ({bytes:.2} MB) → MCAP",
-                sequence.frames().len()
-            ),
-            "MB/s",
-            ingest_mbps,
-            format!(
-                "{:.3} s median; output {:.2} MB (zstd 1); {:.4}× the raw read speed; peak RSS {:.0} MiB",
-                median(&ingest_secs),
-                out_bytes as f64 / 1e6,
-                ratio,
-                crate::bench::peak_rss_mib().unwrap_or(f64::NAN)
-            ),
+    let zstd_cli = std::process::Command::new("zstd")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    let timed = |f: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
+        let t = Instant::now();
+        f()?;
+        Ok(t.elapsed().as_secs_f64())
+    };
+    let (mut ingest_s, mut cli_s, mut lib_s, mut floor_s, mut read_s) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut out_bytes = 0;
+    let mut ingest_rss = f64::NAN;
+    for round in 0..runs {
+        let s = ingest(sequence, &out, &options, &mut |_, _| {})?;
+        ingest_s.push(s.seconds);
+        out_bytes = s.output_bytes;
+        if round == 0 {
+            ingest_rss = crate::bench::peak_rss_mib().unwrap_or(f64::NAN);
+        }
+        let zst = dir.path().join("scans.bin.zst");
+        if zstd_cli {
+            cli_s.push(timed(&mut || {
+                let status = std::process::Command::new("zstd")
+                    .args(["-q", "-f", "-1", &format!("-T{threads}")])
+                    .arg(&concat)
+                    .arg("-o")
+                    .arg(&zst)
+                    .status()
+                    .map_err(|e| io(&concat, e))?;
+                status
+                    .success()
+                    .then_some(())
+                    .ok_or_else(|| crate::Error::invalid("zstd failed"))
+            })?);
+        }
+        lib_s.push(timed(&mut || {
+            let mut src = std::fs::File::open(&concat).map_err(|e| io(&concat, e))?;
+            let dst = std::fs::File::create(&zst).map_err(|e| io(&zst, e))?;
+            let mut enc = zstd::stream::Encoder::new(dst, 1).map_err(|e| io(&zst, e))?;
+            enc.multithread(threads).map_err(|e| io(&zst, e))?;
+            std::io::copy(&mut src, &mut enc).map_err(|e| io(&zst, e))?;
+            enc.finish().map_err(|e| io(&zst, e))?;
+            Ok(())
+        })?);
+        // The messages ingest writes, encoded outside the clock, compressed on it.
+        let dst = std::fs::File::create(&zst).map_err(|e| io(&zst, e))?;
+        let mut enc = zstd::stream::Encoder::new(dst, 1).map_err(|e| io(&zst, e))?;
+        enc.multithread(threads).map_err(|e| io(&zst, e))?;
+        let mut seconds = 0.0;
+        for position in 0..sequence.frames().len() {
+            let scan = EncodedScan::read(sequence, position)?;
+            let t = Instant::now();
+            enc.write_all(&scan.cloud).map_err(|e| io(&zst, e))?;
+            enc.write_all(&scan.transform).map_err(|e| io(&zst, e))?;
+            seconds += t.elapsed().as_secs_f64();
+        }
+        let t = Instant::now();
+        enc.finish().map_err(|e| io(&zst, e))?;
+        floor_s.push(seconds + t.elapsed().as_secs_f64());
+        read_s.push(timed(&mut || {
+            for f in scan_files {
+                crate::input::read(f, crate::input::MAX_SCAN_BYTES, "scan")?;
+            }
+            Ok(())
+        })?);
+    }
+    let speed = |secs: &[f64]| -> Vec<f64> { secs.iter().map(|s| mb / s).collect() };
+    let ingest_mbps = speed(&ingest_s);
+    let ratio = |secs: &[f64]| median(&ingest_mbps) / median(&speed(secs));
+    let mut rows = vec![BenchRow::new(
+        format!(
+            "ingest {} scans ({mb:.2} MB) → MCAP",
+            sequence.frames().len()
         ),
-        BenchRow::new(
-            "raw read of the same .bin files (page cache)",
+        "MB/s",
+        ingest_mbps.clone(),
+        format!(
+            "{:.3} s median; output {:.2} MB (zstd 1, {threads} threads); {:.2}× zstd -1 -T{threads}, {:.2}× the zstd library, {:.2}× the message floor; peak RSS {ingest_rss:.0} MiB",
+            median(&ingest_s),
+            out_bytes as f64 / 1e6,
+            if cli_s.is_empty() {
+                f64::NAN
+            } else {
+                ratio(&cli_s)
+            },
+            ratio(&lib_s),
+            ratio(&floor_s),
+        ),
+    )];
+    if !cli_s.is_empty() {
+        rows.push(BenchRow::new(
+            format!("zstd -1 -T{threads} on the same .bin bytes (command, to a file)"),
             "MB/s",
-            read_mbps,
+            speed(&cli_s),
             "baseline, same run",
-        ),
-    ])
+        ));
+    }
+    rows.push(BenchRow::new(
+        format!("zstd level 1, {threads} workers, on the same .bin bytes (library, to a file)"),
+        "MB/s",
+        speed(&lib_s),
+        "baseline, same run: the zstd library the mcap writer uses",
+    ));
+    rows.push(BenchRow::new(
+        format!("zstd level 1, {threads} workers, on ingest's messages (MB/s of .bin)"),
+        "MB/s",
+        speed(&floor_s),
+        "the floor: the bytes ingest compresses (23 bytes per point with label and colour, against 16 in a .bin), compressed alone, to a file",
+    ));
+    rows.push(BenchRow::new(
+        "raw read of the same .bin files (page cache)",
+        "MB/s",
+        speed(&read_s),
+        "baseline, same run",
+    ));
+    Ok(rows)
 }

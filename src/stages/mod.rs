@@ -81,6 +81,17 @@ impl<'a> StageInput<'a> {
         for_each_event(self.path, f)
     }
 
+    /// [`Self::stream`] until `f` says stop (`Ok(false)`): the rest of the file is not read.
+    pub fn stream_while(&self, mut f: impl FnMut(InputEvent) -> Result<bool>) -> Result<()> {
+        let mut reader = crate::mcap_io::McapInput::open(self.path)?;
+        while let Some(event) = reader.next_event() {
+            if !f(event?)? {
+                break;
+            }
+        }
+        Ok(())
+    }
+
     /// The stage's output at `path`: new channels numbered above this input's. Refuses an
     /// output that is the input, and an input that already has one of `new_topics` (a stage
     /// run on its own output would write a second channel of the same name).

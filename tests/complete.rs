@@ -5,24 +5,6 @@ use std::io::Write;
 
 use crate::util::*;
 
-/// Ingested + mapped simulated fixture (4 scans).
-fn fixture_map(dir: &std::path::Path) -> std::path::PathBuf {
-    let ingest = dir.join("sim.mcap");
-    let map = dir.join("map.mcap");
-    let root = fixtures().join("semantickitti-sim");
-    run_ok(&[
-        "ingest",
-        "semantickitti",
-        s(&root),
-        "--sequence",
-        "00",
-        "-o",
-        s(&ingest),
-    ]);
-    run_ok(&["map", s(&ingest), s(&map)]);
-    map
-}
-
 #[test]
 fn completes_every_scan_keeps_every_record_and_is_deterministic() {
     let dir = tempdir();

@@ -201,24 +201,25 @@ fn ingest_is_byte_identical_across_runs_and_info_reads_the_summary() {
         (&b, "8", "4194304"),
         (&b, "2", "1048576"),
     ];
-    let mut outputs = Vec::new();
-    for (out, threads, chunk) in runs {
-        run_ok(&[
+    let ingest = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
             "ingest",
             "semantickitti",
             s(&root),
             "--frames",
             "0..3",
             "--allow-missing-labels",
-            "--threads",
-            threads,
-            "--chunk-size",
-            chunk,
             "-o",
             s(out),
-        ]);
-        outputs.push(std::fs::read(out).unwrap());
-    }
+        ];
+        args.extend(extra);
+        run_ok(&args);
+        std::fs::read(out).unwrap()
+    };
+    let outputs: Vec<Vec<u8>> = runs
+        .iter()
+        .map(|(out, threads, chunk)| ingest(out, &["--threads", threads, "--chunk-size", chunk]))
+        .collect();
     assert_eq!(outputs[0], outputs[1], "1 vs 3 threads");
     assert_eq!(outputs[0], outputs[2], "1 vs 8 threads");
     assert_ne!(outputs[0], outputs[3], "another chunk size");
@@ -227,16 +228,7 @@ fn ingest_is_byte_identical_across_runs_and_info_reads_the_summary() {
         messages(&b),
         "the same messages in other chunks"
     );
-    run_ok(&[
-        "ingest",
-        "semantickitti",
-        s(&root),
-        "--frames",
-        "0..3",
-        "--allow-missing-labels",
-        "-o",
-        s(&b),
-    ]);
+    ingest(&b, &[]);
     assert_eq!(
         std::fs::read(&a).unwrap(),
         std::fs::read(&b).unwrap(),

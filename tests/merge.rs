@@ -5,24 +5,6 @@ use std::path::{Path, PathBuf};
 
 use crate::util::*;
 
-/// Ingested + mapped simulated fixture (4 scans).
-fn fixture_map(dir: &Path) -> PathBuf {
-    let ingest = dir.join("sim.mcap");
-    let map = dir.join("map.mcap");
-    let root = fixtures().join("semantickitti-sim");
-    run_ok(&[
-        "ingest",
-        "semantickitti",
-        s(&root),
-        "--sequence",
-        "00",
-        "-o",
-        s(&ingest),
-    ]);
-    run_ok(&["map", s(&ingest), s(&map)]);
-    map
-}
-
 /// `complete` flags shared by every run here: one step with the embedded refiner, so both
 /// new channels (`/completion/points`, `/completion/coarse`) are sharded.
 const FLAGS: [&str; 4] = ["--steps", "1", "--seed", "5"];

@@ -194,6 +194,41 @@ fn bad_shard_sets_are_refused_with_no_output() {
     let info = run_ok(&["info", "--json", s(&out)]);
     assert!(info.contains("\"scan_range\": \"2..4\""), "{info}");
     assert!(info.contains("\"scans\": \"2\""), "{info}");
+    // eval --scans selects by the ground truth's index: scans 2 and 3 here, though the file
+    // has completions of 2..4 only; over 0..4, scans 0 and 1 have no prediction.
+    let frames = |args: &[&str]| -> (usize, serde_json::Value) {
+        let mut argv = vec!["eval", s(&out), "--json", "--emd-points", "64"];
+        argv.extend(args);
+        let v: serde_json::Value = serde_json::from_str(&run_ok(&argv)).unwrap();
+        (
+            v["frames"].as_array().unwrap().len(),
+            v["summary"]["no_prediction"].clone(),
+        )
+    };
+    assert_eq!(frames(&["--scans", "2..4"]), (2, serde_json::json!(0)));
+    assert_eq!(frames(&["--scans", "0..4"]), (2, serde_json::json!(2)));
+    assert_eq!(frames(&["--scans", "1..3"]), (1, serde_json::json!(1)));
+    // A range holding no scan is refused rather than written as an empty shard.
+    let err = run_err(&[
+        "complete",
+        s(&map),
+        s(&p("none.mcap")),
+        "--scans",
+        "4..",
+        "--new-channels-only",
+    ]);
+    assert!(err.contains("none of the 4 scans"), "{err}");
+    // Shards with and without --record-timing are two runs.
+    shard(&map, &p("timed.mcap"), "2..4", &["--record-timing"]);
+    let err = run_err(&[
+        "merge",
+        s(&map),
+        s(&p("a.mcap")),
+        s(&p("timed.mcap")),
+        "-o",
+        s(&p("t.mcap")),
+    ]);
+    assert!(err.contains("--record-timing"), "{err}");
     // A shard of an accumulating run cannot exist: its map needs every scan.
     let err = run_err(&[
         "complete",

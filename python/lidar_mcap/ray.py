@@ -40,7 +40,7 @@ _SHARD_FLAGS = ("--scans", "--new-channels-only", "--limit", "--accumulate")
 def _binary(given: str | None) -> str:
     """The lidar-mcap binary: --binary, $LIDAR_MCAP_BIN, or `lidar-mcap` on PATH."""
     exe = given or os.environ.get("LIDAR_MCAP_BIN") or shutil.which("lidar-mcap")
-    if not exe or not os.access(exe, os.X_OK):
+    if not exe or not os.path.isfile(exe) or not os.access(exe, os.X_OK):
         raise SystemExit(
             "lidar-mcap binary not found: pass --binary PATH, set LIDAR_MCAP_BIN, or put "
             "lidar-mcap on PATH (cargo install --path .). Every Ray node needs it at the same path."
@@ -72,6 +72,24 @@ def _flag_value(args: list[str], flag: str, default: str) -> str:
     return default
 
 
+class StageFailed(RuntimeError):
+    """The stage exited non-zero: retried (a node may have run out of disk or memory)."""
+
+
+class UsageError(RuntimeError):
+    """The stage refused its flags (exit status 2): the same on every attempt, not retried."""
+
+
+def _error_lines(log: str) -> str:
+    """The stage's error (its `error:` line and what follows) or, failing that, its last lines."""
+    lines = Path(log).read_text(errors="replace").strip().splitlines()
+    lines = [x for x in lines if not x.startswith(_ATTEMPT)]
+    for i in range(len(lines) - 1, -1, -1):
+        if lines[i].startswith("error"):
+            return "\n".join(lines[i:i + 8])
+    return "\n".join(lines[-8:])
+
+
 def _run_stage(argv: list[str], log: str, threads: int, inject: str | None) -> dict:
     """Runs one stage command; the body of every Ray task. Raises with the log's tail when the
     command fails, so Ray retries it. `inject` (tests only) is a marker-file prefix: while fewer
@@ -95,8 +113,8 @@ def _run_stage(argv: list[str], log: str, threads: int, inject: str | None) -> d
         peak = _wait_peak_rss(proc)
     seconds = time.time() - start
     if proc.returncode != 0:
-        tail = Path(log).read_text(errors="replace").strip().splitlines()[-5:]
-        raise RuntimeError(f"{' '.join(argv[:3])} … exited {proc.returncode}:\n" + "\n".join(tail))
+        kind = UsageError if proc.returncode == 2 else StageFailed
+        raise kind(f"{' '.join(argv[:3])} … exited {proc.returncode}:\n{_error_lines(log)}")
     return {"seconds": seconds, "peak_rss_mib": peak, "node": os.uname().nodename}
 
 
@@ -121,7 +139,7 @@ def _run_tasks(ray, jobs: list[dict], cpus_per_task: float, threads: int, retrie
     """One Ray task per job; returns the results in job order, or raises the first job's error
     that failed after its retries (the other tasks are cancelled)."""
     task = ray.remote(_run_stage).options(
-        num_cpus=cpus_per_task, max_retries=retries, retry_exceptions=True
+        num_cpus=cpus_per_task, max_retries=retries, retry_exceptions=[StageFailed]
     )
     refs = {task.remote(j["argv"], j["log"], threads, j.get("inject")): i for i, j in enumerate(jobs)}
     results: list[dict | None] = [None] * len(jobs)
@@ -134,7 +152,11 @@ def _run_tasks(ray, jobs: list[dict], cpus_per_task: float, threads: int, retrie
         except Exception as e:  # RayTaskError, WorkerCrashedError: retries are spent
             for ref in pending:
                 ray.cancel(ref, force=True)
-            raise RuntimeError(f"{jobs[i]['name']} failed after {retries} retr{'y' if retries == 1 else 'ies'}: {e}") from None
+            attempts = Path(jobs[i]["log"]).read_text(errors="replace").count(_ATTEMPT)
+            cause = getattr(e, "cause", None) or e  # a RayTaskError wraps the task's exception
+            raise RuntimeError(
+                f"{jobs[i]['name']} failed ({attempts} attempt{'s' if attempts != 1 else ''}): {cause}"
+            ) from None
         r = results[i]
         r["attempts"] = Path(jobs[i]["log"]).read_text(errors="replace").count(_ATTEMPT)
         again = f", after {r['attempts'] - 1} retr{'y' if r['attempts'] == 2 else 'ies'}" if r["attempts"] > 1 else ""
@@ -146,15 +168,25 @@ def _run_tasks(ray, jobs: list[dict], cpus_per_task: float, threads: int, retrie
     return results  # type: ignore[return-value]
 
 
-def _complete(ray, a, rest: list[str], exe: str) -> dict:
+def _check_complete(a, rest: list[str], exe: str) -> int:
+    """Refuses what would fail only after Ray has started; returns the input's scan count."""
     for flag in _SHARD_FLAGS:
         if any(x == flag or x.startswith(flag + "=") for x in rest):
             raise SystemExit(f"{flag}: the driver sets it for each shard; leave it out")
+    if a.shards < 1:
+        raise SystemExit(f"--shards {a.shards}: give at least 1")
     src, out = Path(a.input).resolve(), Path(a.output).resolve()
+    if out == src:
+        raise SystemExit(f"{out}: the output is the input")
     topic = _flag_value(rest, "--topic", "/velodyne/points")
     scans = _scan_count(exe, src, topic)
     if scans == 0:
         raise SystemExit(f"{src}: no messages on {topic} in its summary (choose the topic with --topic)")
+    return scans
+
+
+def _complete(ray, a, rest: list[str], exe: str, scans: int) -> dict:
+    src, out = Path(a.input).resolve(), Path(a.output).resolve()
     ranges = shard_ranges(scans, a.shards)
     inject = None
     if a.inject_failure:  # SHARD[:TIMES]
@@ -203,8 +235,11 @@ def _per_file(ray, a, jobs: list[dict]) -> dict:
             j["log"] = str(work / (j["out"] + ".log"))
         t0 = time.time()
         results = _run_tasks(ray, jobs, a.cpus_per_task, a.threads, a.retries)
-        for j in jobs:
-            os.replace(work / j["out"], outdir / j["out"])
+        try:
+            for j in jobs:
+                os.replace(work / j["out"], outdir / j["out"])
+        except OSError as e:
+            raise RuntimeError(f"moving the outputs into {outdir}: {e}") from None
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return {
@@ -241,6 +276,18 @@ def main(argv: list[str] | None = None) -> int:
     if a.threads is None:
         a.threads = max(1, int(a.cpus_per_task))
     exe = _binary(a.binary)
+    scans = 0
+    if a.stage == "complete":
+        scans = _check_complete(a, rest, exe)
+    else:
+        # Each task writes OUTDIR/NAME: two tasks with one name would overwrite each other.
+        names = [f"{s}.mcap" for s in a.sequences.split(",")] if a.stage == "ingest" \
+            else [f"{Path(x).stem}-map.mcap" for x in a.inputs]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise SystemExit(f"two tasks would write {', '.join(dup)}: give each sequence or input once, with distinct names")
+        if a.stage == "ingest" and not any(x == "--threads" or x.startswith("--threads=") for x in rest):
+            rest = [*rest, "--threads", str(a.threads)]
     try:
         import ray
     except ImportError:
@@ -256,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
         ray.init(num_cpus=a.num_cpus, include_dashboard=False)
     try:
         if a.stage == "complete":
-            report = _complete(ray, a, rest, exe)
+            report = _complete(ray, a, rest, exe, scans)
         elif a.stage == "ingest":
             root = str(Path(a.root).resolve())
             report = _per_file(ray, a, [

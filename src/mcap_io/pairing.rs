@@ -123,6 +123,9 @@ pub struct CloudPair {
     pub timestamp_nanos: u64,
     pub first: Cloud,
     pub second: Cloud,
+    /// The second cloud's index on its topic, in file order (for ground truth written by `map`,
+    /// the scan's index).
+    pub second_index: u64,
 }
 
 /// Pairs the clouds of two topics (prediction ↔ ground truth for `eval`, scan ↔ ground truth
@@ -130,7 +133,7 @@ pub struct CloudPair {
 pub struct TopicPairer {
     first_topic: String,
     second_topic: String,
-    join: StampJoin<Cloud, Cloud>,
+    join: StampJoin<(Cloud, u64), (Cloud, u64)>,
     seen: [u64; 2],
 }
 
@@ -153,20 +156,24 @@ impl TopicPairer {
             return Ok(None);
         }
         let slot = if is_first { 0 } else { 1 };
-        let what = format!("{} message {}", channel.topic, self.seen[slot]);
+        let index = self.seen[slot];
+        let what = format!("{} message {index}", channel.topic);
         self.seen[slot] += 1;
         let decoded = decode_message(channel, data, &what)?;
         let stamp = decoded.timestamp_nanos;
         let joined = if is_first {
-            self.join.first(stamp, decoded.cloud)
+            self.join.first(stamp, (decoded.cloud, index))
         } else {
-            self.join.second(stamp, decoded.cloud)
+            self.join.second(stamp, (decoded.cloud, index))
         };
-        Ok(joined.map(|(first, second)| CloudPair {
-            timestamp_nanos: stamp,
-            first,
-            second,
-        }))
+        Ok(
+            joined.map(|((first, _), (second, second_index))| CloudPair {
+                timestamp_nanos: stamp,
+                first,
+                second,
+                second_index,
+            }),
+        )
     }
 
     /// Ends the stream: errors if a topic never appeared; reports timestamps left unpaired.

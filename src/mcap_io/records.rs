@@ -282,8 +282,8 @@ metadata_record! {
         pub stage: String,
         /// The input's file name (for messages; the hash is what is checked).
         pub input: String,
-        /// sha256 of the input's summary section and footer (of the whole file when it has no
-        /// summary): a cheap fingerprint that changes with any record.
+        /// sha256 of the input's data-end record (the data section's CRC), summary section and
+        /// footer (of the whole file when it has no summary): a fingerprint that reads no chunk.
         pub input_summary_sha256: String,
         pub scan_topic: String,
         /// `A..B`: the scan indices this shard was asked for, the end clamped to the input's

@@ -132,10 +132,11 @@ pub fn read_summary_and_profile(path: &Path) -> Result<(Option<mcap::Summary>, S
     Ok((summary, profile))
 }
 
-/// sha256 (hex) of a file's summary section, summary offsets and footer, from one open: the
-/// fingerprint a shard records of its input. The summary holds every channel, the message
-/// counts and time range, and every chunk's offset and CRC, so any change to the data changes
-/// it; reading it costs no chunk. A file without a summary section is hashed whole.
+/// sha256 (hex) of a file's data-end record, summary section, summary offsets and footer, from
+/// one open: the fingerprint a shard records of its input. The data-end record holds the data
+/// section's CRC (when the writer computed it, as ours does), and the summary every channel,
+/// the message counts and time range and every chunk's offset and sizes, so a change to the
+/// data changes it; reading it costs no chunk. A file without a summary section is hashed whole.
 pub fn summary_sha256(path: &Path) -> Result<String> {
     let (file, _) = crate::input::open(path)?;
     // SAFETY: as in `read_summary_and_metadata`.
@@ -143,7 +144,11 @@ pub fn summary_sha256(path: &Path) -> Result<String> {
     let hashed = match summary_section(path, &map)? {
         Some(section) if !section.is_empty() => {
             let start = section.as_ptr() as usize - map.as_ptr() as usize;
-            &map[start..]
+            // DataEnd: opcode 0x0F, length 4, the data section's CRC.
+            let data_end = start
+                .checked_sub(DATA_END_BYTES)
+                .filter(|&at| map[at] == 0x0F);
+            &map[data_end.unwrap_or(start)..]
         }
         _ => &map[..],
     };
@@ -218,6 +223,9 @@ fn not_mcap_text(path: &Path, what: &str) -> Error {
         path.display()
     ))
 }
+
+/// Bytes of a data-end record: opcode, length, data section CRC.
+const DATA_END_BYTES: usize = 1 + 8 + 4;
 
 /// Bytes of a footer record: opcode, length, summary start, summary offset start, summary CRC.
 const FOOTER_BYTES: usize = 1 + 8 + 8 + 8 + 4;

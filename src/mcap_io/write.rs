@@ -43,9 +43,14 @@ impl Default for McapOptions {
     }
 }
 
-/// The machine's cores (1 where unknown).
+/// `RAYON_NUM_THREADS` where set (what a scheduler such as the Ray driver gives a process, so
+/// that it also bounds the zstd workers), else the machine's cores (1 where unknown).
 pub fn default_threads() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
+    std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
 /// A channel of point clouds and the encoding its messages take.

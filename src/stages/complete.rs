@@ -159,7 +159,7 @@ impl CompleteOptions {
         let range = self.scans.unwrap_or(ScanRange::ALL);
         match self.limit {
             Some(n) => ScanRange {
-                end: Some(range.end.map_or(n, |end| end.min(n))),
+                end: Some(range.end.map_or(n, |end| end.min(n)).max(range.start)),
                 ..range
             },
             None => range,
@@ -439,6 +439,12 @@ pub fn run_complete(
     }
     // The scans on the topic: all were counted, unless the shard stopped early.
     let seen = if stop_early { input_scans } else { index };
+    if scans == 0 {
+        return Err(Error::invalid(format!(
+            "--scans {range}: none of the {seen} scans on {} is in the range",
+            options.topic
+        )));
+    }
     let median = crate::bench::median(&per_scan);
     let config = model.model.config();
     let refiner_config = refiner.map(|r| r.model.config());
@@ -470,8 +476,8 @@ pub fn run_complete(
         map_voxel_size: map_record.as_ref().map(|m| m.1),
         map_points: map_record.as_ref().map(|m| m.2),
         dropped_non_finite_points: (dropped > 0).then_some(dropped),
-        scan_range: options.scans.map(|r| {
-            let (start, end) = r.clamped(seen);
+        scan_range: options.scans.map(|_| {
+            let (start, end) = range.clamped(seen);
             format!("{start}..{end}")
         }),
     })?;

@@ -5,10 +5,10 @@
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::mcap_io::McapOptions;
 use crate::mcap_io::pairing::TopicPairer;
 use crate::mcap_io::records::EvalRecord;
 use crate::mcap_io::topics::EVAL_METRICS;
+use crate::mcap_io::{InputEvent, McapOptions};
 use crate::metrics::{MetricsConfig, SequenceMetrics, evaluate_scan};
 use crate::stages::StageInput;
 use crate::stages::shard::ScanRange;
@@ -24,7 +24,8 @@ pub struct EvalOptions {
     pub metrics: MetricsConfig,
     /// Evaluate only the first N pairs (in file order); later pairs are ignored.
     pub max_scans: Option<usize>,
-    /// Evaluate only the pairs with these indices (in file order; `--scans A..B`).
+    /// Evaluate only the scans whose ground truth has these indices on its topic (file order:
+    /// the scan index for `map`'s output; `--scans A..B`).
     pub scans: Option<ScanRange>,
 }
 
@@ -80,20 +81,26 @@ pub fn run_eval(
     };
     let range = options.scans.unwrap_or(ScanRange::ALL);
     let mut done = 0usize;
-    // Pairs seen so far, in file order (the next one's index).
-    let mut index = 0usize;
+    // Ground-truth messages seen so far, and those in the range, paired or not.
+    let (mut ground_truth_seen, mut ground_truth_in_range, mut paired_in_range) = (0, 0, 0);
     input.stream(|event| {
         if let Some(o) = out.as_mut() {
             o.copy(&event)?;
         }
+        if let InputEvent::Message { channel, .. } = &event
+            && channel.topic == options.ground_truth_topic
+        {
+            ground_truth_in_range += usize::from(range.contains(ground_truth_seen));
+            ground_truth_seen += 1;
+        }
         let Some(pair) = pairer.offer(&event)? else {
             return Ok(());
         };
-        let this = index;
-        index += 1;
+        let this = pair.second_index as usize;
         if !range.contains(this) || options.reached_max_scans(&metrics) {
             return Ok(());
         }
+        paired_in_range += 1;
         let stamp = pair.timestamp_nanos;
         if pair.first.is_empty() || pair.second.is_empty() {
             let which = if pair.first.is_empty() {
@@ -126,7 +133,7 @@ pub fn run_eval(
         Ok(())
     })?;
     let unpaired = pairer.finish()?;
-    // Outside `--scans`, the unpaired are another shard's to report.
+    // With `--scans`, a prediction without ground truth has no index to select it by.
     let unpaired_first: &[u64] = if options.scans.is_some() {
         &[]
     } else {
@@ -143,8 +150,12 @@ pub fn run_eval(
     }
     // Ground truth without a prediction is a scan that was not completed (`complete --limit`),
     // not a failed one; past `--max-scans` it was never asked for.
-    if !options.reached_max_scans(&metrics) && options.scans.is_none() {
-        metrics.count_without_prediction(unpaired.second_only.len());
+    if !options.reached_max_scans(&metrics) {
+        metrics.count_without_prediction(if options.scans.is_some() {
+            ground_truth_in_range - paired_in_range
+        } else {
+            unpaired.second_only.len()
+        });
     }
     if let Some(mut o) = out {
         let summary = metrics.summary()?;

@@ -55,7 +55,8 @@ struct Shard {
     end: usize,
     channels: Vec<Arc<mcap::Channel<'static>>>,
     metadata: Vec<Metadata>,
-    reader: McapInput<File>,
+    /// Opened at the first read and closed at the end, so only one shard is open at a time.
+    reader: Option<McapInput<File>>,
     /// The next message, read ahead.
     next: Option<(MessageHeader, Vec<u8>)>,
     exhausted: bool,
@@ -92,11 +93,13 @@ impl Shard {
                 ),
             ));
         }
-        let (start, end) = record
-            .scan_range
-            .parse::<crate::stages::shard::ScanRange>()
-            .map(|r| r.clamped(record.input_scans))
-            .map_err(|e| Error::format(path, format!("its scan_range: {e}")))?;
+        let (start, end) =
+            recorded_range(&record.scan_range, record.input_scans).ok_or_else(|| {
+                Error::format(
+                    path,
+                    format!("its scan_range {:?} is not A..B", record.scan_range),
+                )
+            })?;
         let mut channels: Vec<_> = summary.channels.values().cloned().collect();
         channels.sort_by_key(|c| c.id);
         Ok(Self {
@@ -109,7 +112,7 @@ impl Shard {
                 .into_iter()
                 .filter(|m| m.name != SHARD_METADATA)
                 .collect(),
-            reader: McapInput::open(path)?,
+            reader: None,
             next: None,
             exhausted: false,
         })
@@ -118,8 +121,15 @@ impl Shard {
     /// The scan index of the next message, reading ahead; `None` at the end.
     fn peek(&mut self) -> Result<Option<usize>> {
         while self.next.is_none() && !self.exhausted {
-            match self.reader.next_event() {
-                None => self.exhausted = true,
+            let reader = match &mut self.reader {
+                Some(r) => r,
+                None => self.reader.insert(McapInput::open(&self.path)?),
+            };
+            match reader.next_event() {
+                None => {
+                    self.exhausted = true;
+                    self.reader = None;
+                }
                 Some(event) => {
                     if let InputEvent::Message { header, data, .. } = event? {
                         let scan = header.sequence as usize;
@@ -139,6 +149,13 @@ impl Shard {
         }
         Ok(self.next.as_ref().map(|(h, _)| h.sequence as usize))
     }
+}
+
+/// A recorded `A..B` (possibly empty) clamped to `input_scans`.
+fn recorded_range(text: &str, input_scans: usize) -> Option<(usize, usize)> {
+    let (a, b) = text.split_once("..")?;
+    let (start, end): (usize, usize) = (a.parse().ok()?, b.parse().ok()?);
+    (start <= end).then_some((start.min(input_scans), end.min(input_scans)))
 }
 
 fn short(hash: &str) -> &str {
@@ -327,13 +344,21 @@ fn shard_channels(shards: &[Shard]) -> Result<Vec<Arc<mcap::Channel<'static>>>> 
                     by_id.insert(c.id, (&s.path, c.clone()));
                 }
                 Some((other, seen)) if !same_channel(seen, c) => {
+                    let describe = |c: &mcap::Channel| {
+                        format!(
+                            "{} as {} ({})",
+                            c.topic,
+                            c.schema.as_ref().map_or("no schema", |s| s.name.as_str()),
+                            c.message_encoding
+                        )
+                    };
                     return Err(Error::invalid(format!(
-                        "{} and {} both have channel {} but with different topics or schemas ({} vs {})",
+                        "{} and {} declare channel {} differently ({} vs {}): merge shards of one run",
                         other.display(),
                         s.path.display(),
                         c.id,
-                        seen.topic,
-                        c.topic
+                        describe(seen),
+                        describe(c)
                     )));
                 }
                 Some(_) => {}
@@ -380,7 +405,21 @@ fn merged_completion(shards: &[Shard], input_scans: usize) -> Result<CompletionR
         ..r.clone()
     };
     let (first_shard, first) = &records[0];
+    let timed = |r: &CompletionRecord| {
+        [
+            r.seconds_per_scan_median.is_some(),
+            r.refine_seconds_per_scan_median.is_some(),
+            r.seconds_total.is_some(),
+        ]
+    };
     for (s, r) in &records[1..] {
+        if timed(r) != timed(first) {
+            return Err(Error::invalid(format!(
+                "{} and {}: one was completed with --record-timing and the other without: merge shards of one run",
+                first_shard.path.display(),
+                s.path.display()
+            )));
+        }
         if settings(r) != settings(first) {
             let (a, b) = (settings(first).to_metadata(), settings(r).to_metadata());
             let differing: std::collections::BTreeSet<&str> = a

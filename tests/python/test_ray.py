@@ -67,7 +67,7 @@ def test_a_shard_that_fails_twice_stops_the_run_and_writes_nothing(drive):
     out = drive / "failed.mcap"
     res = driver("complete", drive / "drive.mcap", out, "--shards", 3, *FLAGS, "--inject-failure", "2:2")
     assert res.returncode == 1, res.stderr
-    assert "shard 2 (scans 26..40) failed after 1 retry" in res.stderr, res.stderr
+    assert "shard 2 (scans 26..40) failed (2 attempts)" in res.stderr, res.stderr
     assert "no output written" in res.stderr
     assert not out.exists()
     assert not [p for p in drive.iterdir() if ".shards-" in p.name or p.name.startswith("failed")]
@@ -76,3 +76,10 @@ def test_a_shard_that_fails_twice_stops_the_run_and_writes_nothing(drive):
 def test_the_driver_refuses_flags_it_sets_itself(drive):
     res = driver("complete", drive / "drive.mcap", drive / "x.mcap", "--shards", 2, "--scans", "0..3")
     assert res.returncode != 0 and "the driver sets it for each shard" in res.stderr, res.stderr
+
+
+def test_a_flag_the_stage_refuses_is_not_retried_and_its_error_is_shown(drive):
+    res = driver("complete", drive / "drive.mcap", drive / "y.mcap", "--shards", 2, "--bogus")
+    assert res.returncode == 1, res.stderr
+    assert "failed (1 attempt)" in res.stderr and "unexpected argument '--bogus'" in res.stderr, res.stderr
+    assert not (drive / "y.mcap").exists()

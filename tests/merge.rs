@@ -111,6 +111,59 @@ fn merged_shards_are_the_unsharded_file_byte_for_byte() {
     assert_eq!((frames(&all), frames(&some)), (4, 2), "{some}");
 }
 
+/// On an input of many chunks a shard reads only the chunks that hold its scans (it starts at
+/// the chunk of its first scan, found through the summary's indexes); the merge is still the
+/// unsharded file.
+#[test]
+fn shards_of_a_many_chunk_input_merge_into_the_unsharded_file() {
+    let dir = tempdir();
+    let input = dir.path().join("chunky.mcap");
+    run_ok(&[
+        "ingest",
+        "semantickitti",
+        s(&fixtures().join("semantickitti-sim")),
+        "--sequence",
+        "00",
+        "--chunk-size",
+        "1024",
+        "-o",
+        s(&input),
+    ]);
+    let info: serde_json::Value =
+        serde_json::from_str(&run_ok(&["info", "--json", s(&input)])).unwrap();
+    assert!(
+        info["chunks"].as_u64().unwrap() >= 4,
+        "a chunk per scan at least: {info}"
+    );
+    let flags = ["--steps", "1", "--no-refine", "--seed", "2"];
+    let full = dir.path().join("full.mcap");
+    let mut args = vec!["complete", s(&input), s(&full)];
+    args.extend(flags);
+    run_ok(&args);
+    let mut merge = vec!["merge".to_string(), s(&input).to_string()];
+    for (k, range) in ["0..1", "1..2", "2..3", "3.."].iter().enumerate() {
+        let shard = dir.path().join(format!("s{k}.mcap"));
+        let mut args = vec![
+            "complete",
+            s(&input),
+            s(&shard),
+            "--scans",
+            range,
+            "--new-channels-only",
+        ];
+        args.extend(flags);
+        run_ok(&args);
+        merge.push(s(&shard).to_string());
+    }
+    let merged = dir.path().join("merged.mcap");
+    merge.extend(["-o".to_string(), s(&merged).to_string()]);
+    run_ok(&merge.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(
+        std::fs::read(&merged).unwrap(),
+        std::fs::read(&full).unwrap()
+    );
+}
+
 #[test]
 fn bad_shard_sets_are_refused_with_no_output() {
     let dir = tempdir();

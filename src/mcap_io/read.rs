@@ -62,6 +62,48 @@ pub struct McapInput<R: Read> {
 }
 
 impl McapInput<File> {
+    /// A reader that starts at the record at byte `offset` (a chunk's start, from the summary's
+    /// chunk index) and knows `summary`'s schemas and channels, which the records skipped over
+    /// declared. Chunk CRCs are checked; the data section's CRC cannot be (part of it is not
+    /// read).
+    pub fn open_at(path: &Path, offset: u64, summary: &mcap::Summary) -> Result<Self> {
+        use std::io::{Seek, SeekFrom};
+        let (mut file, len) = crate::input::open(path)?;
+        file.seek(SeekFrom::Start(offset))
+            .map_err(|e| Error::io(path, e))?;
+        let options = LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_validate_chunk_crcs(true)
+            .with_validate_data_section_crc(false)
+            .with_validate_summary_section_crc(true)
+            .with_record_length_limit(record_limit(len));
+        let mut input = Self::with_options(file, path.display().to_string(), options);
+        for channel in summary.channels.values() {
+            let schema = channel.schema.as_ref().map(|s| {
+                Arc::new(SchemaInfo {
+                    id: s.id,
+                    name: s.name.clone(),
+                    encoding: s.encoding.clone(),
+                    data: s.data.to_vec(),
+                })
+            });
+            if let Some(s) = &schema {
+                input.schemas.insert(s.id, s.clone());
+            }
+            input.channels.insert(
+                channel.id,
+                Arc::new(ChannelInfo {
+                    id: channel.id,
+                    topic: channel.topic.clone(),
+                    message_encoding: channel.message_encoding.clone(),
+                    metadata: channel.metadata.clone(),
+                    schema,
+                }),
+            );
+        }
+        Ok(input)
+    }
+
     pub fn open(path: &Path) -> Result<Self> {
         let (file, len) = crate::input::open(path)?;
         Ok(Self::with_limit(
@@ -97,6 +139,10 @@ impl<R: Read> McapInput<R> {
             .with_validate_data_section_crc(true)
             .with_validate_summary_section_crc(true)
             .with_record_length_limit(record_limit);
+        Self::with_options(source, name, options)
+    }
+
+    fn with_options(source: R, name: String, options: LinearReaderOptions) -> Self {
         Self {
             source,
             reader: LinearReader::new_with_options(options),

@@ -155,6 +155,67 @@ pub fn summary_sha256(path: &Path) -> Result<String> {
     Ok(crate::input::hex_sha256(hashed))
 }
 
+/// Where to start reading to reach the `n`-th message (from 0) on `topic`: the offset of the
+/// chunk that holds it and how many messages on `topic` come before that chunk. Counted from
+/// the chunks' message index records (opcode 0x07, length, channel id, then a u32 byte length of
+/// 16-byte entries), read at the offsets the summary's chunk index gives. `None` (read from the
+/// start) when the file has no usable indexes, or when their counts do not add up to the
+/// summary's statistics (messages outside chunks, or an index that lies).
+pub fn chunk_of_message(
+    path: &Path,
+    summary: &mcap::Summary,
+    topic: &str,
+    n: usize,
+) -> Result<Option<(u64, usize)>> {
+    let ids: Vec<u16> = summary
+        .channels
+        .values()
+        .filter(|c| c.topic == topic)
+        .map(|c| c.id)
+        .collect();
+    let total = messages_on(Some(summary), topic) as usize;
+    if ids.is_empty() || total == 0 || summary.chunk_indexes.is_empty() {
+        return Ok(None);
+    }
+    let (file, _) = crate::input::open(path)?;
+    // SAFETY: as in `read_summary_and_metadata`.
+    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
+    let entries_at = |offset: u64| -> Option<usize> {
+        let at = usize::try_from(offset).ok()?;
+        let head = map.get(at..at.checked_add(1 + 8 + 2 + 4)?)?;
+        let record_len = u64::from_le_bytes(head[1..9].try_into().ok()?);
+        let bytes = u32::from_le_bytes(head[11..15].try_into().ok()?) as u64;
+        (head[0] == 0x07 && bytes + 6 <= record_len && bytes.is_multiple_of(16))
+            .then_some((bytes / 16) as usize)
+    };
+    let mut chunks: Vec<&mcap::records::ChunkIndex> = summary.chunk_indexes.iter().collect();
+    chunks.sort_by_key(|c| c.chunk_start_offset);
+    let mut counts = Vec::with_capacity(chunks.len());
+    for chunk in &chunks {
+        let mut count = 0;
+        for id in &ids {
+            if let Some(&offset) = chunk.message_index_offsets.get(id) {
+                let Some(entries) = entries_at(offset) else {
+                    return Ok(None);
+                };
+                count += entries;
+            }
+        }
+        counts.push(count);
+    }
+    if counts.iter().sum::<usize>() != total {
+        return Ok(None);
+    }
+    let mut before = 0;
+    for (chunk, count) in chunks.iter().zip(counts) {
+        if before + count > n {
+            return Ok(Some((chunk.chunk_start_offset, before)));
+        }
+        before += count;
+    }
+    Ok(None)
+}
+
 /// Magic, then the Header record (opcode 0x01, u64 length) whose first field is the profile.
 fn profile_of(head: &[u8]) -> Option<String> {
     let rest = head.strip_prefix(mcap::MAGIC)?;
@@ -329,6 +390,69 @@ fn summarize_linearly(path: &Path, bytes: u64) -> Result<FileSummary> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn finds_the_chunk_of_a_message_through_the_indexes() {
+        use crate::mcap_io::{McapOptions, McapOutput};
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("chunks.mcap");
+        let options = McapOptions {
+            chunk_size: 64,
+            ..Default::default()
+        };
+        let mut out = McapOutput::create(&path, &options).unwrap();
+        let scans = out.add_json_channel("/scans", "s", "{}").unwrap();
+        let other = out.add_json_channel("/other", "o", "{}").unwrap();
+        for i in 0..10u32 {
+            let header = |channel_id| mcap::records::MessageHeader {
+                channel_id,
+                sequence: i,
+                log_time: i as u64,
+                publish_time: i as u64,
+            };
+            out.write_raw(&header(scans), &[b'x'; 100]).unwrap();
+            out.write_raw(&header(other), &[b'y'; 10]).unwrap();
+        }
+        out.finish().unwrap();
+        let summary = read_summary(&path).unwrap().unwrap();
+        let mut chunks: Vec<u64> = summary
+            .chunk_indexes
+            .iter()
+            .map(|c| c.chunk_start_offset)
+            .collect();
+        chunks.sort_unstable();
+        assert!(chunks.len() >= 10, "one scan per chunk at least");
+        // Reading from the returned chunk, the first /scans message is the n-th.
+        for n in [0, 1, 5, 9] {
+            let (offset, before) = chunk_of_message(&path, &summary, "/scans", n)
+                .unwrap()
+                .unwrap();
+            let mut reader = crate::mcap_io::McapInput::open_at(&path, offset, &summary).unwrap();
+            let first = std::iter::from_fn(|| reader.next_event())
+                .map(Result::unwrap)
+                .find_map(|e| match e {
+                    crate::mcap_io::InputEvent::Message {
+                        channel, header, ..
+                    } if channel.topic == "/scans" => Some(header.sequence),
+                    _ => None,
+                })
+                .unwrap();
+            assert!(
+                before <= n && first as usize == before,
+                "{n}: {before} {first}"
+            );
+        }
+        assert!(
+            chunk_of_message(&path, &summary, "/scans", 10)
+                .unwrap()
+                .is_none()
+        );
+        assert!(
+            chunk_of_message(&path, &summary, "/none", 0)
+                .unwrap()
+                .is_none()
+        );
+    }
 
     #[test]
     fn reads_the_profile_of_a_header_and_nothing_of_garbage() {

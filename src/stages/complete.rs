@@ -263,9 +263,15 @@ pub fn run_complete(
         ],
     )?;
     let pass_through = !options.new_channels_only;
-    // A shard stops reading after its last scan when the summary says how many there are
-    // (the shard record needs the count): the rest of the input is not decompressed.
+    // A shard reads only the chunks that hold its scans, where the summary says how many there
+    // are (the shard record needs the count) and where they are (its chunk and message
+    // indexes): N shards read the input about once between them, not (N + 1) / 2 times.
     let stop_early = !pass_through && input_scans > 0;
+    let start_at = if stop_early {
+        input.seek_to_scan(&options.topic, range.start)?
+    } else {
+        None
+    };
     let channel = out.add_cloud_channel(COMPLETION_POINTS, encoding)?;
     // The refiner with the channel its coarse input goes to.
     let refining = match refiner {
@@ -289,13 +295,13 @@ pub fn run_complete(
         None => None,
     };
     // `index`: scans seen on the topic so far (the next one's index); `scans`: completed.
-    let mut index = 0usize;
+    let mut index = start_at.map_or(0, |(_, before)| before);
     let mut scans = 0usize;
     let mut seen_topic = false;
     let mut dropped = 0u64;
     let mut per_scan = Vec::new();
     let mut refine_seconds = Vec::new();
-    input.stream_while(|event| {
+    input.stream_while(start_at.map(|(offset, _)| offset), |event| {
         if stop_early && range.is_past(index) {
             return Ok(false);
         }

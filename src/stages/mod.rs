@@ -81,9 +81,31 @@ impl<'a> StageInput<'a> {
         for_each_event(self.path, f)
     }
 
+    /// Where a stage that needs only scans `first..` of `topic`, and none of the records before
+    /// them, starts reading: the offset of the chunk holding scan `first` and the index of the
+    /// first scan in it (`None`: from the start).
+    pub fn seek_to_scan(&self, topic: &str, first: usize) -> Result<Option<(u64, usize)>> {
+        match &self.summary {
+            Some(summary) if first > 0 => {
+                crate::mcap_io::summary::chunk_of_message(self.path, summary, topic, first)
+            }
+            _ => Ok(None),
+        }
+    }
+
     /// [`Self::stream`] until `f` says stop (`Ok(false)`): the rest of the file is not read.
-    pub fn stream_while(&self, mut f: impl FnMut(InputEvent) -> Result<bool>) -> Result<()> {
-        let mut reader = crate::mcap_io::McapInput::open(self.path)?;
+    /// With `from` (a chunk's offset from [`Self::seek_to_scan`]) it starts there.
+    pub fn stream_while(
+        &self,
+        from: Option<u64>,
+        mut f: impl FnMut(InputEvent) -> Result<bool>,
+    ) -> Result<()> {
+        let mut reader = match (from, &self.summary) {
+            (Some(offset), Some(summary)) => {
+                crate::mcap_io::McapInput::open_at(self.path, offset, summary)?
+            }
+            _ => crate::mcap_io::McapInput::open(self.path)?,
+        };
         while let Some(event) = reader.next_event() {
             if !f(event?)? {
                 break;

@@ -7,8 +7,7 @@ use crate::util::*;
 
 #[test]
 fn completes_every_scan_keeps_every_record_and_is_deterministic() {
-    let dir = tempdir();
-    let map = fixture_map(dir.path());
+    let (dir, _, map) = ingested_and_mapped();
     let a = dir.path().join("a.mcap");
     let b = dir.path().join("b.mcap");
     for out in [&a, &b] {
@@ -105,8 +104,7 @@ fn completes_every_scan_keeps_every_record_and_is_deterministic() {
 /// refiner's name and hash in the metadata, and the same bytes for the same seed.
 #[test]
 fn a_refiner_trained_on_complete_outputs_refines_into_points_and_keeps_the_coarse_channel() {
-    let dir = tempdir();
-    let map = fixture_map(dir.path());
+    let (dir, _, map) = ingested_and_mapped();
     let coarse = dir.path().join("coarse.mcap");
     let common = ["--steps", "1", "--cfg", "1", "--seed", "3"];
     let mut args = vec!["complete", s(&map), s(&coarse), "--no-refine"];
@@ -220,8 +218,7 @@ fn a_refiner_trained_on_complete_outputs_refines_into_points_and_keeps_the_coars
 /// shipped refiner (models/lite-refiner.*).
 #[test]
 fn the_embedded_default_is_the_distilled_student_at_8_steps_w_2() {
-    let dir = tempdir();
-    let map = fixture_map(dir.path());
+    let (dir, _, map) = ingested_and_mapped();
     let out = dir.path().join("default.mcap");
     run_ok(&["complete", s(&map), s(&out), "--limit", "1"]);
     let json: serde_json::Value =
@@ -255,7 +252,7 @@ fn bad_inputs_fail_cleanly_without_output() {
     let err = run_err(&["complete", s(&garbage), s(&out)]);
     assert!(err.contains("garbage.mcap"), "{err}");
 
-    let map = fixture_map(dir.path());
+    let (_fixture, _, map) = ingested_and_mapped();
     let bytes = std::fs::read(&map).unwrap();
     let truncated = dir.path().join("truncated.mcap");
     std::fs::write(&truncated, &bytes[..bytes.len() * 2 / 3]).unwrap();

@@ -25,8 +25,7 @@ fn shard(map: &Path, out: &Path, range: &str, extra: &[&str]) {
 
 #[test]
 fn merged_shards_are_the_unsharded_file_byte_for_byte() {
-    let dir = tempdir();
-    let map = fixture_map(dir.path());
+    let (dir, _, map) = ingested_and_mapped();
     let full = dir.path().join("full.mcap");
     let mut args = vec!["complete", s(&map), s(&full)];
     args.extend(FLAGS);
@@ -166,8 +165,7 @@ fn shards_of_a_many_chunk_input_merge_into_the_unsharded_file() {
 
 #[test]
 fn bad_shard_sets_are_refused_with_no_output() {
-    let dir = tempdir();
-    let map = fixture_map(dir.path());
+    let (dir, ingest, map) = ingested_and_mapped();
     let p = |name: &str| dir.path().join(name);
     shard(&map, &p("a.mcap"), "0..2", &[]);
     shard(&map, &p("b.mcap"), "2..4", &[]);
@@ -178,7 +176,6 @@ fn bad_shard_sets_are_refused_with_no_output() {
     args.extend(FLAGS);
     run_ok(&args);
     // Another input: the same scans ingested without the map's channels.
-    let ingest = p("sim.mcap");
     shard(&ingest, &p("of-ingest.mcap"), "0..2", &[]);
     // A corrupt shard: one byte flipped inside its first chunk.
     let mut bytes = std::fs::read(p("b.mcap")).unwrap();

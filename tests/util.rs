@@ -127,21 +127,3 @@ pub fn ingested_and_mapped() -> (tempfile::TempDir, PathBuf, PathBuf) {
     run_ok(&["map", s(&scans), s(&map)]);
     (dir, scans, map)
 }
-
-/// Ingested + mapped simulated fixture (4 scans).
-pub fn fixture_map(dir: &std::path::Path) -> std::path::PathBuf {
-    let ingest = dir.join("sim.mcap");
-    let map = dir.join("map.mcap");
-    let root = fixtures().join("semantickitti-sim");
-    run_ok(&[
-        "ingest",
-        "semantickitti",
-        s(&root),
-        "--sequence",
-        "00",
-        "-o",
-        s(&ingest),
-    ]);
-    run_ok(&["map", s(&ingest), s(&map)]);
-    map
-}

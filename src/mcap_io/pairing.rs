@@ -176,6 +176,11 @@ impl TopicPairer {
         )
     }
 
+    /// Messages seen so far on the second topic (the next one's `second_index`).
+    pub fn seen_second(&self) -> u64 {
+        self.seen[1]
+    }
+
     /// Ends the stream: errors if a topic never appeared; reports timestamps left unpaired.
     pub fn finish(self) -> Result<Unpaired> {
         for (topic, n) in [

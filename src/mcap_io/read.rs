@@ -78,28 +78,14 @@ impl McapInput<File> {
             .with_validate_summary_section_crc(true)
             .with_record_length_limit(record_limit(len));
         let mut input = Self::with_options(file, path.display().to_string(), options);
-        for channel in summary.channels.values() {
-            let schema = channel.schema.as_ref().map(|s| {
-                Arc::new(SchemaInfo {
-                    id: s.id,
-                    name: s.name.clone(),
-                    encoding: s.encoding.clone(),
-                    data: s.data.to_vec(),
-                })
-            });
-            if let Some(s) = &schema {
-                input.schemas.insert(s.id, s.clone());
-            }
-            input.channels.insert(
-                channel.id,
-                Arc::new(ChannelInfo {
-                    id: channel.id,
-                    topic: channel.topic.clone(),
-                    message_encoding: channel.message_encoding.clone(),
-                    metadata: channel.metadata.clone(),
-                    schema,
-                }),
-            );
+        for schema in summary.schemas.values() {
+            input.add_schema(schema.id, &schema.name, &schema.encoding, &schema.data);
+        }
+        for c in summary.channels.values() {
+            let schema_id = c.schema.as_ref().map_or(0, |s| s.id);
+            input
+                .add_channel(c.id, schema_id, &c.topic, &c.message_encoding, &c.metadata)
+                .map_err(|e| input.fail(e))?;
         }
         Ok(input)
     }
@@ -151,6 +137,47 @@ impl<R: Read> McapInput<R> {
             name,
             finished_data: false,
         }
+    }
+
+    /// Registers a schema (from a Schema record, or a summary's schemas).
+    fn add_schema(&mut self, id: u16, name: &str, encoding: &str, data: &[u8]) {
+        let info = Arc::new(SchemaInfo {
+            id,
+            name: name.to_string(),
+            encoding: encoding.to_string(),
+            data: data.to_vec(),
+        });
+        self.schemas.insert(id, info);
+    }
+
+    /// Registers a channel (from a Channel record, or a summary's channels); its schema must
+    /// have been registered.
+    fn add_channel(
+        &mut self,
+        id: u16,
+        schema_id: u16,
+        topic: &str,
+        message_encoding: &str,
+        metadata: &std::collections::BTreeMap<String, String>,
+    ) -> std::result::Result<(), String> {
+        let schema = if schema_id == 0 {
+            None
+        } else {
+            Some(self.schemas.get(&schema_id).cloned().ok_or_else(|| {
+                format!("channel {id} ({topic}) refers to unknown schema {schema_id}")
+            })?)
+        };
+        self.channels.insert(
+            id,
+            Arc::new(ChannelInfo {
+                id,
+                topic: topic.to_string(),
+                message_encoding: message_encoding.to_string(),
+                metadata: metadata.clone(),
+                schema,
+            }),
+        );
+        Ok(())
     }
 
     fn fail(&self, e: impl std::fmt::Display) -> Error {
@@ -209,39 +236,20 @@ impl<R: Read> McapInput<R> {
                 | Record::SummaryOffset(_)
                 | Record::Chunk { .. } => {}
                 Record::Schema { header, data } => {
-                    let info = Arc::new(SchemaInfo {
-                        id: header.id,
-                        name: header.name.clone(),
-                        encoding: header.encoding.clone(),
-                        data: data.to_vec(),
-                    });
-                    self.schemas.insert(header.id, info);
+                    self.add_schema(header.id, &header.name, &header.encoding, &data);
                     return Some(Ok(InputEvent::Record(Record::Schema { header, data })));
                 }
                 Record::Channel(ch) => {
-                    let schema = if ch.schema_id == 0 {
-                        None
-                    } else {
-                        match self.schemas.get(&ch.schema_id) {
-                            Some(s) => Some(s.clone()),
-                            None => {
-                                return Some(Err(self.fail(format!(
-                                    "channel {} ({}) refers to unknown schema {}",
-                                    ch.id, ch.topic, ch.schema_id
-                                ))));
-                            }
-                        }
-                    };
-                    self.channels.insert(
+                    let added = self.add_channel(
                         ch.id,
-                        Arc::new(ChannelInfo {
-                            id: ch.id,
-                            topic: ch.topic.clone(),
-                            message_encoding: ch.message_encoding.clone(),
-                            metadata: ch.metadata.clone(),
-                            schema,
-                        }),
+                        ch.schema_id,
+                        &ch.topic,
+                        &ch.message_encoding,
+                        &ch.metadata,
                     );
+                    if let Err(e) = added {
+                        return Some(Err(self.fail(e)));
+                    }
                     return Some(Ok(InputEvent::Record(Record::Channel(ch))));
                 }
                 Record::Message { header, data } => {

@@ -5,10 +5,10 @@
 use std::path::Path;
 
 use crate::error::{Error, Result};
+use crate::mcap_io::McapOptions;
 use crate::mcap_io::pairing::TopicPairer;
 use crate::mcap_io::records::EvalRecord;
 use crate::mcap_io::topics::EVAL_METRICS;
-use crate::mcap_io::{InputEvent, McapOptions};
 use crate::metrics::{MetricsConfig, SequenceMetrics, evaluate_scan};
 use crate::stages::StageInput;
 use crate::stages::shard::ScanRange;
@@ -81,17 +81,11 @@ pub fn run_eval(
     };
     let range = options.scans.unwrap_or(ScanRange::ALL);
     let mut done = 0usize;
-    // Ground-truth messages seen so far, and those in the range, paired or not.
-    let (mut ground_truth_seen, mut ground_truth_in_range, mut paired_in_range) = (0, 0, 0);
+    // Pairs whose ground truth is in the range, evaluated or skipped.
+    let mut paired_in_range = 0;
     input.stream(|event| {
         if let Some(o) = out.as_mut() {
             o.copy(&event)?;
-        }
-        if let InputEvent::Message { channel, .. } = &event
-            && channel.topic == options.ground_truth_topic
-        {
-            ground_truth_in_range += usize::from(range.contains(ground_truth_seen));
-            ground_truth_seen += 1;
         }
         let Some(pair) = pairer.offer(&event)? else {
             return Ok(());
@@ -132,6 +126,8 @@ pub fn run_eval(
         on_scan(done);
         Ok(())
     })?;
+    // Ground truth is indexed 0.. on its topic, so the range holds this many of them.
+    let ground_truth_in_range = range.len_of(pairer.seen_second() as usize);
     let unpaired = pairer.finish()?;
     // With `--scans`, a prediction without ground truth has no index to select it by.
     let unpaired_first: &[u64] = if options.scans.is_some() {

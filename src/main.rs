@@ -5,6 +5,7 @@ use clap::Parser;
 mod cli;
 
 fn main() -> std::process::ExitCode {
+    lidar_mcap::model::keep_freed_memory();
     let parsed = cli::Cli::parse();
     match cli::run(parsed).and_then(|()| cli::output::flush()) {
         Ok(()) => std::process::ExitCode::SUCCESS,

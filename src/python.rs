@@ -401,6 +401,7 @@ fn complete(
 
 /// Adds every binding to the extension module (`lidar_mcap._native`, built by `python/`).
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    crate::model::keep_freed_memory();
     m.add("LidarMcapError", m.py().get_type::<LidarMcapError>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_class::<Scan>()?;

@@ -3,12 +3,16 @@
 //! into `model::training` and every output went through `atomic::AtomicFile`; a change here
 //! is a change of behaviour and must be deliberate.
 //!
-//! Deliberate changes so far: the completion's hash, once, when inference moved to its own
-//! path (issue 15: plain rows and a register-tiled sparse convolution, the same network with
-//! its sums in another order; `inference_path_equals_burn_path_on_lite_and_lidiff_presets`
-//! holds the two to 1e-5 relative). That kernel picks AVX-512, AVX2 + FMA or the baseline at
-//! run time, and fused and unfused multiply-adds round differently, so the completion's bytes
-//! are pinned for AVX-512 CPUs (this project's CI machines) only.
+//! Deliberate changes so far: the completion's hash, twice. First when inference moved to its
+//! own path (issue 15: plain rows and a register-tiled sparse convolution, the same network
+//! with its sums in another order; `inference_path_equals_burn_path_on_lite_and_lidiff_presets`
+//! holds the two to 1e-5 relative). Then when the convolution became register-blocked small
+//! GEMMs over per-map tap pairs and the network's voxels were numbered in Morton order (the
+//! same sums again in another order). Fused and unfused multiply-adds round differently, so
+//! the completion's bytes are pinned for CPUs with FMA (AVX2 + FMA or AVX-512) only: the
+//! kernel's AVX-512 and AVX2 builds give the same bits (`every_register_width_gives_the_same_
+//! bits`), and the first hash, recorded on an AVX-512 machine, came out the same on an AVX2
+//! one.
 
 use sha2::{Digest, Sha256};
 
@@ -122,20 +126,23 @@ fn simulate_ingest_map_and_unrefined_complete_give_the_recorded_bytes() {
         assert_eq!(sha256(&d(file)), hash, "{file}");
     }
     let completion = sha256(&d("sk-c1.mcap"));
-    if avx512() {
+    if fma() {
         assert_eq!(
-            completion, "1847c766689d12201bc5bd511a57bd0867ceeffc6acebfb0172f1fe863cb4218",
+            completion, "0688b87992f31eea484be197b7e89dc12c1cbe86d0fe8cac8726043aa64453ff",
             "sk-c1.mcap"
         );
     } else {
-        eprintln!("no AVX-512: the completion's bytes are not pinned for this CPU ({completion})");
+        eprintln!("no FMA: the completion's bytes are not pinned for this CPU ({completion})");
     }
 }
 
-fn avx512() -> bool {
+/// Whether the convolution kernel takes a fused multiply-add path on this CPU.
+fn fma() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         std::arch::is_x86_feature_detected!("avx512f")
+            || (std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma"))
     }
     #[cfg(not(target_arch = "x86_64"))]
     {

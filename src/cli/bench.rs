@@ -56,7 +56,44 @@ pub enum BenchCommand {
         /// Teacher for the teacher@50 row (skipped when the file does not exist).
         #[arg(long, default_value = "models/lite-teacher.safetensors")]
         teacher: PathBuf,
+        /// Only these groups of rows (comma-separated; default all), e.g. `--only conv,forward`.
+        #[arg(long, value_enum, value_delimiter = ',')]
+        only: Vec<ModelSection>,
     },
+}
+
+/// `bench model --only` groups (`lidar_mcap::model::benchmark::Section`).
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum ModelSection {
+    /// Farthest point sampling and the condition encoder.
+    Outside,
+    /// Lite denoiser forwards at 25k and 100k points, beside burn's path.
+    Forward,
+    /// Lidiff denoiser forwards at 25k and 180k points (minutes).
+    Lidiff,
+    /// The refiner.
+    Refiner,
+    /// One training step.
+    Training,
+    /// The sparse convolution beside burn's path, a dense matmul and a 2048^3 SGEMM.
+    Conv,
+    /// Seconds per scan of the student and the teacher.
+    PerScan,
+}
+
+impl From<ModelSection> for lidar_mcap::model::benchmark::Section {
+    fn from(s: ModelSection) -> Self {
+        use lidar_mcap::model::benchmark::Section;
+        match s {
+            ModelSection::Outside => Section::Outside,
+            ModelSection::Forward => Section::Forward,
+            ModelSection::Lidiff => Section::Lidiff,
+            ModelSection::Refiner => Section::Refiner,
+            ModelSection::Training => Section::Training,
+            ModelSection::Conv => Section::Conv,
+            ModelSection::PerScan => Section::PerScan,
+        }
+    }
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
@@ -80,29 +117,48 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             let b = lidar_mcap::dataset::read_scan_bin(&b)?.points;
             lidar_mcap::metrics::benchmark(&a, &b, args.runs)?
         }
-        BenchCommand::Model { student, teacher } => {
-            let student =
-                match student {
-                    Some(path) => Some(lidar_mcap::model::CompletionModel::load(&path)?),
-                    None => lidar_mcap::stages::complete::Named::<
-                        lidar_mcap::model::CompletionModel,
-                    >::embedded()?
-                    .map(|named| named.model),
-                };
-            let teacher = if teacher.is_file() {
-                Some(lidar_mcap::model::CompletionModel::load(&teacher)?)
+        BenchCommand::Model {
+            student,
+            teacher,
+            only,
+        } => {
+            let sections: Vec<_> = only.into_iter().map(Into::into).collect();
+            let wants_models = sections.is_empty()
+                || sections.contains(&lidar_mcap::model::benchmark::Section::PerScan);
+            let models = if wants_models {
+                per_scan_models(student, &teacher)?
             } else {
-                eprintln!(
-                    "no teacher at {}: teacher@50 row skipped",
-                    teacher.display()
-                );
-                None
+                lidar_mcap::model::benchmark::PerScanModels::default()
             };
-            let models = lidar_mcap::model::benchmark::PerScanModels { student, teacher };
-            lidar_mcap::model::benchmark(args.runs, &models)?
+            lidar_mcap::model::benchmark(args.runs, &models, &sections)?
         }
     };
     print_rows(&rows, args.json)
+}
+
+/// The student (given, else the embedded default) and the teacher (when the file exists) of
+/// the per-scan rows.
+fn per_scan_models(
+    student: Option<PathBuf>,
+    teacher: &std::path::Path,
+) -> anyhow::Result<lidar_mcap::model::benchmark::PerScanModels> {
+    let student = match student {
+        Some(path) => Some(lidar_mcap::model::CompletionModel::load(&path)?),
+        None => {
+            lidar_mcap::stages::complete::Named::<lidar_mcap::model::CompletionModel>::embedded()?
+                .map(|named| named.model)
+        }
+    };
+    let teacher = if teacher.is_file() {
+        Some(lidar_mcap::model::CompletionModel::load(teacher)?)
+    } else {
+        eprintln!(
+            "no teacher at {}: teacher@50 row skipped",
+            teacher.display()
+        );
+        None
+    };
+    Ok(lidar_mcap::model::benchmark::PerScanModels { student, teacher })
 }
 
 pub fn print_rows(rows: &[BenchRow], json: bool) -> anyhow::Result<()> {

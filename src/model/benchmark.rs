@@ -19,7 +19,7 @@ use crate::model::config::Preset;
 
 use super::config::ModelConfig;
 use super::diffusion::NoiseSchedule;
-use super::network::cpu::{Rows, sgemm_seconds};
+use super::network::cpu::{Rows, TapPairs, sgemm_seconds};
 use super::network::{
     DiffusionNetwork, KernelMap, SparseConv, VoxelSet, submanifold_table,
     with_reference_convolution,
@@ -68,12 +68,67 @@ pub struct PerScanModels {
     pub teacher: Option<CompletionModel>,
 }
 
-/// Runs every model benchmark `runs` times (median reported) with the `lite` preset, plus the
-/// `lidiff` forwards and the per-scan rows of `models`.
-pub fn benchmark(runs: usize, models: &PerScanModels) -> Result<Vec<BenchRow>> {
-    let runs = runs.max(1);
+/// A group of `bench model` rows, so that one can be rerun alone (the `lidiff` forwards take
+/// minutes). Each draws its data from its own seeded generator: a section's numbers do not
+/// depend on which others ran.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Section {
+    /// Farthest point sampling and the condition encoder.
+    Outside,
+    /// Lite denoiser forwards at 25,000 and 100,000 points, beside burn's path.
+    Forward,
+    /// Lidiff denoiser forwards at 25,000 and 180,000 points.
+    Lidiff,
+    /// The refiner.
+    Refiner,
+    /// One training step.
+    Training,
+    /// The sparse convolution beside burn's path, a dense matmul and a 2048³ SGEMM.
+    Conv,
+    /// Seconds per completed scan of the trained models.
+    PerScan,
+}
+
+impl Section {
+    pub const ALL: [Section; 7] = [
+        Section::Outside,
+        Section::Forward,
+        Section::Lidiff,
+        Section::Refiner,
+        Section::Training,
+        Section::Conv,
+        Section::PerScan,
+    ];
+}
+
+/// What every section works on: the `lite` network and a synthetic scan / ground-truth pair.
+struct Bench {
+    runs: usize,
+    config: ModelConfig,
+    schedule: NoiseSchedule,
+    pair: super::train::TrainingPair,
+    scan: Vec<Point>,
+    device: Device,
+    network: DiffusionNetwork,
+    condition: super::network::Condition,
+}
+
+impl Bench {
+    /// A generator for one section, `section` apart from every other's.
+    fn rng(section: Section) -> ChaCha8Rng {
+        ChaCha8Rng::seed_from_u64(1 + section as u64)
+    }
+}
+
+/// Runs the model benchmarks of `sections` (every one when empty) `runs` times (median
+/// reported) with the `lite` preset, plus the `lidiff` forwards and the per-scan rows of
+/// `models`.
+pub fn benchmark(
+    runs: usize,
+    models: &PerScanModels,
+    sections: &[Section],
+) -> Result<Vec<BenchRow>> {
     let config = ModelConfig::preset(Preset::Lite);
-    let schedule = NoiseSchedule::from_config(&config);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let pair = synthetic_pair(0, 40.0, 0.1, 64);
     let scan = farthest_point_sample(
@@ -84,11 +139,58 @@ pub fn benchmark(runs: usize, models: &PerScanModels) -> Result<Vec<BenchRow>> {
     let device = Device::flex();
     let network = DiffusionNetwork::new(&config, 0, &device)?;
     let condition = network.condition_encoder.encode(&scan, &config, &device)?;
+    let bench = Bench {
+        runs: runs.max(1),
+        schedule: NoiseSchedule::from_config(&config),
+        config,
+        pair,
+        scan,
+        device,
+        network,
+        condition,
+    };
     let mut rows = Vec::new();
+    for section in Section::ALL {
+        if !sections.is_empty() && !sections.contains(&section) {
+            continue;
+        }
+        let mut rng = Bench::rng(section);
+        rows.extend(match section {
+            Section::Outside => outside(&bench, &mut rng)?,
+            Section::Forward => forward(&bench, &mut rng)?,
+            Section::Lidiff => lidiff(&bench, &mut rng)?,
+            Section::Refiner => refiner(&bench, &mut rng)?,
+            Section::Training => training(&bench, &mut rng)?,
+            Section::Conv => conv(&bench, &mut rng)?,
+            Section::PerScan => per_scan(&bench, models)?,
+        });
+    }
+    if let Some(rss) = peak_rss_mib() {
+        rows.push(BenchRow::new(
+            "model benchmark peak RSS",
+            "MiB",
+            vec![rss],
+            "VmHWM after all rows",
+        ));
+    }
+    Ok(rows)
+}
 
-    // The per-scan work outside the network: farthest point sampling of a full sweep and the
-    // condition encoder. For a one-step student these cost about as much as the denoiser.
-    let sweep = resample_to_count(&pair.ground_truth, 120_000, &mut rng);
+/// The per-scan work outside the network: farthest point sampling of a full sweep and the
+/// condition encoder. For a one-step student these cost about as much as the denoiser.
+fn outside(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
+    let Bench {
+        runs,
+        config,
+        pair,
+        scan,
+        device,
+        network,
+        ..
+    } = b;
+    let runs = *runs;
+    let mut rows = Vec::new();
+    let sweep = resample_to_count(&pair.ground_truth, 120_000, rng);
     let (fps_seconds, _) = time_runs(runs, || {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         black_box(farthest_point_sample(&sweep, config.scan_points, &mut rng));
@@ -103,7 +205,7 @@ pub fn benchmark(runs: usize, models: &PerScanModels) -> Result<Vec<BenchRow>> {
         "every completion and training step does one",
     ));
     let encoder_seconds = time_fallible(runs, || {
-        network.condition_encoder.encode(&scan, &config, &device)
+        network.condition_encoder.encode(scan, config, device)
     })?;
     rows.push(BenchRow::new(
         format!(
@@ -114,17 +216,32 @@ pub fn benchmark(runs: usize, models: &PerScanModels) -> Result<Vec<BenchRow>> {
         encoder_seconds,
         "once per scan",
     ));
+    Ok(rows)
+}
 
+/// Lite denoiser forwards at the scene size and at 100,000 points, each beside burn's path.
+fn forward(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
+    let Bench {
+        runs,
+        config,
+        schedule,
+        pair,
+        network,
+        condition,
+        ..
+    } = b;
+    let runs = *runs;
+    let mut rows = Vec::new();
     for n in [25_000usize, 100_000] {
         let x_t = noisy(
-            &resample_to_count(&pair.ground_truth, n, &mut rng),
+            &resample_to_count(&pair.ground_truth, n, rng),
             schedule.sigma(500) as f32,
-            &mut rng,
+            rng,
         );
         let forward = || {
             network
                 .denoiser
-                .forward(&x_t, 500, &condition, &config)
+                .forward(&x_t, 500, condition, config)
                 .and_then(tensor_values)
         };
         let seconds = time_fallible(runs, forward)?;
@@ -146,25 +263,30 @@ pub fn benchmark(runs: usize, models: &PerScanModels) -> Result<Vec<BenchRow>> {
             "the same network through burn's tensor ops (the training path)",
         ));
     }
+    Ok(rows)
+}
 
-    // LiDiff's own sizes: 0.05 m voxels, channels up to 256, 180,000 scene points.
+/// LiDiff's own sizes: 0.05 m voxels, channels up to 256, 180,000 scene points.
+fn lidiff(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
+    let Bench {
+        runs, pair, device, ..
+    } = b;
+    let runs = *runs;
+    let mut rows = Vec::new();
     let lidiff = ModelConfig::preset(Preset::Lidiff);
-    let lidiff_network = DiffusionNetwork::new(&lidiff, 0, &device)?;
-    let lidiff_scan = farthest_point_sample(
-        &crop_scan(&pair.scan, &lidiff),
-        lidiff.scan_points,
-        &mut rng,
-    );
+    let lidiff_network = DiffusionNetwork::new(&lidiff, 0, device)?;
+    let lidiff_scan =
+        farthest_point_sample(&crop_scan(&pair.scan, &lidiff), lidiff.scan_points, rng);
     let lidiff_condition =
         lidiff_network
             .condition_encoder
-            .encode(&lidiff_scan, &lidiff, &device)?;
+            .encode(&lidiff_scan, &lidiff, device)?;
     let lidiff_schedule = NoiseSchedule::from_config(&lidiff);
     for n in [25_000usize, 180_000] {
         let x_t = noisy(
-            &resample_to_count(&pair.ground_truth, n, &mut rng),
+            &resample_to_count(&pair.ground_truth, n, rng),
             lidiff_schedule.sigma(500) as f32,
-            &mut rng,
+            rng,
         );
         // One run at 180,000 points: it takes minutes on 2 cores.
         let repeats = if n > 100_000 { 1 } else { runs.min(3) };
@@ -184,19 +306,31 @@ pub fn benchmark(runs: usize, models: &PerScanModels) -> Result<Vec<BenchRow>> {
             ),
         ));
     }
+    Ok(rows)
+}
 
-    // The refiner on a lite coarse completion (25,000 points → 150,000), with its scan lookup:
-    // the cost refinement adds to every scan, next to one denoiser forward above.
+/// The refiner on a lite coarse completion (25,000 points → 150,000), with its scan lookup:
+/// the cost refinement adds to every scan, next to one denoiser forward.
+fn refiner(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
+    let Bench {
+        runs,
+        config,
+        pair,
+        device,
+        ..
+    } = b;
+    let runs = *runs;
+    let mut rows = Vec::new();
     let refiner_config = RefinerConfig::preset(Preset::Lite);
     let refiner = RefinerModel::from_parts(
-        RefinerNetwork::new(&refiner_config, 0, &device)?,
+        RefinerNetwork::new(&refiner_config, 0, device)?,
         RefinerSidecar::new(refiner_config.clone(), None),
         device.clone(),
     );
     let coarse = noisy(
-        &resample_to_count(&pair.ground_truth, config.scene_points, &mut rng),
+        &resample_to_count(&pair.ground_truth, config.scene_points, rng),
         0.15,
-        &mut rng,
+        rng,
     );
     let refine_seconds = time_fallible(runs, || refiner.refine(&coarse, &pair.scan))?;
     rows.push(BenchRow::new(
@@ -212,14 +346,27 @@ pub fn benchmark(runs: usize, models: &PerScanModels) -> Result<Vec<BenchRow>> {
             refiner_config.voxel_size, refiner_config.channels
         ),
     ));
+    Ok(rows)
+}
 
-    // Training step: forward + backward + Adam at the preset's scene size.
+/// One training step: forward + backward + Adam at the preset's scene size.
+fn training(b: &Bench, mut rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
+    let Bench {
+        runs,
+        config,
+        schedule,
+        pair,
+        scan,
+        ..
+    } = b;
+    let runs = *runs;
+    let mut rows = Vec::new();
     let train_device = training_device();
-    let mut trainee = DiffusionNetwork::new(&config, 1, &train_device)?;
+    let mut trainee = DiffusionNetwork::new(config, 1, &train_device)?;
     let mut optimizer = AdamConfig::new().init();
     let example = TrainingExample {
         scan: scan.clone(),
-        x0: resample_to_count(&pair.ground_truth, config.scene_points, &mut rng),
+        x0: resample_to_count(&pair.ground_truth, config.scene_points, rng),
         timestep: 500,
         noise: (0..config.scene_points * 3)
             .map(|_| StandardNormal.sample(&mut rng))
@@ -229,7 +376,7 @@ pub fn benchmark(runs: usize, models: &PerScanModels) -> Result<Vec<BenchRow>> {
     let mut step_seconds = Vec::with_capacity(runs);
     for _ in 0..runs {
         let start = std::time::Instant::now();
-        let loss = example_loss(&trainee, &example, &config, &schedule, &train_device)?;
+        let loss = example_loss(&trainee, &example, config, schedule, &train_device)?;
         let grads = GradientsParams::from_grads(loss.backward(), &trainee);
         trainee = optimizer.step(1e-4, trainee, grads);
         step_seconds.push(start.elapsed().as_secs_f64());
@@ -243,48 +390,81 @@ pub fn benchmark(runs: usize, models: &PerScanModels) -> Result<Vec<BenchRow>> {
         step_seconds,
         "forward + backward + Adam",
     ));
+    Ok(rows)
+}
 
-    // One 32→32 submanifold conv on the voxels of 100k noisy points, against a dense matmul
-    // with the same number of multiply-adds.
+/// One 32→32 submanifold conv on the voxels of 100k noisy points, against burn's path, a
+/// dense matmul with the same number of multiply-adds and a 2048³ SGEMM.
+fn conv(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
+    let Bench {
+        runs,
+        config,
+        pair,
+        device,
+        ..
+    } = b;
+    let runs = *runs;
+    let mut rows = Vec::new();
     let x_t = noisy(
-        &resample_to_count(&pair.ground_truth, 100_000, &mut rng),
+        &resample_to_count(&pair.ground_truth, 100_000, rng),
         0.05,
-        &mut rng,
+        rng,
     );
-    let (voxels, _) = VoxelSet::from_keys(
-        x_t.iter()
-            .map(|&p| crate::geometry::voxel_at_point(p, config.voxel_size)),
-    );
+    let keys: Vec<_> = x_t
+        .iter()
+        .map(|&p| crate::geometry::voxel_at_point(p, config.voxel_size))
+        .collect();
+    // The voxels in the network's order (Morton, as `SparseHierarchy` numbers them) and in
+    // order of first appearance (the points' order, as before).
+    let (voxels, _) = VoxelSet::from_keys_spatial(&keys);
+    let (unsorted, _) = VoxelSet::from_keys(keys.iter().copied());
     let taps = KernelMap::taps(&submanifold_table(&voxels), voxels.len());
-    let map = KernelMap::submanifold(&voxels, &device);
+    let map = KernelMap::submanifold(&voxels, device);
+    let unsorted_map = KernelMap::submanifold(&unsorted, device);
     let channels = 32;
-    let conv = SparseConv::new(27, channels, channels, &mut rng, &device);
+    let conv = SparseConv::new(27, channels, channels, rng, device);
     let features = Tensor::<2>::random(
         [voxels.len(), channels],
         burn::tensor::Distribution::Default,
-        &device,
+        device,
     );
     let products = taps;
     let flops = 2.0 * (products * channels * channels) as f64;
     let rows_in = Rows::from_tensor(features.clone());
-    let conv_seconds = time_fallible(runs, || Ok(conv.infer(&rows_in, &map)))?;
+    // A map's tap pairs are built once, on its first convolution, and shared by every
+    // convolution on its level: timed on their own, and built before the conv's runs.
+    let pairs_seconds = time_fallible(runs, || {
+        Ok(TapPairs::new(&map.neighbours, map.offsets, map.inputs))
+    })?;
+    map.tap_pairs();
+    unsorted_map.tap_pairs();
+    // The conv, its first-appearance twin and the SGEMM in turns, so that all three see the
+    // same moments of a noisy machine.
+    const SGEMM: usize = 2048;
+    sgemm_seconds(SGEMM);
+    let (mut conv_seconds, mut unsorted_seconds, mut sgemm) = (vec![], vec![], vec![]);
+    for _ in 0..runs {
+        conv_seconds.extend(time_fallible(1, || Ok(conv.infer(&rows_in, &map)))?);
+        unsorted_seconds.extend(time_fallible(
+            1,
+            || Ok(conv.infer(&rows_in, &unsorted_map)),
+        )?);
+        sgemm.push(sgemm_seconds(SGEMM));
+    }
     let reference_seconds = time_fallible(runs, || {
         with_reference_convolution(|| tensor_values(conv.forward(features.clone(), &map)))
     })?;
     let a = Tensor::<2>::random(
         [products, channels],
         burn::tensor::Distribution::Default,
-        &device,
+        device,
     );
     let b = Tensor::<2>::random(
         [channels, channels],
         burn::tensor::Distribution::Default,
-        &device,
+        device,
     );
     let dense_seconds = time_fallible(runs, || tensor_values(a.clone().matmul(b.clone())))?;
-    const SGEMM: usize = 2048;
-    sgemm_seconds(SGEMM);
-    let sgemm: Vec<f64> = (0..runs).map(|_| sgemm_seconds(SGEMM)).collect();
     let sgemm_flops = 2.0 * (SGEMM * SGEMM * SGEMM) as f64;
     let gflops = |seconds: &[f64], flops: f64| -> Vec<f64> {
         seconds.iter().map(|s| flops / s / 1e9).collect()
@@ -305,6 +485,24 @@ pub fn benchmark(runs: usize, models: &PerScanModels) -> Result<Vec<BenchRow>> {
             conv_median * 1e3,
             100.0 * conv_rate / sgemm_rate,
             reference_median / conv_median
+        ),
+    ));
+    rows.push(BenchRow::new(
+        format!("tap pairs of that map, {} voxels", voxels.len()),
+        "s",
+        pairs_seconds,
+        "once per map: a UNet level's convolutions share them (not in the conv's time above)",
+    ));
+    rows.push(BenchRow::new(
+        format!(
+            "sparse conv 3x3x3 {channels}->{channels}, {} voxels, first-appearance order",
+            voxels.len()
+        ),
+        "GFLOP/s",
+        gflops(&unsorted_seconds, flops),
+        format!(
+            "the same voxels numbered in their points' order: taps read rows far apart; {:.1} ms median",
+            crate::bench::median(&unsorted_seconds) * 1e3
         ),
     ));
     rows.push(BenchRow::new(
@@ -334,9 +532,15 @@ pub fn benchmark(runs: usize, models: &PerScanModels) -> Result<Vec<BenchRow>> {
         gflops(&sgemm, sgemm_flops),
         "gemm crate on every thread: this CPU's dense ceiling, same run",
     ));
+    Ok(rows)
+}
 
-    // Seconds per completed scan (crop, FPS, encoder, every step; no refiner) of the trained
-    // models, on the synthetic sweep.
+/// Seconds per completed scan (crop, FPS, encoder, every step; no refiner) of the trained
+/// models, on the synthetic sweep.
+fn per_scan(b: &Bench, models: &PerScanModels) -> Result<Vec<BenchRow>> {
+    let Bench { runs, pair, .. } = b;
+    let runs = *runs;
+    let mut rows = Vec::new();
     let per_scan = [
         (models.student.as_ref(), "student", 8usize),
         (models.student.as_ref(), "student", 1),
@@ -358,14 +562,6 @@ pub fn benchmark(runs: usize, models: &PerScanModels) -> Result<Vec<BenchRow>> {
                 steps * if cfg == 1.0 { 1 } else { 2 },
                 model.config().scene_points
             ),
-        ));
-    }
-    if let Some(rss) = peak_rss_mib() {
-        rows.push(BenchRow::new(
-            "model benchmark peak RSS",
-            "MiB",
-            vec![rss],
-            "VmHWM after all rows",
         ));
     }
     Ok(rows)

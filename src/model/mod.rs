@@ -36,6 +36,7 @@ pub use checkpoint::{ModelRole, Sidecar, TrainingState};
 pub use config::{ModelConfig, Preset};
 pub use diffusion::NoiseSchedule;
 pub use distill::{DistillConfig, DistillLosses, Distiller};
+pub use network::cpu::keep_freed_memory;
 pub use network::{Condition, DiffusionNetwork};
 pub use refine::{RefinerConfig, RefinerModel, RefinerNetwork};
 pub use sampler::{Solver, evenly_spaced_timesteps};

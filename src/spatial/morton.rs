@@ -454,7 +454,7 @@ fn split_point(codes: &[u64]) -> usize {
 }
 
 /// Interleaves the low 16 bits of three coordinates into a 48-bit Morton code.
-fn morton_code(x: u32, y: u32, z: u32) -> u64 {
+pub(crate) fn morton_code(x: u32, y: u32, z: u32) -> u64 {
     fn spread(v: u32) -> u64 {
         let mut v = (v as u64) & 0xffff;
         v = (v | (v << 16)) & 0x0000_ff00_00ff;

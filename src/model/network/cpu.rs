@@ -8,13 +8,17 @@
 //! two passes over plain rows, with the same parameters of the same module tree; training
 //! (autodiff) keeps burn's path, and tests hold the two to 1e-5 relative.
 //!
-//! The sparse convolution is output-stationary: each output voxel's channels are accumulated
-//! in registers over its taps (27 for a submanifold map, 8 for a down or up map) and input
-//! channels, then stored once, with rows in parallel tiles (rayon) that own their outputs.
-//! At the model's resolutions a voxel has two or three taps, so per-offset GEMMs (one gather
-//! → GEMM → scatter per offset, tried first, through the `gemm` crate) spent their time in the
-//! gathers and scatters of 40-row blocks: 13 GFLOP/s, against this kernel's (see `bench
-//! model`). The body is compiled for AVX-512, AVX2 + FMA and the baseline, picked at run time.
+//! The sparse convolution runs on a kernel map's (output, input) pairs, bucketed once per map
+//! by tile of output rows and by tap ([`TapPairs`]). Within a tile, each tap's pairs go six at
+//! a time through a register block (six rows × 16 or 32 channels, the sums in registers over
+//! the input channels): a small GEMM whose weight vectors serve six rows per load, with no
+//! gather buffer and no scatter (a pair's input row is read where it lies; its output row is
+//! in the tile, in L2). At the model's resolutions a voxel has two or three taps, which is
+//! what defeated the earlier designs: per-offset gather → GEMM → scatter through the `gemm`
+//! crate spent its time in the gathers and scatters of 40-row blocks (13 GFLOP/s), and a
+//! row-at-a-time register kernel loaded a weight vector for every multiply-add (26-29% of the
+//! same-run SGEMM; this one: see `bench model`). The body is compiled for AVX-512, AVX2 + FMA
+//! and the baseline, picked at run time.
 //!
 //! burn's own path ([`SparseConv::forward`](super::SparseConv::forward) with autodiff) makes a
 //! whole-scene gather, matmul and scatter-add tensor per offset: 26 passes over memory far
@@ -27,6 +31,31 @@ use std::cell::Cell;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
+
+/// Keeps freed memory in the process, for the binary and the Python module to call once at
+/// start. The inference path allocates every layer's output afresh (a few MB each at 25,000
+/// points); glibc's malloc serves such blocks from `mmap` and unmaps them on free, or trims
+/// the heap top, so each forward faulted all its pages in again: 15% of a forward's samples
+/// were page faults. A fixed 32 MiB mmap threshold (its maximum; larger blocks, as at the
+/// lidiff preset, still map) and no trimming make the freed blocks the next layer's: a 25,000
+/// point forward ran 0.24-0.25 s → 0.14-0.20 s in interleaved runs on 2 cores. mimalloc (tried
+/// as the global allocator) did not help: 0.25-0.27 s. Peak RSS is unchanged in kind (the
+/// peak is what it was); the memory is just not handed back between layers.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        static ONCE: std::sync::Once = std::sync::Once::new();
+        ONCE.call_once(|| {
+            // SAFETY: mallopt only sets allocator parameters; it is called before any thread
+            // of ours allocates concurrently (start of main / module init), and glibc locks
+            // its arenas itself.
+            unsafe {
+                libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+                libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+            }
+        });
+    }
+}
 
 /// `[len, cols]` row-major features.
 #[derive(Debug, Clone, PartialEq)]
@@ -156,42 +185,122 @@ pub fn reference_requested() -> bool {
     REFERENCE.with(Cell::get)
 }
 
-/// `out[j] = Σ_k x[table[j·taps + k]] · weight[k]` over the taps that exist, row-major.
+/// A kernel map's (output, input) pairs, bucketed by tile of [`CONV_TILE`] output rows and,
+/// within a tile, by tap: what [`gathered_conv`] runs on. Built once per map and shared by every
+/// convolution on its level (a UNet level runs several); bucketing inside each convolution
+/// cost a third of a 32 → 32 layer at two or three taps per voxel, since it reads all 27 table
+/// entries of every row to find them.
+#[derive(Debug, Clone)]
+pub struct TapPairs {
+    taps: usize,
+    inputs: usize,
+    outputs: usize,
+    /// `[tiles · (taps + 1)]`: tile `t`'s pairs of tap `k` are
+    /// `pairs[starts[t·(taps+1) + k]..starts[t·(taps+1) + k + 1]]`.
+    starts: Vec<u32>,
+    pairs: Vec<Pair>,
+}
+
+/// One (output row within its tile, input row) pair of a tap.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct Pair {
+    out: u32,
+    input: u32,
+}
+
+impl TapPairs {
+    /// The pairs of `table` (`[outputs · taps]` input rows; `inputs` marks a missing tap).
+    pub fn new(table: &[u32], taps: usize, inputs: usize) -> Self {
+        assert!((1..=27).contains(&taps) && table.len().is_multiple_of(taps));
+        let missing = inputs as u32;
+        let tiles: Vec<(Vec<u32>, Vec<Pair>)> = table
+            .par_chunks(CONV_TILE * taps)
+            .map(|tile| {
+                let mut starts = vec![0u32; taps + 1];
+                for entry in tile.chunks_exact(taps) {
+                    for (k, &i) in entry.iter().enumerate() {
+                        starts[k + 1] += u32::from(i != missing);
+                    }
+                }
+                for k in 0..taps {
+                    starts[k + 1] += starts[k];
+                }
+                let mut pairs = vec![Pair::default(); starts[taps] as usize];
+                let mut next = starts.clone();
+                for (local, entry) in tile.chunks_exact(taps).enumerate() {
+                    for (k, &i) in entry.iter().enumerate() {
+                        if i != missing {
+                            assert!(i < missing, "input row {i} of {inputs}");
+                            pairs[next[k] as usize] = Pair {
+                                out: local as u32,
+                                input: i,
+                            };
+                            next[k] += 1;
+                        }
+                    }
+                }
+                (starts, pairs)
+            })
+            .collect();
+        let total: usize = tiles.iter().map(|(_, p)| p.len()).sum();
+        assert!(total <= u32::MAX as usize, "too many taps for u32 offsets");
+        let mut starts = Vec::with_capacity(tiles.len() * (taps + 1));
+        let mut pairs = Vec::with_capacity(total);
+        for (tile_starts, tile_pairs) in tiles {
+            let base = pairs.len() as u32;
+            starts.extend(tile_starts.iter().map(|s| s + base));
+            pairs.extend(tile_pairs);
+        }
+        Self {
+            taps,
+            inputs,
+            outputs: table.len() / taps,
+            starts,
+            pairs,
+        }
+    }
+
+    /// Multiply-adds per channel pair (the taps that exist).
+    pub fn len(&self) -> usize {
+        self.pairs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.pairs.is_empty()
+    }
+}
+
+/// `out[j] = Σ_k x[table[j·taps + k]] · weight[k]` over the taps that exist, row-major, for
+/// the `table` of `pairs` ([`TapPairs::new`]).
 ///
 /// - `x`: `[inputs, cin]` input features.
-/// - `table`: `[outputs · taps]` input rows; `inputs` marks a missing tap.
 /// - `weight`: `[taps, cin, cout]`.
 ///
 /// Returns `[outputs, cout]`.
 pub fn gathered_conv(
     x: &[f32],
     cin: usize,
-    table: &[u32],
-    taps: usize,
+    pairs: &TapPairs,
     weight: &[f32],
     cout: usize,
 ) -> Vec<f32> {
-    let inputs = x.len() / cin.max(1);
-    let outputs = table.len() / taps.max(1);
-    debug_assert_eq!(x.len(), inputs * cin);
-    debug_assert_eq!(weight.len(), taps * cin * cout);
+    let (taps, outputs) = (pairs.taps, pairs.outputs);
+    assert_eq!(weight.len(), taps * cin * cout);
+    assert_eq!(x.len(), pairs.inputs * cin, "input rows of another map");
     let mut out = vec![0.0f32; outputs * cout];
-    if outputs == 0 || cout == 0 {
+    if outputs == 0 || cout == 0 || cin == 0 {
         return out;
     }
     let conv = Conv {
         x,
         cin,
-        table,
-        taps,
         weight,
         cout,
-        missing: inputs as u32,
     };
     let kernel = select_kernel();
-    out.par_chunks_mut(TILE * cout)
-        .enumerate()
-        .for_each(|(tile, out_tile)| kernel(&conv, tile * TILE, out_tile));
+    out.par_chunks_mut(CONV_TILE * cout)
+        .zip(pairs.starts.par_chunks(taps + 1))
+        .for_each(|(out_tile, starts)| kernel(&conv, starts, &pairs.pairs, out_tile));
     out
 }
 
@@ -199,217 +308,165 @@ pub fn gathered_conv(
 struct Conv<'a> {
     x: &'a [f32],
     cin: usize,
-    table: &'a [u32],
-    taps: usize,
     weight: &'a [f32],
     cout: usize,
-    missing: u32,
 }
 
-type TileKernel = fn(&Conv<'_>, usize, &mut [f32]);
+/// A tile's kernel: the conv, the tile's tap offsets into the pairs, the pairs, its outputs.
+/// No closure inside it: a closure is its own function, which does not inherit the
+/// `target_feature`s of the one it sits in (its `mul_add` became a libm call, 100× slower).
+type TileKernel = fn(&Conv<'_>, &[u32], &[Pair], &mut [f32]);
 
 /// The widest instruction set this CPU has, checked once: the same Rust body compiled three
-/// times, for AVX-512, for AVX2 with FMA, and for the target's baseline.
+/// times, for AVX-512 (blocks of 32 output channels: two 16-lane registers a row), for AVX2
+/// with FMA (blocks of 16: two 8-lane registers), and for the target's baseline. Six rows of
+/// two registers are twelve accumulators, which leaves room in either register file for the
+/// weights and the broadcast input.
 fn select_kernel() -> TileKernel {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
-            return |c, first, out| {
+            return |c, starts, pairs, out| {
                 // SAFETY: AVX-512F was detected on this CPU just above.
-                unsafe { conv_tile_avx512(c, first, out) }
+                unsafe { conv_tile_avx512(c, starts, pairs, out) }
             };
         }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
-            return |c, first, out| {
+            return |c, starts, pairs, out| {
                 // SAFETY: AVX2 and FMA were detected on this CPU just above.
-                unsafe { conv_tile_avx2(c, first, out) }
+                unsafe { conv_tile_avx2(c, starts, pairs, out) }
             };
         }
     }
-    |c, first, out| conv_tile::<false>(c, first, out)
+    |c, starts, pairs, out| conv_tile::<16, false>(c, starts, pairs, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2,fma")]
-fn conv_tile_avx512(c: &Conv<'_>, first: usize, out: &mut [f32]) {
-    conv_tile::<true>(c, first, out)
+fn conv_tile_avx512(c: &Conv<'_>, starts: &[u32], pairs: &[Pair], out: &mut [f32]) {
+    conv_tile::<32, true>(c, starts, pairs, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn conv_tile_avx2(c: &Conv<'_>, first: usize, out: &mut [f32]) {
-    conv_tile::<true>(c, first, out)
+fn conv_tile_avx2(c: &Conv<'_>, starts: &[u32], pairs: &[Pair], out: &mut [f32]) {
+    conv_tile::<16, true>(c, starts, pairs, out)
 }
 
-/// One tile of output rows, output-stationary: each row's channels are accumulated in
-/// registers over its taps and input channels, then stored once. No gather buffer, no
-/// scatter: a tap's input row is read where it lies (most voxels have two or three taps), and
-/// the weights stay in L1/L2. `FMA` uses fused multiply-adds (only where the CPU has them).
-#[inline(always)]
-fn conv_tile<const FMA: bool>(c: &Conv<'_>, first: usize, out: &mut [f32]) {
-    // The common widths in one pass: every input row is read once per tap and more
-    // accumulator chains are in flight.
-    match c.cout {
-        16 => return channel_block::<16, FMA>(c, first, out, 0),
-        24 => return channel_block::<24, FMA>(c, first, out, 0),
-        32 => return channel_block::<32, FMA>(c, first, out, 0),
-        48 => return channel_block::<48, FMA>(c, first, out, 0),
-        64 => return channel_block::<64, FMA>(c, first, out, 0),
-        _ => {}
-    }
-    let mut d0 = 0;
-    while d0 < c.cout {
-        let width = c.cout - d0;
-        if width >= 32 {
-            channel_block::<32, FMA>(c, first, out, d0);
-            d0 += 32;
-        } else if width >= 16 {
-            channel_block::<16, FMA>(c, first, out, d0);
-            d0 += 16;
-        } else if width >= 8 {
-            channel_block::<8, FMA>(c, first, out, d0);
-            d0 += 8;
-        } else if width >= 4 {
-            channel_block::<4, FMA>(c, first, out, d0);
-            d0 += 4;
-        } else {
-            channel_block::<1, FMA>(c, first, out, d0);
-            d0 += 1;
-        }
-    }
-}
+/// Output rows per tile of the convolution: enough that each of 27 taps has a few register
+/// blocks of pairs where voxels have two or three taps, few enough that the tile's sums stay
+/// in L2 (128 KiB at 32 channels). Measured 256 to 2048: within noise of each other.
+pub const CONV_TILE: usize = 1024;
 
-/// Output channels `d0..d0 + B` of every row of the tile, in the order that suits the tile's
-/// density: row by row where voxels have few neighbours (the fine levels of a noisy scene,
-/// where a row's few taps hit weights already in L1), tap by tap where they have many (the
-/// coarse levels, up to 27 taps, whose weights row by row would stream from L2). Measured on
-/// 2 cores: row-major 74 vs tap-major 91 GFLOP/s at 17 taps per voxel, 65 vs 57 at 4.6.
+/// Rows of one register block: six output rows share every weight vector they load.
+const MR: usize = 6;
+
+/// One tile of output rows, tap by tap, as small GEMMs: each tap's pairs go six at a time
+/// through a register block of six rows × `B` channels that loads each weight vector once for
+/// all six rows, broadcasts one input value per row, and keeps its sums in registers over the
+/// input channels. The one-row-at-a-time kernel this replaced loaded a weight vector for every
+/// multiply-add, so loads, not multiply-adds, bounded it. The tile's outputs stay in L2
+/// between taps; a tap's weights (4 KiB at 32 → 32) stay in L1 across its pairs. Every output
+/// value is the same sequence of multiply-adds whatever `B` and the block sizes are (taps in
+/// order, then input channels in order), so AVX-512 and AVX2 builds agree to the bit.
 #[inline(always)]
-fn channel_block<const B: usize, const FMA: bool>(
+fn conv_tile<const B: usize, const FMA: bool>(
     c: &Conv<'_>,
-    first: usize,
+    starts: &[u32],
+    pairs: &[Pair],
     out: &mut [f32],
-    d0: usize,
 ) {
-    let rows = out.len() / c.cout;
-    let present = c.table[first * c.taps..(first + rows) * c.taps]
-        .iter()
-        .filter(|&&i| i != c.missing)
-        .count();
-    if present > 8 * rows {
-        channel_block_by_tap::<B, FMA>(c, first, out, d0)
-    } else {
-        channel_block_by_row::<B, FMA>(c, first, out, d0)
-    }
-}
-
-/// Output channels `d0..d0 + B` of every row of the tile, row by row: each row's sum stays in
-/// registers over all its taps and is stored once. Two accumulators (even and odd
-/// input channels) keep two independent chains of multiply-adds in flight, since one chain
-/// waits on the latency of every add.
-#[inline(always)]
-fn channel_block_by_row<const B: usize, const FMA: bool>(
-    c: &Conv<'_>,
-    first: usize,
-    out: &mut [f32],
-    d0: usize,
-) {
-    let (cin, cout, taps) = (c.cin, c.cout, c.taps);
-    let step = |acc: &mut [f32; B], xv: f32, w: &[f32]| {
-        let w: &[f32; B] = w
-            .try_into()
-            .unwrap_or_else(|_| unreachable!("a block of B channels"));
-        for d in 0..B {
-            acc[d] = if FMA {
-                xv.mul_add(w[d], acc[d])
-            } else {
-                acc[d] + xv * w[d]
-            };
-        }
-    };
-    for (local, out_row) in out.chunks_exact_mut(cout).enumerate() {
-        let j = first + local;
-        let mut even = [0.0f32; B];
-        let mut odd = [0.0f32; B];
-        for (k, &i) in c.table[j * taps..(j + 1) * taps].iter().enumerate() {
-            if i == c.missing {
-                continue;
-            }
-            let i = i as usize;
-            let x_row = &c.x[i * cin..(i + 1) * cin];
-            let w_k = &c.weight[k * cin * cout..(k + 1) * cin * cout];
-            let pairs = cin / 2;
-            for p in 0..pairs {
-                let (a, b) = (2 * p, 2 * p + 1);
-                step(&mut even, x_row[a], &w_k[a * cout + d0..a * cout + d0 + B]);
-                step(&mut odd, x_row[b], &w_k[b * cout + d0..b * cout + d0 + B]);
-            }
-            if cin % 2 == 1 {
-                let a = cin - 1;
-                step(&mut even, x_row[a], &w_k[a * cout + d0..a * cout + d0 + B]);
-            }
-        }
-        for d in 0..B {
-            out_row[d0 + d] = even[d] + odd[d];
-        }
-    }
-}
-
-/// Output channels `d0..d0 + B` of every row of the tile, tap by tap: one tap's weights
-/// (`[in, B]`, up to 9 KiB at 48 channels) stay in L1 while every row of the tile that has the
-/// tap reads them, where a row-by-row order streamed all 27 taps' weights from L2 for every
-/// row. A row's partial sum is loaded from and stored to the tile (L1) once per tap; within a
-/// tap two accumulators (even and odd input channels) keep two chains of multiply-adds in
-/// flight.
-#[inline(always)]
-fn channel_block_by_tap<const B: usize, const FMA: bool>(
-    c: &Conv<'_>,
-    first: usize,
-    out: &mut [f32],
-    d0: usize,
-) {
-    let (cin, cout, taps) = (c.cin, c.cout, c.taps);
-    let rows = out.len() / cout;
-    let step = |acc: &mut [f32; B], xv: f32, w: &[f32]| {
-        let w: &[f32; B] = w
-            .try_into()
-            .unwrap_or_else(|_| unreachable!("a block of B channels"));
-        for d in 0..B {
-            acc[d] = if FMA {
-                xv.mul_add(w[d], acc[d])
-            } else {
-                acc[d] + xv * w[d]
-            };
-        }
-    };
+    let taps = starts.len() - 1;
     for k in 0..taps {
-        let w_k = &c.weight[k * cin * cout..(k + 1) * cin * cout];
-        for local in 0..rows {
-            let i = c.table[(first + local) * taps + k];
-            if i == c.missing {
-                continue;
-            }
-            let i = i as usize;
-            let x_row = &c.x[i * cin..(i + 1) * cin];
-            let target = &mut out[local * cout + d0..local * cout + d0 + B];
-            let mut even: [f32; B] = (&*target)
-                .try_into()
-                .unwrap_or_else(|_| unreachable!("a block of B channels"));
-            let mut odd = [0.0f32; B];
-            for p in 0..cin / 2 {
-                let (a, b) = (2 * p, 2 * p + 1);
-                step(&mut even, x_row[a], &w_k[a * cout + d0..a * cout + d0 + B]);
-                step(&mut odd, x_row[b], &w_k[b * cout + d0..b * cout + d0 + B]);
-            }
-            if cin % 2 == 1 {
-                let a = cin - 1;
-                step(&mut even, x_row[a], &w_k[a * cout + d0..a * cout + d0 + B]);
-            }
-            for d in 0..B {
-                target[d] = even[d] + odd[d];
+        let tap = &pairs[starts[k] as usize..starts[k + 1] as usize];
+        if tap.is_empty() {
+            continue;
+        }
+        let w_k = &c.weight[k * c.cin * c.cout..(k + 1) * c.cin * c.cout];
+        let mut d0 = 0;
+        while d0 < c.cout {
+            let width = c.cout - d0;
+            if width >= B {
+                tap_block::<B, FMA>(c, tap, w_k, out, d0);
+                d0 += B;
+            } else if width >= 8 {
+                tap_block::<8, FMA>(c, tap, w_k, out, d0);
+                d0 += 8;
+            } else {
+                tap_block::<1, FMA>(c, tap, w_k, out, d0);
+                d0 += 1;
             }
         }
+    }
+}
+
+/// Output channels `d0..d0 + W` of every pair of one tap: six pairs a block, then the rest.
+#[inline(always)]
+fn tap_block<const W: usize, const FMA: bool>(
+    c: &Conv<'_>,
+    tap: &[Pair],
+    w_k: &[f32],
+    out: &mut [f32],
+    d0: usize,
+) {
+    let mut blocks = tap.chunks_exact(MR);
+    for block in &mut blocks {
+        register_block::<MR, W, FMA>(c, block, w_k, out, d0);
+    }
+    let rest = blocks.remainder();
+    match rest.len() {
+        0 => {}
+        1 => register_block::<1, W, FMA>(c, rest, w_k, out, d0),
+        2 => register_block::<2, W, FMA>(c, rest, w_k, out, d0),
+        3 => register_block::<3, W, FMA>(c, rest, w_k, out, d0),
+        4 => register_block::<4, W, FMA>(c, rest, w_k, out, d0),
+        _ => register_block::<5, W, FMA>(c, rest, w_k, out, d0),
+    }
+}
+
+/// `out[pair.out][d0..d0 + W] += x[pair.input] · w_k[.., d0..d0 + W]` for `R` pairs with
+/// distinct outputs, the `R × W` sums in registers over the input channels.
+#[inline(always)]
+fn register_block<const R: usize, const W: usize, const FMA: bool>(
+    c: &Conv<'_>,
+    block: &[Pair],
+    w_k: &[f32],
+    out: &mut [f32],
+    d0: usize,
+) {
+    let (cin, cout) = (c.cin, c.cout);
+    let block: &[Pair; R] = block
+        .try_into()
+        .unwrap_or_else(|_| unreachable!("a block of R pairs"));
+    let mut acc = [[0.0f32; W]; R];
+    for (a, pair) in acc.iter_mut().zip(block) {
+        let o = pair.out as usize * cout + d0;
+        a.copy_from_slice(&out[o..o + W]);
+    }
+    let mut xs: [&[f32]; R] = [&[]; R];
+    for (x, pair) in xs.iter_mut().zip(block) {
+        let i = pair.input as usize * cin;
+        *x = &c.x[i..i + cin];
+    }
+    for ch in 0..cin {
+        let w: &[f32; W] = w_k[ch * cout + d0..ch * cout + d0 + W]
+            .try_into()
+            .unwrap_or_else(|_| unreachable!("a block of W channels"));
+        for r in 0..R {
+            let xv = xs[r][ch];
+            for d in 0..W {
+                acc[r][d] = if FMA {
+                    xv.mul_add(w[d], acc[r][d])
+                } else {
+                    acc[r][d] + xv * w[d]
+                };
+            }
+        }
+    }
+    for (a, pair) in acc.iter().zip(block) {
+        let o = pair.out as usize * cout + d0;
+        out[o..o + W].copy_from_slice(a);
     }
 }
 
@@ -418,7 +475,9 @@ fn channel_block_by_tap<const B: usize, const FMA: bool>(
 pub fn sgemm_seconds(n: usize) -> f64 {
     let a: Vec<f32> = (0..n * n).map(|i| (i % 7) as f32 * 0.1).collect();
     let b: Vec<f32> = (0..n * n).map(|i| (i % 5) as f32 * 0.1).collect();
-    let mut c = vec![0.0f32; n * n];
+    // Written before the clock starts (a zeroed allocation would fault its pages in inside
+    // the product); the product overwrites it.
+    let mut c = vec![1.0f32; n * n];
     let start = std::time::Instant::now();
     matmul_into(
         &mut c,
@@ -533,7 +592,12 @@ mod tests {
                     }
                 })
                 .collect();
-            let got = gathered_conv(&x, cin, &table, taps, &w, cout);
+            let pairs = TapPairs::new(&table, taps, inputs);
+            assert_eq!(
+                pairs.len(),
+                table.iter().filter(|&&i| i as usize != inputs).count()
+            );
+            let got = gathered_conv(&x, cin, &pairs, &w, cout);
             let expected = naive(&x, cin, &table, taps, &w, cout);
             assert_eq!(got.len(), expected.len());
             for (g, e) in got.iter().zip(&expected) {
@@ -542,6 +606,54 @@ mod tests {
                     "{g} vs {e} ({inputs} → {outputs}, {taps} taps, {cin} → {cout})"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn every_register_width_gives_the_same_bits() {
+        // The AVX-512 build runs 32-channel blocks and the AVX2 build 16-channel ones; each
+        // output is meant to be the same fused multiply-adds in the same order either way.
+        // Run the AVX-512 instantiation's body here (its `mul_add` a correctly rounded call
+        // where the CPU lacks AVX-512) beside the kernel this CPU picks.
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let (inputs, outputs, taps, cin, cout) = (1500, 2300, 27, 24, 48);
+        let x: Vec<f32> = (0..inputs * cin)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let w: Vec<f32> = (0..taps * cin * cout)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let table: Vec<u32> = (0..outputs * taps)
+            .map(|_| {
+                if rng.random_bool(0.2) {
+                    rng.random_range(0..inputs) as u32
+                } else {
+                    inputs as u32
+                }
+            })
+            .collect();
+        let pairs = TapPairs::new(&table, taps, inputs);
+        let picked = gathered_conv(&x, cin, &pairs, &w, cout);
+        let conv = Conv {
+            x: &x,
+            cin,
+            weight: &w,
+            cout,
+        };
+        let mut wide = vec![0.0f32; outputs * cout];
+        let mut narrow = vec![0.0f32; outputs * cout];
+        for ((wide, narrow), starts) in wide
+            .chunks_mut(CONV_TILE * cout)
+            .zip(narrow.chunks_mut(CONV_TILE * cout))
+            .zip(pairs.starts.chunks(taps + 1))
+        {
+            conv_tile::<32, true>(&conv, starts, &pairs.pairs, wide);
+            conv_tile::<16, true>(&conv, starts, &pairs.pairs, narrow);
+        }
+        assert_eq!(wide, narrow);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("fma") {
+            assert_eq!(picked, wide);
         }
     }
 

@@ -68,7 +68,7 @@ impl SparseHierarchy {
         }
         let vs = voxel_size;
         let keys: Vec<VoxelKey> = points.par_iter().map(|&p| voxel_at_point(p, vs)).collect();
-        let (finest, point_voxel) = VoxelSet::from_keys(keys.iter().copied());
+        let (finest, point_voxel) = VoxelSet::from_keys_spatial(&keys);
         let mut levels = vec![finest];
         let mut parents = Vec::new();
         for _ in 0..stages {

@@ -4,7 +4,7 @@
 //! | --- | --- |
 //! | `voxels.rs` | voxel sets, the 27-offset kernel maps, downsampling tables |
 //! | `sparse_conv/` | the layers: sparse convolution, dense, norm, conv / resample / residual blocks |
-//! | `cpu.rs` | the sparse convolution's inference kernel: tiled gather → GEMM → add |
+//! | `cpu.rs` | the inference path: `Rows`, the sparse convolution on per-map tap pairs (register-blocked small GEMMs), row-tiled GEMM |
 //! | `hierarchy.rs` | [`SparseHierarchy`]: every stride's voxels and kernel maps for one cloud |
 //! | `condition.rs` | the condition encoder on the scan and the nearest-voxel lookup ([`Condition`]) |
 //! | `unet/` | the sparse UNet ([`SparseEncoder`], [`UpStage`]), timestep modulation, [`Denoiser`], [`DiffusionNetwork`] |

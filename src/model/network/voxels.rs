@@ -8,6 +8,7 @@ use std::sync::{Arc, OnceLock};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rayon::prelude::*;
 
+use super::cpu::TapPairs;
 use crate::geometry::VoxelKey;
 
 /// Multiplicative hash for voxel keys: SipHash (the std default) costs more than the rest of
@@ -35,27 +36,63 @@ impl Hasher for VoxelKeyHasher {
 /// Voxel key → index, with the fast hasher.
 pub type VoxelLookup = HashMap<VoxelKey, usize, BuildHasherDefault<VoxelKeyHasher>>;
 
-/// The voxels of one resolution level, indexed in order of first appearance.
+/// The voxels of one resolution level.
 #[derive(Debug, Clone, Default)]
 pub struct VoxelSet {
     pub keys: Vec<VoxelKey>,
-    pub lookup: VoxelLookup,
 }
 
 impl VoxelSet {
-    /// Unique keys of `keys` plus, for each input, the index of its voxel.
+    /// Unique keys of `keys`, indexed in order of first appearance, plus, for each input, the
+    /// index of its voxel.
     pub fn from_keys(keys: impl IntoIterator<Item = VoxelKey>) -> (Self, Vec<usize>) {
         let mut set = VoxelSet::default();
+        let mut lookup = VoxelLookup::default();
         let members = keys
             .into_iter()
             .map(|key| {
                 let next = set.keys.len();
-                *set.lookup.entry(key).or_insert_with(|| {
+                *lookup.entry(key).or_insert_with(|| {
                     set.keys.push(key);
                     next
                 })
             })
             .collect();
+        (set, members)
+    }
+
+    /// Unique keys of `keys` in Morton (Z-curve) order, plus, for each input, the index of its
+    /// voxel. Neighbouring voxels get nearby indices, so a convolution's taps read rows close
+    /// to each other: in first-appearance order the voxels of a scene follow its points, which
+    /// come from farthest point sampling and so are spread on purpose, and every tap but the
+    /// centre read a row from anywhere in a table larger than the L2 cache.
+    pub fn from_keys_spatial(keys: &[VoxelKey]) -> (Self, Vec<usize>) {
+        // Bits 0..16 of each offset coordinate (the scene spans far fewer voxels); the full
+        // key breaks ties, so equal keys are adjacent whatever their size.
+        let code = |k: &VoxelKey| {
+            let u = |v: i32| (v as u32).wrapping_add(1 << 15);
+            (
+                crate::spatial::morton::morton_code(u(k[0]), u(k[1]), u(k[2])),
+                *k,
+            )
+        };
+        let mut order: Vec<(u64, VoxelKey, u32)> = keys
+            .par_iter()
+            .enumerate()
+            .map(|(i, k)| {
+                let (m, key) = code(k);
+                (m, key, i as u32)
+            })
+            .collect();
+        order.par_sort_unstable();
+        let mut set = VoxelSet::default();
+        let mut members = vec![0usize; keys.len()];
+        for &(_, key, i) in &order {
+            if set.keys.last() != Some(&key) {
+                set.keys.push(key);
+            }
+            members[i as usize] = set.keys.len() - 1;
+        }
         (set, members)
     }
 
@@ -193,9 +230,11 @@ pub struct KernelMap {
     child_slots: Option<Arc<[u32]>>,
     /// Down maps, burn path: `child_slots` as an index tensor.
     child_rows: OnceLock<Tensor<1, Int>>,
-    /// Down maps, inference: the transposed table, `[inputs * 8]` with the parent row in each
-    /// fine voxel's child slot and `outputs` (missing) in the other seven.
-    transposed: OnceLock<Arc<[u32]>>,
+    /// Inference: the neighbour table's pairs by tile and tap, built on first use.
+    tap_pairs: OnceLock<Arc<TapPairs>>,
+    /// Down maps, inference: the pairs of the transposed (up) convolution, each fine voxel
+    /// reading its parent in its child slot.
+    transposed: OnceLock<Arc<TapPairs>>,
     device: Device,
     /// Submanifold maps, burn path: the pairs of each non-centre offset with any.
     pairs: OnceLock<Arc<Vec<OffsetPairs>>>,
@@ -221,6 +260,7 @@ impl KernelMap {
             neighbours: Arc::new(submanifold_table(voxels)),
             child_slots: None,
             child_rows: OnceLock::new(),
+            tap_pairs: OnceLock::new(),
             transposed: OnceLock::new(),
             device: device.clone(),
             pairs: OnceLock::new(),
@@ -247,6 +287,7 @@ impl KernelMap {
             neighbours: Arc::new(downsample_table(parent_of, slots, coarse)),
             child_slots: Some(child_slots),
             child_rows: OnceLock::new(),
+            tap_pairs: OnceLock::new(),
             transposed: OnceLock::new(),
             device: device.clone(),
             pairs: OnceLock::new(),
@@ -274,9 +315,15 @@ impl KernelMap {
         })
     }
 
-    /// Down maps: the table of the transposed (up) convolution for the inference kernel, which
-    /// reads it as an 8-tap convolution from the coarse level to the fine one.
-    pub fn transposed_neighbours(&self) -> &[u32] {
+    /// The pairs the inference kernel ([`gathered_conv`](super::cpu::gathered_conv)) runs on.
+    pub fn tap_pairs(&self) -> &TapPairs {
+        self.tap_pairs
+            .get_or_init(|| Arc::new(TapPairs::new(&self.neighbours, self.offsets, self.inputs)))
+    }
+
+    /// Down maps: the pairs of the transposed (up) convolution, which the inference kernel
+    /// runs as an 8-tap convolution from the coarse level to the fine one.
+    pub fn transposed_tap_pairs(&self) -> &TapPairs {
         self.transposed.get_or_init(|| {
             let slots = self
                 .child_slots
@@ -286,7 +333,7 @@ impl KernelMap {
             for (fine, &row) in slots.iter().enumerate() {
                 table[fine * 8 + (row % 8) as usize] = row / 8;
             }
-            table.into()
+            Arc::new(TapPairs::new(&table, 8, self.outputs))
         })
     }
 
@@ -373,6 +420,37 @@ pub(crate) mod tests {
         // Some voxels have neighbours besides themselves, some taps are missing.
         assert!(KernelMap::taps(&table, n) > n);
         assert!(KernelMap::taps(&table, n) < n * 27);
+    }
+
+    #[test]
+    fn spatial_voxel_set_holds_the_same_voxels_in_morton_order() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        // Negative and positive keys, repeats, and a few far outside the 16 Morton bits.
+        let mut keys: Vec<VoxelKey> = (0..3000)
+            .map(|_| {
+                [
+                    rng.random_range(-40..40),
+                    rng.random_range(-40..40),
+                    rng.random_range(-5..5),
+                ]
+            })
+            .collect();
+        keys.extend([[1 << 20, 0, 0], [-(1 << 20), 3, 3], [1 << 20, 0, 0]]);
+        let (spatial, members) = VoxelSet::from_keys_spatial(&keys);
+        let (plain, _) = VoxelSet::from_keys(keys.iter().copied());
+        for (key, &m) in keys.iter().zip(&members) {
+            assert_eq!(spatial.keys[m], *key);
+        }
+        let mut a = spatial.keys.clone();
+        let mut b = plain.keys.clone();
+        a.sort_unstable();
+        b.sort_unstable();
+        assert_eq!(a, b, "the same voxels, each once");
+        let code = |k: &VoxelKey| {
+            let u = |v: i32| (v as u32).wrapping_add(1 << 15);
+            crate::spatial::morton::morton_code(u(k[0]), u(k[1]), u(k[2]))
+        };
+        assert!(spatial.keys.windows(2).all(|w| code(&w[0]) <= code(&w[1])));
     }
 
     #[test]

@@ -115,7 +115,7 @@ impl SparseConv {
         debug_assert_eq!((x.len(), x.cols), (map.inputs, cin));
         let w = tensor_vec(self.weight.val());
         Rows::new(
-            gathered_conv(&x.values, cin, &map.neighbours, offsets, &w, cout),
+            gathered_conv(&x.values, cin, map.tap_pairs(), &w, cout),
             cout,
         )
     }
@@ -124,17 +124,11 @@ impl SparseConv {
     /// reads its parent through its child slot's weight, an 8-tap gather-GEMM with one tap.
     pub fn infer_transposed(&self, x: &Rows, map: &KernelMap) -> Rows {
         let [offsets, cin, cout] = self.weight.dims();
+        debug_assert_eq!(offsets, map.offsets);
         debug_assert_eq!((x.len(), x.cols), (map.outputs, cin));
         let w = tensor_vec(self.weight.val());
         Rows::new(
-            gathered_conv(
-                &x.values,
-                cin,
-                map.transposed_neighbours(),
-                offsets,
-                &w,
-                cout,
-            ),
+            gathered_conv(&x.values, cin, map.transposed_tap_pairs(), &w, cout),
             cout,
         )
     }

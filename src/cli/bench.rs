@@ -56,44 +56,12 @@ pub enum BenchCommand {
         /// Teacher for the teacher@50 row (skipped when the file does not exist).
         #[arg(long, default_value = "models/lite-teacher.safetensors")]
         teacher: PathBuf,
-        /// Only these groups of rows (comma-separated; default all), e.g. `--only conv,forward`.
-        #[arg(long, value_enum, value_delimiter = ',')]
-        only: Vec<ModelSection>,
+        /// Only these groups of rows, comma-separated (default all): outside (FPS, condition
+        /// encoder), forward (lite 25k/100k), lidiff (minutes), refiner, training, conv,
+        /// per-scan. E.g. `--only conv,forward`.
+        #[arg(long, value_delimiter = ',', value_parser = lidar_mcap::model::benchmark::Section::parse)]
+        only: Vec<lidar_mcap::model::benchmark::Section>,
     },
-}
-
-/// `bench model --only` groups (`lidar_mcap::model::benchmark::Section`).
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
-pub enum ModelSection {
-    /// Farthest point sampling and the condition encoder.
-    Outside,
-    /// Lite denoiser forwards at 25k and 100k points, beside burn's path.
-    Forward,
-    /// Lidiff denoiser forwards at 25k and 180k points (minutes).
-    Lidiff,
-    /// The refiner.
-    Refiner,
-    /// One training step.
-    Training,
-    /// The sparse convolution beside burn's path, a dense matmul and a 2048^3 SGEMM.
-    Conv,
-    /// Seconds per scan of the student and the teacher.
-    PerScan,
-}
-
-impl From<ModelSection> for lidar_mcap::model::benchmark::Section {
-    fn from(s: ModelSection) -> Self {
-        use lidar_mcap::model::benchmark::Section;
-        match s {
-            ModelSection::Outside => Section::Outside,
-            ModelSection::Forward => Section::Forward,
-            ModelSection::Lidiff => Section::Lidiff,
-            ModelSection::Refiner => Section::Refiner,
-            ModelSection::Training => Section::Training,
-            ModelSection::Conv => Section::Conv,
-            ModelSection::PerScan => Section::PerScan,
-        }
-    }
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
@@ -122,7 +90,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             teacher,
             only,
         } => {
-            let sections: Vec<_> = only.into_iter().map(Into::into).collect();
+            let sections = only;
             let wants_models = sections.is_empty()
                 || sections.contains(&lidar_mcap::model::benchmark::Section::PerScan);
             let models = if wants_models {

@@ -90,6 +90,30 @@ pub enum Section {
 }
 
 impl Section {
+    /// The name `bench model --only` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Section::Outside => "outside",
+            Section::Forward => "forward",
+            Section::Lidiff => "lidiff",
+            Section::Refiner => "refiner",
+            Section::Training => "training",
+            Section::Conv => "conv",
+            Section::PerScan => "per-scan",
+        }
+    }
+
+    /// The section called `name`, or the list of names.
+    pub fn parse(name: &str) -> std::result::Result<Self, String> {
+        Section::ALL
+            .into_iter()
+            .find(|s| s.name() == name)
+            .ok_or_else(|| {
+                let names: Vec<_> = Section::ALL.iter().map(|s| s.name()).collect();
+                format!("no section {name:?}; sections: {}", names.join(", "))
+            })
+    }
+
     pub const ALL: [Section; 7] = [
         Section::Outside,
         Section::Forward,
@@ -179,16 +203,8 @@ pub fn benchmark(
 /// The per-scan work outside the network: farthest point sampling of a full sweep and the
 /// condition encoder. For a one-step student these cost about as much as the denoiser.
 fn outside(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
-    let Bench {
-        runs,
-        config,
-        pair,
-        scan,
-        device,
-        network,
-        ..
-    } = b;
-    let runs = *runs;
+    let (runs, config, pair, scan, device, network) =
+        (b.runs, &b.config, &b.pair, &b.scan, &b.device, &b.network);
     let mut rows = Vec::new();
     let sweep = resample_to_count(&pair.ground_truth, 120_000, rng);
     let (fps_seconds, _) = time_runs(runs, || {
@@ -221,16 +237,14 @@ fn outside(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
 
 /// Lite denoiser forwards at the scene size and at 100,000 points, each beside burn's path.
 fn forward(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
-    let Bench {
-        runs,
-        config,
-        schedule,
-        pair,
-        network,
-        condition,
-        ..
-    } = b;
-    let runs = *runs;
+    let (runs, config, schedule, pair, network, condition) = (
+        b.runs,
+        &b.config,
+        &b.schedule,
+        &b.pair,
+        &b.network,
+        &b.condition,
+    );
     let mut rows = Vec::new();
     for n in [25_000usize, 100_000] {
         let x_t = noisy(
@@ -268,10 +282,7 @@ fn forward(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
 
 /// LiDiff's own sizes: 0.05 m voxels, channels up to 256, 180,000 scene points.
 fn lidiff(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
-    let Bench {
-        runs, pair, device, ..
-    } = b;
-    let runs = *runs;
+    let (runs, pair, device) = (b.runs, &b.pair, &b.device);
     let mut rows = Vec::new();
     let lidiff = ModelConfig::preset(Preset::Lidiff);
     let lidiff_network = DiffusionNetwork::new(&lidiff, 0, device)?;
@@ -312,14 +323,7 @@ fn lidiff(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
 /// The refiner on a lite coarse completion (25,000 points → 150,000), with its scan lookup:
 /// the cost refinement adds to every scan, next to one denoiser forward.
 fn refiner(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
-    let Bench {
-        runs,
-        config,
-        pair,
-        device,
-        ..
-    } = b;
-    let runs = *runs;
+    let (runs, config, pair, device) = (b.runs, &b.config, &b.pair, &b.device);
     let mut rows = Vec::new();
     let refiner_config = RefinerConfig::preset(Preset::Lite);
     let refiner = RefinerModel::from_parts(
@@ -351,15 +355,7 @@ fn refiner(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
 
 /// One training step: forward + backward + Adam at the preset's scene size.
 fn training(b: &Bench, mut rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
-    let Bench {
-        runs,
-        config,
-        schedule,
-        pair,
-        scan,
-        ..
-    } = b;
-    let runs = *runs;
+    let (runs, config, schedule, pair, scan) = (b.runs, &b.config, &b.schedule, &b.pair, &b.scan);
     let mut rows = Vec::new();
     let train_device = training_device();
     let mut trainee = DiffusionNetwork::new(config, 1, &train_device)?;
@@ -396,14 +392,7 @@ fn training(b: &Bench, mut rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
 /// One 32→32 submanifold conv on the voxels of 100k noisy points, against burn's path, a
 /// dense matmul with the same number of multiply-adds and a 2048³ SGEMM.
 fn conv(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
-    let Bench {
-        runs,
-        config,
-        pair,
-        device,
-        ..
-    } = b;
-    let runs = *runs;
+    let (runs, config, pair, device) = (b.runs, &b.config, &b.pair, &b.device);
     let mut rows = Vec::new();
     let x_t = noisy(
         &resample_to_count(&pair.ground_truth, 100_000, rng),
@@ -538,8 +527,7 @@ fn conv(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
 /// Seconds per completed scan (crop, FPS, encoder, every step; no refiner) of the trained
 /// models, on the synthetic sweep.
 fn per_scan(b: &Bench, models: &PerScanModels) -> Result<Vec<BenchRow>> {
-    let Bench { runs, pair, .. } = b;
-    let runs = *runs;
+    let (runs, pair) = (b.runs, &b.pair);
     let mut rows = Vec::new();
     let per_scan = [
         (models.student.as_ref(), "student", 8usize),
@@ -565,4 +553,24 @@ fn per_scan(b: &Bench, models: &PerScanModels) -> Result<Vec<BenchRow>> {
         ));
     }
     Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sections_parse_by_name_and_run_alone() {
+        for section in Section::ALL {
+            assert_eq!(Section::parse(section.name()), Ok(section));
+        }
+        let e = Section::parse("gemm").unwrap_err();
+        assert!(e.contains("\"gemm\"") && e.contains("per-scan"), "{e}");
+        let rows = benchmark(1, &PerScanModels::default(), &[Section::Outside]).unwrap();
+        let names: Vec<_> = rows.iter().map(|r| r.name.as_str()).collect();
+        assert_eq!(names.len(), 3, "{names:?}");
+        assert!(names[0].starts_with("farthest point sampling"), "{names:?}");
+        assert!(names[1].starts_with("condition encoder"), "{names:?}");
+        assert_eq!(names[2], "model benchmark peak RSS");
+    }
 }

@@ -536,6 +536,11 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
+    /// `n` values uniform in [-1, 1).
+    fn uniform(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+        (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()
+    }
+
     /// The definition, one product at a time in f64.
     fn naive(
         x: &[f32],
@@ -575,12 +580,8 @@ mod tests {
             (900, 2100, 8, 16, 3),
             (10, 1, 27, 1, 1),
         ] {
-            let x: Vec<f32> = (0..inputs * cin)
-                .map(|_| rng.random_range(-1.0..1.0))
-                .collect();
-            let w: Vec<f32> = (0..taps * cin * cout)
-                .map(|_| rng.random_range(-1.0..1.0))
-                .collect();
+            let x = uniform(&mut rng, inputs * cin);
+            let w = uniform(&mut rng, taps * cin * cout);
             let table: Vec<u32> = (0..outputs * taps)
                 .map(|e| {
                     let (j, k) = (e / taps, e % taps);
@@ -617,12 +618,8 @@ mod tests {
         // where the CPU lacks AVX-512) beside the kernel this CPU picks.
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let (inputs, outputs, taps, cin, cout) = (1500, 2300, 27, 24, 48);
-        let x: Vec<f32> = (0..inputs * cin)
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect();
-        let w: Vec<f32> = (0..taps * cin * cout)
-            .map(|_| rng.random_range(-1.0..1.0))
-            .collect();
+        let x = uniform(&mut rng, inputs * cin);
+        let w = uniform(&mut rng, taps * cin * cout);
         let table: Vec<u32> = (0..outputs * taps)
             .map(|_| {
                 if rng.random_bool(0.2) {

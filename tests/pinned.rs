@@ -12,7 +12,9 @@
 //! the completion's bytes are pinned for CPUs with FMA (AVX2 + FMA or AVX-512) only: the
 //! kernel's AVX-512 and AVX2 builds give the same bits (`every_register_width_gives_the_same_
 //! bits`), and the first hash, recorded on an AVX-512 machine, came out the same on an AVX2
-//! one.
+//! one, dense layers (the `gemm` crate, which picks its own kernels per CPU) included. That
+//! last part is one observation, not a guarantee: a CPU whose `gemm` kernels sum in another
+//! order would fail here with every other test passing.
 
 use sha2::{Digest, Sha256};
 

@@ -36,19 +36,20 @@ use rayon::prelude::*;
 /// start. The inference path allocates every layer's output afresh (a few MB each at 25,000
 /// points); glibc's malloc serves such blocks from `mmap` and unmaps them on free, or trims
 /// the heap top, so each forward faulted all its pages in again: 15% of a forward's samples
-/// were page faults. A fixed 32 MiB mmap threshold (its maximum; larger blocks, as at the
-/// lidiff preset, still map) and no trimming make the freed blocks the next layer's: a 25,000
-/// point forward ran 0.24-0.25 s → 0.14-0.20 s in interleaved runs on 2 cores. mimalloc (tried
-/// as the global allocator) did not help: 0.25-0.27 s. Peak RSS is unchanged in kind (the
-/// peak is what it was); the memory is just not handed back between layers.
+/// were page faults. A fixed 32 MiB mmap threshold (its maximum on 64-bit glibc; larger
+/// blocks, as at the lidiff preset, still map) and no trimming make the freed blocks the next
+/// layer's: a 25,000-point forward ran 0.21-0.27 s → 0.14-0.21 s in interleaved runs on 2
+/// cores. mimalloc (tried as the global allocator) did not help: 0.25-0.27 s. The cost:
+/// memory is not handed back between layers, and in the Python module this holds for the
+/// whole interpreter process; `complete`'s peak RSS measured 109 MiB against 94-103 before.
 pub fn keep_freed_memory() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    #[cfg(all(target_os = "linux", target_env = "gnu", target_pointer_width = "64"))]
     {
         static ONCE: std::sync::Once = std::sync::Once::new();
         ONCE.call_once(|| {
-            // SAFETY: mallopt only sets allocator parameters; it is called before any thread
-            // of ours allocates concurrently (start of main / module init), and glibc locks
-            // its arenas itself.
+            // SAFETY: mallopt only sets allocator parameters and takes glibc's arena lock; its
+            // manual marks it MT-unsafe against concurrent mallopt calls, which the Once rules
+            // out. A refused value (0 returned) leaves glibc's defaults, which are correct too.
             unsafe {
                 libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
                 libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
@@ -209,9 +210,11 @@ struct Pair {
 }
 
 impl TapPairs {
-    /// The pairs of `table` (`[outputs · taps]` input rows; `inputs` marks a missing tap).
+    /// The pairs of `table` (`[outputs · taps]` input rows; `inputs` marks a missing tap), for
+    /// kernels of 1 to 27 taps (3×3×3 at most) and fewer than 2³² input rows.
     pub fn new(table: &[u32], taps: usize, inputs: usize) -> Self {
         assert!((1..=27).contains(&taps) && table.len().is_multiple_of(taps));
+        assert!(inputs < u32::MAX as usize, "{inputs} input rows");
         let missing = inputs as u32;
         let tiles: Vec<(Vec<u32>, Vec<Pair>)> = table
             .par_chunks(CONV_TILE * taps)
@@ -313,8 +316,9 @@ struct Conv<'a> {
 }
 
 /// A tile's kernel: the conv, the tile's tap offsets into the pairs, the pairs, its outputs.
-/// No closure inside it: a closure is its own function, which does not inherit the
-/// `target_feature`s of the one it sits in (its `mul_add` became a libm call, 100× slower).
+/// No closure on its hot path (only the cold `unreachable!` arms): a closure is its own
+/// function, which does not inherit the `target_feature`s of the one it sits in (its
+/// `mul_add` became a libm call, 100× slower).
 type TileKernel = fn(&Conv<'_>, &[u32], &[Pair], &mut [f32]);
 
 /// The widest instruction set this CPU has, checked once: the same Rust body compiled three
@@ -390,9 +394,15 @@ fn conv_tile<const B: usize, const FMA: bool>(
             if width >= B {
                 tap_block::<B, FMA>(c, tap, w_k, out, d0);
                 d0 += B;
+            } else if width >= 16 {
+                tap_block::<16, FMA>(c, tap, w_k, out, d0);
+                d0 += 16;
             } else if width >= 8 {
                 tap_block::<8, FMA>(c, tap, w_k, out, d0);
                 d0 += 8;
+            } else if width >= 4 {
+                tap_block::<4, FMA>(c, tap, w_k, out, d0);
+                d0 += 4;
             } else {
                 tap_block::<1, FMA>(c, tap, w_k, out, d0);
                 d0 += 1;
@@ -575,10 +585,14 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         // More outputs than one tile, a ragged last tile, taps missing at random, a full
         // offset (every row) and an identity offset (the centre of a submanifold map).
+        // Output widths that take every register block (48 = 32 + 16 or 3 × 16; 29 = 16 + 8 +
+        // 4 + 1), input widths odd and even.
         for (inputs, outputs, taps, cin, cout) in [
             (3000, 2500, 27, 5, 7),
             (900, 2100, 8, 16, 3),
             (10, 1, 27, 1, 1),
+            (1200, 1500, 27, 24, 48),
+            (700, 1100, 8, 17, 29),
         ] {
             let x = uniform(&mut rng, inputs * cin);
             let w = uniform(&mut rng, taps * cin * cout);

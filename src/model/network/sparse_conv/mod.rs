@@ -1,6 +1,6 @@
 //! Sparse voxel convolution. Kernel maps are computed in Rust from a hash map over integer voxel
 //! coordinates. Without autodiff (every forward of `complete`, the frozen teacher in
-//! distillation) the layer runs the tiled gather-GEMM kernel of
+//! distillation) the layer runs the register-blocked kernel of
 //! [`cpu`](super::cpu). With autodiff it is built from burn primitives, each
 //! kernel offset one gather → matmul → scatter-add: that decomposition backpropagates at the
 //! speed of its parts, whereas one big gather followed by `narrow` per offset is
@@ -107,8 +107,8 @@ impl SparseConv {
         out
     }
 
-    /// The inference path: `[map.inputs, in]` rows → `[map.outputs, out]`, one tiled
-    /// gather-GEMM ([`gathered_conv`]).
+    /// The inference path: `[map.inputs, in]` rows → `[map.outputs, out]`, small GEMMs over
+    /// the map's tap pairs ([`gathered_conv`]).
     pub fn infer(&self, x: &Rows, map: &KernelMap) -> Rows {
         let [offsets, cin, cout] = self.weight.dims();
         debug_assert_eq!(offsets, map.offsets);
@@ -121,7 +121,7 @@ impl SparseConv {
     }
 
     /// The inference path of [`forward_transposed`](Self::forward_transposed): each fine voxel
-    /// reads its parent through its child slot's weight, an 8-tap gather-GEMM with one tap.
+    /// reads its parent through its child slot's weight, an 8-tap convolution with one tap each.
     pub fn infer_transposed(&self, x: &Rows, map: &KernelMap) -> Rows {
         let [offsets, cin, cout] = self.weight.dims();
         debug_assert_eq!(offsets, map.offsets);

@@ -117,17 +117,7 @@ fn merged_shards_are_the_unsharded_file_byte_for_byte() {
 fn shards_of_a_many_chunk_input_merge_into_the_unsharded_file() {
     let dir = tempdir();
     let input = dir.path().join("chunky.mcap");
-    run_ok(&[
-        "ingest",
-        "semantickitti",
-        s(&fixtures().join("semantickitti-sim")),
-        "--sequence",
-        "00",
-        "--chunk-size",
-        "1024",
-        "-o",
-        s(&input),
-    ]);
+    ingest_fixture(&input, &["--chunk-size", "1024"]);
     let info: serde_json::Value =
         serde_json::from_str(&run_ok(&["info", "--json", s(&input)])).unwrap();
     assert!(

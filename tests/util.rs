@@ -115,15 +115,16 @@ pub fn ingested_and_mapped() -> (tempfile::TempDir, PathBuf, PathBuf) {
     let dir = tempdir();
     let scans = dir.path().join("sim.mcap");
     let map = dir.path().join("map.mcap");
-    run_ok(&[
-        "ingest",
-        "semantickitti",
-        s(&fixtures().join("semantickitti-sim")),
-        "--sequence",
-        "00",
-        "-o",
-        s(&scans),
-    ]);
+    ingest_fixture(&scans, &[]);
     run_ok(&["map", s(&scans), s(&map)]);
     (dir, scans, map)
+}
+
+/// `ingest` of the simulated SemanticKITTI fixture's sequence 00 into `out`, with `extra` flags.
+pub fn ingest_fixture(out: &Path, extra: &[&str]) {
+    let root = fixtures().join("semantickitti-sim");
+    let mut args = vec!["ingest", "semantickitti", s(&root), "--sequence", "00"];
+    args.extend_from_slice(extra);
+    args.extend(["-o", s(out)]);
+    run_ok(&args);
 }

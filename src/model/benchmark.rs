@@ -21,8 +21,7 @@ use super::config::ModelConfig;
 use super::diffusion::NoiseSchedule;
 use super::network::cpu::{Rows, TapPairs, sgemm_seconds};
 use super::network::{
-    DiffusionNetwork, KernelMap, SparseConv, VoxelSet, submanifold_table,
-    with_reference_convolution,
+    DiffusionNetwork, KernelMap, SparseConv, VoxelSet, with_reference_convolution,
 };
 use super::preprocess::{crop_scan, farthest_point_sample, resample_to_count};
 use super::refine::{RefinerConfig, RefinerModel, RefinerNetwork, RefinerSidecar};
@@ -407,7 +406,6 @@ fn conv(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
     // order of first appearance (the points' order, as before).
     let (voxels, _) = VoxelSet::from_keys_spatial(&keys);
     let (unsorted, _) = VoxelSet::from_keys(keys.iter().copied());
-    let taps = KernelMap::taps(&submanifold_table(&voxels), voxels.len());
     let map = KernelMap::submanifold(&voxels, device);
     let unsorted_map = KernelMap::submanifold(&unsorted, device);
     let channels = 32;
@@ -417,7 +415,9 @@ fn conv(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
         burn::tensor::Distribution::Default,
         device,
     );
-    let products = taps;
+    // The multiply-adds per channel pair: the map's pairs, built here once and shared by
+    // every run below (as a UNet level's convolutions share them).
+    let products = map.tap_pairs().len();
     let flops = 2.0 * (products * channels * channels) as f64;
     let rows_in = Rows::from_tensor(features.clone());
     // A map's tap pairs are built once, on its first convolution, and shared by every
@@ -425,7 +425,6 @@ fn conv(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
     let pairs_seconds = time_fallible(runs, || {
         Ok(TapPairs::new(&map.neighbours, map.offsets, map.inputs))
     })?;
-    map.tap_pairs();
     unsorted_map.tap_pairs();
     // The conv, its first-appearance twin and the SGEMM in turns, so that all three see the
     // same moments of a noisy machine.

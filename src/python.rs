@@ -318,27 +318,37 @@ fn iou(
     })
 }
 
-/// Every metric of one frame (prediction, ground truth) as a dict, like `lidar-mcap metrics --json`.
+/// Every metric of one frame (prediction, ground truth) as a dict, like `lidar-mcap metrics --json`;
+/// with the sensor's `scan`, also the unseen-region metrics of `lidar-mcap eval`.
 #[pyfunction]
-#[pyo3(signature = (prediction, ground_truth, emd_points = crate::metrics::DEFAULT_EMD_POINTS, emd_seed = 0))]
+#[pyo3(signature = (prediction, ground_truth, emd_points = crate::metrics::DEFAULT_EMD_POINTS, emd_seed = 0, scan = None, unseen_distance = crate::metrics::DEFAULT_UNSEEN_DISTANCE))]
 fn evaluate(
     py: Python<'_>,
     prediction: &Bound<'_, PyAny>,
     ground_truth: &Bound<'_, PyAny>,
     emd_points: usize,
     emd_seed: u64,
+    scan: Option<&Bound<'_, PyAny>>,
+    unseen_distance: f64,
 ) -> PyResult<Py<PyAny>> {
     let (a, b) = (
         points_from(prediction, "prediction")?,
         points_from(ground_truth, "ground_truth")?,
     );
+    let scan = scan.map(|s| points_from(s, "scan")).transpose()?;
+    if !(unseen_distance.is_finite() && unseen_distance > 0.0 && unseen_distance <= 50.0) {
+        return Err(PyValueError::new_err(format!(
+            "unseen_distance {unseen_distance} must be above 0 and at most 50"
+        )));
+    }
     let config = crate::metrics::MetricsConfig {
         emd_points,
         emd_seed,
+        unseen_distance,
         ..Default::default()
     };
     let frame = py
-        .detach(|| crate::metrics::evaluate_scan(&a, &b, &config))
+        .detach(|| crate::metrics::evaluate_scan_seen_by(&a, &b, scan.as_deref(), &config))
         .map_err(py_err)?;
     let json = serde_json::Value::Object(frame.to_json()).to_string();
     Ok(py.import("json")?.call_method1("loads", (json,))?.unbind())
@@ -349,7 +359,7 @@ fn evaluate(
 /// `refine` (the default) the coarse completion is refined by `refiner` (a refiner checkpoint;
 /// None: the embedded one) into 6 points per coarse point; `refine=False` returns the coarse one.
 #[pyfunction]
-#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None))]
+#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true))]
 #[allow(clippy::too_many_arguments)]
 fn complete(
     py: Python<'_>,
@@ -360,36 +370,70 @@ fn complete(
     cfg: Option<f32>,
     refine: bool,
     refiner: Option<PathBuf>,
+    diffusion: bool,
 ) -> PyResult<Py<PyArray2<f32>>> {
+    use crate::model::{DEFAULT_FILL_DISTANCE, RefinerInput, complete_scan};
     use crate::stages::complete::{NamedModel, NamedRefiner};
+    if !diffusion && (!refine || model.is_some() || steps.is_some() || cfg.is_some()) {
+        return Err(PyValueError::new_err(
+            "diffusion=False runs the refiner on the scan's own points: refine=False, model, steps and cfg do not apply",
+        ));
+    }
     let scan = points_from(points, "points")?;
     let completed = py
         .detach(|| -> crate::Result<Vec<crate::geometry::Point>> {
-            let named = match &model {
-                Some(path) => NamedModel::load(path)?,
-                None => NamedModel::embedded()?.ok_or_else(|| {
-                    crate::Error::invalid("no model is embedded in this build; pass model=PATH")
-                })?,
+            let named = if diffusion {
+                Some(match &model {
+                    Some(path) => NamedModel::load(path)?,
+                    None => NamedModel::embedded()?.ok_or_else(|| {
+                        crate::Error::invalid("no model is embedded in this build; pass model=PATH")
+                    })?,
+                })
+            } else {
+                None
             };
-            let sample = named.model.sample_options(
-                steps,
-                cfg,
-                seed,
-                crate::model::Solver::DpmSolverPp2MSde,
+            let sample = match &named {
+                Some(n) => n.model.sample_options(
+                    steps,
+                    cfg,
+                    seed,
+                    crate::model::Solver::DpmSolverPp2MSde,
+                )?,
+                None => crate::model::SampleOptions {
+                    timesteps: Vec::new(),
+                    cfg_weight: 1.0,
+                    seed,
+                    solver: crate::model::Solver::DpmSolverPp2MSde,
+                },
+            };
+            let refiner = if refine {
+                Some(match &refiner {
+                    Some(path) => NamedRefiner::load(path)?,
+                    None => NamedRefiner::embedded()?.ok_or_else(|| {
+                        crate::Error::invalid(
+                            "no refiner is embedded in this build; pass refiner=PATH or refine=False",
+                        )
+                    })?,
+                })
+            } else {
+                None
+            };
+            let input = if diffusion {
+                RefinerInput::Anchored {
+                    fill_distance: DEFAULT_FILL_DISTANCE,
+                }
+            } else {
+                RefinerInput::Scan
+            };
+            let completion = complete_scan(
+                named.as_ref().map(|n| &n.model),
+                refiner.as_ref().map(|r| &r.model),
+                &scan,
+                &sample,
+                input,
+                false,
             )?;
-            let coarse = named.model.complete(&scan, &sample)?;
-            if !refine {
-                return Ok(coarse);
-            }
-            let refiner = match &refiner {
-                Some(path) => NamedRefiner::load(path)?,
-                None => NamedRefiner::embedded()?.ok_or_else(|| {
-                    crate::Error::invalid(
-                        "no refiner is embedded in this build; pass refiner=PATH or refine=False",
-                    )
-                })?,
-            };
-            refiner.model.refine(&coarse, &scan)
+            Ok(completion.points)
         })
         .map_err(py_err)?;
     let n = completed.len();

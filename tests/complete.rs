@@ -361,3 +361,72 @@ fn accumulate_puts_every_completion_into_one_world_voxel_map() {
     assert_eq!(got.len(), accumulated.cloud.len(), "one point per voxel");
     assert_eq!(got, expected);
 }
+
+#[test]
+fn no_diffusion_refines_the_scan_writes_no_coarse_channel_and_refuses_the_diffusion_flags() {
+    let (dir, _, map) = ingested_and_mapped();
+    let a = dir.path().join("a.mcap");
+    let b = dir.path().join("b.mcap");
+    for out in [&a, &b] {
+        run_ok(&["complete", s(&map), s(out), "--no-diffusion", "--seed", "4"]);
+    }
+    assert_eq!(
+        std::fs::read(&a).unwrap(),
+        std::fs::read(&b).unwrap(),
+        "same seed, same bytes"
+    );
+    let output = messages(&a);
+    assert!(
+        !output.iter().any(|m| m.0 == "/completion/coarse"),
+        "no diffusion, no coarse channel"
+    );
+    let scans = output.iter().filter(|m| m.0 == "/velodyne/points").count();
+    let completions = output
+        .iter()
+        .filter(|m| m.0 == "/completion/points")
+        .count();
+    assert_eq!((completions, scans > 0), (scans, true));
+    let json: serde_json::Value =
+        serde_json::from_str(&run_ok(&["info", s(&a), "--json"])).unwrap();
+    let meta = &json["metadata"]["lidar-mcap.completion"];
+    assert_eq!(meta["coarse_source"], "scan");
+    assert_eq!(meta["refiner_input"], "scan");
+    for key in ["model", "model_sha256", "role", "steps", "timesteps", "cfg_weight"] {
+        assert!(meta.get(key).is_none(), "{key} is left out: {meta}");
+    }
+    assert!(meta["refiner_sha256"].is_string());
+
+    let out_dir = dir.path().join("refused");
+    std::fs::create_dir_all(&out_dir).unwrap();
+    let out = out_dir.join("x.mcap");
+    for flags in [
+        &["--no-refine"][..],
+        &["--model", "models/lite-teacher.safetensors"],
+        &["--steps", "2"],
+        &["--cfg", "1"],
+        &["--solver", "ode"],
+    ] {
+        let mut args = vec!["complete", s(&map), s(&out), "--no-diffusion"];
+        args.extend_from_slice(flags);
+        let result = run(&args);
+        assert_eq!(result.status.code(), Some(2), "{flags:?} is a usage error");
+        let err = String::from_utf8_lossy(&result.stderr);
+        assert!(err.contains("--no-diffusion"), "{flags:?}: {err}");
+    }
+    assert_only(&out_dir, &[]);
+}
+
+#[test]
+fn the_default_gives_the_refiner_the_scan_and_the_diffusion_where_the_scan_has_nothing() {
+    let (dir, _, map) = ingested_and_mapped();
+    let out = dir.path().join("c.mcap");
+    run_ok(&["complete", s(&map), s(&out), "--steps", "1"]);
+    let json: serde_json::Value =
+        serde_json::from_str(&run_ok(&["info", s(&out), "--json"])).unwrap();
+    let meta = &json["metadata"]["lidar-mcap.completion"];
+    assert_eq!(meta["coarse_source"], "diffusion");
+    assert_eq!(meta["refiner_input"], "scan+diffusion");
+    assert_eq!(meta["coarse_topic"], "/completion/coarse");
+    let fill: f64 = meta["fill_distance"].as_str().unwrap().parse().unwrap();
+    assert!(fill > 0.0);
+}

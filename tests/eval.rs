@@ -112,3 +112,48 @@ fn eval_reports_missing_topics_and_metrics_rejects_bad_clouds() {
     let err = run_err(&["metrics", s(&a), s(&nan), "--json"]);
     assert!(err.contains("point 3"), "{err}");
 }
+
+#[test]
+fn several_predictions_each_give_the_numbers_of_a_single_run_and_the_unseen_metrics() {
+    let (dir, _, map) = crate::util::ingested_and_mapped();
+    let completed = dir.path().join("c.mcap");
+    run_ok(&["complete", s(&map), s(&completed), "--steps", "1"]);
+    let topics = ["/completion/points", "/velodyne/points", "/completion/coarse"];
+    let mut args = vec!["eval", s(&completed), "--json"];
+    for t in topics {
+        args.extend(["--prediction", t]);
+    }
+    let both: serde_json::Value = serde_json::from_str(&run_ok(&args)).unwrap();
+    for t in topics {
+        let single: serde_json::Value = serde_json::from_str(&run_ok(&[
+            "eval",
+            s(&completed),
+            "--prediction",
+            t,
+            "--json",
+        ]))
+        .unwrap();
+        assert_eq!(both["summaries"][t], single["summary"], "{t}");
+        assert_eq!(both["frames_by_prediction"][t], single["frames"], "{t}");
+    }
+    assert_eq!(both["summary"], both["summaries"][topics[0]], "summary is the first's");
+    let raw = &both["summaries"]["/velodyne/points"];
+    assert_eq!(raw["unseen_recall_0.2"], 0.0, "the scan never reaches what it did not see");
+    assert!(raw["unseen_precision_0.2"].is_null(), "the scan has no point off itself");
+    let share = raw["unseen_share"].as_f64().unwrap();
+    assert!(share > 0.0 && share < 1.0, "{share}");
+    let completion = &both["summaries"]["/completion/points"];
+    assert!(completion["unseen_recall_0.5"].as_f64().unwrap() > 0.0);
+    // One table, a row per prediction.
+    let mut table_args = vec!["eval", s(&completed)];
+    for t in topics {
+        table_args.extend(["--prediction", t]);
+    }
+    let table = run_ok(&table_args);
+    let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| /")).collect();
+    assert_eq!(rows.len(), 3, "{table}");
+    assert!(table.contains("unseen_recall_0.2"), "{table}");
+    // Naming a scan topic the file does not have is an error.
+    let err = run_err(&["eval", s(&completed), "--scan-topic", "/lidar_top"]);
+    assert!(err.contains("--scan-topic /lidar_top"), "{err}");
+}

@@ -121,3 +121,39 @@ fn map_rejects_inputs_without_scans_and_leaves_nothing() {
     assert!(err.contains("cut.mcap"), "{err}");
     assert_only(dir.path(), &["bogus.mcap", "cut.mcap"]);
 }
+
+#[test]
+fn leave_one_out_ground_truth_leaves_the_scan_out_and_keeps_the_map() {
+    let (dir, ingest, plain) = real_map();
+    let loo = dir.path().join("loo.mcap");
+    run_ok(&["map", s(&ingest), s(&loo), "--leave-one-out"]);
+    let json: serde_json::Value =
+        serde_json::from_str(&run_ok(&["info", s(&loo), "--json"])).unwrap();
+    assert_eq!(json["metadata"]["lidar-mcap.map"]["leave_one_out"], "true");
+    let clouds = |path: &std::path::Path, topic: &str| -> Vec<Vec<u8>> {
+        messages(path)
+            .into_iter()
+            .filter(|m| m.0 == topic)
+            .map(|m| m.5)
+            .collect()
+    };
+    assert_eq!(
+        clouds(&loo, "/map/points"),
+        clouds(&plain, "/map/points"),
+        "/map/points is the plain map"
+    );
+    // Against the other scans' map the raw scan's precision is no longer ~1 by construction.
+    let precision = |path: &std::path::Path| -> f64 {
+        let v: serde_json::Value = serde_json::from_str(&run_ok(&[
+            "eval",
+            s(path),
+            "--prediction",
+            "/velodyne/points",
+            "--json",
+        ]))
+        .unwrap();
+        v["summary"]["precision"].as_f64().unwrap()
+    };
+    let (p_plain, p_loo) = (precision(&plain), precision(&loo));
+    assert!(p_loo < p_plain - 0.02, "{p_loo} vs {p_plain}");
+}

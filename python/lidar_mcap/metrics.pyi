@@ -1,5 +1,5 @@
 """Completion metrics on (N, 3) or (N, 4) float32/float64 clouds; definitions as `lidar-mcap eval`."""
-from typing import Any, Union
+from typing import Any, Optional, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -16,5 +16,8 @@ def emd(a: _Cloud, b: _Cloud, points: int = 1024, seed: int = 0, approximate: bo
     """Mean distance of the optimal matching between seeded subsamples of `points` points."""
 def iou(a: _Cloud, b: _Cloud, voxel: float, range: float = 50.0) -> float:
     """Voxel IoU of prediction a against ground truth b."""
-def evaluate(prediction: _Cloud, ground_truth: _Cloud, emd_points: int = 1024, emd_seed: int = 0) -> dict[str, Any]:
-    """Every metric of one frame, as `lidar-mcap metrics --json`."""
+def evaluate(prediction: _Cloud, ground_truth: _Cloud, emd_points: int = 1024, emd_seed: int = 0,
+             scan: Optional[_Cloud] = None, unseen_distance: float = 0.5) -> dict[str, Any]:
+    """Every metric of one frame, as `lidar-mcap metrics --json`; with the sensor's `scan` also
+    unseen_share, unseen_recall_0.2, unseen_recall_0.5 and unseen_precision_0.2 (None where
+    undefined), as `lidar-mcap eval`."""

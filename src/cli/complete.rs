@@ -6,7 +6,7 @@ use clap::{Args, ValueEnum};
 use lidar_mcap::map::MapConfig;
 use lidar_mcap::mcap_io::CloudEncoding;
 use lidar_mcap::mcap_io::topics::SCAN_POINTS;
-use lidar_mcap::model::Solver;
+use lidar_mcap::model::{DEFAULT_FILL_DISTANCE, RefinerInput, Solver};
 use lidar_mcap::stages::complete::{
     AccumulateOptions, CompleteOptions, NamedModel, NamedRefiner, run_complete,
 };
@@ -33,6 +33,12 @@ pub enum SolverArg {
 /// and /completion/coarse the diffusion output. --no-refine writes the diffusion output on
 /// /completion/points and no coarse channel.
 ///
+/// The refiner's input is, by default, the scan's own points (farthest-point sampled to the
+/// refiner's coarse_points) plus the diffusion's points at least --fill-distance from every scan
+/// point: the sensor's points where it saw, the diffusion where it did not.
+/// --refiner-input diffusion refines the diffusion output alone (LiDiff). --no-diffusion runs
+/// the refiner on the scan's points only: the baseline the diffusion has to beat.
+///
 /// ROS 2 logs work the same: scans may be sensor_msgs/msg/PointCloud2 (CDR), and the new
 /// channels then are too (--output-encoding to choose). --accumulate also moves every
 /// completion into the world frame (ingest's /tf, or a ROS 2 log's tf2 tree from
@@ -51,6 +57,21 @@ pub struct CompleteArgs {
     /// A teacher or student checkpoint (X.safetensors with its X.json sidecar).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// The baseline without diffusion: the refiner runs on the scan's own points (the crop,
+    /// farthest-point sampled to the refiner's coarse_points). No /completion/coarse.
+    #[arg(long, conflicts_with_all = ["no_refine", "model", "steps", "cfg", "solver", "refiner_input", "fill_distance"])]
+    pub no_diffusion: bool,
+    /// What the refiner is given: the scan's points plus the diffusion's where the scan has
+    /// none (anchored), or the diffusion's scene alone (diffusion, as LiDiff).
+    #[arg(long, value_enum, default_value_t = RefinerInputArg::Anchored)]
+    pub refiner_input: RefinerInputArg,
+    /// Anchored input: diffusion points at least this far from every scan point fill it,
+    /// metres (0 < d ≤ 50).
+    #[arg(long, default_value_t = DEFAULT_FILL_DISTANCE, value_parser = super::numbers::fill_distance)]
+    pub fill_distance: f32,
+    /// Add the scan's own points (cropped) to the refined scene.
+    #[arg(long, hide = true)]
+    pub keep_scan: bool,
     /// A refiner checkpoint (from `train-refiner`). Default: the embedded refiner.
     #[arg(long, conflicts_with = "no_refine")]
     pub refiner: Option<PathBuf>,
@@ -105,6 +126,15 @@ pub struct CompleteArgs {
     pub world: super::map::WorldFrameArg,
 }
 
+/// What the refiner is given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum RefinerInputArg {
+    /// The scan's own points, and the diffusion's points where the scan has none.
+    Anchored,
+    /// The diffusion model's scene alone (LiDiff).
+    Diffusion,
+}
+
 /// The encodings a cloud channel can take.
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum EncodingArg {
@@ -115,11 +145,12 @@ pub enum EncodingArg {
 }
 
 pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
-    let model = match &a.model {
-        Some(path) => NamedModel::load(path).with_context(|| format!("loading model {}", path.display()))?,
-        None => NamedModel::embedded()?.ok_or_else(|| {
+    let model = match (&a.model, a.no_diffusion) {
+        (_, true) => None,
+        (Some(path), false) => Some(NamedModel::load(path).with_context(|| format!("loading model {}", path.display()))?),
+        (None, false) => Some(NamedModel::embedded()?.ok_or_else(|| {
             anyhow::anyhow!("this binary was built without an embedded model (models/lite-*.safetensors); pass --model")
-        })?,
+        })?),
     };
     let refiner = match (&a.refiner, a.no_refine) {
         (_, true) => None,
@@ -130,6 +161,10 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         (None, false) => {
             let embedded = NamedRefiner::embedded()?;
             if embedded.is_none() {
+                anyhow::ensure!(
+                    !a.no_diffusion,
+                    "--no-diffusion needs a refiner, and this binary has none embedded: pass --refiner"
+                );
                 eprintln!(
                     "note: this binary has no embedded refiner (models/lite-refiner.safetensors); \
                      writing the coarse completion (pass --refiner to refine)"
@@ -164,13 +199,21 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
             ..Default::default()
         }),
         world_frame: a.world.world_frame,
+        refiner_input: match (a.no_diffusion, a.refiner_input) {
+            (true, _) => RefinerInput::Scan,
+            (false, RefinerInputArg::Diffusion) => RefinerInput::Diffusion,
+            (false, RefinerInputArg::Anchored) => RefinerInput::Anchored {
+                fill_distance: a.fill_distance,
+            },
+        },
+        keep_scan: a.keep_scan,
         ..Default::default()
     };
     let pb = super::progress::bar(0, "complete", "scans");
     let summary = run_complete(
         &a.input,
         &a.output,
-        &model,
+        model.as_ref(),
         refiner.as_ref(),
         &options,
         &mut |p| {
@@ -188,15 +231,16 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
     })?;
     pb.finish_and_clear();
     eprintln!(
-        "completed {} scans with {}{} ({} steps, cfg {}): {:.2} s/scan median, {:.1} s total; wrote {} ({:.2} MB)",
+        "completed {} scans with {}{}: {:.2} s/scan median, {:.1} s total; wrote {} ({:.2} MB)",
         summary.scans,
-        model.name,
+        match &model {
+            Some(m) => format!("{} ({} steps, cfg {})", m.name, summary.steps, summary.cfg_weight),
+            None => "no diffusion (the scan's own points)".into(),
+        },
         refiner
             .as_ref()
             .map(|r| format!(" + refiner {}", r.name))
             .unwrap_or_default(),
-        summary.steps,
-        summary.cfg_weight,
         summary.seconds_per_scan_median,
         summary.seconds,
         a.output.display(),

@@ -5,9 +5,11 @@ use anyhow::Context;
 use clap::Args;
 use lidar_mcap::mcap_io::records::{CompletionRecord, MetadataRecord};
 
-use lidar_mcap::mcap_io::topics::{COMPLETION_POINTS, GROUND_TRUTH_POINTS};
-use lidar_mcap::metrics::{MetricsConfig, RunPoint, evaluate_scan, plot_runs};
-use lidar_mcap::stages::eval::{EvalOptions, run_eval};
+use lidar_mcap::mcap_io::topics::{COMPLETION_POINTS, GROUND_TRUTH_POINTS, SCAN_POINTS};
+use lidar_mcap::metrics::{
+    DEFAULT_UNSEEN_DISTANCE, MetricsConfig, RunPoint, SequenceMetrics, evaluate_scan, plot_runs,
+};
+use lidar_mcap::stages::eval::{EvalOptions, ScanTopicUse, run_eval_with_scans};
 use lidar_mcap::stages::shard::ScanRange;
 
 #[derive(Debug, Args)]
@@ -43,14 +45,25 @@ impl MetricArgs {
 /// baseline every completion must beat. With several inputs (e.g. one per step count) each is
 /// summarised and --plot-runs draws CD against seconds per scan (from lidar-mcap.completion).
 ///
-/// Example: lidar-mcap eval completed.mcap --json --plot cd.png
+/// Unseen-region metrics (unseen_share, unseen_recall_0.2, unseen_recall_0.5,
+/// unseen_precision_0.2) score only the ground truth farther than --unseen-distance from every
+/// point of the scan on --scan-topic (paired by timestamp): the part completion exists for.
+/// Summary values are means over the scans that have them (null where none does).
+///
+/// Several --prediction topics are scored on the scans that all of them have, as one table (a
+/// row per prediction); --json adds "summaries" and "frames_by_prediction" keyed by topic.
+///
+/// Example: lidar-mcap eval completed.mcap --prediction /velodyne/points --prediction
+/// /completion/coarse --prediction /completion/points
 #[derive(Debug, Args)]
 pub struct EvalArgs {
     /// MCAP files with predictions and ground truth.
     #[arg(required = true, num_args = 1..)]
     pub inputs: Vec<PathBuf>,
-    #[arg(long, default_value = COMPLETION_POINTS)]
-    pub prediction: String,
+    /// Topic of the predictions; repeat it (or give a comma list) to compare several on the
+    /// same scans.
+    #[arg(long, default_value = COMPLETION_POINTS, value_delimiter = ',', action = clap::ArgAction::Append)]
+    pub prediction: Vec<String>,
     #[arg(long, default_value = GROUND_TRUTH_POINTS)]
     pub ground_truth: String,
     /// Print JSON.
@@ -75,6 +88,14 @@ pub struct EvalArgs {
     /// a sequence: `--scans 0..100`. Pairs outside it are neither evaluated nor reported.
     #[arg(long, value_name = "A..B")]
     pub scans: Option<ScanRange>,
+    /// The sensor's scans, for the unseen-region metrics. A file without this topic (a shard)
+    /// is evaluated without them, with a note; that is an error only when the flag is given.
+    #[arg(long)]
+    pub scan_topic: Option<String>,
+    /// A ground-truth point farther than this from every scan point is unseen, metres
+    /// (0 < d ≤ 50).
+    #[arg(long, default_value_t = DEFAULT_UNSEEN_DISTANCE, value_parser = super::numbers::unseen_distance)]
+    pub unseen_distance: f64,
     #[command(flatten)]
     pub metric: MetricArgs,
 }
@@ -86,8 +107,81 @@ fn seconds_per_scan(path: &Path) -> Option<(String, f64)> {
         .into_iter()
         .find(|m| m.name == CompletionRecord::NAME)?;
     let record = CompletionRecord::from_metadata(&m.metadata).ok()?;
-    let label = format!("{} {} steps", record.role, record.steps);
+    let label = match (record.role, record.steps) {
+        (Some(role), Some(steps)) => format!("{role} {steps} steps"),
+        _ => format!("refiner on the scan ({})", record.refiner.unwrap_or_default()),
+    };
     Some((label, record.seconds_per_scan_median?.0))
+}
+
+/// One prediction topic's metrics on one input.
+struct Scored {
+    topic: String,
+    metrics: SequenceMetrics,
+}
+
+/// Evaluates every prediction of `a` on `input`, on the scans all of them have; the first with
+/// `write`.
+fn score_input(a: &EvalArgs, input: &Path, options: &EvalOptions) -> anyhow::Result<Vec<Scored>> {
+    let mut scored = Vec::new();
+    let mut common: Option<std::collections::BTreeSet<u64>> = None;
+    let single = a.prediction.len() == 1;
+    for topic in &a.prediction {
+        let options = EvalOptions {
+            prediction_topic: topic.clone(),
+            ..options.clone()
+        };
+        let pb = super::progress::bar(0, "eval", "scans");
+        let write = if single { a.write.as_deref() } else { None };
+        let (metrics, scan_use) = run_eval_with_scans(input, &options, write, &mut |n| {
+            pb.set_position(n as u64)
+        })
+        .with_context(|| format!("evaluating {} on {}", topic, input.display()))?;
+        pb.finish_and_clear();
+        if let ScanTopicUse::Absent(t) = &scan_use
+            && scored.is_empty()
+        {
+            eprintln!(
+                "note: {}: no {t} topic, so the unseen-region metrics are left out",
+                input.display()
+            );
+        }
+        let stamps = metrics.stamps();
+        common = Some(match common {
+            Some(c) => c.intersection(&stamps).copied().collect(),
+            None => stamps,
+        });
+        scored.push(Scored {
+            topic: topic.clone(),
+            metrics,
+        });
+    }
+    if !single {
+        let common = common.unwrap_or_default();
+        for s in &mut scored {
+            s.metrics.retain_stamps(&common);
+        }
+        if let Some(path) = &a.write {
+            // The first prediction's /eval/metrics, on the common scans only.
+            let options = EvalOptions {
+                prediction_topic: a.prediction[0].clone(),
+                only_stamps: Some(common),
+                ..options.clone()
+            };
+            run_eval_with_scans(input, &options, Some(path), &mut |_| {})
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
+    }
+    Ok(scored)
+}
+
+/// A metric value with 4 decimals (integers as they are, `null` as "–").
+fn cell(v: &serde_json::Value) -> String {
+    match v {
+        serde_json::Value::Number(n) if n.is_f64() => format!("{:.4}", n.as_f64().unwrap_or(f64::NAN)),
+        serde_json::Value::Null => "–".into(),
+        other => other.to_string(),
+    }
 }
 
 pub fn run(a: EvalArgs) -> anyhow::Result<()> {
@@ -95,69 +189,112 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         a.inputs.len() == 1 || (a.write.is_none() && a.csv.is_none() && a.plot.is_none()),
         "--write, --csv and --plot take a single input"
     );
+    for (i, p) in a.prediction.iter().enumerate() {
+        anyhow::ensure!(
+            !a.prediction[..i].contains(p),
+            "--prediction {p} is given twice"
+        );
+    }
     let options = EvalOptions {
-        prediction_topic: a.prediction.clone(),
+        prediction_topic: a.prediction[0].clone(),
         ground_truth_topic: a.ground_truth.clone(),
-        metrics: a.metric.config(),
+        metrics: MetricsConfig {
+            unseen_distance: a.unseen_distance,
+            ..a.metric.config()
+        },
         max_scans: a.max_scans,
         scans: a.scans,
+        scan_topic: Some(a.scan_topic.clone().unwrap_or_else(|| SCAN_POINTS.into())),
+        require_scan_topic: a.scan_topic.is_some(),
+        only_stamps: None,
     };
     let mut json_out = Vec::new();
     let mut runs = Vec::new();
     for input in &a.inputs {
-        let pb = super::progress::bar(0, "eval", "scans");
-        let metrics = run_eval(input, &options, a.write.as_deref(), &mut |n| {
-            pb.set_position(n as u64)
-        })
-        .with_context(|| format!("evaluating {}", input.display()))?;
-        pb.finish_and_clear();
-        let summary = metrics
-            .summary()
-            .with_context(|| format!("{}: nothing to evaluate", input.display()))?;
+        let scored = score_input(&a, input, &options)?;
+        let mut summaries = Vec::new();
+        for s in &scored {
+            let summary = s.metrics.summary().with_context(|| {
+                format!("{} ({}): nothing to evaluate", input.display(), s.topic)
+            })?;
+            summaries.push(summary);
+        }
+        let first = &scored[0].metrics;
         if let Some(csv) = &a.csv {
             let mut text = Vec::new();
-            metrics.write_csv(&mut text, csv)?;
+            for (i, s) in scored.iter().enumerate() {
+                s.metrics.write_csv_rows(&mut text, csv, &s.topic, i == 0)?;
+            }
             lidar_mcap::atomic::write_file(csv, &text)?;
         }
         if let Some(plot) = &a.plot {
-            metrics.plot(plot)?;
+            first.plot(plot)?;
         }
         if let Some((label, secs)) = seconds_per_scan(input) {
             runs.push(RunPoint {
                 series: label.split(' ').next().unwrap_or("run").to_string(),
                 label,
                 seconds_per_scan: secs,
-                cd: summary.cd,
+                cd: summaries[0].cd,
             });
         }
         if a.json {
-            let mut v = metrics.to_json()?;
+            let mut v = first.to_json()?;
+            let mut by_topic = serde_json::Map::new();
+            let mut frames_by = serde_json::Map::new();
+            for s in &scored {
+                let j = s.metrics.to_json()?;
+                by_topic.insert(s.topic.clone(), j["summary"].clone());
+                frames_by.insert(s.topic.clone(), j["frames"].clone());
+            }
+            v["summaries"] = serde_json::Value::Object(by_topic);
+            v["frames_by_prediction"] = serde_json::Value::Object(frames_by);
             if a.inputs.len() > 1 {
                 v["file"] = serde_json::json!(input.display().to_string());
             }
             json_out.push(v);
-        } else {
+            continue;
+        }
+        if scored.len() == 1 {
             outln!(
                 "{} ({} vs {}):",
                 input.display(),
-                a.prediction,
+                a.prediction[0],
                 a.ground_truth
             );
             outln!("| metric | value |\n| --- | ---: |");
-            for (k, v) in summary.to_json() {
+            for (k, v) in summaries[0].to_json() {
                 outln!("| {k} | {v} |");
             }
-            for s in metrics.skipped() {
-                outln!("skipped {} ns: {}", s.timestamp_nanos, s.reason);
+        } else {
+            let keys: Vec<String> = summaries[0].to_json().keys().cloned().collect();
+            outln!(
+                "{} (vs {}, on the {} scans every prediction has):",
+                input.display(),
+                a.ground_truth,
+                summaries[0].scans
+            );
+            outln!("| prediction | {} |", keys.join(" | "));
+            outln!("| --- |{}", " ---: |".repeat(keys.len()));
+            for (s, summary) in scored.iter().zip(&summaries) {
+                let json = summary.to_json();
+                let cells: Vec<String> = keys
+                    .iter()
+                    .map(|k| json.get(k).map_or("–".into(), cell))
+                    .collect();
+                outln!("| {} | {} |", s.topic, cells.join(" | "));
             }
-            if summary.no_prediction > 0 {
-                outln!(
-                    "{} {} scans have no {} (not completed, e.g. after `complete --limit`); not evaluated",
-                    summary.no_prediction,
-                    a.ground_truth,
-                    a.prediction
-                );
-            }
+        }
+        for s in first.skipped() {
+            outln!("skipped {} ns: {}", s.timestamp_nanos, s.reason);
+        }
+        if summaries[0].no_prediction > 0 {
+            outln!(
+                "{} {} scans have no {} (not completed, e.g. after `complete --limit`); not evaluated",
+                summaries[0].no_prediction,
+                a.ground_truth,
+                a.prediction[0]
+            );
         }
     }
     if a.json {

@@ -30,7 +30,7 @@ pub enum VoxelModeArg {
 /// on /tf and /tf_static, from --world-frame down to each cloud's frame_id; /map/points is then
 /// in that frame.
 ///
-/// Example: lidar-mcap map 00.mcap 00-map.mcap --radius 50
+/// Example: lidar-mcap map 00.mcap 00-map.mcap --radius 50 --leave-one-out
 #[derive(Debug, Args)]
 pub struct MapArgs {
     /// Input MCAP written by `lidar-mcap ingest`, or a ROS 2 log (PointCloud2 and tf2).
@@ -69,6 +69,13 @@ pub struct MapArgs {
     /// Do not restrict ground truth to the cells the scan occupies.
     #[arg(long)]
     pub all_cells: bool,
+    /// Honest ground truth: scan k's ground truth is cut (with scan k's cells) from the map of
+    /// every *other* scan, so a completion is not scored against its own input points. A voxel
+    /// keeps the first point of another scan (first mode) or the centroid of the other scans'
+    /// points (centroid mode); --min-scans counts the other scans only. /map/points is the
+    /// plain map of all scans.
+    #[arg(long)]
+    pub leave_one_out: bool,
     /// Split /map/points into messages of at most this many points.
     #[arg(long, default_value_t = 2_000_000)]
     pub max_map_message_points: usize,
@@ -101,6 +108,7 @@ pub fn run(a: MapArgs) -> anyhow::Result<()> {
             min_z: a.min_z,
             max_z: if a.eval_band { Some(4.4) } else { a.max_z },
             cell_size: (!a.all_cells).then_some(a.cell_size),
+            leave_one_out: a.leave_one_out,
         },
         topic: a.topic,
         world_frame: a.world.world_frame,

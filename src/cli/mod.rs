@@ -151,6 +151,16 @@ pub mod numbers {
         checked(s, |v: f64| v > 0.0, "above 0")
     }
 
+    /// `eval --unseen-distance`: in (0, 50] metres (beyond the 50 m crop nothing is unseen).
+    pub fn unseen_distance(s: &str) -> Result<f64, String> {
+        checked(s, |v: f64| v > 0.0 && v <= 50.0, "above 0 and at most 50")
+    }
+
+    /// `complete --fill-distance`: in (0, 50] metres.
+    pub fn fill_distance(s: &str) -> Result<f32, String> {
+        checked(s, |v: f32| v > 0.0 && v <= 50.0, "above 0 and at most 50")
+    }
+
     /// A lattice spacing in metres: at least 1 cm, so that a typo cannot ask for billions of
     /// points.
     pub fn spacing(s: &str) -> Result<f32, String> {

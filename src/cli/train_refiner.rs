@@ -2,7 +2,10 @@ use anyhow::Context;
 use clap::Args;
 
 use lidar_mcap::mcap_io::topics::COMPLETION_POINTS;
-use lidar_mcap::model::{Preset, RefinerConfig, RefinerTrainOptions, RunConfig, train_refiner};
+use lidar_mcap::model::{
+    DEFAULT_FILL_DISTANCE, Preset, RefinerConfig, RefinerInput, RefinerTrainOptions, RunConfig,
+    train_refiner_from,
+};
 use lidar_mcap::runs::load_refiner_examples;
 
 use super::run_args::RunArgs;
@@ -34,6 +37,26 @@ pub struct TrainRefinerArgs {
     /// /completion/points.
     #[arg(long)]
     pub coarse_topic: Option<String>,
+    /// What the refiner is trained to refine, as `complete --refiner-input` gives it: the
+    /// coarse completion alone (diffusion), the scan's own points plus the coarse points at
+    /// least --fill-distance from the scan (anchored), or the scan's points only (scan).
+    #[arg(long, value_enum, default_value_t = TrainInputArg::Diffusion)]
+    pub refiner_input: TrainInputArg,
+    /// Anchored input: coarse points at least this far from every scan point fill it, metres.
+    #[arg(long, default_value_t = DEFAULT_FILL_DISTANCE, value_parser = super::numbers::fill_distance)]
+    pub fill_distance: f32,
+    /// Start from this refiner's weights (same network), with a fresh optimiser and schedule:
+    /// fine-tuning. Unlike --resume, the run's step count starts at 0.
+    #[arg(long, conflicts_with = "resume")]
+    pub init: Option<std::path::PathBuf>,
+}
+
+/// The refiner inputs a refiner can be trained on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TrainInputArg {
+    Diffusion,
+    Anchored,
+    Scan,
 }
 
 pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
@@ -44,6 +67,13 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
     config.scan_context = !a.no_scan_context;
     config.validate()?;
     let files = a.run.inputs.files()?;
+    let input = match a.refiner_input {
+        TrainInputArg::Diffusion => RefinerInput::Diffusion,
+        TrainInputArg::Anchored => RefinerInput::Anchored {
+            fill_distance: a.fill_distance,
+        },
+        TrainInputArg::Scan => RefinerInput::Scan,
+    };
     let mut examples = Vec::new();
     let load = super::progress::bar(files.len(), "loading", "files");
     for path in &files {
@@ -57,6 +87,7 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
             &a.run.topics.scan_topic,
             &a.run.topics.ground_truth_topic,
             &config,
+            input,
             &mut examples,
         )
         .with_context(|| format!("reading refiner examples from {}", path.display()))?;
@@ -78,7 +109,7 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
         options.run.steps,
         25,
     );
-    let summary = train_refiner(&config, &examples, &options, &mut |row| {
+    let summary = train_refiner_from(&config, &examples, &options, a.init.as_deref(), &mut |row| {
         let detail = format!(
             "(→gt {:.4}, gt→ {:.4}) lr {:.1e} {:.2} s/step",
             row.to_ground_truth, row.from_ground_truth, row.learning_rate, row.seconds

@@ -230,6 +230,9 @@ metadata_record! {
         pub points_kept: u64,
         pub map_points: usize,
         pub ground_truth_points_mean: Decimals<1>,
+        /// Whether each scan's ground truth comes from the map of the other scans
+        /// (`--leave-one-out`); absent in files written before the flag.
+        pub leave_one_out: Option<bool>,
     }
 }
 
@@ -238,25 +241,36 @@ metadata_record! {
     /// `--record-timing`, the timings.
     pub struct CompletionRecord = COMPLETION_METADATA;
     {
-        pub model: String,
-        pub model_sha256: String,
+        pub model: Option<String>,
+        pub model_sha256: Option<String>,
         /// `teacher` or `student`.
-        pub role: String,
-        pub preset: String,
-        pub steps: usize,
-        pub timesteps: CommaList<usize>,
-        pub cfg_weight: f32,
+        pub role: Option<String>,
+        pub preset: Option<String>,
+        pub steps: Option<usize>,
+        pub timesteps: Option<CommaList<usize>>,
+        pub cfg_weight: Option<f32>,
         /// The DPM-Solver++ variant (`DpmSolverPp2MSde`).
-        pub solver: String,
+        pub solver: Option<String>,
         pub seed: u64,
-        pub scan_points: usize,
-        pub scene_points: usize,
+        pub scan_points: Option<usize>,
+        pub scene_points: Option<usize>,
         pub scans: usize,
+        /// `diffusion` (the model below made the coarse scene) or `scan` (`--no-diffusion`:
+        /// the refiner ran on the scan's own points, and the model fields are left out).
+        /// Absent in files written before `--no-diffusion`, which are all `diffusion`.
+        pub coarse_source: Option<String>,
         pub refiner: Option<String>,
         pub refiner_sha256: Option<String>,
         pub refiner_preset: Option<String>,
         pub upsampling: Option<usize>,
         pub coarse_topic: Option<String>,
+        /// What the refiner was given: `diffusion` (the coarse scene, as LiDiff), `scan` (the
+        /// scan's own points) or `scan+diffusion` (the scan's points, and the diffusion's
+        /// points at least `fill_distance` metres from the scan).
+        pub refiner_input: Option<String>,
+        pub fill_distance: Option<f32>,
+        /// Points of the scan the refiner was given (its `coarse_points`).
+        pub refiner_scan_points: Option<usize>,
         pub seconds_per_scan_median: Option<Decimals<3>>,
         pub refine_seconds_per_scan_median: Option<Decimals<3>>,
         pub seconds_total: Option<Decimals<3>>,
@@ -335,23 +349,27 @@ mod tests {
 
     fn completion() -> CompletionRecord {
         CompletionRecord {
-            model: "embedded:lite-student".into(),
-            model_sha256: "ab".into(),
-            role: "student".into(),
-            preset: "lite".into(),
-            steps: 8,
-            timesteps: CommaList(vec![999, 874, 749]),
-            cfg_weight: 2.0,
-            solver: "DpmSolverPp2MSde".into(),
+            coarse_source: Some("diffusion".into()),
+            model: Some("embedded:lite-student".into()),
+            model_sha256: Some("ab".into()),
+            role: Some("student".into()),
+            preset: Some("lite".into()),
+            steps: Some(8),
+            timesteps: Some(CommaList(vec![999, 874, 749])),
+            cfg_weight: Some(2.0),
+            solver: Some("DpmSolverPp2MSde".into()),
             seed: 0,
-            scan_points: 2500,
-            scene_points: 25000,
+            scan_points: Some(2500),
+            scene_points: Some(25000),
             scans: 3,
             refiner: None,
             refiner_sha256: None,
             refiner_preset: None,
             upsampling: None,
             coarse_topic: None,
+            refiner_input: None,
+            fill_distance: None,
+            refiner_scan_points: None,
             seconds_per_scan_median: Some(Decimals(1.25)),
             refine_seconds_per_scan_median: None,
             seconds_total: None,
@@ -389,12 +407,14 @@ mod tests {
             points_kept: 9,
             map_points: 8,
             ground_truth_points_mean: Decimals(1234.0),
+            leave_one_out: Some(true),
         };
         let m = map.to_metadata();
         assert_eq!(m["radius"], "50");
         assert_eq!(m["max_z"], "none");
         assert_eq!(m["cell_size"], "0.25");
         assert_eq!(m["ground_truth_points_mean"], "1234.0");
+        assert_eq!(m["leave_one_out"], "true");
         assert_eq!(MapRecord::from_metadata(&m).unwrap(), map);
     }
 
@@ -435,7 +455,7 @@ mod tests {
         assert_eq!(entries[2].0, "role");
         assert_eq!(entries.last().unwrap().0, TOOL_VERSION_KEY);
         assert_eq!(entries.len(), m.len());
-        m.remove("model");
+        m.remove("seed");
         assert!(ordered_entries::<CompletionRecord>(&m).is_none());
     }
 }

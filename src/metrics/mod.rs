@@ -28,6 +28,7 @@ pub mod histogram;
 pub mod iou;
 pub mod plot;
 pub mod sequence;
+pub mod unseen;
 
 use rayon::prelude::*;
 use serde_json::{Map, Value, json};
@@ -43,6 +44,7 @@ pub use histogram::{VoxelHistogram, jsd_3d, jsd_bev};
 pub use iou::{VoxelCounts, iou_counts};
 pub use plot::{DistanceHistogram, RunPoint, plot_runs, plot_scans};
 pub use sequence::{SequenceMetrics, SequenceSummary, SkippedScan};
+pub use unseen::{DEFAULT_UNSEEN_DISTANCE, UnseenMetrics};
 
 /// Chamfer distance as the reference evaluation defines it (REFERENCE.md §4): the mean
 /// Euclidean nearest-neighbour distance from `a` to `b` and from `b` to `a`, averaged; metres,
@@ -65,6 +67,14 @@ pub struct MetricsConfig {
     pub iou_voxels: [f32; 3],
     /// Half-width of the IoU region, metres.
     pub range: f32,
+    /// A ground-truth point farther than this from every scan point is unseen (see
+    /// [`mod@unseen`]), metres.
+    #[serde(default = "default_unseen_distance")]
+    pub unseen_distance: f64,
+}
+
+fn default_unseen_distance() -> f64 {
+    DEFAULT_UNSEEN_DISTANCE
 }
 
 impl Default for MetricsConfig {
@@ -75,6 +85,7 @@ impl Default for MetricsConfig {
             emd_approximate: false,
             iou_voxels: [0.5, 0.2, 0.1],
             range: 50.0,
+            unseen_distance: DEFAULT_UNSEEN_DISTANCE,
         }
     }
 }
@@ -137,6 +148,9 @@ pub struct ScanMetrics {
     pub gt_to_pred: f64,
     pub pred_points: usize,
     pub gt_points: usize,
+    /// The unseen-region metrics, where the scan was given.
+    #[serde(skip)]
+    pub unseen: Option<UnseenMetrics>,
     /// NN distances of predicted points, binned for plots.
     #[serde(skip)]
     pub pred_to_gt_histogram: DistanceHistogram,
@@ -155,13 +169,14 @@ impl std::ops::Deref for ScanMetrics {
 
 impl ScanMetrics {
     /// The scan's values in output order: the [`Scores::columns`], then `pred_points`,
-    /// `gt_points`.
+    /// `gt_points`, then the [`UnseenMetrics::columns`] where the scan was given.
     pub fn columns(&self) -> Vec<(String, Value)> {
         let mut c = self.scores.columns();
         c.extend([
             ("pred_points".into(), json!(self.pred_points)),
             ("gt_points".into(), json!(self.gt_points)),
         ]);
+        c.extend(self.unseen.iter().flat_map(UnseenMetrics::columns));
         c
     }
 
@@ -204,6 +219,16 @@ fn occupancy(
 /// Evaluates one predicted scan against its ground truth. Errors on an empty cloud, a
 /// non-finite coordinate, a cloud with no point within ±50 m, or an invalid configuration.
 pub fn evaluate_scan(pred: &[Point], gt: &[Point], config: &MetricsConfig) -> Result<ScanMetrics> {
+    evaluate_scan_seen_by(pred, gt, None, config)
+}
+
+/// [`evaluate_scan`], and with the sensor's `scan` also the unseen-region metrics.
+pub fn evaluate_scan_seen_by(
+    pred: &[Point],
+    gt: &[Point],
+    scan: Option<&[Point]>,
+    config: &MetricsConfig,
+) -> Result<ScanMetrics> {
     validate_cloud(pred, "prediction")?;
     validate_cloud(gt, "ground truth")?;
     // EMD is one long single-threaded solve: run it beside the parallel rest.
@@ -234,6 +259,17 @@ pub fn evaluate_scan(pred: &[Point], gt: &[Point], config: &MetricsConfig) -> Re
         })?;
     }
     let pr = precision_recall_from_distances(&distances.a_to_b, &distances.b_to_a)?;
+    let unseen = match scan {
+        Some(scan) => Some(UnseenMetrics::new(
+            pred,
+            gt,
+            scan,
+            &distances.a_to_b,
+            &distances.b_to_a,
+            config.unseen_distance,
+        )?),
+        None => None,
+    };
     Ok(ScanMetrics {
         scores: Scores {
             cd: distances.chamfer(),
@@ -251,6 +287,7 @@ pub fn evaluate_scan(pred: &[Point], gt: &[Point], config: &MetricsConfig) -> Re
         gt_to_pred: crate::spatial::mean(&distances.b_to_a),
         pred_points: pred.len(),
         gt_points: gt.len(),
+        unseen,
         pred_to_gt_histogram: DistanceHistogram::from_distances(&distances.a_to_b),
         gt_to_pred_histogram: DistanceHistogram::from_distances(&distances.b_to_a),
     })

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use serde_json::{Map, Value, json};
 
-use super::{DistanceHistogram, ScanMetrics, Scores, VoxelCounts, plot_scans};
+use super::{DistanceHistogram, ScanMetrics, Scores, UnseenMetrics, VoxelCounts, plot_scans};
 use crate::error::{Error, Result};
 
 /// A scan that was not evaluated, and why ("no ground truth within 50 ms").
@@ -39,6 +39,9 @@ pub struct SequenceSummary {
     pub skipped: usize,
     /// Ground-truth scans that have no prediction at all (JSON key `no_prediction`).
     pub no_prediction: usize,
+    /// Means of the unseen-region metrics over the scans that have them.
+    #[serde(skip)]
+    pub unseen: Option<UnseenMetrics>,
 }
 
 impl std::ops::Deref for SequenceSummary {
@@ -57,6 +60,7 @@ impl SequenceSummary {
         m.insert("frames".into(), json!(self.scans));
         m.insert("skipped".into(), json!(self.skipped));
         m.insert("no_prediction".into(), json!(self.no_prediction));
+        m.extend(self.unseen.iter().flat_map(UnseenMetrics::columns));
         m
     }
 }
@@ -90,6 +94,17 @@ impl SequenceMetrics {
 
     pub fn skipped(&self) -> &[SkippedScan] {
         &self.skipped
+    }
+
+    /// Only the scans at `stamps` (the scans every prediction of a comparison has); the
+    /// skipped ones and the count without prediction are kept.
+    pub fn retain_stamps(&mut self, stamps: &std::collections::BTreeSet<u64>) {
+        self.scans.retain(|(t, _)| stamps.contains(t));
+    }
+
+    /// The stamps of the evaluated scans.
+    pub fn stamps(&self) -> std::collections::BTreeSet<u64> {
+        self.scans.iter().map(|(t, _)| *t).collect()
     }
 
     /// Sequence values. Errors when no scan was evaluated (a mean over nothing is not 0), or
@@ -142,6 +157,7 @@ impl SequenceMetrics {
             scans: self.scans.len(),
             skipped: self.skipped.len(),
             no_prediction: self.no_prediction,
+            unseen: UnseenMetrics::mean(self.scans.iter().filter_map(|(_, f)| f.unseen.as_ref())),
         })
     }
 
@@ -167,6 +183,29 @@ impl SequenceMetrics {
             "frames": frames,
             "skipped": skipped,
         }))
+    }
+
+    /// [`Self::write_csv`] with a first column `prediction` holding `prediction` (several
+    /// predictions' rows in one file); the header only when `header`.
+    pub fn write_csv_rows(
+        &self,
+        mut out: impl Write,
+        path: &Path,
+        prediction: &str,
+        header: bool,
+    ) -> Result<()> {
+        let mut text = Vec::new();
+        self.write_csv(&mut text, path)?;
+        let text = String::from_utf8_lossy(&text);
+        for (i, line) in text.lines().enumerate() {
+            let row = match i {
+                0 if !header => continue,
+                0 => format!("prediction,{line}"),
+                _ => format!("{},{line}", csv_field(prediction)),
+            };
+            writeln!(out, "{row}").map_err(|e| Error::io(path, e))?;
+        }
+        Ok(())
     }
 
     /// One CSV row per evaluated scan: `timestamp_ns` and [`ScanMetrics::columns`].
@@ -210,6 +249,15 @@ impl SequenceMetrics {
             distances.merge(&f.gt_to_pred_histogram);
         }
         plot_scans(path, &seconds, &cd, &distances)
+    }
+}
+
+/// A CSV field, quoted when it holds a comma, quote or line break.
+fn csv_field(value: &str) -> String {
+    if value.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", value.replace('"', "\"\""))
+    } else {
+        value.to_string()
     }
 }
 

@@ -12,6 +12,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod diffusion;
 pub mod network;
+pub mod pipeline;
 pub mod preprocess;
 pub mod refine;
 pub mod sampler;
@@ -38,11 +39,14 @@ pub use diffusion::NoiseSchedule;
 pub use distill::{DistillConfig, DistillLosses, Distiller};
 pub use network::cpu::keep_freed_memory;
 pub use network::{Condition, DiffusionNetwork};
+pub use pipeline::{Completion, DEFAULT_FILL_DISTANCE, RefinerInput, complete_scan};
 pub use refine::{RefinerConfig, RefinerModel, RefinerNetwork};
 pub use sampler::{Solver, evenly_spaced_timesteps};
 pub use structural::{KeypointMode, KeypointSelection};
 pub use train::{TrainOptions, TrainProgress, TrainSummary, TrainingPair, train};
-pub use training::refiner::{RefinerExample, RefinerLoss, RefinerTrainOptions, train_refiner};
+pub use training::refiner::{
+    RefinerExample, RefinerLoss, RefinerTrainOptions, train_refiner, train_refiner_from,
+};
 pub use training::{Artifacts, RunConfig, RunOptions};
 
 /// How to sample a completion.

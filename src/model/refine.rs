@@ -65,6 +65,15 @@ pub struct RefinerConfig {
     pub max_range: f32,
     /// Scan and ground-truth points below this height are not used, metres.
     pub min_z: f32,
+    /// Points of a scan given to the refiner in place of a coarse completion (farthest-point
+    /// sampled; `complete --no-diffusion` and the scan part of the default input). Absent in
+    /// older sidecars, which means 25,000.
+    #[serde(default = "default_coarse_points")]
+    pub coarse_points: usize,
+}
+
+fn default_coarse_points() -> usize {
+    25_000
 }
 
 impl RefinerConfig {
@@ -82,10 +91,12 @@ impl RefinerConfig {
             min_range: 3.5,
             max_range: 50.0,
             min_z: -4.0,
+            coarse_points: 25_000,
         };
         match preset {
             Preset::Tiny => RefinerConfig {
                 voxel_size: 0.2,
+                coarse_points: 2_048,
                 channels: vec![8, 12, 16, 12, 12],
                 head_hidden: 16,
                 ..base
@@ -96,6 +107,7 @@ impl RefinerConfig {
                 channels: vec![32, 32, 64, 128, 256, 256, 128, 96, 96],
                 residual_blocks: 2,
                 head_hidden: 20,
+                coarse_points: 180_000,
                 ..base
             },
         }
@@ -115,6 +127,13 @@ impl RefinerConfig {
             return fail(format!(
                 "channels needs 2 * stages + 1 >= 3 entries, got {}",
                 self.channels.len()
+            ));
+        }
+        if self.coarse_points == 0 || self.coarse_points > super::config::MAX_POINTS {
+            return fail(format!(
+                "coarse_points must be in 1..={}, got {}",
+                super::config::MAX_POINTS,
+                self.coarse_points
             ));
         }
         if self.channels.contains(&0) || self.head_hidden == 0 || self.upsampling == 0 {

@@ -12,7 +12,11 @@ use crate::mcap_io::pairing::{CloudPair, StampJoin, TopicPairer, Unpaired, for_e
 use crate::mcap_io::pointcloud::decode_message;
 use crate::mcap_io::read::for_each_event;
 use crate::model::preprocess::{crop_ground_truth, crop_scan};
-use crate::model::{ModelConfig, RefinerConfig, RefinerExample, TrainingPair};
+use crate::model::pipeline::anchored_input;
+use crate::model::preprocess::farthest_point_sample;
+use crate::model::{ModelConfig, RefinerConfig, RefinerExample, RefinerInput, TrainingPair};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 
 /// Scan / ground-truth pairs of a file, cropped to what `config`'s model uses (so hundreds of
 /// scans fit in memory), appended to `pairs`. Returns the timestamps left without a partner.
@@ -44,6 +48,7 @@ pub fn load_refiner_examples(
     scan_topic: &str,
     ground_truth_topic: &str,
     config: &RefinerConfig,
+    refiner_input: RefinerInput,
     examples: &mut Vec<RefinerExample>,
 ) -> Result<usize> {
     let before = examples.len();
@@ -60,14 +65,14 @@ pub fn load_refiner_examples(
             seen_scans += 1;
             let cropped = config.crop_scan(&scan.cloud.points);
             if let Some((scan, pair)) = scans.first(scan.timestamp_nanos, cropped) {
-                examples.push(refiner_example(pair, scan, config));
+                examples.push(refiner_example(pair, scan, config, refiner_input)?);
             }
             return Ok(());
         }
         if let Some(pair) = pairer.offer(&event)?
             && let Some((scan, pair)) = scans.second(pair.timestamp_nanos, pair)
         {
-            examples.push(refiner_example(pair, scan, config));
+            examples.push(refiner_example(pair, scan, config, refiner_input)?);
         }
         Ok(())
     })?;
@@ -85,10 +90,28 @@ pub fn load_refiner_examples(
     Ok(unpaired.first_only.len() + scans.finish().second_only.len())
 }
 
-fn refiner_example(pair: CloudPair, scan: Vec<Point>, config: &RefinerConfig) -> RefinerExample {
-    RefinerExample {
-        coarse: pair.first.points,
+fn refiner_example(
+    pair: CloudPair,
+    scan: Vec<Point>,
+    config: &RefinerConfig,
+    input: RefinerInput,
+) -> Result<RefinerExample> {
+    let coarse = match input {
+        RefinerInput::Diffusion => pair.first.points,
+        // As `complete` composes it; the scan's sample is seeded by the scan's stamp.
+        RefinerInput::Anchored { fill_distance } => {
+            let mut rng = ChaCha8Rng::seed_from_u64(pair.timestamp_nanos);
+            let sample = farthest_point_sample(&scan, config.coarse_points, &mut rng);
+            anchored_input(sample, &pair.first.points, &scan, fill_distance)?
+        }
+        RefinerInput::Scan => {
+            let mut rng = ChaCha8Rng::seed_from_u64(pair.timestamp_nanos);
+            farthest_point_sample(&scan, config.coarse_points, &mut rng)
+        }
+    };
+    Ok(RefinerExample {
+        coarse,
         scan,
         ground_truth: config.crop_ground_truth(&pair.second.points),
-    }
+    })
 }

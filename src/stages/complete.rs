@@ -17,7 +17,10 @@ use crate::mcap_io::topics::{
 use crate::mcap_io::{
     CloudEncoding, Coloring, DecodedCloud, InputEvent, McapOptions, decode_message,
 };
-use crate::model::{CompletionModel, RefinerModel, SampleOptions, Solver};
+use crate::model::{
+    CompletionModel, DEFAULT_FILL_DISTANCE, RefinerInput, RefinerModel, SampleOptions, Solver,
+    complete_scan,
+};
 use crate::stages::StageInput;
 pub use crate::stages::accumulate::AccumulateOptions;
 use crate::stages::accumulate::DriveMap;
@@ -150,6 +153,10 @@ pub struct CompleteOptions {
     /// The fixed frame of a ROS 2 log's tf2 tree (`None`: world, then map, then odom); used
     /// only to place completions for `accumulate`.
     pub world_frame: Option<String>,
+    /// What the refiner is given (no effect without a refiner).
+    pub refiner_input: RefinerInput,
+    /// Add the scan's own (cropped) points to the refined scene.
+    pub keep_scan: bool,
     pub mcap: McapOptions,
 }
 
@@ -182,6 +189,10 @@ impl Default for CompleteOptions {
             output_encoding: None,
             accumulate: None,
             world_frame: None,
+            refiner_input: RefinerInput::Anchored {
+                fill_distance: DEFAULT_FILL_DISTANCE,
+            },
+            keep_scan: false,
             mcap: McapOptions::default(),
         }
     }
@@ -215,11 +226,12 @@ pub struct CompleteSummary {
 }
 
 /// Completes every scan of `input` with `model` and, when given, refines each completion with
-/// `refiner`.
+/// `refiner`. Without diffusion (`options.refiner_input` is [`RefinerInput::Scan`]) `model` is
+/// not used and may be `None`; the refiner is then required.
 pub fn run_complete(
     input: &Path,
     output: &Path,
-    model: &NamedModel,
+    model: Option<&NamedModel>,
     refiner: Option<&NamedRefiner>,
     options: &CompleteOptions,
     on_scan: &mut dyn FnMut(ScanProgress),
@@ -235,13 +247,35 @@ pub fn run_complete(
         ));
     }
     let start = Instant::now();
-    let sampling = model.model.sample_options(
-        options.steps,
-        options.cfg_weight,
-        options.seed,
-        options.solver,
-    )?;
+    let diffusion = options.refiner_input.uses_diffusion() || refiner.is_none();
+    if !diffusion && refiner.is_none() {
+        return Err(Error::invalid("--no-diffusion needs a refiner"));
+    }
+    let model = if diffusion {
+        Some(model.ok_or_else(|| Error::invalid("no diffusion model to complete with"))?)
+    } else {
+        None
+    };
+    let sampling = match model {
+        Some(m) => m.model.sample_options(
+            options.steps,
+            options.cfg_weight,
+            options.seed,
+            options.solver,
+        )?,
+        None => SampleOptions {
+            timesteps: Vec::new(),
+            cfg_weight: 1.0,
+            seed: options.seed,
+            solver: options.solver,
+        },
+    };
     let steps = sampling.timesteps.len();
+    let max_range = match (model, refiner) {
+        (Some(m), _) => m.model.config().max_range,
+        (None, Some(r)) => r.model.config().max_range,
+        (None, None) => unreachable!("checked above"),
+    };
     // The input is opened twice: once here for its summary (new ids above the input's, the scan
     // count, the scans' encoding), once for the streaming pass; a third time for the tf2 tree
     // of a ROS 2 log when accumulating.
@@ -273,13 +307,10 @@ pub fn run_complete(
         None
     };
     let channel = out.add_cloud_channel(COMPLETION_POINTS, encoding)?;
-    // The refiner with the channel its coarse input goes to.
-    let refining = match refiner {
-        Some(r) => Some((
-            r,
-            out.add_cloud_channel(COMPLETION_COARSE_POINTS, encoding)?,
-        )),
-        None => None,
+    // The channel the diffusion's coarse scene goes to, when it is refined.
+    let coarse_channel = match (refiner, model) {
+        (Some(_), Some(_)) => Some(out.add_cloud_channel(COMPLETION_COARSE_POINTS, encoding)?),
+        _ => None,
     };
     // Accumulating needs each scan's pose: scans then come through the pairer, completed when
     // their pose is known; otherwise straight from their messages, and no pose is needed.
@@ -288,7 +319,7 @@ pub fn run_complete(
             acc.config.validate()?;
             Some((
                 input.scan_pairer(&options.topic, options.world_frame.as_deref())?,
-                DriveMap::new(model.model.config().max_range),
+                DriveMap::new(max_range),
                 out.add_cloud_channel(COMPLETION_MAP_POINTS, encoding)?,
             ))
         }
@@ -361,39 +392,35 @@ pub fn run_complete(
                 options.topic, scan.timestamp_nanos
             ))
         };
-        let completed = model
-            .model
-            .complete(&scan.cloud.points, &sample)
-            .map_err(at)?;
+        let completion = complete_scan(
+            model.map(|m| &m.model),
+            refiner.map(|r| &r.model),
+            &scan.cloud.points,
+            &sample,
+            options.refiner_input,
+            options.keep_scan,
+        )
+        .map_err(at)?;
         let frame = if scan.frame_id.is_empty() {
             LIDAR_FRAME
         } else {
             &scan.frame_id
         };
-        let completed = match refining {
-            Some((refiner, coarse_channel)) => {
-                let t_refine = Instant::now();
-                let refined = refiner
-                    .model
-                    .refine(&completed, &scan.cloud.points)
-                    .map_err(|e| at(Error::invalid(format!("refining: {e}"))))?;
-                refine_seconds.push(t_refine.elapsed().as_secs_f64());
-                let coarse = Cloud::from_points(completed);
-                let stamp = scan.timestamp_nanos;
-                out.write_cloud(
-                    coarse_channel,
-                    this as u32,
-                    header.log_time,
-                    &coarse,
-                    frame,
-                    stamp,
-                    HEIGHT,
-                )?;
-                refined
-            }
-            None => completed,
-        };
-        let completed = Cloud::from_points(completed);
+        if refiner.is_some() {
+            refine_seconds.push(completion.refine_seconds);
+        }
+        if let (Some(channel), Some(coarse)) = (coarse_channel, completion.coarse) {
+            out.write_cloud(
+                channel,
+                this as u32,
+                header.log_time,
+                &Cloud::from_points(coarse),
+                frame,
+                scan.timestamp_nanos,
+                HEIGHT,
+            )?;
+        }
+        let completed = Cloud::from_points(completion.points);
         out.write_cloud(
             channel,
             this as u32,
@@ -452,27 +479,38 @@ pub fn run_complete(
         )));
     }
     let median = crate::bench::median(&per_scan);
-    let config = model.model.config();
+    let config = model.map(|m| m.model.config());
     let refiner_config = refiner.map(|r| r.model.config());
+    let refiner_input = refiner.map(|_| options.refiner_input);
     let timing = |seconds: f64| options.record_timing.then_some(Decimals(seconds));
     out.write_record(&CompletionRecord {
-        model: model.name.clone(),
-        model_sha256: model.sha256.clone(),
-        role: model.model.role().name().into(),
-        preset: config.preset.to_string(),
-        steps,
-        timesteps: CommaList(sampling.timesteps.clone()),
-        cfg_weight: sampling.cfg_weight,
-        solver: format!("{:?}", options.solver),
+        coarse_source: Some(if model.is_some() { "diffusion" } else { "scan" }.into()),
+        model: model.map(|m| m.name.clone()),
+        model_sha256: model.map(|m| m.sha256.clone()),
+        role: model.map(|m| m.model.role().name().into()),
+        preset: config.map(|c| c.preset.to_string()),
+        steps: model.map(|_| steps),
+        timesteps: model.map(|_| CommaList(sampling.timesteps.clone())),
+        cfg_weight: model.map(|_| sampling.cfg_weight),
+        solver: model.map(|_| format!("{:?}", options.solver)),
         seed: options.seed,
-        scan_points: config.scan_points,
-        scene_points: config.scene_points,
+        scan_points: config.map(|c| c.scan_points),
+        scene_points: config.map(|c| c.scene_points),
         scans,
         refiner: refiner.map(|r| r.name.clone()),
         refiner_sha256: refiner.map(|r| r.sha256.clone()),
         refiner_preset: refiner_config.map(|c| c.preset.to_string()),
         upsampling: refiner_config.map(|c| c.upsampling),
-        coarse_topic: refiner.map(|_| COMPLETION_COARSE_POINTS.into()),
+        coarse_topic: coarse_channel.map(|_| COMPLETION_COARSE_POINTS.into()),
+        refiner_input: refiner_input.map(|i| i.name().into()),
+        fill_distance: match refiner_input {
+            Some(RefinerInput::Anchored { fill_distance }) => Some(fill_distance),
+            _ => None,
+        },
+        refiner_scan_points: match refiner_input {
+            Some(RefinerInput::Diffusion) | None => None,
+            Some(_) => refiner_config.map(|c| c.coarse_points),
+        },
         seconds_per_scan_median: timing(median),
         refine_seconds_per_scan_median: refiner
             .and_then(|_| timing(crate::bench::median(&refine_seconds))),

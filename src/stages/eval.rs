@@ -2,14 +2,16 @@
 //! metrics per scan and over the sequence. Optionally copies the input with a per-scan
 //! `/eval/metrics` JSON channel added, so Foxglove's plot panel can show them.
 
+use std::collections::BTreeSet;
 use std::path::Path;
 
+use crate::cloud::Cloud;
 use crate::error::{Error, Result};
-use crate::mcap_io::McapOptions;
-use crate::mcap_io::pairing::TopicPairer;
+use crate::mcap_io::pairing::{CloudPair, StampJoin, TopicPairer};
 use crate::mcap_io::records::EvalRecord;
 use crate::mcap_io::topics::EVAL_METRICS;
-use crate::metrics::{MetricsConfig, SequenceMetrics, evaluate_scan};
+use crate::mcap_io::{InputEvent, McapOptions, McapOutput, decode_message};
+use crate::metrics::{MetricsConfig, SequenceMetrics, evaluate_scan_seen_by};
 use crate::stages::StageInput;
 use crate::stages::shard::ScanRange;
 
@@ -27,6 +29,15 @@ pub struct EvalOptions {
     /// Evaluate only the scans whose ground truth has these indices on its topic (file order:
     /// the scan index for `map`'s output; `--scans A..B`).
     pub scans: Option<ScanRange>,
+    /// The sensor's scans, for the unseen-region metrics (paired by timestamp); `None` leaves
+    /// them out.
+    pub scan_topic: Option<String>,
+    /// Whether a file without `scan_topic` is an error (`--scan-topic` given) rather than a
+    /// file whose unseen metrics are left out (a shard, say).
+    pub require_scan_topic: bool,
+    /// Evaluate only the pairs at these stamps (the scans every prediction of a comparison
+    /// has); others are neither evaluated nor reported.
+    pub only_stamps: Option<BTreeSet<u64>>,
 }
 
 impl EvalOptions {
@@ -45,7 +56,62 @@ impl Default for EvalOptions {
             metrics: MetricsConfig::default(),
             max_scans: None,
             scans: None,
+            scan_topic: Some(crate::mcap_io::topics::SCAN_POINTS.to_string()),
+            require_scan_topic: false,
+            only_stamps: None,
         }
+    }
+}
+
+/// What one evaluation run did with the scan topic.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ScanTopicUse {
+    /// The unseen metrics were computed against this topic.
+    Used(String),
+    /// The file has no such topic, so the unseen metrics were left out.
+    Absent(String),
+    /// No scan topic was asked for.
+    NotAsked,
+}
+
+/// Where each evaluated scan goes: the sequence, and with `--write` the `/eval/metrics`
+/// message.
+struct Sink<'o, 'f> {
+    metrics: SequenceMetrics,
+    out: Option<(McapOutput, u16)>,
+    config: &'o MetricsConfig,
+    done: usize,
+    on_scan: &'f mut dyn FnMut(usize),
+}
+
+impl Sink<'_, '_> {
+    fn evaluate(&mut self, pair: &CloudPair, scan: Option<&Cloud>) -> Result<()> {
+        let stamp = pair.timestamp_nanos;
+        let frame = evaluate_scan_seen_by(
+            &pair.first.points,
+            &pair.second.points,
+            scan.map(|s| s.points.as_slice()),
+            self.config,
+        )
+        .map_err(|e| Error::invalid(format!("frame at {stamp} ns: {e}")))?;
+        if let Some((o, ch)) = self.out.as_mut() {
+            let mut json = frame.to_json();
+            json.insert("timestamp_ns".into(), serde_json::json!(stamp));
+            let bytes = serde_json::to_vec(&json).map_err(|e| Error::invalid(e.to_string()))?;
+            o.write_raw(
+                &mcap::records::MessageHeader {
+                    channel_id: *ch,
+                    sequence: pair.second_index as u32,
+                    log_time: stamp,
+                    publish_time: stamp,
+                },
+                &bytes,
+            )?;
+        }
+        self.metrics.add(stamp, frame);
+        self.done += 1;
+        (self.on_scan)(self.done);
+        Ok(())
     }
 }
 
@@ -58,79 +124,139 @@ pub fn run_eval(
     write: Option<&Path>,
     on_scan: &mut dyn FnMut(usize),
 ) -> Result<SequenceMetrics> {
+    run_eval_with_scans(input, options, write, on_scan).map(|(m, _)| m)
+}
+
+/// [`run_eval`], also saying whether the unseen metrics were computed.
+pub fn run_eval_with_scans(
+    input: &Path,
+    options: &EvalOptions,
+    write: Option<&Path>,
+    on_scan: &mut dyn FnMut(usize),
+) -> Result<(SequenceMetrics, ScanTopicUse)> {
     if options.prediction_topic == options.ground_truth_topic {
         return Err(Error::invalid(format!(
             "--prediction and --ground-truth are both {}: compare two different topics",
             options.prediction_topic
         )));
     }
-    let mut metrics = SequenceMetrics::new();
     let mut pairer = TopicPairer::new(&options.prediction_topic, &options.ground_truth_topic);
     let input = StageInput::open(input)?;
+    let scan_use = match &options.scan_topic {
+        None => ScanTopicUse::NotAsked,
+        Some(topic) if input.has_topic(topic) => ScanTopicUse::Used(topic.clone()),
+        Some(topic) if options.require_scan_topic => {
+            return Err(Error::invalid(format!(
+                "{}: --scan-topic {topic}: the file has no such topic",
+                input.path().display()
+            )));
+        }
+        Some(topic) => ScanTopicUse::Absent(topic.clone()),
+    };
+    let scan_topic = match &scan_use {
+        ScanTopicUse::Used(t) => Some(t.as_str()),
+        _ => None,
+    };
     let mut out = match write {
-        Some(path) => Some(input.output(path, &McapOptions::default(), &[EVAL_METRICS])?),
+        Some(path) => {
+            let mut o = input.output(path, &McapOptions::default(), &[EVAL_METRICS])?;
+            let ch = o.add_json_channel(
+                EVAL_METRICS,
+                "lidar-mcap.FrameMetrics",
+                METRICS_JSON_SCHEMA,
+            )?;
+            Some((o, ch))
+        }
         None => None,
     };
-    let channel = match out.as_mut() {
-        Some(o) => Some(o.add_json_channel(
-            EVAL_METRICS,
-            "lidar-mcap.FrameMetrics",
-            METRICS_JSON_SCHEMA,
-        )?),
-        None => None,
+    let mut sink = Sink {
+        metrics: SequenceMetrics::new(),
+        out: out.take(),
+        config: &options.metrics,
+        done: 0,
+        on_scan,
     };
+    // Pairs waiting for their scan (or scans for their pair), when the scan is its own topic.
+    let mut with_scans: StampJoin<CloudPair, Cloud> = StampJoin::default();
+    let own_topic = scan_topic.filter(|t| {
+        *t != options.prediction_topic && *t != options.ground_truth_topic
+    });
     let range = options.scans.unwrap_or(ScanRange::ALL);
-    let mut done = 0usize;
     // Pairs whose ground truth is in the range, evaluated or skipped.
     let mut paired_in_range = 0;
     input.stream(|event| {
-        if let Some(o) = out.as_mut() {
+        if let Some((o, _)) = sink.out.as_mut() {
             o.copy(&event)?;
+        }
+        if let (Some(topic), InputEvent::Message { channel, data, .. }) = (own_topic, &event)
+            && channel.topic == topic
+        {
+            let scan = decode_message(channel, data, &format!("{topic} message"))?;
+            if let Some((pair, scan)) = with_scans.second(scan.timestamp_nanos, scan.cloud) {
+                sink.evaluate(&pair, Some(&scan))?;
+            }
+            return Ok(());
         }
         let Some(pair) = pairer.offer(&event)? else {
             return Ok(());
         };
         let this = pair.second_index as usize;
-        if !range.contains(this) || options.reached_max_scans(&metrics) {
+        if !range.contains(this) || options.reached_max_scans(&sink.metrics) {
+            return Ok(());
+        }
+        let stamp = pair.timestamp_nanos;
+        if options
+            .only_stamps
+            .as_ref()
+            .is_some_and(|s| !s.contains(&stamp))
+        {
             return Ok(());
         }
         paired_in_range += 1;
-        let stamp = pair.timestamp_nanos;
         if pair.first.is_empty() || pair.second.is_empty() {
             let which = if pair.first.is_empty() {
                 &options.prediction_topic
             } else {
                 &options.ground_truth_topic
             };
-            metrics.skip(stamp, format!("{which} is empty"));
+            sink.metrics.skip(stamp, format!("{which} is empty"));
             return Ok(());
         }
-        let frame = evaluate_scan(&pair.first.points, &pair.second.points, &options.metrics)
-            .map_err(|e| Error::invalid(format!("frame at {stamp} ns: {e}")))?;
-        if let (Some(o), Some(ch)) = (out.as_mut(), channel) {
-            let mut json = frame.to_json();
-            json.insert("timestamp_ns".into(), serde_json::json!(stamp));
-            let bytes = serde_json::to_vec(&json).map_err(|e| Error::invalid(e.to_string()))?;
-            o.write_raw(
-                &mcap::records::MessageHeader {
-                    channel_id: ch,
-                    sequence: this as u32,
-                    log_time: stamp,
-                    publish_time: stamp,
-                },
-                &bytes,
-            )?;
+        match scan_topic {
+            None => sink.evaluate(&pair, None),
+            Some(t) if own_topic.is_none() => {
+                let scan = if t == options.prediction_topic {
+                    pair.first.clone()
+                } else {
+                    pair.second.clone()
+                };
+                sink.evaluate(&pair, Some(&scan))
+            }
+            Some(_) => match with_scans.first(stamp, pair) {
+                Some((pair, scan)) => sink.evaluate(&pair, Some(&scan)),
+                None => Ok(()),
+            },
         }
-        metrics.add(stamp, frame);
-        done += 1;
-        on_scan(done);
-        Ok(())
     })?;
+    let Sink {
+        mut metrics,
+        mut out,
+        ..
+    } = sink;
+    for stamp in with_scans.finish().first_only {
+        metrics.skip(
+            stamp,
+            format!(
+                "no {} message with this timestamp (the unseen metrics need it)",
+                scan_topic.unwrap_or_default()
+            ),
+        );
+    }
     // Ground truth is indexed 0.. on its topic, so the range holds this many of them.
     let ground_truth_in_range = range.len_of(pairer.seen_second() as usize);
     let unpaired = pairer.finish()?;
     // With `--scans`, a prediction without ground truth has no index to select it by.
-    let unpaired_first: &[u64] = if options.scans.is_some() {
+    let unpaired_first: &[u64] = if options.scans.is_some() || options.only_stamps.is_some() {
         &[]
     } else {
         &unpaired.first_only
@@ -146,14 +272,14 @@ pub fn run_eval(
     }
     // Ground truth without a prediction is a scan that was not completed (`complete --limit`),
     // not a failed one; past `--max-scans` it was never asked for.
-    if !options.reached_max_scans(&metrics) {
+    if !options.reached_max_scans(&metrics) && options.only_stamps.is_none() {
         metrics.count_without_prediction(if options.scans.is_some() {
             ground_truth_in_range - paired_in_range
         } else {
             unpaired.second_only.len()
         });
     }
-    if let Some(mut o) = out {
+    if let Some((mut o, _)) = out.take() {
         let summary = metrics.summary()?;
         o.write_record(&EvalRecord {
             prediction_topic: options.prediction_topic.clone(),
@@ -167,5 +293,5 @@ pub fn run_eval(
         })?;
         o.finish()?;
     }
-    Ok(metrics)
+    Ok((metrics, scan_use))
 }

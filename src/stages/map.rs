@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use crate::cloud::Cloud;
 use crate::error::{Error, Result};
-use crate::map::{FrozenMap, GroundTruthMap, MapConfig};
+use crate::map::{FrozenMap, GroundTruthMap, LeaveOneOutMap, MapConfig};
 use crate::mcap_io::McapOptions;
 use crate::mcap_io::pairing::ScanPairer;
 use crate::mcap_io::records::{Decimals, MapRecord, OrNone};
@@ -67,13 +67,23 @@ pub struct MapSummary {
     pub output_bytes: u64,
 }
 
+/// A built map: the frozen map, and with `leave_one_out` the voxels each scan's ground truth
+/// is cut from.
+pub struct BuiltMap {
+    pub map: FrozenMap,
+    pub leave_one_out: Option<LeaveOneOutMap>,
+    pub scans: usize,
+    /// Points offered and points that passed the label and range filters.
+    pub counts: (u64, u64),
+}
+
 /// Builds the map of `input` (pass 1) without writing anything, its scans paired by `pairer`.
 pub fn build_map(
     input: &StageInput,
     mut pairer: ScanPairer,
     options: &MapStageOptions,
     on_scan: &mut dyn FnMut(usize),
-) -> Result<(FrozenMap, usize, (u64, u64))> {
+) -> Result<BuiltMap> {
     let mut map = GroundTruthMap::new();
     let mut scans = 0;
     input.stream(|event| {
@@ -86,7 +96,16 @@ pub fn build_map(
     })?;
     pairer.finish()?;
     let counts = map.counts();
-    Ok((map.freeze(&options.config), scans, counts))
+    let leave_one_out = options
+        .config
+        .leave_one_out
+        .then(|| LeaveOneOutMap::new(&map));
+    Ok(BuiltMap {
+        map: map.freeze(&options.config),
+        leave_one_out,
+        scans,
+        counts,
+    })
 }
 
 pub fn run_map(
@@ -102,10 +121,14 @@ pub fn run_map(
     let total = input.messages_on(&options.topic);
     // One pairer's pose source (a ROS 2 log's tf2 tree, read once) for both passes.
     let pairer = input.scan_pairer(&options.topic, options.world_frame.as_deref())?;
-    let (map, scans, (points_in, points_kept)) =
-        build_map(&input, pairer.restarted(), options, &mut |scans| {
-            on_progress(MapProgress::Build { scans, total })
-        })?;
+    let BuiltMap {
+        map,
+        leave_one_out,
+        scans,
+        counts: (points_in, points_kept),
+    } = build_map(&input, pairer.restarted(), options, &mut |scans| {
+        on_progress(MapProgress::Build { scans, total })
+    })?;
     if map.is_empty() {
         return Err(Error::invalid(format!(
             "{}: the map is empty: no point passed the label and range filters",
@@ -137,9 +160,16 @@ pub fn run_map(
                 first_stamp = Some(scan.timestamp_nanos);
                 world_frame = scan.world_frame.clone();
             }
-            let (points, labels) = map
-                .crop(&scan.cloud.points, &scan.world_from_lidar, &options.config)
-                .ok_or_else(|| {
+            let crop = match &leave_one_out {
+                Some(loo) => loo.crop(
+                    &scan.cloud,
+                    done as u32,
+                    &scan.world_from_lidar,
+                    &options.config,
+                ),
+                None => map.crop(&scan.cloud.points, &scan.world_from_lidar, &options.config),
+            };
+            let (points, labels) = crop.ok_or_else(|| {
                     Error::invalid(format!(
                         "scan at {} ns has a singular pose",
                         scan.timestamp_nanos
@@ -216,6 +246,7 @@ pub fn run_map(
         points_kept,
         map_points: map.len(),
         ground_truth_points_mean: Decimals(ground_truth_points_mean),
+        leave_one_out: Some(c.leave_one_out),
     })?;
     let output_bytes = out.finish()?;
     Ok(MapSummary {

@@ -49,6 +49,13 @@ impl<'a> StageInput<'a> {
         messages_on(self.summary.as_ref(), topic) as usize
     }
 
+    /// Whether the summary has a channel on `topic`.
+    pub fn has_topic(&self, topic: &str) -> bool {
+        self.summary
+            .as_ref()
+            .is_some_and(|s| s.channels.values().any(|c| c.topic == topic))
+    }
+
     pub fn summary(&self) -> Option<&mcap::Summary> {
         self.summary.as_ref()
     }

@@ -184,6 +184,18 @@ pub fn train_refiner(
     opts: &RefinerTrainOptions,
     on_step: &mut dyn FnMut(&RefinerLoss),
 ) -> Result<RefinerSummary> {
+    train_refiner_from(config, examples, opts, None, on_step)
+}
+
+/// [`train_refiner`] starting from the weights of the refiner at `init` (fine-tuning: same
+/// configuration, fresh optimiser and schedule) instead of a seeded initialisation.
+pub fn train_refiner_from(
+    config: &RefinerConfig,
+    examples: &[RefinerExample],
+    opts: &RefinerTrainOptions,
+    init: Option<&std::path::Path>,
+    on_step: &mut dyn FnMut(&RefinerLoss),
+) -> Result<RefinerSummary> {
     config.validate()?;
     opts.run.validate()?;
     if examples.is_empty() {
@@ -202,12 +214,24 @@ pub fn train_refiner(
     let device = super::training_device();
     let optimizer: ModuleOptimizer = AdamConfig::new().init();
     let (mut network, mut optimizer, first_step, seconds_before) = match &opts.artifacts.resume {
-        None => (
-            RefinerNetwork::new(config, opts.run.seed, &device)?,
-            optimizer,
-            0,
-            0.0,
-        ),
+        None => {
+            let mut network = RefinerNetwork::new(config, opts.run.seed, &device)?;
+            if let Some(path) = init {
+                let sidecar = RefinerSidecar::read(path)?;
+                if !same_network(&sidecar.config, config) {
+                    return Err(Error::invalid(format!(
+                        "--init {}: refiner has a different network (preset {:?})",
+                        path.display(),
+                        sidecar.config.preset
+                    )));
+                }
+                let bytes =
+                    crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
+                checkpoint::load_weights(&mut network, &bytes, config.preset.name())
+                    .map_err(|e| Error::format(path, e.to_string()))?;
+            }
+            (network, optimizer, 0, 0.0)
+        }
         Some(path) => {
             let sidecar = RefinerSidecar::read(path)?;
             if &sidecar.config != config {
@@ -278,6 +302,15 @@ pub fn train_refiner(
         seconds_per_step: log.median_step_seconds(),
         seconds: log.seconds(),
     })
+}
+
+/// Whether two configurations have the same network (weights of one load into the other):
+/// everything but `coarse_points`, which only says how a scan is sampled for it.
+fn same_network(a: &RefinerConfig, b: &RefinerConfig) -> bool {
+    a == &RefinerConfig {
+        coarse_points: a.coarse_points,
+        ..b.clone()
+    }
 }
 
 #[cfg(test)]

@@ -8,6 +8,9 @@ use crate::cloud::Cloud;
 use crate::geometry::{Point, Pose, VoxelKey, norm, voxel_at_point};
 use crate::labels;
 
+mod leave_one_out;
+pub use leave_one_out::LeaveOneOutMap;
+
 /// Which point a voxel keeps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub enum VoxelMode {
@@ -36,6 +39,9 @@ pub struct MapConfig {
     /// Crop: keep map points in the `cell_size` × `cell_size` (x, y) cells of the sensor frame that
     /// the scan itself occupies. `None` disables the restriction.
     pub cell_size: Option<f32>,
+    /// Each scan's ground truth comes from the map of the *other* scans (see
+    /// [`LeaveOneOutMap`]), so a completion is not scored against its own input points.
+    pub leave_one_out: bool,
 }
 
 impl Default for MapConfig {
@@ -49,6 +55,7 @@ impl Default for MapConfig {
             min_z: -4.0,
             max_z: None,
             cell_size: Some(10.0),
+            leave_one_out: false,
         }
     }
 }
@@ -95,6 +102,8 @@ impl MapConfig {
 struct Voxel {
     first: Point,
     label: u32,
+    /// The scan the first point came from.
+    first_scan: u32,
     scans: u32,
     last_scan: u32,
     count: u32,
@@ -109,6 +118,9 @@ pub struct GroundTruthMap {
     voxels: HashMap<VoxelKey, Voxel>,
     /// Coordinate sums per voxel, kept only in centroid mode.
     sums: HashMap<VoxelKey, [f64; 3]>,
+    /// The first point (and its label) of the second scan that reached a voxel, kept only for
+    /// leave-one-out ground truth: the voxel's point in the map without its first scan.
+    runner_up: HashMap<VoxelKey, (Point, u32)>,
     scans: u32,
     points_in: u64,
     points_kept: u64,
@@ -136,29 +148,23 @@ impl GroundTruthMap {
         if cloud.labels.is_some() {
             self.labelled_scans += 1;
         }
-        for (i, p) in cloud.points.iter().enumerate() {
-            self.points_in += 1;
-            let raw_label = cloud.labels.as_ref().map(|l| l[i]);
-            if let Some(raw) = raw_label
-                && !labels::is_static_labelled(labels::semantic(raw))
-            {
-                continue;
-            }
-            if norm(*p) <= config.min_range {
-                continue;
-            }
+        self.points_in += cloud.points.len() as u64;
+        for (w, raw_label) in map_points(cloud, world_from_lidar, config) {
             self.points_kept += 1;
-            let w = world_from_lidar.transform_point(*p);
             let key = voxel_at_point(w, config.voxel_size);
             let v = self.voxels.entry(key).or_insert(Voxel {
                 first: w,
                 count: 0,
-                label: raw_label.unwrap_or(0),
+                label: raw_label,
+                first_scan: scan_index,
                 scans: 0,
                 last_scan: u32::MAX,
             });
             v.count += 1;
             if v.last_scan != scan_index {
+                if v.scans == 1 && config.leave_one_out {
+                    self.runner_up.insert(key, (w, raw_label));
+                }
                 v.last_scan = scan_index;
                 v.scans += 1;
             }
@@ -187,11 +193,7 @@ impl GroundTruthMap {
     /// Ends the build: one point per voxel, sorted by voxel key so the output does not depend on
     /// hash order, and indexed by world tiles.
     pub fn freeze(self, config: &MapConfig) -> FrozenMap {
-        let min_scans = if self.labelled_scans > 0 {
-            1
-        } else {
-            config.min_scans_per_voxel.max(1)
-        };
+        let min_scans = min_scans(self.labelled_scans, config);
         self.freeze_where(config, |_, scans| scans >= min_scans)
     }
 
@@ -220,11 +222,7 @@ impl GroundTruthMap {
                 }
                 _ => v.first,
             };
-            let tile = (
-                (p[0] / TILE_SIZE).floor() as i32,
-                (p[1] / TILE_SIZE).floor() as i32,
-            );
-            tiles.entry(tile).or_default().push(points.len() as u32);
+            tiles.entry(tile_of(p)).or_default().push(points.len() as u32);
             points.push(p);
             labels.push(v.label);
         }
@@ -233,6 +231,107 @@ impl GroundTruthMap {
             labels,
             tiles,
         }
+    }
+}
+
+/// The voxels a map keeps need this many scans: labels, where any scan has them, decide alone
+/// (moving objects are labelled); otherwise `--min-scans` filters dynamic objects.
+fn min_scans(labelled_scans: u32, config: &MapConfig) -> u32 {
+    if labelled_scans > 0 {
+        1
+    } else {
+        config.min_scans_per_voxel.max(1)
+    }
+}
+
+/// A scan's points that go into the map, in the world frame with their raw labels (0 without):
+/// static labels only where the scan has labels, and outside the ego vehicle's `min_range`.
+fn map_points<'a>(
+    cloud: &'a Cloud,
+    world_from_lidar: &'a Pose,
+    config: &'a MapConfig,
+) -> impl Iterator<Item = (Point, u32)> + 'a {
+    cloud
+        .points
+        .iter()
+        .enumerate()
+        .filter_map(move |(i, p)| {
+            let raw_label = cloud.labels.as_ref().map(|l| l[i]);
+            if let Some(raw) = raw_label
+                && !labels::is_static_labelled(labels::semantic(raw))
+            {
+                return None;
+            }
+            if norm(*p) <= config.min_range {
+                return None;
+            }
+            Some((world_from_lidar.transform_point(*p), raw_label.unwrap_or(0)))
+        })
+}
+
+/// The tile of a world point in a map's crop index.
+fn tile_of(p: Point) -> (i32, i32) {
+    (
+        (p[0] / TILE_SIZE).floor() as i32,
+        (p[1] / TILE_SIZE).floor() as i32,
+    )
+}
+
+/// What a scan's ground-truth crop keeps (LiDiff's recipe): map points within `radius` of the
+/// sensor, moved into the sensor frame, z-filtered, in the `cell_size` cells the scan occupies.
+struct CropRegion<'a> {
+    lidar_from_world: Pose,
+    center: Point,
+    config: &'a MapConfig,
+    occupied: Option<std::collections::HashSet<(i32, i32)>>,
+}
+
+impl<'a> CropRegion<'a> {
+    fn new(scan: &[Point], world_from_lidar: &Pose, config: &'a MapConfig) -> Option<Self> {
+        let lidar_from_world = world_from_lidar.inverse()?;
+        let c = world_from_lidar.translation();
+        let r = config.radius;
+        let occupied = config.cell_size.map(|cell| {
+            scan.iter()
+                .filter(|p| norm(**p) < r && p[2] > config.min_z)
+                .map(|p| ((p[0] / cell).floor() as i32, (p[1] / cell).floor() as i32))
+                .collect()
+        });
+        Some(Self {
+            lidar_from_world,
+            center: [c.x as f32, c.y as f32, c.z as f32],
+            config,
+            occupied,
+        })
+    }
+
+    /// The map tiles that can hold kept points, `margin` tiles wider on every side.
+    fn tiles(&self, margin: i32) -> impl Iterator<Item = (i32, i32)> {
+        let r = self.config.radius;
+        let [cx, cy, _] = self.center;
+        let (x0, y0) = tile_of([cx - r, cy - r, 0.0]);
+        let (x1, y1) = tile_of([cx + r, cy + r, 0.0]);
+        (x0 - margin..=x1 + margin).flat_map(move |tx| (y0 - margin..=y1 + margin).map(move |ty| (tx, ty)))
+    }
+
+    /// The world point `w` in the sensor frame, if the crop keeps it.
+    fn keep(&self, w: Point) -> Option<Point> {
+        let [cx, cy, cz] = self.center;
+        let (dx, dy, dz) = (w[0] - cx, w[1] - cy, w[2] - cz);
+        let r = self.config.radius;
+        if dx * dx + dy * dy + dz * dz >= r * r {
+            return None;
+        }
+        let p = self.lidar_from_world.transform_point(w);
+        if p[2] <= self.config.min_z || self.config.max_z.is_some_and(|m| p[2] >= m) {
+            return None;
+        }
+        if let (Some(occ), Some(cell)) = (&self.occupied, self.config.cell_size)
+            && !occ.contains(&((p[0] / cell).floor() as i32, (p[1] / cell).floor() as i32))
+        {
+            return None;
+        }
+        Some(p)
     }
 }
 
@@ -269,49 +368,12 @@ impl FrozenMap {
         world_from_lidar: &Pose,
         config: &MapConfig,
     ) -> Option<(Vec<Point>, Vec<u32>)> {
-        let lidar_from_world = world_from_lidar.inverse()?;
-        let center = world_from_lidar.translation();
-        let (cx, cy, cz) = (center.x as f32, center.y as f32, center.z as f32);
-        let r = config.radius;
-        let r2 = r * r;
-        let occupied: Option<std::collections::HashSet<(i32, i32)>> =
-            config.cell_size.map(|cell| {
-                scan.iter()
-                    .filter(|p| norm(**p) < r && p[2] > config.min_z)
-                    .map(|p| ((p[0] / cell).floor() as i32, (p[1] / cell).floor() as i32))
-                    .collect()
-            });
-        let (tx0, tx1) = (
-            ((cx - r) / TILE_SIZE).floor() as i32,
-            ((cx + r) / TILE_SIZE).floor() as i32,
-        );
-        let (ty0, ty1) = (
-            ((cy - r) / TILE_SIZE).floor() as i32,
-            ((cy + r) / TILE_SIZE).floor() as i32,
-        );
+        let region = CropRegion::new(scan, world_from_lidar, config)?;
         let mut points = Vec::new();
         let mut labels = Vec::new();
-        for tx in tx0..=tx1 {
-            for ty in ty0..=ty1 {
-                let Some(indices) = self.tiles.get(&(tx, ty)) else {
-                    continue;
-                };
-                for &i in indices {
-                    let w = self.points[i as usize];
-                    let (dx, dy, dz) = (w[0] - cx, w[1] - cy, w[2] - cz);
-                    if dx * dx + dy * dy + dz * dz >= r2 {
-                        continue;
-                    }
-                    let p = lidar_from_world.transform_point(w);
-                    if p[2] <= config.min_z || config.max_z.is_some_and(|m| p[2] >= m) {
-                        continue;
-                    }
-                    if let (Some(occ), Some(cell)) = (&occupied, config.cell_size)
-                        && !occ
-                            .contains(&((p[0] / cell).floor() as i32, (p[1] / cell).floor() as i32))
-                    {
-                        continue;
-                    }
+        for tile in region.tiles(0) {
+            for &i in self.tiles.get(&tile).into_iter().flatten() {
+                if let Some(p) = region.keep(self.points[i as usize]) {
                     points.push(p);
                     labels.push(self.labels[i as usize]);
                 }

@@ -1,0 +1,188 @@
+//! The completion pipeline of one scan: the diffusion model's coarse scene, what the refiner
+//! is given of it, and the refinement. The one place the stage, Python and the benchmarks run
+//! it, so that `--no-diffusion` and the default differ only in the refiner's input.
+//!
+//! LiDiff refines the diffusion output alone. On real scans that throws away the one thing
+//! known exactly, the sensor's points: the diffusion scatters ±0.2 m around surfaces the scan
+//! already measured, and the refiner cannot undo errors that large. The default here
+//! ([`RefinerInput::Anchored`]) gives the refiner the scan's own points where the sensor saw,
+//! and the diffusion's points only where it did not (farther than `fill_distance` from every
+//! scan point): the diffusion fills the unseen part of the scene, which is what completion is
+//! for, and the refiner densifies both.
+
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::preprocess::farthest_point_sample;
+use super::{CompletionModel, RefinerModel, SampleOptions};
+use crate::error::{Error, Result};
+use crate::geometry::Point;
+use crate::spatial::nearest_distances;
+
+/// `--fill-distance`'s default, metres: diffusion points at least this far from every scan
+/// point fill the refiner's input. Chosen on the simulated validation drive (seed 101).
+pub const DEFAULT_FILL_DISTANCE: f32 = 0.5;
+
+/// What the refiner starts from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RefinerInput {
+    /// The diffusion model's scene, as LiDiff refines it.
+    Diffusion,
+    /// The scan's own points only: no diffusion (the `--no-diffusion` baseline).
+    Scan,
+    /// The scan's own points, plus the diffusion's points at least `fill_distance` from every
+    /// scan point (the unseen part of the scene).
+    Anchored { fill_distance: f32 },
+}
+
+impl RefinerInput {
+    /// The name in the completion record: `diffusion`, `scan` or `scan+diffusion`.
+    pub fn name(self) -> &'static str {
+        match self {
+            RefinerInput::Diffusion => "diffusion",
+            RefinerInput::Scan => "scan",
+            RefinerInput::Anchored { .. } => "scan+diffusion",
+        }
+    }
+
+    /// Whether the diffusion model runs.
+    pub fn uses_diffusion(self) -> bool {
+        !matches!(self, RefinerInput::Scan)
+    }
+}
+
+/// One completed scan.
+#[derive(Debug, Clone)]
+pub struct Completion {
+    /// The diffusion model's scene (`None` without diffusion).
+    pub coarse: Option<Vec<Point>>,
+    /// The completed scene: refined, or the coarse scene without a refiner.
+    pub points: Vec<Point>,
+    /// Points the refiner was given (0 without a refiner).
+    pub refiner_input_points: usize,
+    /// Seconds the refiner took (its input's composition included).
+    pub refine_seconds: f64,
+}
+
+/// The scan's own points as a refiner input: the refiner's crop, farthest-point sampled to its
+/// `coarse_points` (a smaller crop is used whole). Errors on a scan with nothing in the crop.
+pub fn scan_as_coarse(refiner: &RefinerModel, scan: &[Point], seed: u64) -> Result<Vec<Point>> {
+    let config = refiner.config();
+    let cropped = config.crop_scan(scan);
+    if cropped.is_empty() {
+        return Err(Error::invalid(format!(
+            "scan has no points between {} and {} m above z = {}",
+            config.min_range, config.max_range, config.min_z
+        )));
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    Ok(farthest_point_sample(
+        &cropped,
+        config.coarse_points,
+        &mut rng,
+    ))
+}
+
+/// The refiner's anchored input: `scan_sample` (the scan's own points, farthest-point sampled)
+/// and the points of `coarse` at least `fill_distance` from every point of `cropped_scan`.
+pub fn anchored_input(
+    mut scan_sample: Vec<Point>,
+    coarse: &[Point],
+    cropped_scan: &[Point],
+    fill_distance: f32,
+) -> Result<Vec<Point>> {
+    scan_sample.extend(unseen_points(coarse, cropped_scan, fill_distance)?);
+    Ok(scan_sample)
+}
+
+/// The points of `coarse` at least `fill_distance` from every point of `scan`, in order.
+pub fn unseen_points(coarse: &[Point], scan: &[Point], fill_distance: f32) -> Result<Vec<Point>> {
+    if coarse.is_empty() || scan.is_empty() {
+        return Ok(coarse.to_vec());
+    }
+    let distances = nearest_distances(coarse, scan)?;
+    Ok(coarse
+        .iter()
+        .zip(distances)
+        .filter(|(_, d)| *d >= fill_distance as f64)
+        .map(|(p, _)| *p)
+        .collect())
+}
+
+/// Completes one raw sensor-frame scan. `model` is needed unless `input` is
+/// [`RefinerInput::Scan`]; without `refiner` the coarse scene is the result (and `input` must
+/// use the diffusion).
+pub fn complete_scan(
+    model: Option<&CompletionModel>,
+    refiner: Option<&RefinerModel>,
+    scan: &[Point],
+    sample: &SampleOptions,
+    input: RefinerInput,
+    keep_scan: bool,
+) -> Result<Completion> {
+    let coarse = if input.uses_diffusion() {
+        let model = model.ok_or_else(|| Error::invalid("no diffusion model to complete with"))?;
+        Some(model.complete(scan, sample)?)
+    } else {
+        None
+    };
+    let Some(refiner) = refiner else {
+        let points = coarse.clone().ok_or_else(|| {
+            Error::invalid("completing without diffusion needs a refiner")
+        })?;
+        return Ok(Completion {
+            coarse,
+            points,
+            refiner_input_points: 0,
+            refine_seconds: 0.0,
+        });
+    };
+    let start = Instant::now();
+    // The scan's sample takes its own seed, apart from the diffusion's three.
+    let scan_seed = sample.seed.wrapping_add(3);
+    let given = match (input, &coarse) {
+        (RefinerInput::Diffusion, Some(c)) => c.clone(),
+        (RefinerInput::Anchored { fill_distance }, Some(c)) => anchored_input(
+            scan_as_coarse(refiner, scan, scan_seed)?,
+            c,
+            &refiner.config().crop_scan(scan),
+            fill_distance,
+        )?,
+        _ => scan_as_coarse(refiner, scan, scan_seed)?,
+    };
+    let mut points = refiner
+        .refine(&given, scan)
+        .map_err(|e| Error::invalid(format!("refining: {e}")))?;
+    if keep_scan {
+        points.extend(refiner.config().crop_scan(scan));
+    }
+    Ok(Completion {
+        coarse,
+        points,
+        refiner_input_points: given.len(),
+        refine_seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unseen_points_keep_only_what_is_far_from_the_scan() {
+        let scan = vec![[10.0f32, 0.0, 0.0], [11.0, 0.0, 0.0]];
+        let coarse = vec![
+            [10.1f32, 0.0, 0.0],
+            [10.5, 0.6, 0.0],
+            [13.0, 0.0, 0.0],
+            [10.0, 0.0, 0.5],
+        ];
+        let far = unseen_points(&coarse, &scan, 0.5).unwrap();
+        // 0.5 exactly counts as unseen (the `<` of the metrics: within means closer than).
+        assert_eq!(far, vec![[10.5, 0.6, 0.0], [13.0, 0.0, 0.0], [10.0, 0.0, 0.5]]);
+        assert_eq!(RefinerInput::Anchored { fill_distance: 0.5 }.name(), "scan+diffusion");
+        assert!(!RefinerInput::Scan.uses_diffusion());
+    }
+}

@@ -1,6 +1,6 @@
 //! Embeds the default completion model: the distilled student when `models/lite-student.*`
 //! exists, else the teacher `models/lite-teacher.*`, else none (then `complete` needs --model);
-//! and the default refiner `models/lite-refiner.*` when it exists.
+//! and the default refiner: `models/lite-refiner-anchored.*`, else `models/lite-refiner.*`.
 
 use std::path::Path;
 
@@ -27,15 +27,21 @@ fn main() {
         None => format!("pub const {constant}: Option<(&str, &[u8], &str)> = None;\n"),
     };
     code.push_str(&embed("DEFAULT_MODEL", found));
-    let refiner = "lite-refiner";
-    for ext in ["safetensors", "json"] {
-        println!("cargo:rerun-if-changed=models/{refiner}.{ext}");
+    // The refiner trained on the default input (the scan's points plus the diffusion's where
+    // the scan has none) when it exists, else the one trained on the diffusion output alone.
+    let refiners = ["lite-refiner-anchored", "lite-refiner"];
+    for name in refiners {
+        for ext in ["safetensors", "json"] {
+            println!("cargo:rerun-if-changed=models/{name}.{ext}");
+        }
     }
-    let has_refiner = ["safetensors", "json"].iter().all(|ext| {
-        Path::new(&root)
-            .join(format!("models/{refiner}.{ext}"))
-            .is_file()
+    let refiner = refiners.into_iter().find(|name| {
+        ["safetensors", "json"].iter().all(|ext| {
+            Path::new(&root)
+                .join(format!("models/{name}.{ext}"))
+                .is_file()
+        })
     });
-    code.push_str(&embed("DEFAULT_REFINER", has_refiner.then_some(refiner)));
+    code.push_str(&embed("DEFAULT_REFINER", refiner));
     std::fs::write(Path::new(&out).join("default_model.rs"), code).expect("write default_model.rs");
 }

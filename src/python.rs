@@ -359,7 +359,7 @@ fn evaluate(
 /// `refine` (the default) the coarse completion is refined by `refiner` (a refiner checkpoint;
 /// None: the embedded one) into 6 points per coarse point; `refine=False` returns the coarse one.
 #[pyfunction]
-#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true))]
+#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true, scan_points = true))]
 #[allow(clippy::too_many_arguments)]
 fn complete(
     py: Python<'_>,
@@ -371,6 +371,7 @@ fn complete(
     refine: bool,
     refiner: Option<PathBuf>,
     diffusion: bool,
+    scan_points: bool,
 ) -> PyResult<Py<PyArray2<f32>>> {
     use crate::model::{DEFAULT_FILL_DISTANCE, RefinerInput, complete_scan};
     use crate::stages::complete::{NamedModel, NamedRefiner};
@@ -431,7 +432,7 @@ fn complete(
                 &scan,
                 &sample,
                 input,
-                false,
+                scan_points,
             )?;
             Ok(completion.points)
         })

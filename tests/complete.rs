@@ -147,8 +147,11 @@ fn a_refiner_trained_on_complete_outputs_refines_into_points_and_keeps_the_coars
 
     let refined = dir.path().join("refined.mcap");
     let again = dir.path().join("again.mcap");
+    // LiDiff's input (the coarse completion alone) and output (the refined points alone), so
+    // that each coarse point has its 6 children.
     for out in [&refined, &again] {
         let mut args = vec!["complete", s(&map), s(out), "--refiner", s(&refiner)];
+        args.extend(["--refiner-input", "diffusion", "--no-scan-points"]);
         args.extend(common);
         run_ok(&args);
     }
@@ -215,7 +218,7 @@ fn a_refiner_trained_on_complete_outputs_refines_into_points_and_keeps_the_coars
 
 /// The shipped default is the distilled student (models/lite-student.*), sampled with the
 /// student's defaults when the user names neither steps nor guidance, then refined by the
-/// shipped refiner (models/lite-refiner.*).
+/// shipped refiner (models/lite-refiner-anchored.*).
 #[test]
 fn the_embedded_default_is_the_distilled_student_at_8_steps_w_2() {
     let (dir, _, map) = ingested_and_mapped();
@@ -230,7 +233,7 @@ fn the_embedded_default_is_the_distilled_student_at_8_steps_w_2() {
     assert_eq!(meta["timesteps"], "999,874,749,624,500,375,250,125");
     assert_eq!(meta["cfg_weight"], "2");
     assert_eq!(meta["scans"], "1");
-    assert_eq!(meta["refiner"], "lite-refiner (embedded)");
+    assert_eq!(meta["refiner"], "lite-refiner-anchored (embedded)");
     assert_eq!(meta["refiner_preset"], "lite");
     let msgs = messages(&out);
     let count = |topic: &str| msgs.iter().filter(|m| m.0 == topic).count();
@@ -391,7 +394,14 @@ fn no_diffusion_refines_the_scan_writes_no_coarse_channel_and_refuses_the_diffus
     let meta = &json["metadata"]["lidar-mcap.completion"];
     assert_eq!(meta["coarse_source"], "scan");
     assert_eq!(meta["refiner_input"], "scan");
-    for key in ["model", "model_sha256", "role", "steps", "timesteps", "cfg_weight"] {
+    for key in [
+        "model",
+        "model_sha256",
+        "role",
+        "steps",
+        "timesteps",
+        "cfg_weight",
+    ] {
         assert!(meta.get(key).is_none(), "{key} is left out: {meta}");
     }
     assert!(meta["refiner_sha256"].is_string());

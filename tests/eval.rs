@@ -118,7 +118,11 @@ fn several_predictions_each_give_the_numbers_of_a_single_run_and_the_unseen_metr
     let (dir, _, map) = crate::util::ingested_and_mapped();
     let completed = dir.path().join("c.mcap");
     run_ok(&["complete", s(&map), s(&completed), "--steps", "1"]);
-    let topics = ["/completion/points", "/velodyne/points", "/completion/coarse"];
+    let topics = [
+        "/completion/points",
+        "/velodyne/points",
+        "/completion/coarse",
+    ];
     let mut args = vec!["eval", s(&completed), "--json"];
     for t in topics {
         args.extend(["--prediction", t]);
@@ -136,10 +140,19 @@ fn several_predictions_each_give_the_numbers_of_a_single_run_and_the_unseen_metr
         assert_eq!(both["summaries"][t], single["summary"], "{t}");
         assert_eq!(both["frames_by_prediction"][t], single["frames"], "{t}");
     }
-    assert_eq!(both["summary"], both["summaries"][topics[0]], "summary is the first's");
+    assert_eq!(
+        both["summary"], both["summaries"][topics[0]],
+        "summary is the first's"
+    );
     let raw = &both["summaries"]["/velodyne/points"];
-    assert_eq!(raw["unseen_recall_0.2"], 0.0, "the scan never reaches what it did not see");
-    assert!(raw["unseen_precision_0.2"].is_null(), "the scan has no point off itself");
+    assert_eq!(
+        raw["unseen_recall_0.2"], 0.0,
+        "the scan never reaches what it did not see"
+    );
+    assert!(
+        raw["unseen_precision_0.2"].is_null(),
+        "the scan has no point off itself"
+    );
     let share = raw["unseen_share"].as_f64().unwrap();
     assert!(share > 0.0 && share < 1.0, "{share}");
     let completion = &both["summaries"]["/completion/points"];

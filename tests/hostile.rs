@@ -745,6 +745,95 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
             &["completed.mcap", "already has a /completion/points"],
         ),
         case(
+            "complete: --no-diffusion with --steps",
+            a!["complete", &map, &o_, "--no-diffusion", "--steps", "2"],
+            2,
+            &["--no-diffusion", "--steps"],
+        ),
+        case(
+            "complete: --no-diffusion with --model",
+            a![
+                "complete",
+                &map,
+                &o_,
+                "--no-diffusion",
+                "--model",
+                "/dev/zero"
+            ],
+            2,
+            &["--no-diffusion", "--model"],
+        ),
+        case(
+            "complete: --fill-distance 0",
+            a!["complete", &map, &o_, "--fill-distance", "0"],
+            2,
+            &["--fill-distance", "above 0"],
+        ),
+        case(
+            "complete: --fill-distance NaN",
+            a!["complete", &map, &o_, "--fill-distance", "NaN"],
+            2,
+            &["--fill-distance", "not finite"],
+        ),
+        case(
+            "eval: --unseen-distance 0",
+            a![
+                "eval",
+                &map,
+                "--prediction",
+                "/velodyne/points",
+                "--unseen-distance",
+                "0"
+            ],
+            2,
+            &["--unseen-distance", "above 0"],
+        ),
+        case(
+            "eval: --unseen-distance 1e9",
+            a![
+                "eval",
+                &map,
+                "--prediction",
+                "/velodyne/points",
+                "--unseen-distance",
+                "1e9"
+            ],
+            2,
+            &["--unseen-distance", "at most 50"],
+        ),
+        case(
+            "eval: --scan-topic the file does not have",
+            a![
+                "eval",
+                &map,
+                "--prediction",
+                "/velodyne/points",
+                "--scan-topic",
+                "/lidar_top",
+                "--write",
+                &o_
+            ],
+            1,
+            &["--scan-topic /lidar_top", "no such topic"],
+        ),
+        case(
+            "eval: the same --prediction twice",
+            a![
+                "eval",
+                &map,
+                "--prediction",
+                "/velodyne/points,/velodyne/points"
+            ],
+            1,
+            &["--prediction /velodyne/points", "twice"],
+        ),
+        case(
+            "map: --leave-one-out on a file without scans",
+            a!["map", &sim, &o_, "--leave-one-out", "--topic", "/nothing"],
+            1,
+            &["/nothing"],
+        ),
+        case(
             "complete: --cfg inf",
             a!["complete", &map, &o_, "--cfg", "inf"],
             2,

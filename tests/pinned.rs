@@ -3,7 +3,10 @@
 //! into `model::training` and every output went through `atomic::AtomicFile`; a change here
 //! is a change of behaviour and must be deliberate.
 //!
-//! Deliberate changes so far: the completion's hash, twice. First when inference moved to its
+//! Deliberate changes so far: issue 26 changed the map's and the completion's metadata
+//! records (`lidar-mcap.map` gained `leave_one_out`, `lidar-mcap.completion` `coarse_source`;
+//! the code that makes the clouds of these runs did not change). Before that, the
+//! completion's hash, twice. First when inference moved to its
 //! own path (issue 15: plain rows and a register-tiled sparse convolution, the same network
 //! with its sums in another order; `inference_path_equals_burn_path_on_lite_and_lidiff_presets`
 //! holds the two to 1e-5 relative). Then when the convolution became register-blocked small
@@ -118,11 +121,11 @@ fn simulate_ingest_map_and_unrefined_complete_give_the_recorded_bytes() {
         ),
         (
             "sk-map.mcap",
-            "ac2346ca4e1947291b46e348766fa7bb1abf94d40cda365505109b9af1b31f7b",
+            "94de866f735254623bb18f08ad4c93e88abd4f6e139342ba62980bfceb0fd1a9",
         ),
         (
             "k360-map.mcap",
-            "07be4c14a2de36459b8bf82791329dcb26188c3fa9bfb9ff1c85cad7e00a6429",
+            "26fb01bd6b22eb9da91090789ec0a91c1cf15a2e630ffed32dacc75b83b29647",
         ),
     ] {
         assert_eq!(sha256(&d(file)), hash, "{file}");
@@ -130,7 +133,7 @@ fn simulate_ingest_map_and_unrefined_complete_give_the_recorded_bytes() {
     let completion = sha256(&d("sk-c1.mcap"));
     if fma() {
         assert_eq!(
-            completion, "0688b87992f31eea484be197b7e89dc12c1cbe86d0fe8cac8726043aa64453ff",
+            completion, "1c14a2062770b3cd06354a6b1b2b6680e2bb99970647f928d26e107a6c28936b",
             "sk-c1.mcap"
         );
     } else {

@@ -42,10 +42,12 @@ def ingest_kitti360(root: _Path, sequence: str, out: _Path, frames: Optional[str
 
 def complete(points: _Cloud, steps: Optional[int] = None, seed: int = 0, model: Optional[_Path] = None,
              cfg: Optional[float] = None, refine: bool = True,
-             refiner: Optional[_Path] = None, diffusion: bool = True) -> npt.NDArray[np.float32]:
+             refiner: Optional[_Path] = None, diffusion: bool = True,
+             scan_points: bool = True) -> npt.NDArray[np.float32]:
     """Completes one sensor-frame scan ((N, 3) or (N, 4)) into a dense (M, 3) scene. Defaults:
     teacher 50 steps, w = 4; student 8 steps, w = 2. model=None uses the embedded model. With
     refine=True (default) the scan's points plus the diffusion's points where the scan has none
     are refined 6x by `refiner` (None: the embedded refiner); refine=False returns the coarse
     diffusion output. diffusion=False is `complete --no-diffusion`: the refiner on the scan's
-    own points (refine=False, model, steps and cfg do not apply)."""
+    own points (refine=False, model, steps and cfg do not apply). The refined scene also holds
+    the scan's own (cropped) points, as `complete` writes it; scan_points=False leaves them out."""

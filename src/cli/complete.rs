@@ -35,7 +35,8 @@ pub enum SolverArg {
 ///
 /// The refiner's input is, by default, the scan's own points (farthest-point sampled to the
 /// refiner's coarse_points) plus the diffusion's points at least --fill-distance from every scan
-/// point: the sensor's points where it saw, the diffusion where it did not.
+/// point: the sensor's points where it saw, the diffusion where it did not. The refined scene
+/// then also holds the scan's own points, as measured (--no-scan-points leaves them out).
 /// --refiner-input diffusion refines the diffusion output alone (LiDiff). --no-diffusion runs
 /// the refiner on the scan's points only: the baseline the diffusion has to beat.
 ///
@@ -69,9 +70,10 @@ pub struct CompleteArgs {
     /// metres (0 < d ≤ 50).
     #[arg(long, default_value_t = DEFAULT_FILL_DISTANCE, value_parser = super::numbers::fill_distance)]
     pub fill_distance: f32,
-    /// Add the scan's own points (cropped) to the refined scene.
-    #[arg(long, hide = true)]
-    pub keep_scan: bool,
+    /// Leave the scan's own points out of /completion/points: only the refined points. By
+    /// default the refined scene also holds the scan's points (cropped), exactly as measured.
+    #[arg(long, conflicts_with = "no_refine")]
+    pub no_scan_points: bool,
     /// A refiner checkpoint (from `train-refiner`). Default: the embedded refiner.
     #[arg(long, conflicts_with = "no_refine")]
     pub refiner: Option<PathBuf>,
@@ -206,7 +208,7 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
                 fill_distance: a.fill_distance,
             },
         },
-        keep_scan: a.keep_scan,
+        keep_scan: !a.no_scan_points,
         ..Default::default()
     };
     let pb = super::progress::bar(0, "complete", "scans");
@@ -234,7 +236,10 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         "completed {} scans with {}{}: {:.2} s/scan median, {:.1} s total; wrote {} ({:.2} MB)",
         summary.scans,
         match &model {
-            Some(m) => format!("{} ({} steps, cfg {})", m.name, summary.steps, summary.cfg_weight),
+            Some(m) => format!(
+                "{} ({} steps, cfg {})",
+                m.name, summary.steps, summary.cfg_weight
+            ),
             None => "no diffusion (the scan's own points)".into(),
         },
         refiner

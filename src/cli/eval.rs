@@ -109,7 +109,10 @@ fn seconds_per_scan(path: &Path) -> Option<(String, f64)> {
     let record = CompletionRecord::from_metadata(&m.metadata).ok()?;
     let label = match (record.role, record.steps) {
         (Some(role), Some(steps)) => format!("{role} {steps} steps"),
-        _ => format!("refiner on the scan ({})", record.refiner.unwrap_or_default()),
+        _ => format!(
+            "refiner on the scan ({})",
+            record.refiner.unwrap_or_default()
+        ),
     };
     Some((label, record.seconds_per_scan_median?.0))
 }
@@ -133,10 +136,9 @@ fn score_input(a: &EvalArgs, input: &Path, options: &EvalOptions) -> anyhow::Res
         };
         let pb = super::progress::bar(0, "eval", "scans");
         let write = if single { a.write.as_deref() } else { None };
-        let (metrics, scan_use) = run_eval_with_scans(input, &options, write, &mut |n| {
-            pb.set_position(n as u64)
-        })
-        .with_context(|| format!("evaluating {} on {}", topic, input.display()))?;
+        let (metrics, scan_use) =
+            run_eval_with_scans(input, &options, write, &mut |n| pb.set_position(n as u64))
+                .with_context(|| format!("evaluating {} on {}", topic, input.display()))?;
         pb.finish_and_clear();
         if let ScanTopicUse::Absent(t) = &scan_use
             && scored.is_empty()
@@ -178,7 +180,9 @@ fn score_input(a: &EvalArgs, input: &Path, options: &EvalOptions) -> anyhow::Res
 /// A metric value with 4 decimals (integers as they are, `null` as "–").
 fn cell(v: &serde_json::Value) -> String {
     match v {
-        serde_json::Value::Number(n) if n.is_f64() => format!("{:.4}", n.as_f64().unwrap_or(f64::NAN)),
+        serde_json::Value::Number(n) if n.is_f64() => {
+            format!("{:.4}", n.as_f64().unwrap_or(f64::NAN))
+        }
         serde_json::Value::Null => "–".into(),
         other => other.to_string(),
     }

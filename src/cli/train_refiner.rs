@@ -109,13 +109,19 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
         options.run.steps,
         25,
     );
-    let summary = train_refiner_from(&config, &examples, &options, a.init.as_deref(), &mut |row| {
-        let detail = format!(
-            "(→gt {:.4}, gt→ {:.4}) lr {:.1e} {:.2} s/step",
-            row.to_ground_truth, row.from_ground_truth, row.learning_rate, row.seconds
-        );
-        bar.update(row.step, "CD", row.chamfer, &detail);
-    })?;
+    let summary = train_refiner_from(
+        &config,
+        &examples,
+        &options,
+        a.init.as_deref(),
+        &mut |row| {
+            let detail = format!(
+                "(→gt {:.4}, gt→ {:.4}) lr {:.1e} {:.2} s/step",
+                row.to_ground_truth, row.from_ground_truth, row.learning_rate, row.seconds
+            );
+            bar.update(row.step, "CD", row.chamfer, &detail);
+        },
+    )?;
     bar.finish();
     eprintln!(
         "trained refiner steps {}..{}: CD {:.4} → {:.4} m, {:.2} s/step, {:.0} s in total; wrote {}",

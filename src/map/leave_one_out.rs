@@ -51,7 +51,10 @@ impl LeaveOneOutMap {
         entries.sort_unstable_by_key(|e| e.key);
         let mut tiles: HashMap<(i32, i32), Vec<u32>> = HashMap::new();
         for (i, e) in entries.iter().enumerate() {
-            tiles.entry(tile_of(e.voxel.first)).or_default().push(i as u32);
+            tiles
+                .entry(tile_of(e.voxel.first))
+                .or_default()
+                .push(i as u32);
         }
         Self {
             entries,
@@ -78,8 +81,8 @@ impl LeaveOneOutMap {
                 .entry(voxel_at_point(w, config.voxel_size))
                 .or_insert((0, [0.0; 3]));
             e.0 += 1;
-            for a in 0..3 {
-                e.1[a] += w[a] as f64;
+            for (sum, v) in e.1.iter_mut().zip(w) {
+                *sum += v as f64;
             }
         }
         let others_labelled = self.labelled_scans - u32::from(scan.labels.is_some());
@@ -113,7 +116,12 @@ impl Entry {
     /// The voxel's point and label in the map without scan `index`, whose own points in it are
     /// `mine` (count, sums). The sums of f32 coordinates in f64 are exact for any real map (a
     /// voxel's coordinates share their magnitude), so subtracting gives the other scans' sum.
-    fn without(&self, index: u32, mine: Option<&(u32, [f64; 3])>, mode: VoxelMode) -> Option<(Point, u32)> {
+    fn without(
+        &self,
+        index: u32,
+        mine: Option<&(u32, [f64; 3])>,
+        mode: VoxelMode,
+    ) -> Option<(Point, u32)> {
         let (first, label) = if self.voxel.first_scan == index {
             self.runner_up?
         } else {
@@ -167,7 +175,11 @@ mod tests {
             for i in 0..200 {
                 let t = i as f32 * 0.043;
                 // A wall at world x = 12 and the ground, both shared.
-                points.push([12.0 - shift as f32, t - 4.0, 0.013 * (i % 7) as f32 + 0.01 * k as f32]);
+                points.push([
+                    12.0 - shift as f32,
+                    t - 4.0,
+                    0.013 * (i % 7) as f32 + 0.01 * k as f32,
+                ]);
                 points.push([5.0 + t - shift as f32, 1.5 + 0.02 * k as f32, -1.7]);
             }
             // Seen by this scan only.
@@ -203,10 +215,16 @@ mod tests {
             let (got, _) = loo.crop(scan, k as u32, pose, &config).unwrap();
             assert!(!expected.is_empty());
             assert_eq!(sorted(got.clone()), sorted(expected), "scan {k}, {mode:?}");
-            let plain = all_map(&scans, &config).crop(&scan.points, pose, &config).unwrap().0;
+            let plain = all_map(&scans, &config)
+                .crop(&scan.points, pose, &config)
+                .unwrap()
+                .0;
             saw_a_difference |= sorted(plain) != sorted(got);
         }
-        assert!(saw_a_difference, "the fixture must make leave-one-out differ from the plain map");
+        assert!(
+            saw_a_difference,
+            "the fixture must make leave-one-out differ from the plain map"
+        );
     }
 
     fn all_map(scans: &[(Cloud, Pose)], config: &MapConfig) -> FrozenMap {

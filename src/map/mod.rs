@@ -222,7 +222,10 @@ impl GroundTruthMap {
                 }
                 _ => v.first,
             };
-            tiles.entry(tile_of(p)).or_default().push(points.len() as u32);
+            tiles
+                .entry(tile_of(p))
+                .or_default()
+                .push(points.len() as u32);
             points.push(p);
             labels.push(v.label);
         }
@@ -251,22 +254,18 @@ fn map_points<'a>(
     world_from_lidar: &'a Pose,
     config: &'a MapConfig,
 ) -> impl Iterator<Item = (Point, u32)> + 'a {
-    cloud
-        .points
-        .iter()
-        .enumerate()
-        .filter_map(move |(i, p)| {
-            let raw_label = cloud.labels.as_ref().map(|l| l[i]);
-            if let Some(raw) = raw_label
-                && !labels::is_static_labelled(labels::semantic(raw))
-            {
-                return None;
-            }
-            if norm(*p) <= config.min_range {
-                return None;
-            }
-            Some((world_from_lidar.transform_point(*p), raw_label.unwrap_or(0)))
-        })
+    cloud.points.iter().enumerate().filter_map(move |(i, p)| {
+        let raw_label = cloud.labels.as_ref().map(|l| l[i]);
+        if let Some(raw) = raw_label
+            && !labels::is_static_labelled(labels::semantic(raw))
+        {
+            return None;
+        }
+        if norm(*p) <= config.min_range {
+            return None;
+        }
+        Some((world_from_lidar.transform_point(*p), raw_label.unwrap_or(0)))
+    })
 }
 
 /// The tile of a world point in a map's crop index.
@@ -311,7 +310,8 @@ impl<'a> CropRegion<'a> {
         let [cx, cy, _] = self.center;
         let (x0, y0) = tile_of([cx - r, cy - r, 0.0]);
         let (x1, y1) = tile_of([cx + r, cy + r, 0.0]);
-        (x0 - margin..=x1 + margin).flat_map(move |tx| (y0 - margin..=y1 + margin).map(move |ty| (tx, ty)))
+        (x0 - margin..=x1 + margin)
+            .flat_map(move |tx| (y0 - margin..=y1 + margin).map(move |ty| (tx, ty)))
     }
 
     /// The world point `w` in the sensor frame, if the crop keeps it.

@@ -271,6 +271,8 @@ metadata_record! {
         pub fill_distance: Option<f32>,
         /// Points of the scan the refiner was given (its `coarse_points`).
         pub refiner_scan_points: Option<usize>,
+        /// Whether `/completion/points` also holds the scan's own (cropped) points.
+        pub includes_scan: Option<bool>,
         pub seconds_per_scan_median: Option<Decimals<3>>,
         pub refine_seconds_per_scan_median: Option<Decimals<3>>,
         pub seconds_total: Option<Decimals<3>>,
@@ -370,6 +372,7 @@ mod tests {
             refiner_input: None,
             fill_distance: None,
             refiner_scan_points: None,
+            includes_scan: None,
             seconds_per_scan_median: Some(Decimals(1.25)),
             refine_seconds_per_scan_median: None,
             seconds_total: None,

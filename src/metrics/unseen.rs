@@ -140,14 +140,20 @@ mod tests {
         let pred_to_gt: Vec<f64> = pred.iter().map(|p| brute_nearest(*p, &gt)).collect();
         let gt_to_pred: Vec<f64> = gt.iter().map(|p| brute_nearest(*p, &pred)).collect();
         let distance = 0.5;
-        let got = UnseenMetrics::new(&pred, &gt, &scan, &pred_to_gt, &gt_to_pred, distance).unwrap();
+        let got =
+            UnseenMetrics::new(&pred, &gt, &scan, &pred_to_gt, &gt_to_pred, distance).unwrap();
         let unseen: Vec<usize> = (0..gt.len())
             .filter(|&j| brute_nearest(gt[j], &scan) >= distance)
             .collect();
         let off: Vec<usize> = (0..pred.len())
             .filter(|&i| brute_nearest(pred[i], &scan) >= distance)
             .collect();
-        assert!(unseen.len() > 100 && off.len() > 10, "{} {}", unseen.len(), off.len());
+        assert!(
+            unseen.len() > 100 && off.len() > 10,
+            "{} {}",
+            unseen.len(),
+            off.len()
+        );
         let share = |idx: &[usize], d: &[f64], t: f64| {
             idx.iter().filter(|&&j| d[j] < t).count() as f64 / idx.len() as f64
         };

@@ -8,7 +8,7 @@
 //! ([`RefinerInput::Anchored`]) gives the refiner the scan's own points where the sensor saw,
 //! and the diffusion's points only where it did not (farther than `fill_distance` from every
 //! scan point): the diffusion fills the unseen part of the scene, which is what completion is
-//! for, and the refiner densifies both.
+//! for, and the refiner densifies both. The refined scene then keeps the scan's own points too.
 
 use std::time::Instant;
 
@@ -23,7 +23,7 @@ use crate::spatial::nearest_distances;
 
 /// `--fill-distance`'s default, metres: diffusion points at least this far from every scan
 /// point fill the refiner's input. Chosen on the simulated validation drive (seed 101).
-pub const DEFAULT_FILL_DISTANCE: f32 = 0.5;
+pub const DEFAULT_FILL_DISTANCE: f32 = 0.1;
 
 /// What the refiner starts from.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -113,7 +113,9 @@ pub fn unseen_points(coarse: &[Point], scan: &[Point], fill_distance: f32) -> Re
 
 /// Completes one raw sensor-frame scan. `model` is needed unless `input` is
 /// [`RefinerInput::Scan`]; without `refiner` the coarse scene is the result (and `input` must
-/// use the diffusion).
+/// use the diffusion). With `keep_scan` the refined scene also holds the scan's own points
+/// (the refiner's crop), as measured: the refiner moves every point it is given, and a
+/// measured point is better where it stands.
 pub fn complete_scan(
     model: Option<&CompletionModel>,
     refiner: Option<&RefinerModel>,
@@ -129,9 +131,9 @@ pub fn complete_scan(
         None
     };
     let Some(refiner) = refiner else {
-        let points = coarse.clone().ok_or_else(|| {
-            Error::invalid("completing without diffusion needs a refiner")
-        })?;
+        let points = coarse
+            .clone()
+            .ok_or_else(|| Error::invalid("completing without diffusion needs a refiner"))?;
         return Ok(Completion {
             coarse,
             points,
@@ -181,8 +183,14 @@ mod tests {
         ];
         let far = unseen_points(&coarse, &scan, 0.5).unwrap();
         // 0.5 exactly counts as unseen (the `<` of the metrics: within means closer than).
-        assert_eq!(far, vec![[10.5, 0.6, 0.0], [13.0, 0.0, 0.0], [10.0, 0.0, 0.5]]);
-        assert_eq!(RefinerInput::Anchored { fill_distance: 0.5 }.name(), "scan+diffusion");
+        assert_eq!(
+            far,
+            vec![[10.5, 0.6, 0.0], [13.0, 0.0, 0.0], [10.0, 0.0, 0.5]]
+        );
+        assert_eq!(
+            RefinerInput::Anchored { fill_distance: 0.5 }.name(),
+            "scan+diffusion"
+        );
         assert!(!RefinerInput::Scan.uses_diffusion());
     }
 }

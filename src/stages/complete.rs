@@ -155,7 +155,7 @@ pub struct CompleteOptions {
     pub world_frame: Option<String>,
     /// What the refiner is given (no effect without a refiner).
     pub refiner_input: RefinerInput,
-    /// Add the scan's own (cropped) points to the refined scene.
+    /// The refined scene also holds the scan's own (cropped) points, as measured.
     pub keep_scan: bool,
     pub mcap: McapOptions,
 }
@@ -192,7 +192,7 @@ impl Default for CompleteOptions {
             refiner_input: RefinerInput::Anchored {
                 fill_distance: DEFAULT_FILL_DISTANCE,
             },
-            keep_scan: false,
+            keep_scan: true,
             mcap: McapOptions::default(),
         }
     }
@@ -507,6 +507,7 @@ pub fn run_complete(
             Some(RefinerInput::Anchored { fill_distance }) => Some(fill_distance),
             _ => None,
         },
+        includes_scan: refiner.map(|_| options.keep_scan),
         refiner_scan_points: match refiner_input {
             Some(RefinerInput::Diffusion) | None => None,
             Some(_) => refiner_config.map(|c| c.coarse_points),

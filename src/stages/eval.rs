@@ -160,11 +160,8 @@ pub fn run_eval_with_scans(
     let mut out = match write {
         Some(path) => {
             let mut o = input.output(path, &McapOptions::default(), &[EVAL_METRICS])?;
-            let ch = o.add_json_channel(
-                EVAL_METRICS,
-                "lidar-mcap.FrameMetrics",
-                METRICS_JSON_SCHEMA,
-            )?;
+            let ch =
+                o.add_json_channel(EVAL_METRICS, "lidar-mcap.FrameMetrics", METRICS_JSON_SCHEMA)?;
             Some((o, ch))
         }
         None => None,
@@ -178,9 +175,8 @@ pub fn run_eval_with_scans(
     };
     // Pairs waiting for their scan (or scans for their pair), when the scan is its own topic.
     let mut with_scans: StampJoin<CloudPair, Cloud> = StampJoin::default();
-    let own_topic = scan_topic.filter(|t| {
-        *t != options.prediction_topic && *t != options.ground_truth_topic
-    });
+    let own_topic =
+        scan_topic.filter(|t| *t != options.prediction_topic && *t != options.ground_truth_topic);
     let range = options.scans.unwrap_or(ScanRange::ALL);
     // Pairs whose ground truth is in the range, evaluated or skipped.
     let mut paired_in_range = 0;

@@ -170,11 +170,11 @@ pub fn run_map(
                 None => map.crop(&scan.cloud.points, &scan.world_from_lidar, &options.config),
             };
             let (points, labels) = crop.ok_or_else(|| {
-                    Error::invalid(format!(
-                        "scan at {} ns has a singular pose",
-                        scan.timestamp_nanos
-                    ))
-                })?;
+                Error::invalid(format!(
+                    "scan at {} ns has a singular pose",
+                    scan.timestamp_nanos
+                ))
+            })?;
             gt_total += points.len() as u64;
             let has_labels = labels.iter().any(|l| *l != 0);
             let cloud = Cloud {

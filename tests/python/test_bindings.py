@@ -1,6 +1,7 @@
 """`import lidar_mcap`: numpy arrays equal numpy's own reading of the files; errors are exceptions
 with the CLI's messages."""
 import numpy as np
+from scipy.spatial import cKDTree
 import pytest
 
 import lidar_mcap
@@ -69,12 +70,51 @@ def test_complete_with_the_embedded_model(real_root):
     assert a.dtype == np.float32 and a.shape == (25000, 3)
     np.testing.assert_array_equal(a, b)
     assert np.abs(a).max() < 60, "completion stays near the 50 m scene"
-    # The default refines with the embedded refiner: 6 children per coarse point, each within
-    # the refiner's 1 m tanh bound of its parent.
-    refined = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0)
-    assert refined.dtype == np.float32 and refined.shape == (150000, 3)
-    parents = np.repeat(a, 6, axis=0)
-    assert np.abs(refined - parents).max() <= 1.0 + 1e-5
-    np.testing.assert_array_equal(refined, lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0))
+    # The default refines the scan's own points (25,000 farthest-point samples) and the
+    # diffusion's points off the scan: 6 children each, so more than 150,000 points; the
+    # scan's own points (its crop) follow them.
+    refined = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, scan_points=False)
+    assert refined.dtype == np.float32 and refined.shape[0] % 6 == 0
+    assert refined.shape[0] > 150000
+    full = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0)
+    np.testing.assert_array_equal(full[: len(refined)], refined)
+    x, y, z = raw[:, 0], raw[:, 1], raw[:, 2]
+    r2 = (x * x + y * y) + z * z  # float32, as the refiner's crop computes it
+    crop = raw[(r2 > np.float32(3.5) ** 2) & (r2 < np.float32(2500)) & (z > -4), :3]
+    np.testing.assert_array_equal(full[len(refined):], crop)
+    np.testing.assert_array_equal(full, lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0))
+    # Without diffusion: the refiner on the scan's own points, each child within the refiner's
+    # 1 m tanh bound (per axis) of a scan point.
+    baseline = lidar_mcap.complete(raw, seed=3, diffusion=False, scan_points=False)
+    assert baseline.shape == (150000, 3)
+    with_scan = lidar_mcap.complete(raw, seed=3, diffusion=False)
+    np.testing.assert_array_equal(with_scan[:150000], baseline)
+    assert len(with_scan) > 150000, "the scan's own points follow the refined ones"
+    distances, _ = cKDTree(raw[:, :3]).query(baseline)
+    assert distances.max() <= 3**0.5 + 1e-5
+    with pytest.raises(ValueError, match="diffusion=False"):
+        lidar_mcap.complete(raw, steps=1, diffusion=False)
     with pytest.raises(lidar_mcap.LidarMcapError, match="no points between"):
         lidar_mcap.complete(np.zeros((10, 3), dtype=np.float32), steps=1)
+
+
+def test_unseen_metrics_equal_a_scipy_computation(real_root):
+    scan = np.fromfile(real_root / SEQ / "velodyne/000000.bin", dtype="<f4").reshape(-1, 4)[:, :3]
+    gt = np.fromfile(real_root / SEQ / "velodyne/000005.bin", dtype="<f4").reshape(-1, 4)[::4, :3]
+    rng = np.random.default_rng(0)
+    pred = np.concatenate([scan[::3], gt[::7] + rng.normal(0, 0.15, (len(gt[::7]), 3))]).astype(np.float32)
+    got = lidar_mcap.metrics.evaluate(pred, gt, emd_points=64, scan=scan, unseen_distance=0.5)
+    gt_scan, _ = cKDTree(scan).query(gt)
+    pred_scan, _ = cKDTree(scan).query(pred)
+    gt_pred, _ = cKDTree(pred).query(gt)
+    pred_gt, _ = cKDTree(gt).query(pred)
+    unseen = gt_scan >= 0.5
+    off = pred_scan >= 0.5
+    assert unseen.sum() > 100 and off.sum() > 100
+    # Exact nearest neighbours on both sides; a point exactly at a threshold may round either way.
+    one_gt, one_pred = 1.5 / unseen.sum(), 1.5 / off.sum()
+    assert got["unseen_share"] == pytest.approx(unseen.mean(), abs=1.5 / len(gt))
+    assert got["unseen_recall_0.2"] == pytest.approx((gt_pred[unseen] < 0.2).mean(), abs=one_gt)
+    assert got["unseen_recall_0.5"] == pytest.approx((gt_pred[unseen] < 0.5).mean(), abs=one_gt)
+    assert got["unseen_precision_0.2"] == pytest.approx((pred_gt[off] < 0.2).mean(), abs=one_pred)
+    assert "unseen_share" not in lidar_mcap.metrics.evaluate(pred, gt, emd_points=64)

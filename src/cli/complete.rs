@@ -28,10 +28,9 @@ pub enum SolverArg {
 /// (model name and sha256, preset, steps, CFG weight, seed; timing with --record-timing).
 /// Without --model the model compiled into the binary is used: the distilled lite student
 /// (models/lite-student.safetensors), sampled with 8 steps and w = 2 unless told otherwise.
-/// The coarse completion is then refined (6 points per coarse point) by the embedded refiner
-/// (models/lite-refiner.safetensors) or --refiner: /completion/points carries the refined scene
-/// and /completion/coarse the diffusion output. --no-refine writes the diffusion output on
-/// /completion/points and no coarse channel.
+/// The refiner (6 points per input point; the embedded models/lite-refiner-anchored.safetensors
+/// or --refiner) then makes /completion/points, and /completion/coarse carries the diffusion
+/// output. --no-refine writes the diffusion output on /completion/points and no coarse channel.
 ///
 /// The refiner's input is, by default, the scan's own points (farthest-point sampled to the
 /// refiner's coarse_points) plus the diffusion's points at least --fill-distance from every scan
@@ -168,7 +167,7 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
                     "--no-diffusion needs a refiner, and this binary has none embedded: pass --refiner"
                 );
                 eprintln!(
-                    "note: this binary has no embedded refiner (models/lite-refiner.safetensors); \
+                    "note: this binary has no embedded refiner (models/lite-refiner-anchored or lite-refiner); \
                      writing the coarse completion (pass --refiner to refine)"
                 );
             }

@@ -271,7 +271,20 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                 outln!("| {k} | {v} |");
             }
         } else {
-            let keys: Vec<String> = summaries[0].to_json().keys().cloned().collect();
+            // Metric order (CD first), then the unseen metrics, as the per-scan columns.
+            let mut keys: Vec<String> = summaries[0]
+                .scores
+                .columns()
+                .into_iter()
+                .map(|(k, _)| k)
+                .collect();
+            keys.extend(
+                summaries[0]
+                    .unseen
+                    .iter()
+                    .flat_map(|u| u.columns())
+                    .map(|(k, _)| k),
+            );
             outln!(
                 "{} (vs {}, on the {} scans every prediction has):",
                 input.display(),

@@ -567,7 +567,41 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
             1,
             &["not a regular file"],
         ),
+        case(
+            "ingest: --zstd-level 100",
+            a![
+                "ingest",
+                "semantickitti",
+                s(&fixtures().join("semantickitti-sim")),
+                "--sequence",
+                "00",
+                "--zstd-level",
+                "100",
+                "-o",
+                &o_
+            ],
+            2,
+            &["--zstd-level", "1..=22"],
+        ),
         // map
+        case(
+            "map: --min-scans 0",
+            a!["map", &sim, &o_, "--min-scans", "0"],
+            2,
+            &["--min-scans", "0"],
+        ),
+        case(
+            "map: --max-map-message-points 0",
+            a!["map", &sim, &o_, "--max-map-message-points", "0"],
+            2,
+            &["--max-map-message-points", "1..=113025455"],
+        ),
+        case(
+            "map: --max-map-message-points past a protobuf bytes field",
+            a!["map", &sim, &o_, "--max-map-message-points", "200000000"],
+            2,
+            &["--max-map-message-points", "1..=113025455"],
+        ),
         case(
             "map: --radius inf",
             a!["map", &sim, &o_, "--radius", "inf"],

@@ -157,3 +157,22 @@ fn leave_one_out_ground_truth_leaves_the_scan_out_and_keeps_the_map() {
     let (p_plain, p_loo) = (precision(&plain), precision(&loo));
     assert!(p_loo < p_plain - 0.02, "{p_loo} vs {p_plain}");
 }
+
+#[test]
+fn min_scans_on_labelled_scans_warns_that_labels_decide_and_the_record_says_so() {
+    let (dir, ingest, _) = real_map();
+    let out = dir.path().join("min3.mcap");
+    let result = run(&["map", s(&ingest), s(&out), "--min-scans", "3"]);
+    assert!(result.status.success());
+    let err = String::from_utf8_lossy(&result.stderr);
+    assert!(
+        err.contains("warning:") && err.contains("--min-scans 3 is unused"),
+        "{err}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&run_ok(&["info", s(&out), "--json"])).unwrap();
+    assert_eq!(json["metadata"]["lidar-mcap.map"]["voxel_filter"], "labels");
+    // Without --min-scans there is nothing to warn about.
+    let quiet = run(&["map", s(&ingest), s(&dir.path().join("plain.mcap"))]);
+    assert!(!String::from_utf8_lossy(&quiet.stderr).contains("warning:"));
+}

@@ -3,10 +3,10 @@
 //! into `model::training` and every output went through `atomic::AtomicFile`; a change here
 //! is a change of behaviour and must be deliberate.
 //!
-//! Deliberate changes so far: issue 26 changed the map's and the completion's metadata
-//! records (`lidar-mcap.map` gained `leave_one_out`, `lidar-mcap.completion` `coarse_source`;
-//! the code that makes the clouds of these runs did not change). Before that, the
-//! completion's hash, twice. First when inference moved to its
+//! Deliberate changes so far: issues 26 and 29 changed the map's and the completion's
+//! metadata records (`lidar-mcap.map` gained `leave_one_out` and `voxel_filter`,
+//! `lidar-mcap.completion` `coarse_source`; the code that makes the clouds of these runs did
+//! not change). Before that, the completion's hash, twice. First when inference moved to its
 //! own path (issue 15: plain rows and a register-tiled sparse convolution, the same network
 //! with its sums in another order; `inference_path_equals_burn_path_on_lite_and_lidiff_presets`
 //! holds the two to 1e-5 relative). Then when the convolution became register-blocked small
@@ -121,11 +121,11 @@ fn simulate_ingest_map_and_unrefined_complete_give_the_recorded_bytes() {
         ),
         (
             "sk-map.mcap",
-            "94de866f735254623bb18f08ad4c93e88abd4f6e139342ba62980bfceb0fd1a9",
+            "7a7a15996b6887d9212e69a1758d33e1a69e24fd9deb6b6715c3349bba83e630",
         ),
         (
             "k360-map.mcap",
-            "26fb01bd6b22eb9da91090789ec0a91c1cf15a2e630ffed32dacc75b83b29647",
+            "223d13db445052284b59781b55ac58a7735f7077de3143e626ab9c5776bbea3d",
         ),
     ] {
         assert_eq!(sha256(&d(file)), hash, "{file}");
@@ -133,7 +133,7 @@ fn simulate_ingest_map_and_unrefined_complete_give_the_recorded_bytes() {
     let completion = sha256(&d("sk-c1.mcap"));
     if fma() {
         assert_eq!(
-            completion, "1c14a2062770b3cd06354a6b1b2b6680e2bb99970647f928d26e107a6c28936b",
+            completion, "865541dcaf2d54aaded597cd96a66d74e0f72da76763d9424b46bfab16acb31a",
             "sk-c1.mcap"
         );
     } else {

@@ -43,8 +43,8 @@ pub struct CommonArgs {
     /// Frames to read: A..B (B excluded), A..=B, A.. or ..B. Default: all.
     #[arg(long)]
     pub frames: Option<FrameRange>,
-    /// zstd compression level of the MCAP chunks.
-    #[arg(long, default_value_t = 1)]
+    /// zstd compression level of the MCAP chunks (1..=22).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=22))]
     pub zstd_level: u32,
     /// Uncompressed bytes per MCAP chunk. With the level, this fixes the output's bytes.
     #[arg(long, default_value_t = 4 * 1024 * 1024, value_parser = clap::value_parser!(u64).range(1024..=1 << 30))]

@@ -48,8 +48,9 @@ pub struct MapArgs {
     /// Points closer than this to the sensor (the ego vehicle) are not mapped.
     #[arg(long, default_value_t = 3.5, value_parser = super::numbers::non_negative)]
     pub min_range: f32,
-    /// Scans without labels: keep voxels observed in at least this many scans.
-    #[arg(long, default_value_t = 1)]
+    /// Scans without labels: keep voxels observed in at least this many scans (≥ 1). Where any
+    /// scan has labels, labels decide and this is unused (a warning says so).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     pub min_scans: u32,
     /// Ground-truth radius around the sensor, metres (3-D distance).
     #[arg(long, default_value_t = 50.0, value_parser = super::numbers::positive)]
@@ -76,11 +77,28 @@ pub struct MapArgs {
     /// plain map of all scans.
     #[arg(long)]
     pub leave_one_out: bool,
-    /// Split /map/points into messages of at most this many points.
-    #[arg(long, default_value_t = 2_000_000)]
+    /// Split /map/points into messages of at most this many points (1..=113025455: one
+    /// message's points must fit a protobuf bytes field, < 2 GiB, at 19 bytes a point).
+    #[arg(long, default_value_t = 2_000_000, value_parser = max_map_message_points)]
     pub max_map_message_points: usize,
     #[command(flatten)]
     pub world: WorldFrameArg,
+}
+
+/// The most points one map message can hold: a protobuf bytes field is under 2 GiB, and a
+/// labelled map point takes 19 bytes (x, y, z, label, instance, red, green, blue).
+const MAX_MAP_MESSAGE_POINTS: usize = (i32::MAX as usize) / 19;
+
+fn max_map_message_points(s: &str) -> Result<usize, String> {
+    let n: usize = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a whole number"))?;
+    if (1..=MAX_MAP_MESSAGE_POINTS).contains(&n) {
+        Ok(n)
+    } else {
+        Err(format!("{n} is not in 1..={MAX_MAP_MESSAGE_POINTS}"))
+    }
 }
 
 /// The fixed frame of a ROS 2 log, shared by the stages that place scans.
@@ -155,6 +173,12 @@ pub fn run(a: MapArgs) -> anyhow::Result<()> {
         a.output.display(),
         summary.output_bytes as f64 / 1e6
     );
+    if summary.labels_decide && a.min_scans > 1 {
+        eprintln!(
+            "warning: the scans have labels, so labels decide which voxels are static; --min-scans {} is unused (the lidar-mcap.map record says voxel_filter: labels)",
+            a.min_scans
+        );
+    }
     if summary.dropped_non_finite_points > 0 {
         eprintln!(
             "dropped {} points with a non-finite coordinate (is_dense: false clouds)",

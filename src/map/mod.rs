@@ -185,6 +185,11 @@ impl GroundTruthMap {
         self.scans
     }
 
+    /// Scans that had labels (any: labels then decide which voxels are static).
+    pub fn labelled_scans(&self) -> u32 {
+        self.labelled_scans
+    }
+
     /// Points offered and points that passed the label and range filters.
     pub fn counts(&self) -> (u64, u64) {
         (self.points_in, self.points_kept)

@@ -233,6 +233,9 @@ metadata_record! {
         /// Whether each scan's ground truth comes from the map of the other scans
         /// (`--leave-one-out`); absent in files written before the flag.
         pub leave_one_out: Option<bool>,
+        /// Which rule kept the static voxels: `labels` (any scan had labels) or `min_scans`
+        /// (`min_scans_per_voxel`); absent in files written before it was recorded.
+        pub voxel_filter: Option<String>,
     }
 }
 
@@ -411,6 +414,7 @@ mod tests {
             map_points: 8,
             ground_truth_points_mean: Decimals(1234.0),
             leave_one_out: Some(true),
+            voxel_filter: Some("min_scans".into()),
         };
         let m = map.to_metadata();
         assert_eq!(m["radius"], "50");

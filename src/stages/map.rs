@@ -62,6 +62,9 @@ pub struct MapSummary {
     pub ground_truth_points_mean: f64,
     /// Points dropped for a non-finite coordinate (ROS 2 clouds with `is_dense: false`).
     pub dropped_non_finite_points: u64,
+    /// Whether labels decided which voxels are static (any scan had labels), so that
+    /// `min_scans_per_voxel` was not used.
+    pub labels_decide: bool,
     pub build_seconds: f64,
     pub crop_seconds: f64,
     pub output_bytes: u64,
@@ -75,6 +78,8 @@ pub struct BuiltMap {
     pub scans: usize,
     /// Points offered and points that passed the label and range filters.
     pub counts: (u64, u64),
+    /// Whether any scan had labels (they then decide which voxels are static).
+    pub labelled: bool,
 }
 
 /// Builds the map of `input` (pass 1) without writing anything, its scans paired by `pairer`.
@@ -96,6 +101,7 @@ pub fn build_map(
     })?;
     pairer.finish()?;
     let counts = map.counts();
+    let labelled = map.labelled_scans() > 0;
     let leave_one_out = options
         .config
         .leave_one_out
@@ -105,6 +111,7 @@ pub fn build_map(
         leave_one_out,
         scans,
         counts,
+        labelled,
     })
 }
 
@@ -126,6 +133,7 @@ pub fn run_map(
         leave_one_out,
         scans,
         counts: (points_in, points_kept),
+        labelled,
     } = build_map(&input, pairer.restarted(), options, &mut |scans| {
         on_progress(MapProgress::Build { scans, total })
     })?;
@@ -247,6 +255,7 @@ pub fn run_map(
         map_points: map.len(),
         ground_truth_points_mean: Decimals(ground_truth_points_mean),
         leave_one_out: Some(c.leave_one_out),
+        voxel_filter: Some(if labelled { "labels" } else { "min_scans" }.into()),
     })?;
     let output_bytes = out.finish()?;
     Ok(MapSummary {
@@ -256,6 +265,7 @@ pub fn run_map(
         map_points: map.len(),
         ground_truth_points_mean,
         dropped_non_finite_points: pairer.dropped_non_finite(),
+        labels_decide: labelled,
         build_seconds,
         crop_seconds,
         output_bytes,

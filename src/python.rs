@@ -354,10 +354,12 @@ fn evaluate(
     Ok(py.import("json")?.call_method1("loads", (json,))?.unbind())
 }
 
-/// Completes one scan (sensor frame) into a dense scene: float32 (M, 3). `model` is a checkpoint
-/// path (X.safetensors with X.json); None uses the model compiled into the library. With
-/// `refine` (the default) the coarse completion is refined by `refiner` (a refiner checkpoint;
-/// None: the embedded one) into 6 points per coarse point; `refine=False` returns the coarse one.
+/// Completes one scan (sensor frame) into a dense scene: float32 (M, 3), as `complete` writes
+/// it. `model` is a checkpoint path (X.safetensors with X.json); None uses the model compiled
+/// into the library. With `refine` (the default) the refiner (`refiner`, None: the embedded
+/// one) refines the scan's own points plus the diffusion's points off the scan, and the scan's
+/// own points follow (`scan_points=False` leaves them out); `refine=False` returns the coarse
+/// diffusion output. `diffusion=False` is `complete --no-diffusion`.
 #[pyfunction]
 #[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true, scan_points = true))]
 #[allow(clippy::too_many_arguments)]

@@ -114,6 +114,8 @@ fn a_refiner_trained_on_complete_outputs_refines_into_points_and_keeps_the_coars
     run_ok(&[
         "train-refiner",
         s(&coarse),
+        "--refiner-input",
+        "diffusion",
         "--preset",
         "tiny",
         "--steps",
@@ -130,6 +132,8 @@ fn a_refiner_trained_on_complete_outputs_refines_into_points_and_keeps_the_coars
     run_ok(&[
         "train-refiner",
         s(&coarse),
+        "--refiner-input",
+        "diffusion",
         "--preset",
         "tiny",
         "--steps",

@@ -166,6 +166,17 @@ fn several_predictions_each_give_the_numbers_of_a_single_run_and_the_unseen_metr
     let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| /")).collect();
     assert_eq!(rows.len(), 3, "{table}");
     assert!(table.contains("unseen_recall_0.2"), "{table}");
+    // --max-scans takes the first scans that every prediction has.
+    let mut first = args.clone();
+    first.extend(["--max-scans", "1"]);
+    let one: serde_json::Value = serde_json::from_str(&run_ok(&first)).unwrap();
+    for t in topics {
+        assert_eq!(one["summaries"][t]["frames"], 1, "{t}");
+        assert_eq!(
+            one["frames_by_prediction"][t][0], both["frames_by_prediction"][t][0],
+            "{t}"
+        );
+    }
     // Naming a scan topic the file does not have is an error.
     let err = run_err(&["eval", s(&completed), "--scan-topic", "/lidar_top"]);
     assert!(err.contains("--scan-topic /lidar_top"), "{err}");

@@ -9,8 +9,9 @@ use lidar_mcap::mcap_io::topics::{COMPLETION_POINTS, GROUND_TRUTH_POINTS, SCAN_P
 use lidar_mcap::metrics::{
     DEFAULT_UNSEEN_DISTANCE, MetricsConfig, RunPoint, SequenceMetrics, evaluate_scan, plot_runs,
 };
-use lidar_mcap::stages::eval::{EvalOptions, ScanTopicUse, run_eval_with_scans};
+use lidar_mcap::stages::eval::{EvalOptions, ScanTopicUse, cloud_stamps, run_eval_with_scans};
 use lidar_mcap::stages::shard::ScanRange;
+use std::collections::BTreeSet;
 
 #[derive(Debug, Args)]
 pub struct MetricArgs {
@@ -123,56 +124,64 @@ struct Scored {
     metrics: SequenceMetrics,
 }
 
-/// Evaluates every prediction of `a` on `input`, on the scans all of them have; the first with
-/// `write`.
+/// Evaluates every prediction of `a` on `input`, on the scans all of them have (and the ground
+/// truth has; `--max-scans` takes the first of those); the first with `write`.
 fn score_input(a: &EvalArgs, input: &Path, options: &EvalOptions) -> anyhow::Result<Vec<Scored>> {
-    let mut scored = Vec::new();
-    let mut common: Option<std::collections::BTreeSet<u64>> = None;
     let single = a.prediction.len() == 1;
-    for topic in &a.prediction {
+    let common = if single {
+        None
+    } else {
+        let mut topics: Vec<&str> = a.prediction.iter().map(String::as_str).collect();
+        topics.push(&a.ground_truth);
+        let stamps =
+            cloud_stamps(input, &topics).with_context(|| format!("reading {}", input.display()))?;
+        let (truth, predictions) = stamps.split_last().expect("the ground truth's stamps");
+        let mut common: BTreeSet<u64> = truth.clone();
+        for p in predictions {
+            common = common.intersection(p).copied().collect();
+        }
+        let left_out = predictions
+            .iter()
+            .map(|p| p.intersection(truth).count() - common.len())
+            .max()
+            .unwrap_or(0);
+        if left_out > 0 {
+            eprintln!(
+                "note: {}: {left_out} scans with ground truth lack one of the predictions and are left out",
+                input.display()
+            );
+        }
+        if let Some(n) = options.max_scans {
+            common = common.into_iter().take(n).collect();
+        }
+        Some(common)
+    };
+    let mut scored = Vec::new();
+    for (i, topic) in a.prediction.iter().enumerate() {
         let options = EvalOptions {
             prediction_topic: topic.clone(),
+            max_scans: if single { options.max_scans } else { None },
+            only_stamps: common.clone(),
             ..options.clone()
         };
         let pb = super::progress::bar(0, "eval", "scans");
-        let write = if single { a.write.as_deref() } else { None };
+        let write = if i == 0 { a.write.as_deref() } else { None };
         let (metrics, scan_use) =
             run_eval_with_scans(input, &options, write, &mut |n| pb.set_position(n as u64))
                 .with_context(|| format!("evaluating {} on {}", topic, input.display()))?;
         pb.finish_and_clear();
         if let ScanTopicUse::Absent(t) = &scan_use
-            && scored.is_empty()
+            && i == 0
         {
             eprintln!(
-                "note: {}: no {t} topic, so the unseen-region metrics are left out",
+                "note: {}: no {t} topic in its summary, so the unseen-region metrics are left out (name it with --scan-topic to use it)",
                 input.display()
             );
         }
-        let stamps = metrics.stamps();
-        common = Some(match common {
-            Some(c) => c.intersection(&stamps).copied().collect(),
-            None => stamps,
-        });
         scored.push(Scored {
             topic: topic.clone(),
             metrics,
         });
-    }
-    if !single {
-        let common = common.unwrap_or_default();
-        for s in &mut scored {
-            s.metrics.retain_stamps(&common);
-        }
-        if let Some(path) = &a.write {
-            // The first prediction's /eval/metrics, on the common scans only.
-            let options = EvalOptions {
-                prediction_topic: a.prediction[0].clone(),
-                only_stamps: Some(common),
-                ..options.clone()
-            };
-            run_eval_with_scans(input, &options, Some(path), &mut |_| {})
-                .with_context(|| format!("writing {}", path.display()))?;
-        }
     }
     Ok(scored)
 }

@@ -37,10 +37,11 @@ pub struct TrainRefinerArgs {
     /// /completion/points.
     #[arg(long)]
     pub coarse_topic: Option<String>,
-    /// What the refiner is trained to refine, as `complete --refiner-input` gives it: the
-    /// coarse completion alone (diffusion), the scan's own points plus the coarse points at
-    /// least --fill-distance from the scan (anchored), or the scan's points only (scan).
-    #[arg(long, value_enum, default_value_t = TrainInputArg::Diffusion)]
+    /// What the refiner is trained to refine, as `complete` gives it: the scan's own points
+    /// plus the coarse points at least --fill-distance from the scan (anchored, `complete`'s
+    /// default), the coarse completion alone (diffusion, `--refiner-input diffusion`; how
+    /// models/lite-refiner was trained), or the scan's points only (scan, `--no-diffusion`).
+    #[arg(long, value_enum, default_value_t = TrainInputArg::Anchored)]
     pub refiner_input: TrainInputArg,
     /// Anchored input: coarse points at least this far from every scan point fill it, metres.
     #[arg(long, default_value_t = DEFAULT_FILL_DISTANCE, value_parser = super::numbers::fill_distance)]
@@ -54,8 +55,8 @@ pub struct TrainRefinerArgs {
 /// The refiner inputs a refiner can be trained on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum TrainInputArg {
-    Diffusion,
     Anchored,
+    Diffusion,
     Scan,
 }
 

@@ -149,7 +149,10 @@ pub fn require_dir(path: &Path, what: &str) -> Result<()> {
 /// The numbered `.bin` scans of `dir` within the selected frames, in frame order; an error
 /// when none is.
 pub fn selected_scans(dir: &Path, options: &super::ReadOptions) -> Result<Vec<(usize, PathBuf)>> {
-    let selected: Vec<(usize, PathBuf)> = numbered_files(dir, "bin")?
+    let all = numbered_files(dir, "bin")?;
+    let count = all.len();
+    let next = all.iter().map(|(f, _)| f + 1).max().unwrap_or(0);
+    let selected: Vec<(usize, PathBuf)> = all
         .into_iter()
         .filter(|(f, _)| options.frames.contains(*f))
         .collect();
@@ -158,6 +161,35 @@ pub fn selected_scans(dir: &Path, options: &super::ReadOptions) -> Result<Vec<(u
             dir,
             format!("no .bin scans in frames {}", options.frames),
         ));
+    }
+    // A bounded range names every frame it wants: one that is not there is an error, never a
+    // shorter sequence.
+    if let Some(end) = options.frames.end {
+        let present: std::collections::HashSet<usize> = selected.iter().map(|(f, _)| *f).collect();
+        let inside: Vec<usize> = (options.frames.start..end.min(next))
+            .filter(|f| !present.contains(f))
+            .collect();
+        if !inside.is_empty() {
+            let names: Vec<String> = inside.iter().take(10).map(|f| f.to_string()).collect();
+            return Err(Error::format(
+                dir,
+                format!(
+                    "frames {} of --frames {} have no .bin file{}",
+                    names.join(", "),
+                    options.frames,
+                    if inside.len() > 10 { " (and more)" } else { "" }
+                ),
+            ));
+        }
+        if end > next {
+            return Err(Error::format(
+                dir,
+                format!(
+                    "frames {}..{end} are past the last scan ({count} scans)",
+                    next.max(options.frames.start)
+                ),
+            ));
+        }
     }
     Ok(selected)
 }

@@ -85,6 +85,9 @@ impl SemanticKittiSequence {
             let p = labels_dir.join(format!("{frame:06}.label"));
             if p.is_file() {
                 label_paths.push(Some(p));
+            } else if p.exists() {
+                // There, but a directory, FIFO or device: a broken dataset, never "missing".
+                return Err(Error::format(&p, "is not a regular file"));
             } else {
                 missing.push(*frame);
                 label_paths.push(None);

@@ -11,8 +11,7 @@
 use std::collections::HashMap;
 
 use super::{
-    CropRegion, GroundTruthMap, MapConfig, TILE_SIZE, Voxel, VoxelMode, map_points, min_scans,
-    tile_of,
+    CropRegion, GroundTruthMap, MapConfig, Voxel, VoxelMode, map_points, min_scans, tile_of,
 };
 use crate::cloud::Cloud;
 use crate::geometry::{Point, Pose, VoxelKey, voxel_at_point};
@@ -87,11 +86,9 @@ impl LeaveOneOutMap {
         }
         let others_labelled = self.labelled_scans - u32::from(scan.labels.is_some());
         let needed = min_scans(others_labelled, config);
-        let mut points = Vec::new();
-        let mut labels = Vec::new();
         // A voxel is indexed by its first point, which may lie one tile over from the point it
-        // has without this scan.
-        debug_assert!(config.voxel_size < TILE_SIZE);
+        // has without this scan (`MapConfig::validate` keeps voxels smaller than a tile).
+        let mut kept = Vec::new();
         for tile in region.tiles(1) {
             for &i in self.tiles.get(&tile).into_iter().flatten() {
                 let e = &self.entries[i as usize];
@@ -103,19 +100,23 @@ impl LeaveOneOutMap {
                     continue;
                 };
                 if let Some(p) = region.keep(point) {
-                    points.push(p);
-                    labels.push(label);
+                    kept.push((tile_of(point), e.key, p, label));
                 }
             }
         }
-        Some((points, labels))
+        // The order the map without this scan crops in: by the tile of each voxel's point,
+        // then by voxel key.
+        kept.sort_unstable_by_key(|(tile, key, _, _)| (*tile, *key));
+        Some(kept.into_iter().map(|(_, _, p, l)| (p, l)).unzip())
     }
 }
 
 impl Entry {
     /// The voxel's point and label in the map without scan `index`, whose own points in it are
-    /// `mine` (count, sums). The sums of f32 coordinates in f64 are exact for any real map (a
-    /// voxel's coordinates share their magnitude), so subtracting gives the other scans' sum.
+    /// `mine` (count, sums). Sums of f32 coordinates in f64 are exact while a voxel's
+    /// coordinates span fewer than ~29 binary orders of magnitude (true away from the world
+    /// origin's axes), and then the subtraction gives the other scans' sum exactly; a voxel
+    /// straddling an axis at 1e-13 m could round its centroid by one f32 ulp.
     fn without(
         &self,
         index: u32,
@@ -214,7 +215,10 @@ mod tests {
             let (expected, _) = frozen.crop(&scan.points, pose, &config).unwrap();
             let (got, _) = loo.crop(scan, k as u32, pose, &config).unwrap();
             assert!(!expected.is_empty());
-            assert_eq!(sorted(got.clone()), sorted(expected), "scan {k}, {mode:?}");
+            assert_eq!(
+                got, expected,
+                "scan {k}, {mode:?}: the same points in the same order"
+            );
             let plain = all_map(&scans, &config)
                 .crop(&scan.points, pose, &config)
                 .unwrap()

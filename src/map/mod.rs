@@ -78,6 +78,13 @@ impl MapConfig {
                 return bad(flag, value, "finite and above 0");
             }
         }
+        if self.leave_one_out && self.voxel_size >= TILE_SIZE {
+            return bad(
+                "voxel-size",
+                self.voxel_size,
+                &format!("below the {TILE_SIZE} m crop tiles with --leave-one-out"),
+            );
+        }
         if !(self.min_range.is_finite() && self.min_range >= 0.0) {
             return bad("min-range", self.min_range, "finite and at least 0");
         }

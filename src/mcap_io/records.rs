@@ -272,7 +272,8 @@ metadata_record! {
         /// points at least `fill_distance` metres from the scan).
         pub refiner_input: Option<String>,
         pub fill_distance: Option<f32>,
-        /// Points of the scan the refiner was given (its `coarse_points`).
+        /// The most scan points the refiner was given (its `coarse_points`; a smaller crop is
+        /// given whole).
         pub refiner_scan_points: Option<usize>,
         /// Whether `/completion/points` also holds the scan's own (cropped) points.
         pub includes_scan: Option<bool>,

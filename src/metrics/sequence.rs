@@ -96,17 +96,6 @@ impl SequenceMetrics {
         &self.skipped
     }
 
-    /// Only the scans at `stamps` (the scans every prediction of a comparison has); the
-    /// skipped ones and the count without prediction are kept.
-    pub fn retain_stamps(&mut self, stamps: &std::collections::BTreeSet<u64>) {
-        self.scans.retain(|(t, _)| stamps.contains(t));
-    }
-
-    /// The stamps of the evaluated scans.
-    pub fn stamps(&self) -> std::collections::BTreeSet<u64> {
-        self.scans.iter().map(|(t, _)| *t).collect()
-    }
-
     /// Sequence values. Errors when no scan was evaluated (a mean over nothing is not 0), or
     /// when scans were evaluated with different IoU voxel sizes.
     pub fn summary(&self) -> Result<SequenceSummary> {

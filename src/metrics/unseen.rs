@@ -52,10 +52,15 @@ impl UnseenMetrics {
         gt_to_pred: &[f64],
         distance: f64,
     ) -> Result<Self> {
-        let (gt_to_scan, pred_to_scan) = rayon::join(
-            || nearest_distances(gt, scan),
-            || nearest_distances(pred, scan),
-        );
+        // An empty scan saw nothing: everything is unseen.
+        let to_scan = |cloud: &[Point]| {
+            if scan.is_empty() {
+                Ok(vec![f64::INFINITY; cloud.len()])
+            } else {
+                nearest_distances(cloud, scan)
+            }
+        };
+        let (gt_to_scan, pred_to_scan) = rayon::join(|| to_scan(gt), || to_scan(pred));
         let (gt_to_scan, pred_to_scan) = (gt_to_scan?, pred_to_scan?);
         let unseen_gt = || {
             gt_to_scan
@@ -182,5 +187,8 @@ mod tests {
         assert_eq!(m.unseen_share, 0.25);
         assert_eq!((m.recall_0_2, m.precision_0_2), (Some(0.4), Some(0.6)));
         assert!(UnseenMetrics::mean([].iter()).is_none());
+        // An empty scan saw nothing: every ground-truth point is unseen.
+        let empty = UnseenMetrics::new(&gt, &gt, &[], &d, &d, 0.5).unwrap();
+        assert_eq!((empty.unseen_share, empty.recall_0_2), (1.0, Some(1.0)));
     }
 }

@@ -247,10 +247,10 @@ pub fn run_complete(
         ));
     }
     let start = Instant::now();
-    let diffusion = options.refiner_input.uses_diffusion() || refiner.is_none();
-    if !diffusion && refiner.is_none() {
+    if !options.refiner_input.uses_diffusion() && refiner.is_none() {
         return Err(Error::invalid("--no-diffusion needs a refiner"));
     }
+    let diffusion = options.refiner_input.uses_diffusion() || refiner.is_none();
     let model = if diffusion {
         Some(model.ok_or_else(|| Error::invalid("no diffusion model to complete with"))?)
     } else {

@@ -115,6 +115,28 @@ impl Sink<'_, '_> {
     }
 }
 
+/// The stamps of the clouds on each of `topics` (the stamp in the cloud, as the pairing uses),
+/// in one pass: what several predictions are compared on before any is scored.
+pub fn cloud_stamps(input: &Path, topics: &[&str]) -> Result<Vec<BTreeSet<u64>>> {
+    let mut stamps = vec![BTreeSet::new(); topics.len()];
+    let mut seen = vec![0usize; topics.len()];
+    StageInput::open(input)?.stream(|event| {
+        if let InputEvent::Message { channel, data, .. } = &event
+            && let Some(i) = topics.iter().position(|t| *t == channel.topic)
+        {
+            let cloud = decode_message(
+                channel,
+                data,
+                &format!("{} message {}", channel.topic, seen[i]),
+            )?;
+            seen[i] += 1;
+            stamps[i].insert(cloud.timestamp_nanos);
+        }
+        Ok(())
+    })?;
+    Ok(stamps)
+}
+
 /// Evaluates `input`; with `write`, also writes a copy with `/eval/metrics` added.
 /// Frames where either cloud is empty, or that have no partner on the other topic, are skipped
 /// with the reason recorded (never counted as zero); a NaN point is an error.
@@ -142,16 +164,24 @@ pub fn run_eval_with_scans(
     }
     let mut pairer = TopicPairer::new(&options.prediction_topic, &options.ground_truth_topic);
     let input = StageInput::open(input)?;
-    let scan_use = match &options.scan_topic {
-        None => ScanTopicUse::NotAsked,
-        Some(topic) if input.has_topic(topic) => ScanTopicUse::Used(topic.clone()),
-        Some(topic) if options.require_scan_topic => {
+    // Without a summary section the topic's presence is unknown until the end: a named topic
+    // is trusted (its pairs are skipped, with the reason, if it never comes), the default not.
+    let scan_use = match (
+        &options.scan_topic,
+        options.scan_topic.as_deref().map(|t| input.has_topic(t)),
+    ) {
+        (None, _) => ScanTopicUse::NotAsked,
+        (Some(topic), Some(Some(true))) => ScanTopicUse::Used(topic.clone()),
+        (Some(topic), Some(None)) if options.require_scan_topic => {
+            ScanTopicUse::Used(topic.clone())
+        }
+        (Some(topic), _) if options.require_scan_topic => {
             return Err(Error::invalid(format!(
                 "{}: --scan-topic {topic}: the file has no such topic",
                 input.path().display()
             )));
         }
-        Some(topic) => ScanTopicUse::Absent(topic.clone()),
+        (Some(topic), _) => ScanTopicUse::Absent(topic.clone()),
     };
     let scan_topic = match &scan_use {
         ScanTopicUse::Used(t) => Some(t.as_str()),

@@ -49,11 +49,12 @@ impl<'a> StageInput<'a> {
         messages_on(self.summary.as_ref(), topic) as usize
     }
 
-    /// Whether the summary has a channel on `topic`.
-    pub fn has_topic(&self, topic: &str) -> bool {
+    /// Whether the summary has a channel on `topic`; `None` for a file without a summary
+    /// section, whose channels are known only by reading it.
+    pub fn has_topic(&self, topic: &str) -> Option<bool> {
         self.summary
             .as_ref()
-            .is_some_and(|s| s.channels.values().any(|c| c.topic == topic))
+            .map(|s| s.channels.values().any(|c| c.topic == topic))
     }
 
     pub fn summary(&self) -> Option<&mcap::Summary> {

@@ -315,6 +315,10 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
     let (sim, map) = (s(&inp.sim).to_string(), s(&inp.map).to_string());
 
     // Dataset corruptions, each in its own copy.
+    let label_dir = dataset_copy(d, "label-dir");
+    let label0 = label_dir.join("sequences/00/labels/000000.label");
+    std::fs::remove_file(&label0).unwrap();
+    std::fs::create_dir(&label0).unwrap();
     let odd = dataset_copy(d, "odd");
     std::fs::OpenOptions::new()
         .append(true)
@@ -521,6 +525,26 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
             ingest(&fixtures().join("semantickitti-sim"), "/dev/null"),
             1,
             &["/dev/null", "not a regular file"],
+        ),
+        case(
+            "ingest: --frames past the last scan",
+            {
+                let mut v = ingest(&fixtures().join("semantickitti-sim"), &o_);
+                v.extend(["--frames".to_string(), "2..9".to_string()]);
+                v
+            },
+            1,
+            &["frames 4..9 are past the last scan (4 scans)"],
+        ),
+        case(
+            "ingest: a label file that is a directory, with --allow-missing-labels",
+            {
+                let mut v = ingest(&label_dir, &o_);
+                v.push("--allow-missing-labels".to_string());
+                v
+            },
+            1,
+            &["000000.label", "not a regular file"],
         ),
         case(
             "ingest: backwards frame range",

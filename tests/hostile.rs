@@ -547,6 +547,16 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
             &["000000.label", "not a regular file"],
         ),
         case(
+            "ingest: --epoch-nanos so late that the times overflow",
+            {
+                let mut v = ingest(&fixtures().join("semantickitti-sim"), &o_);
+                v.extend(["--epoch-nanos".to_string(), u64::MAX.to_string()]);
+                v
+            },
+            1,
+            &["times.txt", "past u64 nanoseconds"],
+        ),
+        case(
             "ingest: backwards frame range",
             a![
                 "ingest",

@@ -129,7 +129,16 @@ impl SemanticKittiSequence {
                     format!("negative time {secs}"),
                 ));
             }
-            let stamp = epoch + (secs * 1e9).round() as u64;
+            let stamp = stamp_nanos(epoch, secs)
+                .ok_or_else(|| {
+                    Error::parse(
+                        &times_path,
+                        frame + 1,
+                        format!(
+                            "time {secs} s after the epoch {epoch} ns (--epoch-nanos) is past u64 nanoseconds"
+                        ),
+                    )
+                })?;
             scans.push(frame, path, world_from_lidar, stamp)?;
         }
         scans.check_times_increase(&times_path)?;
@@ -183,6 +192,16 @@ impl Sequence for SemanticKittiSequence {
 }
 
 /// Reads `calib.txt`: `P0:`..`P3:` projections (kept for the metadata) and `Tr:`.
+/// `epoch` plus `secs` in nanoseconds, `None` where that overflows u64 (a release build would
+/// wrap silently).
+fn stamp_nanos(epoch: u64, secs: f64) -> Option<u64> {
+    let nanos = (secs * 1e9).round();
+    // u64::MAX as f64 rounds up to 2^64, so `<` keeps the cast exact-or-truncating, never saturating.
+    (nanos.is_finite() && nanos >= 0.0 && nanos < u64::MAX as f64)
+        .then(|| nanos as u64)
+        .and_then(|n| epoch.checked_add(n))
+}
+
 pub fn read_calib(path: &Path) -> Result<(Pose, Vec<(String, Pose)>)> {
     parse_calib(path, &read_text(path)?)
 }

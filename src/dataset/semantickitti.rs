@@ -196,9 +196,9 @@ impl Sequence for SemanticKittiSequence {
 /// wrap silently).
 fn stamp_nanos(epoch: u64, secs: f64) -> Option<u64> {
     let nanos = (secs * 1e9).round();
-    // u64::MAX as f64 rounds up to 2^64, so `<` keeps the cast exact-or-truncating, never saturating.
+    // u64::MAX as f64 rounds up to 2^64, so below it the cast is exact, never saturating.
     (nanos.is_finite() && nanos >= 0.0 && nanos < u64::MAX as f64)
-        .then(|| nanos as u64)
+        .then_some(nanos as u64)
         .and_then(|n| epoch.checked_add(n))
 }
 

@@ -356,6 +356,12 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
     let mut lines: Vec<&str> = text.lines().collect();
     lines.swap(1, 2);
     write_file(&times, (lines.join("\n") + "\n").as_bytes());
+    let same = dataset_copy(d, "same");
+    let same_times = same.join("sequences/00/times.txt");
+    let text = std::fs::read_to_string(&same_times).unwrap();
+    let mut lines: Vec<&str> = text.lines().collect();
+    lines[2] = lines[1];
+    write_file(&same_times, (lines.join("\n") + "\n").as_bytes());
     let k360_back = d.join("k360back");
     crate::util::copy_tree(&fixtures().join("kitti360-sim"), &k360_back);
     let stamps =
@@ -499,6 +505,12 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
             ingest(&back, &o_),
             1,
             &["times.txt", "backwards"],
+        ),
+        case(
+            "ingest: two SemanticKITTI scans with the same time",
+            ingest(&same, &o_),
+            1,
+            &["times.txt:3", "the same time as the scan before"],
         ),
         case(
             "ingest: KITTI-360 timestamps go backwards",

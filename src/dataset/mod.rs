@@ -152,14 +152,23 @@ impl SelectedScans {
         Ok(())
     }
 
-    /// Errors at the first scan whose stamp is before its predecessor's, naming the line of
-    /// `times` (one line per frame) that holds it: MCAP consumers play scans in time order.
+    /// Errors at the first scan whose stamp is not after its predecessor's, naming the line of
+    /// `times` (one line per frame) that holds it: MCAP consumers play scans in time order, and
+    /// every stage pairs a scan with its ground truth and completion by its stamp, so two scans
+    /// with one stamp would be told apart by nothing.
     pub fn check_times_increase(&self, times: &Path) -> Result<()> {
-        match self.timestamps_nanos.windows(2).position(|w| w[1] < w[0]) {
+        match self.timestamps_nanos.windows(2).position(|w| w[1] <= w[0]) {
             Some(w) => Err(Error::parse(
                 times,
                 self.frames[w + 1] + 1,
-                "times go backwards",
+                if self.timestamps_nanos[w + 1] == self.timestamps_nanos[w] {
+                    format!(
+                        "the same time as the scan before ({} ns): times must increase",
+                        self.timestamps_nanos[w]
+                    )
+                } else {
+                    "times go backwards".to_string()
+                },
             )),
             None => Ok(()),
         }

@@ -459,3 +459,43 @@ fn malformed_inputs_fail_with_file_and_problem() {
     assert!(err.contains("no such sequence folder"), "{err}");
     assert_only(dir.path(), &[]);
 }
+
+#[test]
+fn an_empty_scan_is_skipped_with_a_warning_and_listed() {
+    let dir = tempdir();
+    let root = dir.path().join("sk");
+    copy_tree(&fixtures().join("semantickitti-sim"), &root);
+    let empty = root.join("sequences/00/velodyne/000001.bin");
+    std::fs::File::create(&empty).unwrap();
+    let out = dir.path().join("sk.mcap");
+    let result = run(&[
+        "ingest",
+        "semantickitti",
+        s(&root),
+        "--sequence",
+        "00",
+        "-o",
+        s(&out),
+    ]);
+    assert!(
+        result.status.success(),
+        "{}",
+        String::from_utf8_lossy(&result.stderr)
+    );
+    let err = String::from_utf8_lossy(&result.stderr);
+    assert!(
+        err.contains("warning:") && err.contains("000001.bin is empty"),
+        "{err}"
+    );
+    let scans = messages(&out)
+        .iter()
+        .filter(|m| m.0 == "/velodyne/points")
+        .count();
+    assert_eq!(scans, 3, "the 4 fixture scans less the empty one");
+    let json: serde_json::Value =
+        serde_json::from_str(&run_ok(&["info", s(&out), "--json"])).unwrap();
+    assert_eq!(
+        json["metadata"]["lidar-mcap.dataset"]["skipped_frames"],
+        "1"
+    );
+}

@@ -128,12 +128,21 @@ pub fn run(cmd: IngestCommand) -> anyhow::Result<()> {
         common.output.display(),
         summary.output_bytes as f64 / 1e6
     );
-    if !summary.skipped.is_empty() {
-        let frames: Vec<String> = summary.skipped.iter().map(|(f, _)| f.to_string()).collect();
+    let (no_pose, other): (Vec<_>, Vec<_>) = summary
+        .skipped
+        .iter()
+        .partition(|(_, why)| why.starts_with("no pose"));
+    if !no_pose.is_empty() {
+        let frames: Vec<String> = no_pose.iter().map(|(f, _)| f.to_string()).collect();
         eprintln!(
             "skipped {} frames without a pose: {}",
-            summary.skipped.len(),
+            no_pose.len(),
             frames.join(", ")
+        );
+    }
+    for (frame, why) in other {
+        eprintln!(
+            "warning: skipped frame {frame}: {why} (listed in the lidar-mcap.dataset record)"
         );
     }
     Ok(())

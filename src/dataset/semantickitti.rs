@@ -29,6 +29,8 @@ pub struct SemanticKittiSequence {
     camera_from_lidar: Pose,
     projections: Vec<(String, Pose)>,
     has_labels: bool,
+    /// Selected frames whose `.bin` is empty, with the reason.
+    skipped: Vec<(usize, String)>,
 }
 
 impl SemanticKittiSequence {
@@ -43,7 +45,26 @@ impl SemanticKittiSequence {
         }
         let velodyne_dir = directory.join("velodyne");
         require_dir(&velodyne_dir, "velodyne")?;
-        let selected = selected_scans(&velodyne_dir, options)?;
+        // An empty .bin is a scan the sensor never delivered: skipped and listed, not a scan
+        // of 0 points that every stage would then have to refuse.
+        let (empty, selected): (Vec<_>, Vec<_>) = selected_scans(&velodyne_dir, options)?
+            .into_iter()
+            .partition(|(_, path)| {
+                std::fs::metadata(path).is_ok_and(|m| m.is_file() && m.len() == 0)
+            });
+        let skipped: Vec<(usize, String)> = empty
+            .iter()
+            .map(|(frame, path)| (*frame, format!("{} is empty (0 points)", path.display())))
+            .collect();
+        if selected.is_empty() {
+            return Err(Error::format(
+                &velodyne_dir,
+                format!(
+                    "every selected scan is empty ({} files of 0 bytes)",
+                    empty.len()
+                ),
+            ));
+        }
 
         let calib_path = directory.join("calib.txt");
         let (camera_from_lidar, projections) = read_calib(&calib_path)?;
@@ -149,6 +170,7 @@ impl SemanticKittiSequence {
             camera_from_lidar,
             projections,
             has_labels: labelled > 0,
+            skipped,
         })
     }
 
@@ -170,7 +192,7 @@ impl Sequence for SemanticKittiSequence {
         &self.scans
     }
     fn skipped(&self) -> &[(usize, String)] {
-        &[]
+        &self.skipped
     }
     fn read(&self, position: usize) -> Result<Scan> {
         self.scans.scan(position, |path| {

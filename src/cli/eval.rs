@@ -140,15 +140,24 @@ fn score_input(a: &EvalArgs, input: &Path, options: &EvalOptions) -> anyhow::Res
         for p in predictions {
             common = common.intersection(p).copied().collect();
         }
-        let left_out = predictions
+        // Scans some prediction has and another lacks (scans none has, as after `complete
+        // --limit`, are simply not completed).
+        let some: BTreeSet<u64> = predictions
             .iter()
-            .map(|p| p.intersection(truth).count() - common.len())
-            .max()
-            .unwrap_or(0);
-        if left_out > 0 {
+            .flat_map(|p| p.intersection(truth).copied())
+            .collect();
+        if some.len() > common.len() {
+            let counts: Vec<String> = a
+                .prediction
+                .iter()
+                .zip(predictions)
+                .map(|(t, p)| format!("{t} {}", p.intersection(truth).count()))
+                .collect();
             eprintln!(
-                "note: {}: {left_out} scans with ground truth lack one of the predictions and are left out",
-                input.display()
+                "note: {}: scans with ground truth per prediction: {}; the {} scans every one has are scored",
+                input.display(),
+                counts.join(", "),
+                common.len()
             );
         }
         if let Some(n) = options.max_scans {

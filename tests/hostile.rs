@@ -197,6 +197,51 @@ fn crafted_mcap(path: &Path, points: &[[f32; 3]], translation_x: f64) -> PathBuf
     path.to_path_buf()
 }
 
+/// A copy of the MCAP `from` in which the first message on `topic` comes twice (its second
+/// copy one nanosecond later in log time): two scans with one stamp.
+fn with_repeated_message(from: &Path, to: &Path, topic: &str) -> PathBuf {
+    let bytes = std::fs::read(from).unwrap();
+    let mut w =
+        mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(to).unwrap())).unwrap();
+    let mut ids = std::collections::HashMap::new();
+    let mut repeated = false;
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = message.unwrap();
+        let id = *ids.entry(m.channel.id).or_insert_with(|| {
+            let schema = m
+                .channel
+                .schema
+                .as_ref()
+                .map_or(0, |s| w.add_schema(&s.name, &s.encoding, &s.data).unwrap());
+            w.add_channel(
+                schema,
+                &m.channel.topic,
+                &m.channel.message_encoding,
+                &m.channel.metadata,
+            )
+            .unwrap()
+        });
+        let header = mcap::records::MessageHeader {
+            channel_id: id,
+            sequence: m.sequence,
+            log_time: m.log_time,
+            publish_time: m.publish_time,
+        };
+        w.write_to_known_channel(&header, &m.data).unwrap();
+        if m.channel.topic == topic && !repeated {
+            repeated = true;
+            let again = mcap::records::MessageHeader {
+                log_time: m.log_time + 1,
+                ..header
+            };
+            w.write_to_known_channel(&again, &m.data).unwrap();
+        }
+    }
+    w.finish().unwrap();
+    w.into_inner().flush().unwrap();
+    to.to_path_buf()
+}
+
 /// A ROS 2 log: one PointCloud2 on /points (the CDR bytes `cloud`, in frame `velodyne`) and the
 /// tf2 chain map → base_link → `tf_child` on /tf_static.
 fn crafted_ros2(path: &Path, cloud: &[u8], tf_child: &str) -> PathBuf {
@@ -416,6 +461,7 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
     let own_map = d.join("own-map.mcap");
     std::fs::copy(&inp.map, &own_map).unwrap();
     let own_map_before = std::fs::read(&own_map).unwrap();
+    let repeated = with_repeated_message(&inp.sim, &d.join("repeated.mcap"), "/velodyne/points");
     let completed = d.join("completed.mcap");
     run_ok(&[
         "complete",
@@ -647,6 +693,38 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
             a!["map", &sim, &o_, "--max-map-message-points", "200000000"],
             2,
             &["--max-map-message-points", "1..=113025455"],
+        ),
+        case(
+            "map: two scans with the same timestamp",
+            a!["map", s(&repeated), &o_],
+            1,
+            &["/velodyne/points: messages 0 and 1 have the same timestamp"],
+        ),
+        case(
+            "complete --accumulate: two scans with the same timestamp",
+            a![
+                "complete",
+                s(&repeated),
+                &o_,
+                "--steps",
+                "1",
+                "--accumulate"
+            ],
+            1,
+            &["/velodyne/points: messages 0 and 1 have the same timestamp"],
+        ),
+        case(
+            "eval: two scans with the same timestamp",
+            a![
+                "eval",
+                s(&repeated),
+                "--prediction",
+                "/velodyne/points",
+                "--ground-truth",
+                "/tf"
+            ],
+            1,
+            &["same timestamp"],
         ),
         case(
             "map: --radius inf",

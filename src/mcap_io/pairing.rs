@@ -117,6 +117,27 @@ fn give_up_oldest<T>(waiting: &mut BTreeMap<u64, T>, window: usize, given_up: &m
     }
 }
 
+/// The one rule for stamps that repeat on a topic: every stage pairs a scan with its pose,
+/// ground truth and completion by its stamp, so two messages of one topic with one stamp could
+/// not be told apart (the join would keep one silently). An error names both.
+#[derive(Debug, Default, Clone)]
+pub struct RepeatedStamps {
+    first_index: HashMap<u64, u64>,
+}
+
+impl RepeatedStamps {
+    /// Records message `index` of `topic` at `stamp`; errors if an earlier message had it.
+    pub fn check(&mut self, topic: &str, index: u64, stamp: u64) -> Result<()> {
+        match self.first_index.insert(stamp, index) {
+            Some(earlier) => Err(Error::invalid(format!(
+                "{topic}: messages {earlier} and {index} have the same timestamp {stamp} ns; \
+                 each scan needs its own (they are paired by it)"
+            ))),
+            None => Ok(()),
+        }
+    }
+}
+
 /// Clouds of the two topics with the same timestamp.
 #[derive(Debug, Clone)]
 pub struct CloudPair {
@@ -135,6 +156,7 @@ pub struct TopicPairer {
     second_topic: String,
     join: StampJoin<(Cloud, u64), (Cloud, u64)>,
     seen: [u64; 2],
+    repeats: [RepeatedStamps; 2],
 }
 
 impl TopicPairer {
@@ -144,6 +166,7 @@ impl TopicPairer {
             second_topic: second_topic.to_string(),
             join: StampJoin::default(),
             seen: [0, 0],
+            repeats: Default::default(),
         }
     }
 
@@ -161,6 +184,7 @@ impl TopicPairer {
         self.seen[slot] += 1;
         let decoded = decode_message(channel, data, &what)?;
         let stamp = decoded.timestamp_nanos;
+        self.repeats[slot].check(&channel.topic, index, stamp)?;
         let joined = if is_first {
             self.join.first(stamp, (decoded.cloud, index))
         } else {
@@ -248,6 +272,7 @@ pub struct ScanPairer {
     topic: String,
     poses: ScanPoses,
     seen_scans: u64,
+    repeats: RepeatedStamps,
     matched: bool,
     dropped_non_finite: u64,
 }
@@ -259,6 +284,7 @@ impl ScanPairer {
             topic: topic.to_string(),
             poses: ScanPoses::Stamped(StampJoin::default()),
             seen_scans: 0,
+            repeats: RepeatedStamps::default(),
             matched: false,
             dropped_non_finite: 0,
         }
@@ -343,11 +369,13 @@ impl ScanPairer {
         };
         if channel.topic == self.topic {
             self.matched = true;
-            let what = format!("{} message {}", channel.topic, self.seen_scans);
+            let index = self.seen_scans;
+            let what = format!("{} message {index}", channel.topic);
             self.seen_scans += 1;
             let decoded = decode_message(channel, data, &what)?;
             self.dropped_non_finite += decoded.dropped_non_finite as u64;
             let stamp = decoded.timestamp_nanos;
+            self.repeats.check(&channel.topic, index, stamp)?;
             return match &mut self.poses {
                 ScanPoses::Stamped(join) => {
                     let joined = join.first(stamp, (*header, decoded.frame_id, decoded.cloud));

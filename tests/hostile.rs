@@ -701,6 +701,12 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
             &["/velodyne/points: messages 0 and 1 have the same timestamp"],
         ),
         case(
+            "complete: two scans with the same timestamp",
+            a!["complete", s(&repeated), &o_, "--steps", "1"],
+            1,
+            &["/velodyne/points: messages 0 and 1 have the same timestamp"],
+        ),
+        case(
             "complete --accumulate: two scans with the same timestamp",
             a![
                 "complete",

@@ -10,6 +10,7 @@ use std::time::Instant;
 use crate::cloud::Cloud;
 use crate::error::{Error, Result};
 use crate::input::hex_sha256;
+use crate::mcap_io::pairing::RepeatedStamps;
 use crate::mcap_io::records::{CommaList, CompletionRecord, Decimals};
 use crate::mcap_io::topics::{
     COMPLETION_COARSE_POINTS, COMPLETION_MAP_POINTS, COMPLETION_POINTS, LIDAR_FRAME, SCAN_POINTS,
@@ -332,6 +333,8 @@ pub fn run_complete(
     let mut dropped = 0u64;
     let mut per_scan = Vec::new();
     let mut refine_seconds = Vec::new();
+    // The scans a completion is paired with by stamp later (`eval`, `merge`) must be unique.
+    let mut repeats = RepeatedStamps::default();
     input.stream_while(start_at.map(|(offset, _)| offset), |event| {
         if stop_early && range.is_past(index) {
             return Ok(false);
@@ -372,6 +375,7 @@ pub fn run_complete(
                     return Ok(true);
                 }
                 let scan = decode_message(ch, data, &format!("{} message {index}", ch.topic))?;
+                repeats.check(&ch.topic, index as u64, scan.timestamp_nanos)?;
                 dropped += scan.dropped_non_finite as u64;
                 (*header, scan, None)
             }

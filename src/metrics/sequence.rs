@@ -178,42 +178,47 @@ impl SequenceMetrics {
     /// predictions' rows in one file); the header only when `header`.
     pub fn write_csv_rows(
         &self,
-        mut out: impl Write,
+        out: impl Write,
         path: &Path,
         prediction: &str,
         header: bool,
     ) -> Result<()> {
-        let mut text = Vec::new();
-        self.write_csv(&mut text, path)?;
-        let text = String::from_utf8_lossy(&text);
-        for (i, line) in text.lines().enumerate() {
-            let row = match i {
-                0 if !header => continue,
-                0 => format!("prediction,{line}"),
-                _ => format!("{},{line}", csv_field(prediction)),
-            };
-            writeln!(out, "{row}").map_err(|e| Error::io(path, e))?;
-        }
-        Ok(())
+        self.write_rows(out, path, Some(prediction), header)
     }
 
     /// One CSV row per evaluated scan: `timestamp_ns` and [`ScanMetrics::columns`].
-    pub fn write_csv(&self, mut out: impl Write, path: &Path) -> Result<()> {
+    pub fn write_csv(&self, out: impl Write, path: &Path) -> Result<()> {
+        self.write_rows(out, path, None, true)
+    }
+
+    /// The CSV rows, each led by `prediction` when given (and the header by `prediction,`).
+    fn write_rows(
+        &self,
+        mut out: impl Write,
+        path: &Path,
+        prediction: Option<&str>,
+        header: bool,
+    ) -> Result<()> {
         let io = |e| Error::io(path, e);
         let Some((_, first)) = self.scans.first() else {
             return Err(Error::invalid(
                 "no scan was evaluated, so there is no CSV row to write",
             ));
         };
-        let keys: Vec<String> = first.columns().into_iter().map(|(k, _)| k).collect();
-        writeln!(out, "timestamp_ns,{}", keys.join(",")).map_err(io)?;
+        let lead = prediction.map(|p| format!("{},", csv_field(p)));
+        if header {
+            let keys: Vec<String> = first.columns().into_iter().map(|(k, _)| k).collect();
+            let column = if lead.is_some() { "prediction," } else { "" };
+            writeln!(out, "{column}timestamp_ns,{}", keys.join(",")).map_err(io)?;
+        }
+        let lead = lead.unwrap_or_default();
         for (t, f) in &self.scans {
             let cells: Vec<String> = f
                 .columns()
                 .into_iter()
                 .map(|(_, v)| v.to_string())
                 .collect();
-            writeln!(out, "{t},{}", cells.join(",")).map_err(io)?;
+            writeln!(out, "{lead}{t},{}", cells.join(",")).map_err(io)?;
         }
         Ok(())
     }

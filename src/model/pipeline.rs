@@ -66,35 +66,30 @@ pub struct Completion {
     pub refine_seconds: f64,
 }
 
-/// The scan's own points as a refiner input: the refiner's crop, farthest-point sampled to its
-/// `coarse_points` (a smaller crop is used whole). Errors on a scan with nothing in the crop.
-pub fn scan_as_coarse(refiner: &RefinerModel, scan: &[Point], seed: u64) -> Result<Vec<Point>> {
-    let config = refiner.config();
-    let cropped = config.crop_scan(scan);
-    if cropped.is_empty() {
-        return Err(Error::invalid(format!(
-            "scan has no points between {} and {} m above z = {}",
-            config.min_range, config.max_range, config.min_z
-        )));
-    }
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    Ok(farthest_point_sample(
-        &cropped,
-        config.coarse_points,
-        &mut rng,
-    ))
-}
-
-/// The refiner's anchored input: `scan_sample` (the scan's own points, farthest-point sampled)
-/// and the points of `coarse` at least `fill_distance` from every point of `cropped_scan`.
-pub fn anchored_input(
-    mut scan_sample: Vec<Point>,
+/// What the refiner is given for `input`: the diffusion's `coarse` scene, and the refiner's
+/// crop of the scan (`cropped_scan`) farthest-point sampled to `coarse_points` with `seed` (a
+/// smaller crop is used whole). The one composition `complete` and `train-refiner` share, so a
+/// refiner is trained on exactly what it will be given.
+pub fn refiner_input(
+    input: RefinerInput,
     coarse: &[Point],
     cropped_scan: &[Point],
-    fill_distance: f32,
+    coarse_points: usize,
+    seed: u64,
 ) -> Result<Vec<Point>> {
-    scan_sample.extend(unseen_points(coarse, cropped_scan, fill_distance)?);
-    Ok(scan_sample)
+    let sample = || {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        farthest_point_sample(cropped_scan, coarse_points, &mut rng)
+    };
+    Ok(match input {
+        RefinerInput::Diffusion => coarse.to_vec(),
+        RefinerInput::Scan => sample(),
+        RefinerInput::Anchored { fill_distance } => {
+            let mut given = sample();
+            given.extend(unseen_points(coarse, cropped_scan, fill_distance)?);
+            given
+        }
+    })
 }
 
 /// The points of `coarse` at least `fill_distance` from every point of `scan`, in order.
@@ -142,23 +137,27 @@ pub fn complete_scan(
         });
     };
     let start = Instant::now();
+    let config = refiner.config();
+    let cropped = config.crop_scan(scan);
+    if input != RefinerInput::Diffusion && cropped.is_empty() {
+        return Err(Error::invalid(format!(
+            "scan has no points between {} and {} m above z = {}",
+            config.min_range, config.max_range, config.min_z
+        )));
+    }
     // The scan's sample takes its own seed, apart from the diffusion's three.
-    let scan_seed = sample.seed.wrapping_add(3);
-    let given = match (input, &coarse) {
-        (RefinerInput::Diffusion, Some(c)) => c.clone(),
-        (RefinerInput::Anchored { fill_distance }, Some(c)) => anchored_input(
-            scan_as_coarse(refiner, scan, scan_seed)?,
-            c,
-            &refiner.config().crop_scan(scan),
-            fill_distance,
-        )?,
-        _ => scan_as_coarse(refiner, scan, scan_seed)?,
-    };
+    let given = refiner_input(
+        input,
+        coarse.as_deref().unwrap_or_default(),
+        &cropped,
+        config.coarse_points,
+        sample.seed.wrapping_add(3),
+    )?;
     let mut points = refiner
         .refine(&given, scan)
         .map_err(|e| Error::invalid(format!("refining: {e}")))?;
     if keep_scan {
-        points.extend(refiner.config().crop_scan(scan));
+        points.extend(cropped);
     }
     Ok(Completion {
         coarse,

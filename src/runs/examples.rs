@@ -11,12 +11,9 @@ use crate::mcap_io::InputEvent;
 use crate::mcap_io::pairing::{CloudPair, StampJoin, TopicPairer, Unpaired, for_each_pair};
 use crate::mcap_io::pointcloud::decode_message;
 use crate::mcap_io::read::for_each_event;
-use crate::model::pipeline::anchored_input;
-use crate::model::preprocess::farthest_point_sample;
+use crate::model::pipeline::refiner_input;
 use crate::model::preprocess::{crop_ground_truth, crop_scan};
 use crate::model::{ModelConfig, RefinerConfig, RefinerExample, RefinerInput, TrainingPair};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 
 /// Scan / ground-truth pairs of a file, cropped to what `config`'s model uses (so hundreds of
 /// scans fit in memory), appended to `pairs`. Returns the timestamps left without a partner.
@@ -96,18 +93,16 @@ fn refiner_example(
     config: &RefinerConfig,
     input: RefinerInput,
 ) -> Result<RefinerExample> {
+    // As `complete` composes it; the scan's sample is seeded by the scan's stamp.
     let coarse = match input {
         RefinerInput::Diffusion => pair.first.points,
-        // As `complete` composes it; the scan's sample is seeded by the scan's stamp.
-        RefinerInput::Anchored { fill_distance } => {
-            let mut rng = ChaCha8Rng::seed_from_u64(pair.timestamp_nanos);
-            let sample = farthest_point_sample(&scan, config.coarse_points, &mut rng);
-            anchored_input(sample, &pair.first.points, &scan, fill_distance)?
-        }
-        RefinerInput::Scan => {
-            let mut rng = ChaCha8Rng::seed_from_u64(pair.timestamp_nanos);
-            farthest_point_sample(&scan, config.coarse_points, &mut rng)
-        }
+        _ => refiner_input(
+            input,
+            &pair.first.points,
+            &scan,
+            config.coarse_points,
+            pair.timestamp_nanos,
+        )?,
     };
     Ok(RefinerExample {
         coarse,

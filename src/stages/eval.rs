@@ -187,7 +187,7 @@ pub fn run_eval_with_scans(
         ScanTopicUse::Used(t) => Some(t.as_str()),
         _ => None,
     };
-    let mut out = match write {
+    let out = match write {
         Some(path) => {
             let mut o = input.output(path, &McapOptions::default(), &[EVAL_METRICS])?;
             let ch =
@@ -198,7 +198,7 @@ pub fn run_eval_with_scans(
     };
     let mut sink = Sink {
         metrics: SequenceMetrics::new(),
-        out: out.take(),
+        out,
         config: &options.metrics,
         done: 0,
         on_scan,
@@ -250,13 +250,14 @@ pub fn run_eval_with_scans(
         }
         match scan_topic {
             None => sink.evaluate(&pair, None),
+            // The scan is one of the pair's own clouds (the raw scan as the prediction).
             Some(t) if own_topic.is_none() => {
                 let scan = if t == options.prediction_topic {
-                    pair.first.clone()
+                    &pair.first
                 } else {
-                    pair.second.clone()
+                    &pair.second
                 };
-                sink.evaluate(&pair, Some(&scan))
+                sink.evaluate(&pair, Some(scan))
             }
             Some(_) => match with_scans.first(stamp, pair) {
                 Some((pair, scan)) => sink.evaluate(&pair, Some(&scan)),
@@ -265,9 +266,7 @@ pub fn run_eval_with_scans(
         }
     })?;
     let Sink {
-        mut metrics,
-        mut out,
-        ..
+        mut metrics, out, ..
     } = sink;
     for stamp in with_scans.finish().first_only {
         metrics.skip(
@@ -305,7 +304,7 @@ pub fn run_eval_with_scans(
             unpaired.second_only.len()
         });
     }
-    if let Some((mut o, _)) = out.take() {
+    if let Some((mut o, _)) = out {
         let summary = metrics.summary()?;
         o.write_record(&EvalRecord {
             prediction_topic: options.prediction_topic.clone(),

@@ -14,11 +14,18 @@ pub struct InfoArgs {
     /// The MCAP file.
     pub file: PathBuf,
     /// Print JSON instead of a table.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "messages")]
     pub json: bool,
+    /// List every message, one line each in file order: channel id, sequence, log time,
+    /// publish time (ns) and the sha256 of its data, tab-separated.
+    #[arg(long)]
+    pub messages: bool,
 }
 
 pub fn run(args: InfoArgs) -> anyhow::Result<()> {
+    if args.messages {
+        return list_messages(&args.file);
+    }
     let s = summarize(&args.file)?;
     if args.json {
         outln!("{}", serde_json::to_string_pretty(&s)?);
@@ -39,12 +46,15 @@ pub fn run(args: InfoArgs) -> anyhow::Result<()> {
             s.attachments
         );
     }
-    outln!(
-        "time:      {:.9} .. {:.9} s ({:.3} s)",
-        s.start_time_ns as f64 / 1e9,
-        s.end_time_ns as f64 / 1e9,
-        s.duration_s
-    );
+    match (s.start_time_ns, s.end_time_ns) {
+        (Some(start), Some(end)) => outln!(
+            "time:      {:.9} .. {:.9} s ({:.3} s)",
+            start as f64 / 1e9,
+            end as f64 / 1e9,
+            s.duration_s
+        ),
+        _ => outln!("time:      (no messages)"),
+    }
     outln!("channels:");
     for c in &s.channels {
         outln!(
@@ -60,6 +70,25 @@ pub fn run(args: InfoArgs) -> anyhow::Result<()> {
         outln!("metadata {name}:");
         for (k, v) in record_entries(name, values) {
             outln!("  {k} = {v}");
+        }
+    }
+    Ok(())
+}
+
+/// `info --messages`: every message in file order, streamed (one chunk in memory at a time).
+fn list_messages(path: &std::path::Path) -> anyhow::Result<()> {
+    use lidar_mcap::mcap_io::{InputEvent, McapInput};
+    let mut input = McapInput::open(path)?;
+    while let Some(event) = input.next_event() {
+        if let InputEvent::Message { header, data, .. } = event? {
+            outln!(
+                "{}\t{}\t{}\t{}\t{}",
+                header.channel_id,
+                header.sequence,
+                header.log_time,
+                header.publish_time,
+                lidar_mcap::input::hex_sha256(&data)
+            );
         }
     }
     Ok(())

@@ -2,89 +2,16 @@
 //! metadata, without decompressing a chunk, like `mcap info`), and the few summary facts the
 //! stages need before their streaming pass (message counts for progress, the ids in use).
 
-use std::collections::BTreeMap;
+mod contents;
+mod report;
+
 use std::path::Path;
 
 use crate::error::{Error, Result};
 
-/// One channel of the summary.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct ChannelSummary {
-    pub id: u16,
-    pub topic: String,
-    pub schema: String,
-    pub message_encoding: String,
-    pub messages: u64,
-}
-
-/// What `info` reports.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct FileSummary {
-    pub path: String,
-    pub bytes: u64,
-    pub messages: u64,
-    pub chunks: u32,
-    pub attachments: u32,
-    pub start_time_ns: u64,
-    pub end_time_ns: u64,
-    pub duration_s: f64,
-    pub channels: Vec<ChannelSummary>,
-    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
-    /// Whether the counts come from the summary section; false for a file without one, read
-    /// in a linear pass (channels without messages are then not listed, chunks not counted).
-    pub indexed: bool,
-}
-
-/// What `info` reports, from the summary section, or from one linear pass over a file that
-/// has none.
-pub fn summarize(path: &Path) -> Result<FileSummary> {
-    let bytes = std::fs::metadata(path)
-        .map_err(|e| Error::io(path, e))?
-        .len();
-    let Some((summary, metadata)) = read_summary_and_metadata(path)? else {
-        return summarize_linearly(path, bytes);
-    };
-    let Some(stats) = summary.stats.clone() else {
-        return summarize_linearly(path, bytes);
-    };
-    let mut channels: Vec<ChannelSummary> = summary
-        .channels
-        .values()
-        .map(|c| ChannelSummary {
-            id: c.id,
-            topic: c.topic.clone(),
-            schema: c
-                .schema
-                .as_ref()
-                .map(|s| s.name.clone())
-                .unwrap_or_default(),
-            message_encoding: c.message_encoding.clone(),
-            messages: stats
-                .channel_message_counts
-                .get(&c.id)
-                .copied()
-                .unwrap_or(0),
-        })
-        .collect();
-    channels.sort_by_key(|c| c.id);
-    let metadata = metadata.into_iter().map(|m| (m.name, m.metadata)).collect();
-    Ok(FileSummary {
-        path: path.display().to_string(),
-        bytes,
-        messages: stats.message_count,
-        chunks: stats.chunk_count,
-        attachments: stats.attachment_count,
-        start_time_ns: stats.message_start_time,
-        end_time_ns: stats.message_end_time,
-        duration_s: (stats
-            .message_end_time
-            .saturating_sub(stats.message_start_time)) as f64
-            / 1e9,
-        channels,
-        metadata,
-        indexed: true,
-    })
-}
+use contents::contents_of;
+pub use contents::{AttachmentEntry, Contents, contents_from_data};
+pub use report::{ChannelSummary, FileSummary, SchemaSummary, summarize};
 
 /// Schema and channel ids used by an input, from its summary when it has one; stages allocate
 /// their new ids above these so nothing collides with records copied later.
@@ -246,43 +173,22 @@ pub fn read_summary_and_metadata(
     summary_and_metadata_of(path, &map)
 }
 
-/// [`read_summary_and_metadata`] of a file's bytes; `path` names it in errors.
+/// [`read_summary_and_metadata`] of a file's bytes; `path` names it in errors. A summary
+/// that lacks records the file holds (channels or schemas only in the data section, no
+/// statistics, no metadata index) is completed from one pass over the data section.
 pub fn summary_and_metadata_of(
     path: &Path,
     map: &[u8],
 ) -> Result<Option<(mcap::Summary, Vec<mcap::records::Metadata>)>> {
-    let not_mcap = |e: mcap::McapError| {
-        Error::invalid(format!("{}: not a readable MCAP file: {e}", path.display()))
-    };
-    let Some(section) = summary_section(path, map)? else {
-        return Ok(None);
-    };
-    // `mcap` reserves every declared string length before reading it: check them first.
-    super::guard::check_section(section).map_err(|e| not_mcap_text(path, &e))?;
-    let Some(summary) = mcap::Summary::read(map).map_err(not_mcap)? else {
-        return Ok(None);
-    };
-    let metadata = summary
-        .metadata_indexes
-        .iter()
-        .map(|idx| {
-            let record = usize::try_from(idx.offset)
-                .ok()
-                .zip(usize::try_from(idx.length).ok())
-                .and_then(|(at, len)| map.get(at..at.checked_add(len)?))
-                .ok_or_else(|| not_mcap_text(path, "a metadata index points outside the file"))?;
-            super::guard::check_section(record).map_err(|e| not_mcap_text(path, &e))?;
-            mcap::read::metadata(map, idx).map_err(not_mcap)
-        })
-        .collect::<Result<Vec<_>>>()?;
-    Ok(Some((summary, metadata)))
+    Ok(contents(path, map)?.map(|c| (c.summary, c.metadata)))
 }
 
-fn not_mcap_text(path: &Path, what: &str) -> Error {
-    Error::invalid(format!(
-        "{}: not a readable MCAP file: {what}",
-        path.display()
-    ))
+/// The file's [`Contents`], or `None` for a file without a summary section.
+pub fn contents(path: &Path, map: &[u8]) -> Result<Option<Contents>> {
+    match summary_section(path, map)? {
+        Some(section) if !section.is_empty() => Ok(Some(contents_of(path, map, section)?)),
+        _ => Ok(None),
+    }
 }
 
 /// Bytes of a data-end record: opcode, length, data section CRC.
@@ -333,58 +239,6 @@ fn summary_section<'a>(path: &Path, map: &'a [u8]) -> Result<Option<&'a [u8]>> {
         }
     }
     Ok(Some(&map[start..footer_at]))
-}
-
-/// `info`'s report of a file without a summary section, from one linear pass (what `mcap info`
-/// does for unindexed files). Chunks are not counted.
-fn summarize_linearly(path: &Path, bytes: u64) -> Result<FileSummary> {
-    use super::read::{InputEvent, for_each_event};
-    use mcap::records::Record;
-    let mut channels: BTreeMap<u16, ChannelSummary> = BTreeMap::new();
-    let mut metadata = BTreeMap::new();
-    let (mut messages, mut attachments) = (0u64, 0u32);
-    let (mut start, mut end) = (u64::MAX, 0u64);
-    for_each_event(path, |event| {
-        match event {
-            InputEvent::Message {
-                channel, header, ..
-            } => {
-                messages += 1;
-                start = start.min(header.log_time);
-                end = end.max(header.log_time);
-                channels
-                    .entry(channel.id)
-                    .or_insert_with(|| ChannelSummary {
-                        id: channel.id,
-                        topic: channel.topic.clone(),
-                        schema: channel.schema_name().to_string(),
-                        message_encoding: channel.message_encoding.clone(),
-                        messages: 0,
-                    })
-                    .messages += 1;
-            }
-            InputEvent::Record(Record::Metadata(m)) => {
-                metadata.insert(m.name, m.metadata);
-            }
-            InputEvent::Record(Record::Attachment { .. }) => attachments += 1,
-            InputEvent::Record(_) => {}
-        }
-        Ok(())
-    })?;
-    let start = if messages == 0 { 0 } else { start };
-    Ok(FileSummary {
-        path: path.display().to_string(),
-        bytes,
-        messages,
-        chunks: 0,
-        attachments,
-        start_time_ns: start,
-        end_time_ns: end,
-        duration_s: end.saturating_sub(start) as f64 / 1e9,
-        channels: channels.into_values().collect(),
-        metadata,
-        indexed: false,
-    })
 }
 
 #[cfg(test)]

@@ -18,13 +18,22 @@ pub struct InfoArgs {
     pub json: bool,
     /// List every message, one line each in file order: channel id, sequence, log time,
     /// publish time (ns) and the sha256 of its data, tab-separated.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "json")]
     pub messages: bool,
+    /// Read every record and check it, like `mcap doctor`: every CRC, the message indexes
+    /// against their chunks, the chunk, attachment and metadata indexes and summary offsets
+    /// against the records, the statistics against what was counted. Prints `ok` and exits 0,
+    /// or prints each problem and exits 1.
+    #[arg(long, conflicts_with_all = ["json", "messages"])]
+    pub check: bool,
 }
 
 pub fn run(args: InfoArgs) -> anyhow::Result<()> {
     if args.messages {
         return list_messages(&args.file);
+    }
+    if args.check {
+        return check(&args.file);
     }
     let s = summarize(&args.file)?;
     if args.json {
@@ -73,6 +82,20 @@ pub fn run(args: InfoArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// `info --check`: `ok`, or every problem (the last one as the error, so the exit status is 1).
+fn check(path: &std::path::Path) -> anyhow::Result<()> {
+    let report = lidar_mcap::mcap_io::check::check_file(path)?;
+    let name = path.display();
+    let Some((last, rest)) = report.problems.split_last() else {
+        outln!("ok");
+        return Ok(());
+    };
+    for problem in rest {
+        eprintln!("error: {name}: {problem}");
+    }
+    anyhow::bail!("{name}: {last}")
 }
 
 /// `info --messages`: every message in file order, streamed (one chunk in memory at a time).

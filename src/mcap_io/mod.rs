@@ -2,6 +2,7 @@
 //! reader with CRC checks, summary reads, the one timestamp join, typed metadata records, and
 //! an atomic writer.
 
+pub mod check;
 pub mod guard;
 pub mod pairing;
 pub mod pointcloud;

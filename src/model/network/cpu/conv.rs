@@ -1,12 +1,4 @@
-//! The inference path's data and kernels: [`Rows`] (row-major features on the CPU, what every
-//! layer's `infer` reads and returns), a row-tiled [`matmul`], and the sparse convolution's
-//! kernel [`gathered_conv`].
-//!
-//! Why a path beside burn's at all: at 25,000 voxels the network's tensors are a few MB, and
-//! burn's Flex backend spends more time allocating, copying and dispatching each operation
-//! (a norm is seven of them) than computing it. The inference path runs each layer as one or
-//! two passes over plain rows, with the same parameters of the same module tree; training
-//! (autodiff) keeps burn's path, and tests hold the two to 1e-5 relative.
+//! The sparse convolution's inference kernel, [`gathered_conv`], and the pairs it runs on.
 //!
 //! The sparse convolution runs on a kernel map's (output, input) pairs, bucketed once per map
 //! by tile of output rows and by tap ([`TapPairs`]). Within a tile, each tap's pairs go six at
@@ -20,171 +12,14 @@
 //! same-run SGEMM; this one: see `bench model`). The body is compiled for AVX-512, AVX2 + FMA
 //! and the baseline, picked at run time.
 //!
-//! burn's own path ([`SparseConv::forward`](super::SparseConv::forward) with autodiff) makes a
-//! whole-scene gather, matmul and scatter-add tensor per offset: 26 passes over memory far
-//! larger than any cache.
+//! burn's own path ([`SparseConv::forward`](super::super::SparseConv::forward) with
+//! autodiff) makes a whole-scene gather, matmul and scatter-add tensor per offset: 26 passes
+//! over memory far larger than any cache.
 //!
 //! The sums are the same products added in another order, so the two paths agree to rounding
 //! (the tests ask 1e-5 relative).
 
-use std::cell::Cell;
-
-use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
-
-/// Keeps freed memory in the process, for the binary and the Python module to call once at
-/// start. The inference path allocates every layer's output afresh (a few MB each at 25,000
-/// points); glibc's malloc serves such blocks from `mmap` and unmaps them on free, or trims
-/// the heap top, so each forward faulted all its pages in again: 15% of a forward's samples
-/// were page faults. A fixed 32 MiB mmap threshold (its maximum on 64-bit glibc; larger
-/// blocks, as at the lidiff preset, still map) and no trimming make the freed blocks the next
-/// layer's: a 25,000-point forward ran 0.21-0.27 s → 0.14-0.21 s in interleaved runs on 2
-/// cores. mimalloc (tried as the global allocator) did not help: 0.25-0.27 s. The cost:
-/// memory is not handed back between layers, and in the Python module this holds for the
-/// whole interpreter process; `complete`'s peak RSS measured 109 MiB against 94-103 before.
-pub fn keep_freed_memory() {
-    #[cfg(all(target_os = "linux", target_env = "gnu", target_pointer_width = "64"))]
-    {
-        static ONCE: std::sync::Once = std::sync::Once::new();
-        ONCE.call_once(|| {
-            // SAFETY: mallopt only sets allocator parameters and takes glibc's arena lock; its
-            // manual marks it MT-unsafe against concurrent mallopt calls, which the Once rules
-            // out. A refused value (0 returned) leaves glibc's defaults, which are correct too.
-            unsafe {
-                libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
-                libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
-            }
-        });
-    }
-}
-
-/// `[len, cols]` row-major features.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Rows {
-    pub values: Vec<f32>,
-    pub cols: usize,
-}
-
-impl Rows {
-    pub fn new(values: Vec<f32>, cols: usize) -> Self {
-        debug_assert!(cols > 0 && values.len().is_multiple_of(cols));
-        Self { values, cols }
-    }
-
-    pub fn len(&self) -> usize {
-        self.values.len() / self.cols.max(1)
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.values.is_empty()
-    }
-
-    pub fn row(&self, i: usize) -> &[f32] {
-        &self.values[i * self.cols..(i + 1) * self.cols]
-    }
-
-    pub fn from_tensor(tensor: Tensor<2>) -> Self {
-        let [_, cols] = tensor.dims();
-        Self::new(tensor_vec(tensor), cols)
-    }
-
-    pub fn into_tensor(self, device: &Device) -> Tensor<2> {
-        let rows = self.len();
-        Tensor::from_data(TensorData::new(self.values, [rows, self.cols]), device)
-    }
-
-    /// The rows `indices`, in that order.
-    pub fn select(&self, indices: &[usize]) -> Self {
-        let mut values = Vec::with_capacity(indices.len() * self.cols);
-        for &i in indices {
-            values.extend_from_slice(self.row(i));
-        }
-        Self::new(values, self.cols)
-    }
-
-    /// The columns of `parts` side by side (all with the same rows).
-    pub fn concat_cols(parts: &[&Rows]) -> Self {
-        let rows = parts.first().map_or(0, |p| p.len());
-        let cols = parts.iter().map(|p| p.cols).sum();
-        let mut values = Vec::with_capacity(rows * cols);
-        for i in 0..rows {
-            for part in parts {
-                values.extend_from_slice(part.row(i));
-            }
-        }
-        Self::new(values, cols)
-    }
-
-    /// `max(v, 0)` (`slope` 0) or LeakyReLU with `slope`, in place.
-    pub fn leaky_relu(&mut self, slope: f32) {
-        for v in &mut self.values {
-            if *v < 0.0 {
-                *v *= slope;
-            }
-        }
-    }
-}
-
-/// A float tensor's values, row-major.
-pub fn tensor_vec<const D: usize>(tensor: Tensor<D>) -> Vec<f32> {
-    tensor
-        .into_data()
-        .try_into_vec::<f32>()
-        .unwrap_or_else(|e| unreachable!("float tensors hold f32 here: {e:?}"))
-}
-
-/// `x · w` for `w` `[x.cols, cout]` row-major, in parallel row tiles.
-pub fn matmul(x: &Rows, w: &[f32], cout: usize) -> Rows {
-    let cin = x.cols;
-    debug_assert_eq!(w.len(), cin * cout);
-    let mut out = vec![0.0f32; x.len() * cout];
-    if cout > 0 && !x.is_empty() {
-        // One block per thread (and a few spare): each GEMM call packs its operands, which
-        // costs more than a 256-row product.
-        let block = x.len().div_ceil(2 * rayon::current_num_threads()).max(TILE);
-        out.par_chunks_mut(block * cout)
-            .zip(x.values.par_chunks(block * cin))
-            .for_each(|(dst, lhs)| {
-                let rows = lhs.len() / cin;
-                matmul_into(
-                    dst,
-                    lhs,
-                    w,
-                    [rows, cin, cout],
-                    false,
-                    gemm::Parallelism::None,
-                )
-            });
-    }
-    Rows::new(out, cout)
-}
-
-/// Rows per parallel task: enough to amortise rayon's scheduling, few enough that a scene of
-/// 20,000 voxels still gives every thread dozens of tasks.
-pub const TILE: usize = 256;
-
-thread_local! {
-    static REFERENCE: Cell<bool> = const { Cell::new(false) };
-}
-
-/// Runs `f` with every sparse convolution on this thread taking burn's tensor path instead of
-/// this kernel: the old path, kept for training (autodiff) and as the reference that tests and
-/// `bench model` compare against.
-pub fn with_reference_convolution<T>(f: impl FnOnce() -> T) -> T {
-    struct Restore(bool);
-    impl Drop for Restore {
-        fn drop(&mut self) {
-            REFERENCE.with(|r| r.set(self.0));
-        }
-    }
-    let _restore = Restore(REFERENCE.with(|r| r.replace(true)));
-    f()
-}
-
-/// Whether this thread asked for burn's path ([`with_reference_convolution`]).
-pub fn reference_requested() -> bool {
-    REFERENCE.with(Cell::get)
-}
 
 /// A kernel map's (output, input) pairs, bucketed by tile of [`CONV_TILE`] output rows and,
 /// within a tile, by tap: what [`gathered_conv`] runs on. Built once per map and shared by every
@@ -480,66 +315,6 @@ fn register_block<const R: usize, const W: usize, const FMA: bool>(
     }
 }
 
-/// Seconds of one `n`×`n`×`n` SGEMM through the same `gemm` crate on every thread: the
-/// ceiling `bench model` sets the convolution against, measured in the same run.
-pub fn sgemm_seconds(n: usize) -> f64 {
-    let a: Vec<f32> = (0..n * n).map(|i| (i % 7) as f32 * 0.1).collect();
-    let b: Vec<f32> = (0..n * n).map(|i| (i % 5) as f32 * 0.1).collect();
-    // Written before the clock starts (a zeroed allocation would fault its pages in inside
-    // the product); the product overwrites it.
-    let mut c = vec![1.0f32; n * n];
-    let start = std::time::Instant::now();
-    matmul_into(
-        &mut c,
-        &a,
-        &b,
-        [n, n, n],
-        false,
-        gemm::Parallelism::Rayon(0),
-    );
-    let seconds = start.elapsed().as_secs_f64();
-    std::hint::black_box(c);
-    seconds
-}
-
-/// `dst[m, n] (+)= lhs[m, k] · rhs[k, n]` for `[m, k, n]`, all row-major and contiguous;
-/// `Parallelism::None` inside already parallel tiles.
-fn matmul_into(
-    dst: &mut [f32],
-    lhs: &[f32],
-    rhs: &[f32],
-    [m, k, n]: [usize; 3],
-    accumulate: bool,
-    parallelism: gemm::Parallelism,
-) {
-    assert!(dst.len() >= m * n && lhs.len() >= m * k && rhs.len() >= k * n);
-    // SAFETY: the three slices hold at least the m×n, m×k and k×n row-major elements the
-    // strides below address (checked above), and `dst` does not alias the inputs (a `&mut`).
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            lhs.as_ptr(),
-            1,
-            k as isize,
-            rhs.as_ptr(),
-            1,
-            n as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            parallelism,
-        );
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -666,13 +441,5 @@ mod tests {
         if std::arch::is_x86_feature_detected!("fma") {
             assert_eq!(picked, wide);
         }
-    }
-
-    #[test]
-    fn reference_switch_is_scoped_to_the_closure() {
-        assert!(!reference_requested());
-        let inside = with_reference_convolution(reference_requested);
-        assert!(inside);
-        assert!(!reference_requested());
     }
 }

@@ -144,6 +144,15 @@ pub fn norm(p: Point) -> f32 {
     (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt()
 }
 
+/// Test clouds: `n` points uniform in the box `[-half, half)` on each axis, each drawn x, y, z
+/// in turn from `rng`, so that tests seeded alike see the same clouds.
+#[cfg(test)]
+pub(crate) fn uniform_box_cloud(rng: &mut impl rand::Rng, n: usize, half: Point) -> Vec<Point> {
+    (0..n)
+        .map(|_| half.map(|h| rng.random_range(-h..h)))
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -139,23 +139,14 @@ pub fn benchmark(a: &[Point], b: &[Point], runs: usize) -> Result<Vec<BenchRow>>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::{Rng, SeedableRng};
+    use crate::geometry::uniform_box_cloud;
+    use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
     #[test]
     fn benchmark_rows_carry_agreeing_values() {
         let mut rng = ChaCha8Rng::seed_from_u64(17);
-        let cloud = |rng: &mut ChaCha8Rng, n: usize| -> Vec<Point> {
-            (0..n)
-                .map(|_| {
-                    [
-                        rng.random_range(-20.0..20.0),
-                        rng.random_range(-20.0..20.0),
-                        rng.random_range(-2.0..2.0),
-                    ]
-                })
-                .collect()
-        };
+        let cloud = |rng: &mut ChaCha8Rng, n| uniform_box_cloud(rng, n, [20.0, 20.0, 2.0]);
         let (a, b) = (cloud(&mut rng, 3000), cloud(&mut rng, 2000));
         let rows = benchmark(&a, &b, 2).unwrap();
         assert_eq!(rows.len(), 8);

@@ -264,6 +264,7 @@ fn auction_assignment(rows: &[Point], cols: &[Point]) -> Vec<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::uniform_box_cloud;
     use rand::Rng;
 
     /// Exhaustive minimum over all injective assignments of rows into columns.
@@ -330,15 +331,7 @@ mod tests {
     }
 
     fn cloud(rng: &mut ChaCha8Rng, n: usize) -> Vec<Point> {
-        (0..n)
-            .map(|_| {
-                [
-                    rng.random_range(-5.0..5.0),
-                    rng.random_range(-5.0..5.0),
-                    rng.random_range(-1.0..1.0),
-                ]
-            })
-            .collect()
+        uniform_box_cloud(rng, n, [5.0, 5.0, 1.0])
     }
 
     #[test]

@@ -210,15 +210,19 @@ mod tests {
         let posterior_mean = mu + s * s * (y_t - mu) / (s * s + sg * sg);
         let posterior_std = (s * s * sg * sg / (s * s + sg * sg)).sqrt();
         let n = 20_000;
-        let out = dpm_solver_pp(
-            &schedule,
-            &evenly_spaced_timesteps(1000, 50),
-            Solver::DpmSolverPp2MSde,
-            vec![y_t as f32; n],
-            7,
-            exact_epsilon(&schedule, mu, s),
-        )
-        .unwrap();
+        // Every call samples with seed 7.
+        let sample = || {
+            dpm_solver_pp(
+                &schedule,
+                &evenly_spaced_timesteps(1000, 50),
+                Solver::DpmSolverPp2MSde,
+                vec![y_t as f32; n],
+                7,
+                exact_epsilon(&schedule, mu, s),
+            )
+            .unwrap()
+        };
+        let out = sample();
         let mean = out.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
         let std = (out.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
         assert!(
@@ -230,15 +234,6 @@ mod tests {
             "std {std} vs {posterior_std}"
         );
         // Seeded: the same seed repeats the samples exactly.
-        let again = dpm_solver_pp(
-            &schedule,
-            &evenly_spaced_timesteps(1000, 50),
-            Solver::DpmSolverPp2MSde,
-            vec![y_t as f32; n],
-            7,
-            exact_epsilon(&schedule, mu, s),
-        )
-        .unwrap();
-        assert_eq!(out, again);
+        assert_eq!(out, sample());
     }
 }

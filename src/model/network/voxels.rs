@@ -253,19 +253,7 @@ impl KernelMap {
     /// The submanifold 3×3×3 map of one level.
     pub fn submanifold(voxels: &VoxelSet, device: &Device) -> Self {
         let n = voxels.len();
-        Self {
-            inputs: n,
-            outputs: n,
-            offsets: 27,
-            neighbours: Arc::new(submanifold_table(voxels)),
-            child_slots: None,
-            child_rows: OnceLock::new(),
-            tap_pairs: OnceLock::new(),
-            transposed: OnceLock::new(),
-            device: device.clone(),
-            pairs: OnceLock::new(),
-            table: OnceLock::new(),
-        }
+        Self::with_table([n, n], 27, submanifold_table(voxels), None, device)
     }
 
     /// The k=2 stride-2 map from a level to the next coarser one (see [`VoxelSet::coarsen`]).
@@ -280,12 +268,30 @@ impl KernelMap {
             .zip(slots)
             .map(|(&p, &s)| (p * 8 + s) as u32)
             .collect();
+        Self::with_table(
+            [parent_of.len(), coarse],
+            8,
+            downsample_table(parent_of, slots, coarse),
+            Some(child_slots),
+            device,
+        )
+    }
+
+    /// A map of `[inputs, outputs]` rows from its neighbour table, with none of the index
+    /// tensors or pairs built yet: each path builds what it reads on first use.
+    fn with_table(
+        [inputs, outputs]: [usize; 2],
+        offsets: usize,
+        neighbours: Vec<u32>,
+        child_slots: Option<Arc<[u32]>>,
+        device: &Device,
+    ) -> Self {
         Self {
-            inputs: parent_of.len(),
-            outputs: coarse,
-            offsets: 8,
-            neighbours: Arc::new(downsample_table(parent_of, slots, coarse)),
-            child_slots: Some(child_slots),
+            inputs,
+            outputs,
+            offsets,
+            neighbours: Arc::new(neighbours),
+            child_slots,
             child_rows: OnceLock::new(),
             tap_pairs: OnceLock::new(),
             transposed: OnceLock::new(),

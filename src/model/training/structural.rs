@@ -149,20 +149,12 @@ pub fn point_wise_loss(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::{Rng, SeedableRng};
+    use crate::geometry::uniform_box_cloud;
+    use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
     fn random_points(n: usize, seed: u64) -> Vec<Point> {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        (0..n)
-            .map(|_| {
-                [
-                    rng.random_range(-20.0..20.0),
-                    rng.random_range(-20.0..20.0),
-                    rng.random_range(-2.0..2.0),
-                ]
-            })
-            .collect()
+        uniform_box_cloud(&mut ChaCha8Rng::seed_from_u64(seed), n, [20.0, 20.0, 2.0])
     }
 
     /// The loss as defined: build both n × n matrices, then the mean squared difference.

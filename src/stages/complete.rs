@@ -7,29 +7,33 @@
 use std::path::Path;
 use std::time::Instant;
 
+use mcap::records::MessageHeader;
+
 use crate::cloud::Cloud;
 use crate::error::{Error, Result};
-use crate::input::hex_sha256;
-use crate::mcap_io::pairing::RepeatedStamps;
-use crate::mcap_io::records::{CommaList, CompletionRecord, Decimals};
+use crate::geometry::Pose;
+use crate::mcap_io::pairing::{RepeatedStamps, ScanPairer};
 use crate::mcap_io::topics::{
     COMPLETION_COARSE_POINTS, COMPLETION_MAP_POINTS, COMPLETION_POINTS, LIDAR_FRAME, SCAN_POINTS,
 };
+use crate::mcap_io::write::CloudChannel;
 use crate::mcap_io::{
-    CloudEncoding, Coloring, DecodedCloud, InputEvent, McapOptions, decode_message,
+    CloudEncoding, Coloring, DecodedCloud, InputEvent, McapOptions, McapOutput, decode_message,
 };
 use crate::model::{
-    CompletionModel, DEFAULT_FILL_DISTANCE, RefinerInput, RefinerModel, SampleOptions, Solver,
-    complete_scan,
+    Completion, DEFAULT_FILL_DISTANCE, RefinerInput, SampleOptions, Solver, complete_scan,
 };
 use crate::stages::StageInput;
 pub use crate::stages::accumulate::AccumulateOptions;
 use crate::stages::accumulate::DriveMap;
 use crate::stages::shard::{ScanRange, shard_record};
 
-mod default_model {
-    include!(concat!(env!("OUT_DIR"), "/default_model.rs"));
-}
+mod networks;
+mod record;
+
+use networks::Networks;
+pub use networks::{Loadable, Named, NamedModel, NamedRefiner};
+use record::MapWritten;
 
 /// How completions are coloured: by height, so that rerun shows them (it colours points only
 /// from red/green/blue fields).
@@ -37,91 +41,6 @@ const HEIGHT: Coloring = Coloring::Height {
     min: -3.0,
     max: 4.0,
 };
-
-/// A network that can be loaded from a file or from embedded bytes.
-pub trait Loadable: Sized {
-    fn load_path(path: &Path) -> Result<Self>;
-    fn load_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self>;
-}
-
-impl Loadable for CompletionModel {
-    fn load_path(path: &Path) -> Result<Self> {
-        CompletionModel::load(path)
-    }
-    fn load_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
-        CompletionModel::from_bytes(weights, sidecar_json)
-    }
-}
-
-impl Loadable for RefinerModel {
-    fn load_path(path: &Path) -> Result<Self> {
-        RefinerModel::load(path)
-    }
-    fn load_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
-        RefinerModel::from_bytes(weights, sidecar_json)
-    }
-}
-
-/// A network with the name and hash recorded in the output.
-pub struct Named<M> {
-    pub name: String,
-    /// sha256 of the weights, hex.
-    pub sha256: String,
-    pub model: M,
-}
-
-/// The diffusion model (teacher or student) of a completion.
-pub type NamedModel = Named<CompletionModel>;
-/// The refiner of a completion.
-pub type NamedRefiner = Named<RefinerModel>;
-
-/// (name, weights, sidecar JSON) of a network compiled into this binary.
-type Embedded = Option<(&'static str, &'static [u8], &'static str)>;
-
-impl<M: Loadable> Named<M> {
-    fn from_embedded(embedded: Embedded) -> Result<Option<Self>> {
-        let Some((name, weights, sidecar)) = embedded else {
-            return Ok(None);
-        };
-        Ok(Some(Self {
-            name: format!("{name} (embedded)"),
-            sha256: hex_sha256(weights),
-            model: M::load_bytes(weights, sidecar)?,
-        }))
-    }
-
-    pub fn load(path: &Path) -> Result<Self> {
-        let bytes = crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
-        Ok(Self {
-            name: path
-                .file_stem()
-                .and_then(|s| s.to_str())
-                .unwrap_or("model")
-                .to_string(),
-            sha256: hex_sha256(&bytes),
-            model: M::load_path(path)?,
-        })
-    }
-}
-
-impl Named<CompletionModel> {
-    /// The diffusion model compiled into this binary, if any.
-    pub fn embedded() -> Result<Option<Self>> {
-        Self::from_embedded(default_model::DEFAULT_MODEL)
-    }
-
-    /// The name of the embedded model, without loading it.
-    pub fn embedded_name() -> Option<&'static str> {
-        default_model::DEFAULT_MODEL.map(|(name, _, _)| name)
-    }
-}
-
-impl Named<RefinerModel> {
-    /// The refiner compiled into this binary, if any.
-    pub fn embedded() -> Result<Option<Self>> {
-        Self::from_embedded(default_model::DEFAULT_REFINER)
-    }
-}
 
 /// Options of the stage.
 #[derive(Debug, Clone)]
@@ -237,6 +156,23 @@ pub fn run_complete(
     options: &CompleteOptions,
     on_scan: &mut dyn FnMut(ScanProgress),
 ) -> Result<CompleteSummary> {
+    check_options(options)?;
+    let start = Instant::now();
+    let networks = Networks::choose(model, refiner, options)?;
+    // The input is opened twice: once here for its summary (new ids above the input's, the scan
+    // count, the scans' encoding), once for the streaming pass; a third time for the tf2 tree
+    // of a ROS 2 log when accumulating.
+    let input = StageInput::open(input)?;
+    let mut run = Run::open(&input, output, networks, options)?;
+    input.stream_while(run.start_at.map(|(offset, _)| offset), |event| {
+        run.offer(event, on_scan)
+    })?;
+    run.finish(&input, start)
+}
+
+/// Refuses the option combinations that could only complete nothing or write a wrong file,
+/// before any input is read.
+fn check_options(options: &CompleteOptions) -> Result<()> {
     if options.limit == Some(0) {
         return Err(Error::invalid(
             "--limit 0 completes nothing; give at least 1 (or leave it out for every scan)",
@@ -247,148 +183,230 @@ pub fn run_complete(
             "--accumulate needs every scan's completion; a shard (--new-channels-only) has only its own",
         ));
     }
-    let start = Instant::now();
-    if !options.refiner_input.uses_diffusion() && refiner.is_none() {
-        return Err(Error::invalid("--no-diffusion needs a refiner"));
+    Ok(())
+}
+
+/// `--accumulate`'s state: scans then come through the pairer, completed when their pose is
+/// known, and every completion goes into one map written at the end.
+struct Accumulating {
+    pairer: ScanPairer,
+    drive: DriveMap,
+    channel: CloudChannel,
+}
+
+impl Accumulating {
+    /// `None` unless accumulating. The map's channel is registered after the scene channels,
+    /// so that those keep their ids with or without a map.
+    fn open(
+        input: &StageInput,
+        options: &CompleteOptions,
+        max_range: f32,
+        out: &mut McapOutput,
+        encoding: CloudEncoding,
+    ) -> Result<Option<Self>> {
+        let Some(acc) = &options.accumulate else {
+            return Ok(None);
+        };
+        acc.config.validate()?;
+        Ok(Some(Self {
+            pairer: input.scan_pairer(&options.topic, options.world_frame.as_deref())?,
+            drive: DriveMap::new(max_range),
+            channel: out.add_cloud_channel(COMPLETION_MAP_POINTS, encoding)?,
+        }))
     }
-    let diffusion = options.refiner_input.uses_diffusion() || refiner.is_none();
-    let model = if diffusion {
-        Some(model.ok_or_else(|| Error::invalid("no diffusion model to complete with"))?)
-    } else {
-        None
-    };
-    let sampling = match model {
-        Some(m) => m.model.sample_options(
-            options.steps,
-            options.cfg_weight,
-            options.seed,
-            options.solver,
-        )?,
-        None => SampleOptions {
-            timesteps: Vec::new(),
-            cfg_weight: 1.0,
-            seed: options.seed,
-            solver: options.solver,
-        },
-    };
-    let steps = sampling.timesteps.len();
-    let max_range = match (model, refiner) {
-        (Some(m), _) => m.model.config().max_range,
-        (None, Some(r)) => r.model.config().max_range,
-        (None, None) => unreachable!("checked above"),
-    };
-    // The input is opened twice: once here for its summary (new ids above the input's, the scan
-    // count, the scans' encoding), once for the streaming pass; a third time for the tf2 tree
-    // of a ROS 2 log when accumulating.
-    let input = StageInput::open(input)?;
-    let range = options.scan_range();
-    let input_scans = input.messages_on(&options.topic);
-    let total = range.len_of(input_scans);
-    let encoding = options
-        .output_encoding
-        .or_else(|| input.cloud_encoding(&options.topic))
-        .unwrap_or(CloudEncoding::Protobuf);
-    let mut out = input.output(
-        output,
-        &options.mcap,
-        &[
-            COMPLETION_POINTS,
-            COMPLETION_COARSE_POINTS,
-            COMPLETION_MAP_POINTS,
-        ],
-    )?;
-    let pass_through = !options.new_channels_only;
-    // A shard reads only the chunks that hold its scans, where the summary says how many there
-    // are (the shard record needs the count) and where they are (its chunk and message
-    // indexes): N shards read the input about once between them, not (N + 1) / 2 times.
-    let stop_early = !pass_through && input_scans > 0;
-    let start_at = if stop_early {
-        input.seek_to_scan(&options.topic, range.start)?
-    } else {
-        None
-    };
-    let channel = out.add_cloud_channel(COMPLETION_POINTS, encoding)?;
-    // The channel the diffusion's coarse scene goes to, when it is refined.
-    let coarse_channel = match (refiner, model) {
-        (Some(_), Some(_)) => Some(out.add_cloud_channel(COMPLETION_COARSE_POINTS, encoding)?),
-        _ => None,
-    };
-    // Accumulating needs each scan's pose: scans then come through the pairer, completed when
-    // their pose is known; otherwise straight from their messages, and no pose is needed.
-    let mut accumulating = match &options.accumulate {
-        Some(acc) => {
-            acc.config.validate()?;
-            Some((
-                input.scan_pairer(&options.topic, options.world_frame.as_deref())?,
-                DriveMap::new(max_range),
-                out.add_cloud_channel(COMPLETION_MAP_POINTS, encoding)?,
-            ))
-        }
-        None => None,
-    };
-    // `index`: scans seen on the topic so far (the next one's index); `scans`: completed.
-    let mut index = start_at.map_or(0, |(_, before)| before);
-    let mut scans = 0usize;
-    let mut seen_topic = false;
-    let mut dropped = 0u64;
-    let mut per_scan = Vec::new();
-    let mut refine_seconds = Vec::new();
-    // The scans a completion is paired with by stamp later (`eval`, `merge`) must be unique.
-    let mut repeats = RepeatedStamps::default();
-    input.stream_while(start_at.map(|(offset, _)| offset), |event| {
-        if stop_early && range.is_past(index) {
+}
+
+/// A scan taken from the stream, with its pose when accumulating.
+struct StreamedScan {
+    header: MessageHeader,
+    scan: DecodedCloud,
+    /// (world from lidar, world frame).
+    pose: Option<(Pose, String)>,
+}
+
+/// What the streaming pass has counted so far.
+#[derive(Default)]
+struct Tally {
+    /// Scans seen on the topic so far (the next one's index).
+    index: usize,
+    /// Scans completed.
+    scans: usize,
+    seen_topic: bool,
+    dropped: u64,
+    per_scan: Vec<f64>,
+    refine_seconds: Vec<f64>,
+    /// The scans a completion is paired with by stamp later (`eval`, `merge`) must be unique.
+    repeats: RepeatedStamps,
+}
+
+/// One run of the stage: the output being written and the state carried from scan to scan.
+struct Run<'a> {
+    options: &'a CompleteOptions,
+    networks: Networks<'a>,
+    range: ScanRange,
+    /// Scans on the topic according to the input's summary (0 if unknown).
+    input_scans: usize,
+    /// Scans to complete, for progress.
+    total: usize,
+    /// A shard copies nothing of the input.
+    pass_through: bool,
+    stop_early: bool,
+    /// Where a shard starts reading: (chunk offset, scans before it).
+    start_at: Option<(u64, usize)>,
+    out: McapOutput,
+    channel: CloudChannel,
+    /// The channel the diffusion's coarse scene goes to, when it is refined.
+    coarse_channel: Option<CloudChannel>,
+    accumulating: Option<Accumulating>,
+    tally: Tally,
+}
+
+impl<'a> Run<'a> {
+    /// Creates the output and its channels before the streaming pass, so that the new ids sit
+    /// above the input's and a shard knows where its scans begin.
+    fn open(
+        input: &StageInput,
+        output: &Path,
+        networks: Networks<'a>,
+        options: &'a CompleteOptions,
+    ) -> Result<Self> {
+        let range = options.scan_range();
+        let input_scans = input.messages_on(&options.topic);
+        let encoding = options
+            .output_encoding
+            .or_else(|| input.cloud_encoding(&options.topic))
+            .unwrap_or(CloudEncoding::Protobuf);
+        let mut out = input.output(
+            output,
+            &options.mcap,
+            &[
+                COMPLETION_POINTS,
+                COMPLETION_COARSE_POINTS,
+                COMPLETION_MAP_POINTS,
+            ],
+        )?;
+        let pass_through = !options.new_channels_only;
+        // A shard reads only the chunks that hold its scans, where the summary says how many
+        // there are (the shard record needs the count) and where they are (its chunk and
+        // message indexes): N shards read the input about once between them, not (N + 1) / 2
+        // times.
+        let stop_early = !pass_through && input_scans > 0;
+        let start_at = if stop_early {
+            input.seek_to_scan(&options.topic, range.start)?
+        } else {
+            None
+        };
+        let channel = out.add_cloud_channel(COMPLETION_POINTS, encoding)?;
+        let coarse_channel = match (networks.refiner, networks.model) {
+            (Some(_), Some(_)) => Some(out.add_cloud_channel(COMPLETION_COARSE_POINTS, encoding)?),
+            _ => None,
+        };
+        let accumulating =
+            Accumulating::open(input, options, networks.max_range, &mut out, encoding)?;
+        Ok(Self {
+            options,
+            networks,
+            range,
+            input_scans,
+            total: range.len_of(input_scans),
+            pass_through,
+            stop_early,
+            start_at,
+            out,
+            channel,
+            coarse_channel,
+            accumulating,
+            tally: Tally {
+                index: start_at.map_or(0, |(_, before)| before),
+                ..Tally::default()
+            },
+        })
+    }
+
+    /// One event of the streaming pass: copied unless this is a shard, and completed when it
+    /// brings a scan of the range. `false` stops a shard once it is past its last scan.
+    fn offer(&mut self, event: InputEvent, on_scan: &mut dyn FnMut(ScanProgress)) -> Result<bool> {
+        if self.stop_early && self.range.is_past(self.tally.index) {
             return Ok(false);
         }
-        if pass_through {
-            out.copy(&event)?;
+        if self.pass_through {
+            self.out.copy(&event)?;
         }
+        let Some(scan) = self.next_scan(&event)? else {
+            return Ok(true);
+        };
+        let this = self.tally.index;
+        self.tally.index += 1;
+        if self.range.contains(this) {
+            self.complete(this, scan, on_scan)?;
+        }
+        Ok(true)
+    }
+
+    /// The scan an event brings, if any. Accumulating, the pairer decides (a scan is ready
+    /// once its pose is known, and the pairer numbers, checks and counts the scans itself);
+    /// otherwise a scan outside the range is counted and passed over without being decoded.
+    fn next_scan(&mut self, event: &InputEvent) -> Result<Option<StreamedScan>> {
         let InputEvent::Message {
             channel: ch,
             header,
             data,
-        } = &event
+        } = event
         else {
-            return Ok(true);
+            return Ok(None);
         };
-        let (header, scan, pose) = match accumulating.as_mut() {
-            Some((pairer, ..)) => {
-                seen_topic |= ch.topic == options.topic;
-                let Some(posed) = pairer.offer(&event)? else {
-                    return Ok(true);
-                };
-                let pose = (posed.world_from_lidar, posed.world_frame);
-                let scan = DecodedCloud {
+        let tally = &mut self.tally;
+        let topic = &self.options.topic;
+        if let Some(acc) = self.accumulating.as_mut() {
+            tally.seen_topic |= ch.topic == *topic;
+            let Some(posed) = acc.pairer.offer(event)? else {
+                return Ok(None);
+            };
+            return Ok(Some(StreamedScan {
+                header: posed.header,
+                scan: DecodedCloud {
                     frame_id: posed.frame_id,
                     timestamp_nanos: posed.timestamp_nanos,
                     cloud: posed.cloud,
                     dropped_non_finite: 0,
-                };
-                (posed.header, scan, Some(pose))
-            }
-            None => {
-                if ch.topic != options.topic {
-                    return Ok(true);
-                }
-                seen_topic = true;
-                if !range.contains(index) {
-                    index += 1;
-                    return Ok(true);
-                }
-                let scan = decode_message(ch, data, &format!("{} message {index}", ch.topic))?;
-                repeats.check(&ch.topic, index as u64, scan.timestamp_nanos)?;
-                dropped += scan.dropped_non_finite as u64;
-                (*header, scan, None)
-            }
-        };
-        let this = index;
-        index += 1;
-        if !range.contains(this) {
-            return Ok(true);
+                },
+                pose: Some((posed.world_from_lidar, posed.world_frame)),
+            }));
         }
+        if ch.topic != *topic {
+            return Ok(None);
+        }
+        tally.seen_topic = true;
+        let index = tally.index;
+        if !self.range.contains(index) {
+            tally.index += 1;
+            return Ok(None);
+        }
+        let scan = decode_message(ch, data, &format!("{} message {index}", ch.topic))?;
+        tally
+            .repeats
+            .check(&ch.topic, index as u64, scan.timestamp_nanos)?;
+        tally.dropped += scan.dropped_non_finite as u64;
+        Ok(Some(StreamedScan {
+            header: *header,
+            scan,
+            pose: None,
+        }))
+    }
+
+    /// Completes scan `this`, writes its scenes and adds it to the map. Its seed is `--seed`
+    /// plus its index, so that any split into shards samples every scan as one run would.
+    fn complete(
+        &mut self,
+        this: usize,
+        StreamedScan { header, scan, pose }: StreamedScan,
+        on_scan: &mut dyn FnMut(ScanProgress),
+    ) -> Result<()> {
         let t0 = Instant::now();
+        let (options, networks) = (self.options, &self.networks);
         let sample = SampleOptions {
             seed: options.seed.wrapping_add(this as u64),
-            ..sampling.clone()
+            ..networks.sampling.clone()
         };
         let at = |e: Error| {
             Error::invalid(format!(
@@ -397,24 +415,57 @@ pub fn run_complete(
             ))
         };
         let completion = complete_scan(
-            model.map(|m| &m.model),
-            refiner.map(|r| &r.model),
+            networks.model.map(|m| &m.model),
+            networks.refiner.map(|r| &r.model),
             &scan.cloud.points,
             &sample,
             options.refiner_input,
             options.keep_scan,
         )
         .map_err(at)?;
+        if networks.refiner.is_some() {
+            self.tally.refine_seconds.push(completion.refine_seconds);
+        }
+        let completed = self.write_scenes(this, &header, &scan, completion)?;
+        if let (Some(acc), Some((world_from_lidar, world)), Some(settings)) =
+            (self.accumulating.as_mut(), pose, &options.accumulate)
+        {
+            acc.drive.insert(
+                &completed,
+                &world_from_lidar,
+                &world,
+                scan.timestamp_nanos,
+                &settings.config,
+            );
+        }
+        let secs = t0.elapsed().as_secs_f64();
+        self.tally.per_scan.push(secs);
+        self.tally.scans += 1;
+        on_scan(ScanProgress {
+            done: self.tally.scans,
+            total: self.total,
+            seconds: secs,
+        });
+        Ok(())
+    }
+
+    /// Writes a scan's coarse scene (when refined) and its completed scene in the scan's frame
+    /// and stamp, sequence numbered by the scan's index so that shards merge into the messages
+    /// of one run. Returns the completed scene, which the map takes.
+    fn write_scenes(
+        &mut self,
+        this: usize,
+        header: &MessageHeader,
+        scan: &DecodedCloud,
+        completion: Completion,
+    ) -> Result<Cloud> {
         let frame = if scan.frame_id.is_empty() {
             LIDAR_FRAME
         } else {
             &scan.frame_id
         };
-        if refiner.is_some() {
-            refine_seconds.push(completion.refine_seconds);
-        }
-        if let (Some(channel), Some(coarse)) = (coarse_channel, completion.coarse) {
-            out.write_cloud(
+        if let (Some(channel), Some(coarse)) = (self.coarse_channel, completion.coarse) {
+            self.out.write_cloud(
                 channel,
                 this as u32,
                 header.log_time,
@@ -425,8 +476,8 @@ pub fn run_complete(
             )?;
         }
         let completed = Cloud::from_points(completion.points);
-        out.write_cloud(
-            channel,
+        self.out.write_cloud(
+            self.channel,
             this as u32,
             header.log_time,
             &completed,
@@ -434,121 +485,83 @@ pub fn run_complete(
             scan.timestamp_nanos,
             HEIGHT,
         )?;
-        if let (Some((_, drive, _)), Some((world_from_lidar, world)), Some(acc)) =
-            (accumulating.as_mut(), pose, &options.accumulate)
-        {
-            drive.insert(
-                &completed,
-                &world_from_lidar,
-                &world,
-                scan.timestamp_nanos,
-                &acc.config,
-            );
-        }
-        let secs = t0.elapsed().as_secs_f64();
-        per_scan.push(secs);
-        scans += 1;
-        on_scan(ScanProgress {
-            done: scans,
-            total,
-            seconds: secs,
-        });
-        Ok(true)
-    })?;
-    if !seen_topic {
-        return Err(Error::invalid(format!(
-            "{}: no messages on {} (choose the scan topic with --topic)",
-            input.path().display(),
-            options.topic
-        )));
+        Ok(completed)
     }
-    let mut map_record = None;
-    if let (Some((pairer, drive, map_channel)), Some(acc)) = (accumulating, &options.accumulate) {
-        pairer.finish()?;
-        dropped += pairer.dropped_non_finite();
-        let (map, stamp, world) = drive
-            .finish(acc)
+
+    /// After the pass: the map, the completion record (and a shard's record), then the file.
+    /// The checks come in this order so that a wrong topic is named as such rather than as an
+    /// empty range.
+    fn finish(mut self, input: &StageInput, start: Instant) -> Result<CompleteSummary> {
+        if !self.tally.seen_topic {
+            return Err(Error::invalid(format!(
+                "{}: no messages on {} (choose the scan topic with --topic)",
+                input.path().display(),
+                self.options.topic
+            )));
+        }
+        let map = self.write_map()?;
+        // The scans on the topic: all were counted, unless the shard stopped early.
+        let seen = if self.stop_early {
+            self.input_scans
+        } else {
+            self.tally.index
+        };
+        if self.tally.scans == 0 {
+            return Err(Error::invalid(format!(
+                "--scans {}: none of the {seen} scans on {} is in the range",
+                self.range, self.options.topic
+            )));
+        }
+        let median = crate::bench::median(&self.tally.per_scan);
+        let record = self.record(map.as_ref(), seen, median, start);
+        self.out.write_record(&record)?;
+        if self.options.new_channels_only {
+            self.out.write_record(&shard_record(
+                "complete",
+                input.path(),
+                &self.options.topic,
+                self.range,
+                seen,
+                self.tally.scans,
+            )?)?;
+        }
+        let output_bytes = self.out.finish()?;
+        Ok(CompleteSummary {
+            scans: self.tally.scans,
+            steps: self.networks.sampling.timesteps.len(),
+            cfg_weight: self.networks.sampling.cfg_weight,
+            seconds_per_scan_median: median,
+            seconds: start.elapsed().as_secs_f64(),
+            output_bytes,
+            map_points: map.map(|m| m.points),
+            dropped_non_finite_points: self.tally.dropped,
+        })
+    }
+
+    /// Writes `/completion/map` when accumulating. The pairer is finished first: a scan still
+    /// waiting for its pose is an error, and its count of dropped points is only final then.
+    fn write_map(&mut self) -> Result<Option<MapWritten>> {
+        let (Some(acc), Some(options)) = (self.accumulating.take(), &self.options.accumulate)
+        else {
+            return Ok(None);
+        };
+        acc.pairer.finish()?;
+        self.tally.dropped += acc.pairer.dropped_non_finite();
+        let (map, stamp, world) = acc
+            .drive
+            .finish(options)
             .ok_or_else(|| Error::invalid("--accumulate: no scan was completed"))?;
-        for (i, cloud) in map.clouds(acc.max_points_per_message, false).enumerate() {
-            out.write_cloud(map_channel, i as u32, stamp, &cloud, &world, stamp, HEIGHT)?;
+        for (i, cloud) in map
+            .clouds(options.max_points_per_message, false)
+            .enumerate()
+        {
+            self.out
+                .write_cloud(acc.channel, i as u32, stamp, &cloud, &world, stamp, HEIGHT)?;
         }
-        map_record = Some((world, acc.config.voxel_size, map.len()));
+        Ok(Some(MapWritten {
+            world_frame: world,
+            voxel_size: options.config.voxel_size,
+            points: map.len(),
+        }))
     }
-    // The scans on the topic: all were counted, unless the shard stopped early.
-    let seen = if stop_early { input_scans } else { index };
-    if scans == 0 {
-        return Err(Error::invalid(format!(
-            "--scans {range}: none of the {seen} scans on {} is in the range",
-            options.topic
-        )));
-    }
-    let median = crate::bench::median(&per_scan);
-    let config = model.map(|m| m.model.config());
-    let refiner_config = refiner.map(|r| r.model.config());
-    let refiner_input = refiner.map(|_| options.refiner_input);
-    let timing = |seconds: f64| options.record_timing.then_some(Decimals(seconds));
-    out.write_record(&CompletionRecord {
-        coarse_source: Some(if model.is_some() { "diffusion" } else { "scan" }.into()),
-        model: model.map(|m| m.name.clone()),
-        model_sha256: model.map(|m| m.sha256.clone()),
-        role: model.map(|m| m.model.role().name().into()),
-        preset: config.map(|c| c.preset.to_string()),
-        steps: model.map(|_| steps),
-        timesteps: model.map(|_| CommaList(sampling.timesteps.clone())),
-        cfg_weight: model.map(|_| sampling.cfg_weight),
-        solver: model.map(|_| format!("{:?}", options.solver)),
-        seed: options.seed,
-        scan_points: config.map(|c| c.scan_points),
-        scene_points: config.map(|c| c.scene_points),
-        scans,
-        refiner: refiner.map(|r| r.name.clone()),
-        refiner_sha256: refiner.map(|r| r.sha256.clone()),
-        refiner_preset: refiner_config.map(|c| c.preset.to_string()),
-        upsampling: refiner_config.map(|c| c.upsampling),
-        coarse_topic: coarse_channel.map(|_| COMPLETION_COARSE_POINTS.into()),
-        refiner_input: refiner_input.map(|i| i.name().into()),
-        fill_distance: match refiner_input {
-            Some(RefinerInput::Anchored { fill_distance }) => Some(fill_distance),
-            _ => None,
-        },
-        includes_scan: refiner.map(|_| options.keep_scan),
-        refiner_scan_points: match refiner_input {
-            Some(RefinerInput::Diffusion) | None => None,
-            Some(_) => refiner_config.map(|c| c.coarse_points),
-        },
-        seconds_per_scan_median: timing(median),
-        refine_seconds_per_scan_median: refiner
-            .and_then(|_| timing(crate::bench::median(&refine_seconds))),
-        seconds_total: timing(start.elapsed().as_secs_f64()),
-        map_topic: map_record.as_ref().map(|_| COMPLETION_MAP_POINTS.into()),
-        world_frame: map_record.as_ref().map(|m| m.0.clone()),
-        map_voxel_size: map_record.as_ref().map(|m| m.1),
-        map_points: map_record.as_ref().map(|m| m.2),
-        dropped_non_finite_points: (dropped > 0).then_some(dropped),
-        scan_range: options.scans.map(|_| {
-            let (start, end) = range.clamped(seen);
-            format!("{start}..{end}")
-        }),
-    })?;
-    if options.new_channels_only {
-        out.write_record(&shard_record(
-            "complete",
-            input.path(),
-            &options.topic,
-            range,
-            seen,
-            scans,
-        )?)?;
-    }
-    let output_bytes = out.finish()?;
-    Ok(CompleteSummary {
-        scans,
-        steps,
-        cfg_weight: sampling.cfg_weight,
-        seconds_per_scan_median: median,
-        seconds: start.elapsed().as_secs_f64(),
-        output_bytes,
-        map_points: map_record.map(|m| m.2),
-        dropped_non_finite_points: dropped,
-    })
 }

@@ -433,6 +433,11 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
     let lying_chunk = lying_length(&inp.map, &d.join("lying-chunk.mcap"), chunk_at);
     let metadata_at = summary.metadata_indexes[0].offset;
     let lying_metadata = lying_length(&inp.map, &d.join("lying-metadata.mcap"), metadata_at);
+    let mut flipped = map_bytes.clone();
+    let chunk = &summary.chunk_indexes[0];
+    flipped[(chunk.chunk_start_offset + chunk.chunk_length - 5) as usize] ^= 0x40;
+    let flipped = write_file(&d.join("flipped-chunk.mcap"), &flipped);
+    let truncated = write_file(&d.join("truncated.mcap"), &map_bytes[..map_bytes.len() / 2]);
     let mut zeros = mcap::MAGIC.to_vec();
     zeros.resize(64 << 20, 0);
     let zeros = write_file(&d.join("zeros.mcap"), &zeros);
@@ -658,6 +663,73 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
             a!["info", s(d)],
             1,
             &["not a regular file"],
+        ),
+        // info --check: each problem named with its record and byte
+        case(
+            "info --check: bad header magic",
+            a!["info", "--check", s(&bad_magic)],
+            1,
+            &["error: ", "bad-magic.mcap: file at byte 0: no MCAP magic"],
+        ),
+        case(
+            "info --check: bad summary CRC",
+            a!["info", "--check", s(&bad_crc)],
+            1,
+            &["bad-crc.mcap: footer at byte", "summary CRC mismatch"],
+        ),
+        case(
+            "info --check: a flipped byte in a chunk's compressed data",
+            a!["info", "--check", s(&flipped)],
+            1,
+            &[
+                "flipped-chunk.mcap: chunk at byte",
+                &format!(
+                    "chunk at byte {}",
+                    summary.chunk_indexes[0].chunk_start_offset
+                ),
+            ],
+        ),
+        case(
+            "info --check: a chunk that declares 2^60 bytes",
+            a!["info", "--check", s(&lying_chunk)],
+            1,
+            &[
+                "lying-chunk.mcap: chunk at byte",
+                "past the end of the file",
+            ],
+        ),
+        case(
+            "info --check: a metadata record that declares 2^60 bytes",
+            a!["info", "--check", s(&lying_metadata)],
+            1,
+            &[
+                "lying-metadata.mcap: metadata at byte",
+                "past the end of the file",
+            ],
+        ),
+        case(
+            "info --check: a file cut in half",
+            a!["info", "--check", s(&truncated)],
+            1,
+            &["truncated.mcap: ", "truncated?"],
+        ),
+        case(
+            "info --check: 64 MiB of zeros after the magic",
+            a!["info", "--check", s(&zeros)],
+            1,
+            &["zeros.mcap: record at byte 8", "opcode 0x00"],
+        ),
+        case(
+            "info --check: a FIFO",
+            a!["info", "--check", s(&fifo)],
+            1,
+            &["fifo.mcap", "FIFO"],
+        ),
+        case(
+            "info --check with --json",
+            a!["info", "--check", "--json", s(&inp.map)],
+            2,
+            &["--check", "--json"],
         ),
         case(
             "ingest: --zstd-level 100",

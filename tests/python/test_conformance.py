@@ -1,5 +1,5 @@
 """The official MCAP conformance suite (foxglove/mcap `tests/conformance`, in
-../shared/conformance): `info --json` and `info --messages` on each of its 416 valid files,
+../shared/conformance): `info --json`, `info --messages` and `info --check` on each of its 416 valid files,
 checked against the records the suite says a reader must yield (the `.json` beside each file):
 schemas, channels, every message (by the sha256 of its data), metadata, attachments and the
 time range."""
@@ -89,6 +89,9 @@ def mismatches(path: Path) -> list[str]:
     if listed.returncode != 0:
         return [f"info --messages exited {listed.returncode}: {listed.stderr.strip()}"]
     problems = []
+    check = subprocess.run([_bin(), "info", "--check", str(path)], capture_output=True, text=True)
+    if (check.returncode, check.stdout) != (0, "ok\n"):
+        problems.append(f"info --check exited {check.returncode}: {check.stderr.strip()}")
     channels = [
         {k: c[k] for k in ("id", "topic", "schema_id", "message_encoding", "metadata")}
         for c in got["channels"]

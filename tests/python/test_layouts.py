@@ -170,6 +170,8 @@ def test_stages_read_every_layout(layout, original, reference, tmp_path):
     truth = {"/ground_truth/points", "/map/points"}
     assert messages(remapped, truth) == messages(ref_remapped, truth)
     assert merged.read_bytes() == completed.read_bytes()
+    for written in (remapped, completed, merged, tmp_path / "shard0.mcap"):
+        assert run("info", "--check", written).stdout == "ok\n"
 
 
 def test_file_names_that_are_not_utf8(original, tmp_path):

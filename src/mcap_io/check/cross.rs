@@ -19,17 +19,41 @@ impl<R: Read> Walk<R> {
             return;
         };
         let f = &self.facts;
-        let (start, end) = if f.messages == 0 { (0, 0) } else { (f.start, f.end) };
+        let (start, end) = if f.messages == 0 {
+            (0, 0)
+        } else {
+            (f.start, f.end)
+        };
         let counted: [(&str, u64, u64); 9] = [
             ("message_count", s.message_count, f.messages),
-            ("schema_count", s.schema_count as u64, f.schemas.len() as u64),
-            ("channel_count", s.channel_count as u64, f.channels.len() as u64),
-            ("attachment_count", s.attachment_count as u64, f.attachments.len() as u64),
-            ("metadata_count", s.metadata_count as u64, f.metadata.len() as u64),
+            (
+                "schema_count",
+                s.schema_count as u64,
+                f.schemas.len() as u64,
+            ),
+            (
+                "channel_count",
+                s.channel_count as u64,
+                f.channels.len() as u64,
+            ),
+            (
+                "attachment_count",
+                s.attachment_count as u64,
+                f.attachments.len() as u64,
+            ),
+            (
+                "metadata_count",
+                s.metadata_count as u64,
+                f.metadata.len() as u64,
+            ),
             ("chunk_count", s.chunk_count as u64, f.chunks.len() as u64),
             ("message_start_time", s.message_start_time, start),
             ("message_end_time", s.message_end_time, end),
-            ("channels with messages", s.channel_message_counts.len() as u64, f.per_channel.len() as u64),
+            (
+                "channels with messages",
+                s.channel_message_counts.len() as u64,
+                f.per_channel.len() as u64,
+            ),
         ];
         let mut wrong: Vec<String> = counted
             .iter()
@@ -56,19 +80,50 @@ impl<R: Read> Walk<R> {
                 self.problem(
                     "chunk index",
                     *offset,
-                    format!("points to byte {}, where no chunk starts", index.chunk_start_offset),
+                    format!(
+                        "points to byte {}, where no chunk starts",
+                        index.chunk_start_offset
+                    ),
                 );
                 continue;
             };
             let h = &chunk.header;
             let fields: [(&str, String, String); 8] = [
-                ("chunk_length", index.chunk_length.to_string(), chunk.record_bytes.to_string()),
-                ("compression", index.compression.clone(), h.compression.clone()),
-                ("compressed_size", index.compressed_size.to_string(), chunk.compressed_size.to_string()),
-                ("uncompressed_size", index.uncompressed_size.to_string(), h.uncompressed_size.to_string()),
-                ("message_start_time", index.message_start_time.to_string(), h.message_start_time.to_string()),
-                ("message_end_time", index.message_end_time.to_string(), h.message_end_time.to_string()),
-                ("message_index_length", index.message_index_length.to_string(), chunk.message_index_bytes.to_string()),
+                (
+                    "chunk_length",
+                    index.chunk_length.to_string(),
+                    chunk.record_bytes.to_string(),
+                ),
+                (
+                    "compression",
+                    index.compression.clone(),
+                    h.compression.clone(),
+                ),
+                (
+                    "compressed_size",
+                    index.compressed_size.to_string(),
+                    chunk.compressed_size.to_string(),
+                ),
+                (
+                    "uncompressed_size",
+                    index.uncompressed_size.to_string(),
+                    h.uncompressed_size.to_string(),
+                ),
+                (
+                    "message_start_time",
+                    index.message_start_time.to_string(),
+                    h.message_start_time.to_string(),
+                ),
+                (
+                    "message_end_time",
+                    index.message_end_time.to_string(),
+                    h.message_end_time.to_string(),
+                ),
+                (
+                    "message_index_length",
+                    index.message_index_length.to_string(),
+                    chunk.message_index_bytes.to_string(),
+                ),
                 (
                     "message_index_offsets",
                     format!("{:?}", index.message_index_offsets),
@@ -101,19 +156,26 @@ impl<R: Read> Walk<R> {
     fn attachment_indexes(&mut self) {
         let indexes = std::mem::take(&mut self.facts.attachment_indexes);
         for (offset, index) in &indexes {
-            let found = self.facts.attachments.get(&index.offset).map(|(bytes, h, size)| {
-                *bytes == index.length
-                    && h.name == index.name
-                    && h.media_type == index.media_type
-                    && h.log_time == index.log_time
-                    && h.create_time == index.create_time
-                    && *size == index.data_size
-            });
+            let found = self
+                .facts
+                .attachments
+                .get(&index.offset)
+                .map(|(bytes, h, size)| {
+                    *bytes == index.length
+                        && h.name == index.name
+                        && h.media_type == index.media_type
+                        && h.log_time == index.log_time
+                        && h.create_time == index.create_time
+                        && *size == index.data_size
+                });
             match found {
                 None => self.problem(
                     "attachment index",
                     *offset,
-                    format!("points to byte {}, where no attachment starts", index.offset),
+                    format!(
+                        "points to byte {}, where no attachment starts",
+                        index.offset
+                    ),
                 ),
                 Some(false) => self.problem(
                     "attachment index",
@@ -132,7 +194,10 @@ impl<R: Read> Walk<R> {
                 None => self.problem(
                     "metadata index",
                     *offset,
-                    format!("points to byte {}, where no metadata record starts", index.offset),
+                    format!(
+                        "points to byte {}, where no metadata record starts",
+                        index.offset
+                    ),
                 ),
                 Some((bytes, name)) if *bytes != index.length || *name != index.name => {
                     let problem = format!(

@@ -20,7 +20,11 @@ pub struct Problem {
 
 impl std::fmt::Display for Problem {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{} at byte {}: {}", self.record, self.offset, self.problem)
+        write!(
+            f,
+            "{} at byte {}: {}",
+            self.record, self.offset, self.problem
+        )
     }
 }
 

@@ -12,7 +12,9 @@ fn sound_file(path: &Path, compression: Option<mcap::Compression>) {
         .chunk_size(Some(256));
     let mut w = options.create(std::io::BufWriter::new(file)).unwrap();
     let schema = w.add_schema("s", "jsonschema", b"{}").unwrap();
-    let a = w.add_channel(schema, "/a", "json", &BTreeMap::new()).unwrap();
+    let a = w
+        .add_channel(schema, "/a", "json", &BTreeMap::new())
+        .unwrap();
     let b = w.add_channel(0, "/b", "json", &BTreeMap::new()).unwrap();
     for i in 0..20u64 {
         let header = |channel_id| mcap::records::MessageHeader {
@@ -21,7 +23,8 @@ fn sound_file(path: &Path, compression: Option<mcap::Compression>) {
             log_time: 100 + i,
             publish_time: 100 + i,
         };
-        w.write_to_known_channel(&header(a), &[i as u8; 40]).unwrap();
+        w.write_to_known_channel(&header(a), &[i as u8; 40])
+            .unwrap();
         w.write_to_known_channel(&header(b), b"{}").unwrap();
     }
     w.attach(&mcap::Attachment {
@@ -82,7 +85,11 @@ fn sound_bytes(compression: Option<mcap::Compression>) -> Vec<u8> {
 
 #[test]
 fn a_sound_file_passes_with_every_compression() {
-    for compression in [None, Some(mcap::Compression::Zstd), Some(mcap::Compression::Lz4)] {
+    for compression in [
+        None,
+        Some(mcap::Compression::Zstd),
+        Some(mcap::Compression::Lz4),
+    ] {
         let report = check_bytes(&sound_bytes(compression));
         assert_eq!(report.problems, vec![], "{compression:?}");
         assert_eq!(report.messages, 40);
@@ -94,11 +101,15 @@ fn a_sound_file_passes_with_every_compression() {
 fn finds_a_flipped_byte_in_a_chunks_compressed_data() {
     let mut bytes = sound_bytes(Some(mcap::Compression::Zstd));
     let chunk = records_with(&bytes, 0x06)[1];
-    let last = chunk + 9 + u64::from_le_bytes(bytes[chunk + 1..chunk + 9].try_into().unwrap()) as usize - 1;
+    let last =
+        chunk + 9 + u64::from_le_bytes(bytes[chunk + 1..chunk + 9].try_into().unwrap()) as usize
+            - 1;
     bytes[last - 3] ^= 0x10;
     let found = problems(&bytes);
     assert!(
-        found.iter().any(|p| p.starts_with(&format!("chunk at byte {chunk}: "))),
+        found
+            .iter()
+            .any(|p| p.starts_with(&format!("chunk at byte {chunk}: "))),
         "{found:?}"
     );
 }
@@ -115,8 +126,18 @@ fn finds_a_wrong_crc_in_every_record_kind_that_has_one() {
     let chunk = records_with(&sound, 0x06)[0];
     let cases = [
         ("chunk", chunk, chunk + 9 + 24, "CRC mismatch"),
-        ("attachment", field(0x09, 4).0, field(0x09, 4).1, "CRC mismatch"),
-        ("data end", field(0x0F, 4).0, field(0x0F, 4).1, "data section CRC"),
+        (
+            "attachment",
+            field(0x09, 4).0,
+            field(0x09, 4).1,
+            "CRC mismatch",
+        ),
+        (
+            "data end",
+            field(0x0F, 4).0,
+            field(0x0F, 4).1,
+            "data section CRC",
+        ),
         ("footer", field(0x02, 4).0, field(0x02, 4).1, "summary CRC"),
     ];
     for (kind, record, byte, what) in cases {
@@ -125,7 +146,9 @@ fn finds_a_wrong_crc_in_every_record_kind_that_has_one() {
         let found = problems(&bytes);
         let expected = format!("{kind} at byte {record}: ");
         assert!(
-            found.iter().any(|p| p.starts_with(&expected) && p.contains(what)),
+            found
+                .iter()
+                .any(|p| p.starts_with(&expected) && p.contains(what)),
             "{kind}: {found:?}"
         );
     }
@@ -144,7 +167,9 @@ fn finds_a_message_index_that_points_outside_its_chunk() {
     let found = problems(&bytes);
     assert_eq!(found.len(), 1, "{found:?}");
     assert!(
-        found[0].starts_with(&format!("message index at byte {index}: entry 0 points to byte 1000000")),
+        found[0].starts_with(&format!(
+            "message index at byte {index}: entry 0 points to byte 1000000"
+        )),
         "{found:?}"
     );
 }
@@ -171,7 +196,9 @@ fn finds_a_truncated_file_wherever_it_is_cut() {
     for cut in [4, 9, 40, sound.len() / 2, sound.len() - 30, sound.len() - 3] {
         let found = problems(&sound[..cut]);
         assert!(
-            found.last().is_some_and(|p| p.contains("truncated") || p.contains("magic")),
+            found
+                .last()
+                .is_some_and(|p| p.contains("truncated") || p.contains("magic")),
             "cut at {cut}: {found:?}"
         );
     }

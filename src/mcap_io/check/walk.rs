@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 
 use mcap::records::{self, Record};
 
+mod chunk;
+
 use super::{CheckReport, MAX_PROBLEMS, Problem};
 use crate::error::{Error, Result};
 
@@ -154,7 +156,7 @@ impl<R: Read> Walk<R> {
         }
         self.read_exact(&mut magic)?;
         self.data_crc.update(&magic);
-        if &magic != mcap::MAGIC {
+        if magic != *mcap::MAGIC {
             self.problem("file", 0, "no MCAP magic at the start");
             self.fatal = true;
             return Ok(());
@@ -203,7 +205,13 @@ impl<R: Read> Walk<R> {
         }
         self.hash(opcode, &head, &body);
         if opcode == 0x00 {
-            self.problem("record", offset, "the reserved opcode 0x00 (zero-filled data?)");
+            // No writer emits it: the rest is most likely zeros, one "record" per 9 bytes.
+            self.problem(
+                "record",
+                offset,
+                "the reserved opcode 0x00 (zero-filled data?)",
+            );
+            self.fatal = true;
             return Ok(());
         }
         if let Err(e) = crate::mcap_io::guard::check_record(opcode, &body) {
@@ -214,7 +222,7 @@ impl<R: Read> Walk<R> {
             self.attachment_crc(offset, &mut body);
         }
         match mcap::parse_record(opcode, &body) {
-            Ok(record) => self.record(offset, 9 + length, record, &body),
+            Ok(record) => self.record(offset, 9 + length, record),
             Err(e) => self.problem(kind(opcode), offset, format!("does not parse: {e}")),
         }
         Ok(())
@@ -231,7 +239,8 @@ impl<R: Read> Walk<R> {
             }
             (Section::Summary, 0x02) => {
                 self.summary_crc.update(head);
-                self.summary_crc.update(&body[..body.len().saturating_sub(4)]);
+                self.summary_crc
+                    .update(&body[..body.len().saturating_sub(4)]);
             }
             (Section::Summary, _) => {
                 self.summary_crc.update(head);
@@ -240,7 +249,7 @@ impl<R: Read> Walk<R> {
         }
     }
 
-    fn record(&mut self, offset: u64, bytes: u64, record: Record<'_>, body: &[u8]) {
+    fn record(&mut self, offset: u64, bytes: u64, record: Record<'_>) {
         if self.section == Section::Summary && !matches!(record, Record::Footer(_)) {
             self.facts
                 .summary_records
@@ -320,7 +329,10 @@ impl<R: Read> Walk<R> {
             self.problem(
                 "message",
                 offset,
-                format!("on channel {}, which no record before it declares", header.channel_id),
+                format!(
+                    "on channel {}, which no record before it declares",
+                    header.channel_id
+                ),
             );
         }
         if self.section == Section::Summary {
@@ -349,167 +361,6 @@ impl<R: Read> Walk<R> {
         self.summary_start = self.at;
     }
 
-    /// A chunk: its records decompressed (at most the size it declares), their CRC, and each
-    /// record inside, kept by offset for the message indexes after it.
-    fn chunk(&mut self, offset: u64, bytes: u64, header: records::ChunkHeader, data: &[u8]) {
-        let facts = ChunkFacts {
-            record_bytes: bytes,
-            compressed_size: data.len() as u64,
-            header,
-            message_index_offsets: BTreeMap::new(),
-            message_index_bytes: 0,
-        };
-        let mut open = OpenChunk {
-            offset,
-            messages: HashMap::new(),
-            per_channel: BTreeMap::new(),
-            indexed: BTreeMap::new(),
-            index_bytes: 0,
-        };
-        let h = &facts.header;
-        let limit = crate::mcap_io::read::record_limit(self.len) as u64;
-        let decompressed = if h.uncompressed_size > limit {
-            Err(format!(
-                "declares {} decompressed bytes, more than a file of {} bytes can hold",
-                h.uncompressed_size, self.len
-            ))
-        } else {
-            decompress(&h.compression, data, h.uncompressed_size)
-        };
-        let (start, end, crc) = (h.message_start_time, h.message_end_time, h.uncompressed_crc);
-        match decompressed {
-            Err(e) => self.problem("chunk", offset, e),
-            Ok(records) => {
-                let computed = crc32fast::hash(&records);
-                if crc != 0 && crc != computed {
-                    self.problem(
-                        "chunk",
-                        offset,
-                        format!("CRC mismatch (stored {crc:#010x}, computed {computed:#010x})"),
-                    );
-                } else {
-                    self.chunk_records(offset, &records, (start, end), &mut open);
-                }
-            }
-        }
-        self.facts.chunks.insert(offset, facts);
-        self.open_chunk = Some(open);
-    }
-
-    fn chunk_records(&mut self, chunk: u64, records: &[u8], times: (u64, u64), open: &mut OpenChunk) {
-        let mut at = 0usize;
-        while at < records.len() {
-            let Some(head) = records.get(at..at + 9) else {
-                self.problem("chunk", chunk, format!("a record cut short at byte {at} of its records"));
-                return;
-            };
-            let opcode = head[0];
-            let length = u64::from_le_bytes(head[1..9].try_into().unwrap_or([0; 8]));
-            let Some(body) = usize::try_from(length)
-                .ok()
-                .and_then(|l| records.get(at + 9..(at + 9).checked_add(l)?))
-            else {
-                self.problem(
-                    "chunk",
-                    chunk,
-                    format!("a {} at byte {at} of its records runs past their end", kind(opcode)),
-                );
-                return;
-            };
-            let parsed = crate::mcap_io::guard::check_record(opcode, body)
-                .and_then(|()| mcap::parse_record(opcode, body).map_err(|e| e.to_string()));
-            match parsed {
-                Err(e) => self.problem("chunk", chunk, format!("byte {at} of its records: {e}")),
-                Ok(Record::Schema { header, .. }) => {
-                    self.facts.schemas.insert(header.id);
-                }
-                Ok(Record::Channel(c)) => self.channel(chunk, &c),
-                Ok(Record::Message { header, .. }) => {
-                    if header.log_time < times.0 || header.log_time > times.1 {
-                        self.problem(
-                            "chunk",
-                            chunk,
-                            format!(
-                                "a message at log time {} outside the chunk's {}..{}",
-                                header.log_time, times.0, times.1
-                            ),
-                        );
-                    }
-                    self.message(chunk, &header);
-                    open.messages
-                        .insert(at as u64, (header.channel_id, header.log_time));
-                    *open.per_channel.entry(header.channel_id).or_default() += 1;
-                }
-                Ok(r) => self.problem(
-                    "chunk",
-                    chunk,
-                    format!("a {} inside a chunk", kind(r.opcode())),
-                ),
-            }
-            at += 9 + body.len();
-        }
-    }
-
-    fn message_index(&mut self, offset: u64, bytes: u64, index: &records::MessageIndex) {
-        let Some(mut open) = self.open_chunk.take() else {
-            self.problem("message index", offset, "follows no chunk");
-            return;
-        };
-        let mut bad = None;
-        for (i, entry) in index.records.iter().enumerate() {
-            let found = open.messages.get(&entry.offset);
-            if found != Some(&(index.channel_id, entry.log_time)) {
-                let size = self.facts.chunks[&open.offset].header.uncompressed_size;
-                bad = Some(if entry.offset >= size {
-                    format!(
-                        "entry {i} points to byte {} of a chunk of {size} decompressed bytes",
-                        entry.offset
-                    )
-                } else {
-                    format!(
-                        "entry {i} points to byte {} of its chunk, where no message of channel \
-                         {} at log time {} starts",
-                        entry.offset, index.channel_id, entry.log_time
-                    )
-                });
-                break;
-            }
-        }
-        if let Some(problem) = bad {
-            self.problem("message index", offset, problem);
-        }
-        *open.indexed.entry(index.channel_id).or_default() += index.records.len() as u64;
-        open.index_bytes += bytes;
-        if let Some(chunk) = self.facts.chunks.get_mut(&open.offset) {
-            chunk.message_index_offsets.insert(index.channel_id, offset);
-            chunk.message_index_bytes = open.index_bytes;
-        }
-        self.open_chunk = Some(open);
-    }
-
-    /// The end of a chunk's message indexes: when it has any, they list every message.
-    fn close_chunk(&mut self) {
-        let Some(open) = self.open_chunk.take() else {
-            return;
-        };
-        if open.indexed.is_empty() {
-            return;
-        }
-        for (channel, &count) in &open.per_channel {
-            let listed = open.indexed.get(channel).copied().unwrap_or(0);
-            if listed != count {
-                self.problem(
-                    "chunk",
-                    open.offset,
-                    format!(
-                        "its message indexes list {listed} messages of channel {channel}, it \
-                         holds {count}"
-                    ),
-                );
-            }
-        }
-    }
-
     fn closing_magic(&mut self) -> Result<()> {
         let at = self.at;
         let mut magic = [0u8; 8];
@@ -518,7 +369,7 @@ impl<R: Read> Walk<R> {
             return Ok(());
         }
         self.read_exact(&mut magic)?;
-        if &magic != mcap::MAGIC {
+        if magic != *mcap::MAGIC {
             self.problem("file", at, "no closing magic after the footer");
         } else if self.at != self.len {
             self.problem(
@@ -559,7 +410,8 @@ impl<R: Read> Walk<R> {
         }
         let first = self.facts.summary_records.first().map(|r| r.1);
         let expected = first.unwrap_or(0);
-        if footer.summary_start != expected && !(first.is_none() && footer.summary_start == offset) {
+        if footer.summary_start != expected && !(first.is_none() && footer.summary_start == offset)
+        {
             self.problem(
                 "footer",
                 offset,
@@ -581,28 +433,4 @@ impl<R: Read> Walk<R> {
             );
         }
     }
-}
-
-/// A chunk's records, decompressed; exactly `size` bytes or an error.
-fn decompress(compression: &str, data: &[u8], size: u64) -> std::result::Result<Vec<u8>, String> {
-    let mut out = Vec::with_capacity(size as usize);
-    let read = match compression {
-        "" => {
-            out.extend_from_slice(data);
-            Ok(())
-        }
-        "zstd" => zstd::stream::read::Decoder::new(data)
-            .and_then(|d| d.take(size + 1).read_to_end(&mut out).map(|_| ())),
-        "lz4" => lz4::Decoder::new(data)
-            .and_then(|d| d.take(size + 1).read_to_end(&mut out).map(|_| ())),
-        other => return Err(format!("unknown compression {other:?}")),
-    };
-    read.map_err(|e| format!("its {compression} data does not decompress: {e}"))?;
-    if out.len() as u64 > size {
-        return Err(format!("decompresses to more than the {size} bytes it declares"));
-    }
-    if (out.len() as u64) < size {
-        return Err(format!("decompresses to {} bytes, it declares {size}", out.len()));
-    }
-    Ok(out)
 }

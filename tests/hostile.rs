@@ -726,6 +726,24 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
             &["fifo.mcap", "FIFO"],
         ),
         case(
+            "info --messages: a flipped byte in a chunk",
+            a!["info", "--messages", s(&flipped)],
+            1,
+            &["flipped-chunk.mcap", "not a readable MCAP file"],
+        ),
+        case(
+            "info --messages: a file cut in half",
+            a!["info", "--messages", s(&truncated)],
+            1,
+            &["truncated.mcap"],
+        ),
+        case(
+            "info --messages with --json",
+            a!["info", "--messages", "--json", s(&inp.map)],
+            2,
+            &["--messages", "--json"],
+        ),
+        case(
             "info --check with --json",
             a!["info", "--check", "--json", s(&inp.map)],
             2,
@@ -1391,6 +1409,8 @@ fn stdout_errors_exit_0_on_a_closed_pipe_and_1_on_a_full_disk() {
     for args in [
         vec!["info", s(&inp.map)],
         vec!["info", "--json", s(&inp.map)],
+        vec!["info", "--messages", s(&inp.map)],
+        vec!["info", "--check", s(&inp.map)],
         vec![
             "eval",
             s(&inp.map),
@@ -1440,7 +1460,7 @@ fn files_without_a_summary_section_are_read_in_one_pass() {
     }
     assert!(summary_of_opt(&unindexed).is_none_or(|s| s.stats.is_none()));
     let text = run_ok(&["info", s(&unindexed)]);
-    assert!(text.contains("no summary section"), "{text}");
+    assert!(text.contains("read from the data section"), "{text}");
     let json: serde_json::Value =
         serde_json::from_str(&run_ok(&["info", "--json", s(&unindexed)])).unwrap();
     let indexed: serde_json::Value =

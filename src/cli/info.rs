@@ -50,8 +50,10 @@ pub fn run(args: InfoArgs) -> anyhow::Result<()> {
         );
     } else {
         outln!(
-            "messages:  {}, {} attachments (no summary section: counted in one pass)",
+            "messages:  {} in {} chunks, {} attachments (read from the data section: the \
+             summary section lacks some records)",
             s.messages,
+            s.chunks,
             s.attachments
         );
     }

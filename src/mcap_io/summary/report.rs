@@ -53,6 +53,35 @@ pub struct FileSummary {
     pub indexed: bool,
 }
 
+impl From<&mcap::Schema<'_>> for SchemaSummary {
+    fn from(s: &mcap::Schema<'_>) -> Self {
+        Self {
+            id: s.id,
+            name: s.name.clone(),
+            encoding: s.encoding.clone(),
+            data_bytes: s.data.len(),
+        }
+    }
+}
+
+impl ChannelSummary {
+    fn of(c: &mcap::Channel<'_>, messages: u64) -> Self {
+        Self {
+            id: c.id,
+            topic: c.topic.clone(),
+            schema: c
+                .schema
+                .as_ref()
+                .map(|s| s.name.clone())
+                .unwrap_or_default(),
+            schema_id: c.schema.as_ref().map_or(0, |s| s.id),
+            message_encoding: c.message_encoding.clone(),
+            metadata: c.metadata.clone(),
+            messages,
+        }
+    }
+}
+
 /// What `info` reports of the file at `path`.
 pub fn summarize(path: &Path) -> Result<FileSummary> {
     let (file, bytes) = crate::input::open(path)?;
@@ -76,34 +105,14 @@ fn report(path: &Path, bytes: u64, contents: Contents) -> FileSummary {
     let mut schemas: Vec<SchemaSummary> = summary
         .schemas
         .values()
-        .map(|s| SchemaSummary {
-            id: s.id,
-            name: s.name.clone(),
-            encoding: s.encoding.clone(),
-            data_bytes: s.data.len(),
-        })
+        .map(|s| s.as_ref().into())
         .collect();
     schemas.sort_by_key(|s| s.id);
+    let counts = &stats.channel_message_counts;
     let mut channels: Vec<ChannelSummary> = summary
         .channels
         .values()
-        .map(|c| ChannelSummary {
-            id: c.id,
-            topic: c.topic.clone(),
-            schema: c
-                .schema
-                .as_ref()
-                .map(|s| s.name.clone())
-                .unwrap_or_default(),
-            schema_id: c.schema.as_ref().map_or(0, |s| s.id),
-            message_encoding: c.message_encoding.clone(),
-            metadata: c.metadata.clone(),
-            messages: stats
-                .channel_message_counts
-                .get(&c.id)
-                .copied()
-                .unwrap_or(0),
-        })
+        .map(|c| ChannelSummary::of(c, counts.get(&c.id).copied().unwrap_or(0)))
         .collect();
     channels.sort_by_key(|c| c.id);
     let has_messages = stats.message_count > 0;

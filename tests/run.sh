@@ -13,20 +13,24 @@ pkgs=(pkg-config libfontconfig1-dev fonts-dejavu-core libusb-1.0-0)
 python3 -c 'import ensurepip' 2> /dev/null || pkgs+=(python3-venv)
 command -v npm > /dev/null || pkgs+=(npm)
 bash scripts/debian-packages.sh "${pkgs[@]}"
+# Cargo's own progress shows: the first build compiles every dependency; later ones take seconds.
+echo "tests: building (the first build takes about 10 minutes on 2 cores)" >&2
 cargo test --release
-# The extension module, built into the same target folder (no second dependency build), then
-# placed next to the Python sources exactly where `maturin develop` would put it.
-cargo build --release -p lidar-mcap-python
-cp target/release/lib_native.so python/lidar_mcap/_native.abi3.so
 PY=${PYTHON:-.venv/bin/python}
 if [ ! -x "$PY" ]; then
-  echo "tests: creating .venv (numpy, scipy, open3d, mcap, rosbags, rerun-sdk, ...)" >&2
+  echo "tests: creating .venv (numpy, scipy, open3d, mcap, rosbags, rerun-sdk, ray, maturin, ...)" >&2
   python3 -m venv .venv
   .venv/bin/pip install -q --upgrade pip
   PY=.venv/bin/python
 fi
 # Idempotent, so an older .venv gets what the tests added since (a few seconds when satisfied).
 "$PY" -m pip install -q -r tests/python/requirements.txt
+# The wheel, once, in the same target folder (no second dependency build): the extension module
+# and the CLI that cargo test ran. tests/python/test_wheel.py installs it into a fresh venv; the
+# other Python tests import the same extension module (maturin's build of it, byte for byte the
+# wheel's) from python/, where `maturin develop` would put it.
+WHEEL=$(PYTHON="$PY" bash scripts/build-wheel.sh)
+cp target/release/lib_native.so python/lidar_mcap/_native.abi3.so  # the wheel's own copy
 # The TypeScript readers Foxglove uses (@mcap/core, protobufjs), pinned by package-lock.json.
 if command -v npm > /dev/null; then
   if [ ! -d tests/node/node_modules/@mcap/core ]; then
@@ -36,6 +40,7 @@ else
   echo "tests: npm not found: the @mcap/core reader test will be skipped" >&2
 fi
 export LIDAR_MCAP_BIN="$PWD/target/release/lidar-mcap"
+export LIDAR_MCAP_WHEEL="$WHEEL"
 export PYTHONPATH="$PWD/python${PYTHONPATH:+:$PYTHONPATH}"
 export PATH="$(dirname "$PY"):$PATH"
 "$PY" -m pytest -q -p no:dash tests/python

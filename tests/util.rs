@@ -3,9 +3,16 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::sync::OnceLock;
 
+/// The binary under test: `$LIDAR_MCAP_BIN` where set (the `lidar-mcap` command a wheel
+/// installed, say), else the one cargo built for these tests.
 pub fn bin() -> &'static str {
-    env!("CARGO_BIN_EXE_lidar-mcap")
+    static BIN: OnceLock<String> = OnceLock::new();
+    BIN.get_or_init(|| {
+        std::env::var("LIDAR_MCAP_BIN")
+            .unwrap_or_else(|_| env!("CARGO_BIN_EXE_lidar-mcap").to_owned())
+    })
 }
 
 /// `../shared/data/semantickitti-real`, read in place (never copied: licence).

@@ -1,8 +1,11 @@
-"""Shared fixtures: the lidar-mcap binary, the shared real scans, and a session-scoped ingest."""
+"""Shared fixtures: the lidar-mcap binary, the shared real scans, a session-scoped ingest, and a
+fresh venv with the project's wheel installed."""
 import os
 import pathlib
 import shutil
 import subprocess
+import sys
+import sysconfig
 
 import pytest
 
@@ -44,3 +47,37 @@ def rerun_verifies(mcap, rrd):
     res = subprocess.run([exe, "rrd", "verify", str(rrd)], capture_output=True, text=True)
     assert res.returncode == 0, res.stdout + res.stderr
     return rrd
+
+
+def clean_env(**extra):
+    """The environment of a process that must find lidar-mcap and lidar_mcap only where a wheel
+    installed them: no $LIDAR_MCAP_BIN, no PYTHONPATH, no PATH folder holding a `lidar-mcap`."""
+    env = {k: v for k, v in os.environ.items() if k not in ("LIDAR_MCAP_BIN", "PYTHONPATH")}
+    dirs = [d for d in env.get("PATH", "").split(os.pathsep) if d and not os.path.exists(os.path.join(d, "lidar-mcap"))]
+    env["PATH"] = os.pathsep.join(dirs)
+    env.update(extra)
+    return env
+
+
+@pytest.fixture(scope="session")
+def wheel_venv(tmp_path_factory):
+    """A fresh venv (`python -m venv`) with $LIDAR_MCAP_WHEEL installed by `pip install --no-deps
+    --no-index`: its bin/ has the wheel's `lidar-mcap` and its site-packages `lidar_mcap`. Its
+    Python dependencies (numpy; ray, mcap for the tests) come from this test environment through
+    a .pth file instead of a download. Skips where LIDAR_MCAP_WHEEL is unset (tests/run.sh sets
+    it: scripts/build-wheel.sh builds the wheel)."""
+    wheel = os.environ.get("LIDAR_MCAP_WHEEL")
+    if not wheel:
+        pytest.skip("LIDAR_MCAP_WHEEL is not set (tests/run.sh builds the wheel with scripts/build-wheel.sh)")
+    assert pathlib.Path(wheel).is_file(), f"LIDAR_MCAP_WHEEL={wheel}: no such file"
+    venv = tmp_path_factory.mktemp("wheel") / "venv"
+    subprocess.run([sys.executable, "-m", "venv", venv], check=True)
+    py = venv / "bin" / "python"
+    assert shutil.which("lidar-mcap", path=clean_env()["PATH"]) is None
+    res = subprocess.run([py, "-m", "pip", "install", "-q", "--no-deps", "--no-index",
+                          "--disable-pip-version-check", wheel], capture_output=True, text=True, env=clean_env())
+    assert res.returncode == 0, res.stderr
+    site = subprocess.run([py, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    pathlib.Path(site, "_test_environment.pth").write_text(sysconfig.get_path("purelib") + "\n")
+    return venv

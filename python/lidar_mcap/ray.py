@@ -13,8 +13,14 @@ sequence, `map` one per input. Flags this driver does not know go to the stage u
 Ray does the scheduling and the retries: `ray.init()` starts a local Ray on this machine unless
 `--address` names a cluster. A task that fails (the stage exits non-zero, or its worker dies) is
 retried once; a shard that fails twice stops the run with its error, and no output is written.
-Tasks pass file paths, so every node must see the input, the output folder and the binary at
-the same paths (shared storage); no cloud data crosses Ray's object store.
+Tasks pass file paths, so every node must see the input and the output folder at the same paths
+(shared storage); no cloud data crosses Ray's object store.
+
+Each task finds the lidar-mcap binary on its own node: `--binary` (a path every node sees), else
+that node's `$LIDAR_MCAP_BIN`, else the `lidar-mcap` command installed with this package (the
+wheel's, next to the task's Python: `--runtime-env '{"pip": ["/shared/lidar_mcap-….whl"]}'`
+installs it on every node), else `lidar-mcap` on PATH. The driver finds its own the same way for
+its `info` and `merge` calls.
 """
 
 from __future__ import annotations
@@ -37,15 +43,44 @@ _ATTEMPT = "--- lidar-mcap.ray attempt"
 _SHARD_FLAGS = ("--scans", "--new-channels-only", "--limit", "--accumulate")
 
 
-def _binary(given: str | None) -> str:
-    """The lidar-mcap binary: --binary, $LIDAR_MCAP_BIN, or `lidar-mcap` on PATH."""
-    exe = given or os.environ.get("LIDAR_MCAP_BIN") or shutil.which("lidar-mcap")
-    if not exe or not os.path.isfile(exe) or not os.access(exe, os.X_OK):
-        raise SystemExit(
-            "lidar-mcap binary not found: pass --binary PATH, set LIDAR_MCAP_BIN, or put "
-            "lidar-mcap on PATH (cargo install --path .). Every Ray node needs it at the same path."
-        )
-    return str(Path(exe).resolve())
+class BinaryNotFound(RuntimeError):
+    """No lidar-mcap binary on this node: the same on every attempt, not retried."""
+
+
+def _executable(path: str | Path | None) -> bool:
+    return bool(path) and os.path.isfile(path) and os.access(path, os.X_OK)
+
+
+def resolve_binary(given: str | None = None) -> str:
+    """The lidar-mcap binary of this process's machine, as an absolute path. In order:
+    `given` (--binary), `$LIDAR_MCAP_BIN`, the `lidar-mcap` installed next to this Python (the
+    command the wheel puts in its venv's bin folder, which need not be on PATH: a Ray worker's
+    runtime-env venv), then `lidar-mcap` on PATH. A `given` or `$LIDAR_MCAP_BIN` that is not an
+    executable file is an error, never skipped. Every task calls it on its own node."""
+    for name, path in (("--binary", given), ("$LIDAR_MCAP_BIN", os.environ.get("LIDAR_MCAP_BIN"))):
+        if path:
+            if not _executable(path):
+                raise BinaryNotFound(f"{name} {path}: not an executable file on {os.uname().nodename}")
+            return str(Path(path).resolve())
+    for path in (Path(sys.executable).parent / "lidar-mcap", shutil.which("lidar-mcap")):
+        if _executable(path):
+            return str(Path(path).resolve())
+    raise BinaryNotFound(
+        f"lidar-mcap binary not found on {os.uname().nodename} (Python {sys.executable}): install "
+        "the wheel (pip install lidar_mcap-….whl, or --runtime-env '{\"pip\": [\"WHEEL\"]}' on a "
+        "cluster), pass --binary PATH (the same path on every node) or set LIDAR_MCAP_BIN"
+    )
+
+
+def _runtime_env(text: str) -> dict:
+    """--runtime-env: Ray's runtime environment as a JSON object."""
+    try:
+        env = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(f"not JSON ({e}): {text!r}") from None
+    if not isinstance(env, dict):
+        raise argparse.ArgumentTypeError(f"a JSON object is needed ({{\"pip\": [...]}}), got {text!r}")
+    return env
 
 
 def _scan_count(exe: str, mcap: Path, topic: str) -> int:
@@ -90,16 +125,18 @@ def _error_lines(log: str) -> str:
     return "\n".join(lines[-8:])
 
 
-def _run_stage(argv: list[str], log: str, threads: int, inject: str | None) -> dict:
-    """Runs one stage command; the body of every Ray task. Raises with the log's tail when the
-    command fails, so Ray retries it. `inject` (tests only) is a marker-file prefix: while fewer
-    than the wanted markers exist, the task kills its command mid-run and its own worker."""
+def _run_stage(args: list[str], log: str, threads: int, inject: str | None, binary: str | None = None) -> dict:
+    """Runs `lidar-mcap ARGS` with the binary `resolve_binary(binary)` finds on this node; the
+    body of every Ray task. Raises with the log's tail when the command fails, so Ray retries it.
+    `inject` (tests only) is a marker-file prefix: while fewer than the wanted markers exist, the
+    task kills its command mid-run and its own worker."""
     env = dict(os.environ)
     env.setdefault("RAYON_NUM_THREADS", str(threads))
     start = time.time()
     with open(log, "ab") as err:
         err.write(f"{_ATTEMPT} on {os.uname().nodename}, pid {os.getpid()}\n".encode())
         err.flush()
+        argv = [resolve_binary(binary), *args]
         proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=err, env=env)
         if inject:
             prefix, times = inject.rsplit(":", 1)
@@ -135,13 +172,15 @@ def _wait_peak_rss(proc) -> float:
     return peak / 1024.0
 
 
-def _run_tasks(ray, jobs: list[dict], cpus_per_task: float, threads: int, retries: int) -> list[dict]:
-    """One Ray task per job; returns the results in job order, or raises the first job's error
-    that failed after its retries (the other tasks are cancelled)."""
+def _run_tasks(ray, jobs: list[dict], a) -> list[dict]:
+    """One Ray task per job (`lidar-mcap ARGS`, with the binary each task finds on its node from
+    `a.binary`); returns the results in job order, or raises the first job's error that failed
+    after its retries (the other tasks are cancelled)."""
     task = ray.remote(_run_stage).options(
-        num_cpus=cpus_per_task, max_retries=retries, retry_exceptions=[StageFailed]
+        num_cpus=a.cpus_per_task, max_retries=a.retries, retry_exceptions=[StageFailed]
     )
-    refs = {task.remote(j["argv"], j["log"], threads, j.get("inject")): i for i, j in enumerate(jobs)}
+    refs = {task.remote(j["args"], j["log"], a.threads, j.get("inject"), a.binary): i
+            for i, j in enumerate(jobs)}
     results: list[dict | None] = [None] * len(jobs)
     pending = list(refs)
     while pending:
@@ -200,13 +239,13 @@ def _complete(ray, a, rest: list[str], exe: str, scans: int) -> dict:
             shard = work / f"shard-{k:04d}.mcap"
             jobs.append({
                 "name": f"shard {k} (scans {lo}..{hi})",
-                "argv": [exe, "complete", str(src), str(shard), "--scans", f"{lo}..{hi}", "--new-channels-only", *rest],
+                "args": ["complete", str(src), str(shard), "--scans", f"{lo}..{hi}", "--new-channels-only", *rest],
                 "log": str(work / f"shard-{k:04d}.log"),
                 "shard": str(shard),
                 "inject": f"{work}/inject-{k}-:{inject[1]}" if inject and inject[0] == k else None,
             })
         t0 = time.time()
-        results = _run_tasks(ray, jobs, a.cpus_per_task, a.threads, a.retries)
+        results = _run_tasks(ray, jobs, a)
         stage_seconds = time.time() - t0
         t1 = time.time()
         res = subprocess.run([exe, "merge", str(src), *[j["shard"] for j in jobs], "-o", str(out)],
@@ -231,10 +270,10 @@ def _per_file(ray, a, jobs: list[dict]) -> dict:
     work = Path(tempfile.mkdtemp(prefix=".lidar-mcap-ray-", dir=outdir))
     try:
         for j in jobs:
-            j["argv"] = [str(work / j["out"]) if x == "{OUT}" else x for x in j["argv"]]
+            j["args"] = [str(work / j["out"]) if x == "{OUT}" else x for x in j["args"]]
             j["log"] = str(work / (j["out"] + ".log"))
         t0 = time.time()
-        results = _run_tasks(ray, jobs, a.cpus_per_task, a.threads, a.retries)
+        results = _run_tasks(ray, jobs, a)
         try:
             for j in jobs:
                 os.replace(work / j["out"], outdir / j["out"])
@@ -256,7 +295,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cpus-per-task", type=float, default=1, help="Ray CPUs each task asks for")
     p.add_argument("--threads", type=int, help="threads per stage process (default: --cpus-per-task)")
     p.add_argument("--retries", type=int, default=1, help="retries of a failed task (default 1)")
-    p.add_argument("--binary", help="the lidar-mcap binary (default: $LIDAR_MCAP_BIN, then PATH)")
+    p.add_argument("--binary", help="the lidar-mcap binary, at this path on every node (default: each "
+                   "node's $LIDAR_MCAP_BIN, then the wheel's lidar-mcap next to its Python, then PATH)")
+    p.add_argument("--runtime-env", type=_runtime_env, metavar="JSON",
+                   help="Ray's runtime environment for the tasks, a JSON object: "
+                   "'{\"pip\": [\"/shared/dist/lidar_mcap-0.1.0-cp39-abi3-linux_x86_64.whl\"]}' "
+                   "installs the wheel (module and command) on every node")
     p.add_argument("--json", action="store_true", help="print the run's timings as JSON on stdout")
     sub = p.add_subparsers(dest="stage", required=True)
     c = sub.add_parser("complete", help="one task per shard of the scans, then merge")
@@ -275,7 +319,12 @@ def main(argv: list[str] | None = None) -> int:
     a, rest = p.parse_known_args(argv)
     if a.threads is None:
         a.threads = max(1, int(a.cpus_per_task))
-    exe = _binary(a.binary)
+    if a.binary:  # tasks run in Ray's own working folder: a relative path would not hold there
+        a.binary = os.path.abspath(a.binary)
+    try:
+        exe = resolve_binary(a.binary)
+    except BinaryNotFound as e:
+        raise SystemExit(f"error: {e}") from None
     scans = 0
     if a.stage == "complete":
         scans = _check_complete(a, rest, exe)
@@ -298,9 +347,9 @@ def main(argv: list[str] | None = None) -> int:
     stdout = os.dup(1)
     os.dup2(2, 1)
     if a.address:
-        ray.init(address=a.address)
+        ray.init(address=a.address, runtime_env=a.runtime_env)
     else:
-        ray.init(num_cpus=a.num_cpus, include_dashboard=False)
+        ray.init(num_cpus=a.num_cpus, include_dashboard=False, runtime_env=a.runtime_env)
     try:
         if a.stage == "complete":
             report = _complete(ray, a, rest, exe, scans)
@@ -308,13 +357,13 @@ def main(argv: list[str] | None = None) -> int:
             root = str(Path(a.root).resolve())
             report = _per_file(ray, a, [
                 {"name": f"sequence {s}", "out": f"{s}.mcap",
-                 "argv": [exe, "ingest", a.layout, root, "--sequence", s, "-o", "{OUT}", *rest]}
+                 "args": ["ingest", a.layout, root, "--sequence", s, "-o", "{OUT}", *rest]}
                 for s in a.sequences.split(",")
             ])
         else:
             report = _per_file(ray, a, [
                 {"name": f"map {x}", "out": f"{Path(x).stem}-map.mcap",
-                 "argv": [exe, "map", str(Path(x).resolve()), "{OUT}", *rest]}
+                 "args": ["map", str(Path(x).resolve()), "{OUT}", *rest]}
                 for x in a.inputs
             ])
     except RuntimeError as e:

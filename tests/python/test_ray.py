@@ -83,3 +83,78 @@ def test_a_flag_the_stage_refuses_is_not_retried_and_its_error_is_shown(drive):
     assert res.returncode == 1, res.stderr
     assert "failed (1 attempt)" in res.stderr and "unexpected argument '--bogus'" in res.stderr, res.stderr
     assert not (drive / "y.mcap").exists()
+
+
+# Finding the binary: each task resolves it on its own node (--binary, $LIDAR_MCAP_BIN, the
+# wheel's command next to the task's Python, PATH), and the driver does the same for itself.
+
+def _fake(path, text):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(f"#!/bin/sh\necho {text}\n")
+    path.chmod(0o755)
+    return path
+
+
+@pytest.fixture
+def nowhere(tmp_path, monkeypatch):
+    """A process that finds no lidar-mcap: no $LIDAR_MCAP_BIN, an empty PATH, and a Python whose
+    bin folder holds none."""
+    from lidar_mcap import ray as driver_module
+    monkeypatch.delenv("LIDAR_MCAP_BIN", raising=False)
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    monkeypatch.setattr(sys, "executable", str(tmp_path / "venv" / "bin" / "python"))
+    return driver_module
+
+
+def test_a_task_without_binary_uses_LIDAR_MCAP_BIN(nowhere, tmp_path, monkeypatch):
+    monkeypatch.setenv("LIDAR_MCAP_BIN", binary())
+    assert nowhere.resolve_binary() == os.path.realpath(binary())
+    # The task body itself, as a Ray worker runs it: `lidar-mcap --version` with that binary.
+    log = tmp_path / "task.log"
+    report = nowhere._run_stage(["--version"], str(log), 1, None)
+    assert report["node"] == os.uname().nodename and log.read_text().count("attempt") == 1
+    # --binary comes first; a $LIDAR_MCAP_BIN that is no executable is an error, not skipped.
+    other = _fake(tmp_path / "given" / "lidar-mcap", "given")
+    assert nowhere.resolve_binary(str(other)) == str(other)
+    monkeypatch.setenv("LIDAR_MCAP_BIN", str(tmp_path / "missing"))
+    with pytest.raises(nowhere.BinaryNotFound, match="LIDAR_MCAP_BIN .*missing: not an executable"):
+        nowhere.resolve_binary()
+
+
+def test_a_task_falls_back_to_the_command_next_to_its_python_then_PATH(nowhere, tmp_path, monkeypatch):
+    with pytest.raises(nowhere.BinaryNotFound, match="lidar-mcap binary not found on"):
+        nowhere.resolve_binary()
+    on_path = _fake(tmp_path / "empty" / "lidar-mcap", "path")
+    assert nowhere.resolve_binary() == str(on_path)
+    venv = _fake(tmp_path / "venv" / "bin" / "lidar-mcap", "venv")  # the wheel's command
+    assert nowhere.resolve_binary() == str(venv), "the command beside the task's Python comes before PATH"
+
+
+def test_a_task_that_finds_no_binary_fails_once_with_the_reason(nowhere, tmp_path):
+    with pytest.raises(nowhere.BinaryNotFound, match="not found on"):
+        nowhere._run_stage(["--version"], str(tmp_path / "task.log"), 1, None)
+
+
+@pytest.mark.parametrize("text, says", [("{bad", "not JSON"), ('["x.whl"]', "a JSON object is needed")])
+def test_a_runtime_env_that_is_no_json_object_exits_2(drive, text, says):
+    res = driver("--runtime-env", text, "complete", drive / "drive.mcap", drive / "z.mcap", "--shards", 2)
+    assert res.returncode == 2, res.stderr
+    assert "argument --runtime-env" in res.stderr and says in res.stderr, res.stderr
+    assert not (drive / "z.mcap").exists()
+
+
+def test_from_the_wheel_venv_with_nothing_but_pip(wheel_venv, drive):
+    """`python -m lidar_mcap.ray complete --shards 3` with the wheel's Python, no --binary, no
+    $LIDAR_MCAP_BIN and no lidar-mcap on PATH: the tasks and the driver find the wheel's command,
+    and the output is the unsharded run's file byte for byte. The runtime env is passed through
+    (`env_vars`) to show it reaches the tasks."""
+    from conftest import clean_env
+    out = drive / "wheel-ray.mcap"
+    res = subprocess.run(
+        [wheel_venv / "bin" / "python", "-m", "lidar_mcap.ray", "--num-cpus", "2", "--json",
+         "--runtime-env", '{"env_vars": {"RAYON_NUM_THREADS": "1"}}',
+         "complete", drive / "drive.mcap", out, "--shards", "3", *FLAGS],
+        capture_output=True, text=True, env=clean_env(), cwd=drive, timeout=900)
+    assert res.returncode == 0, res.stderr
+    assert [s["scans"] for s in json.loads(res.stdout)["shards"]] == ["0..13", "13..26", "26..40"]
+    assert out.read_bytes() == (drive / "full.mcap").read_bytes()

@@ -168,10 +168,17 @@ fn read_scans(path: PathBuf, topic: &str, world_frame: Option<&str>) -> PyResult
     })
 }
 
-fn ingest_sequence(py: Python<'_>, sequence: &dyn Sequence, out: PathBuf) -> PyResult<Py<PyAny>> {
+/// The body of both `ingest_*` functions: opens the sequence with `open` and converts it to MCAP
+/// at `out`, both with the GIL released; returns the ingest summary as a dict.
+fn ingest_sequence<S: Sequence>(
+    py: Python<'_>,
+    out: PathBuf,
+    open: impl FnOnce() -> crate::Result<S> + Send,
+) -> PyResult<Py<PyAny>> {
     let summary = py
         .detach(|| {
-            crate::stages::ingest::ingest(sequence, &out, &McapOptions::default(), &mut |_, _| {})
+            let sequence = open()?;
+            crate::stages::ingest::ingest(&sequence, &out, &McapOptions::default(), &mut |_, _| {})
         })
         .map_err(py_err)?;
     let json = serde_json::to_string(&summary).map_err(|e| PyValueError::new_err(e.to_string()))?;
@@ -195,10 +202,9 @@ fn ingest_semantickitti(
         allow_missing_labels,
         epoch_nanos: None,
     };
-    let seq = py
-        .detach(|| SemanticKittiSequence::open(&root, sequence, &options))
-        .map_err(py_err)?;
-    ingest_sequence(py, &seq, out)
+    ingest_sequence(py, out, || {
+        SemanticKittiSequence::open(&root, sequence, &options)
+    })
 }
 
 /// Converts a KITTI-360 sequence to MCAP; returns the summary as a dict.
@@ -215,10 +221,9 @@ fn ingest_kitti360(
         frames: self::frames(frames)?,
         ..Default::default()
     };
-    let seq = py
-        .detach(|| Kitti360Sequence::open(&root, sequence, &options))
-        .map_err(py_err)?;
-    ingest_sequence(py, &seq, out)
+    ingest_sequence(py, out, || {
+        Kitti360Sequence::open(&root, sequence, &options)
+    })
 }
 
 /// Points from a float32 or float64 numpy array of shape (N, 3) or (N, 4) (x, y, z, intensity).

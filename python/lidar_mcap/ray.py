@@ -83,6 +83,27 @@ def _runtime_env(text: str) -> dict:
     return env
 
 
+def _ranged(kind, low, high=None):
+    """An argparse type: a `kind` (int or float) in low..=high (no upper bound when None); a
+    value outside is a usage error (exit 2) naming the range."""
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if value != value or value < low or (high is not None and value > high):  # NaN too
+            bound = f"{low}..={high}" if high is not None else f">= {low}"
+            raise argparse.ArgumentTypeError(f"{text} is outside its range {bound}")
+        return value
+    return parse
+
+
+# The most shards and threads asked of one run: far beyond any cluster the driver was tested on,
+# and a typo's 10 million tasks would swamp Ray's scheduler before the first failure.
+_MAX_SHARDS = 100_000
+_MAX_THREADS = 256
+
+
 def _scan_count(exe: str, mcap: Path, topic: str) -> int:
     res = subprocess.run([exe, "info", "--json", str(mcap)], capture_output=True, text=True)
     if res.returncode != 0:
@@ -212,8 +233,6 @@ def _check_complete(a, rest: list[str], exe: str) -> int:
     for flag in _SHARD_FLAGS:
         if any(x == flag or x.startswith(flag + "=") for x in rest):
             raise SystemExit(f"{flag}: the driver sets it for each shard; leave it out")
-    if a.shards < 1:
-        raise SystemExit(f"--shards {a.shards}: give at least 1")
     src, out = Path(a.input).resolve(), Path(a.output).resolve()
     if out == src:
         raise SystemExit(f"{out}: the output is the input")
@@ -221,6 +240,9 @@ def _check_complete(a, rest: list[str], exe: str) -> int:
     scans = _scan_count(exe, src, topic)
     if scans == 0:
         raise SystemExit(f"{src}: no messages on {topic} in its summary (choose the topic with --topic)")
+    if a.shards > scans:
+        print(f"warning: --shards {a.shards} is more than the {scans} scans on {topic}: "
+              f"running {scans} shards of one scan each", file=sys.stderr)
     return scans
 
 
@@ -291,10 +313,14 @@ def _per_file(ray, a, jobs: list[dict]) -> dict:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m lidar_mcap.ray", description=__doc__.split("\n\n")[0])
     p.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
-    p.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default: all)")
-    p.add_argument("--cpus-per-task", type=float, default=1, help="Ray CPUs each task asks for")
-    p.add_argument("--threads", type=int, help="threads per stage process (default: --cpus-per-task)")
-    p.add_argument("--retries", type=int, default=1, help="retries of a failed task (default 1)")
+    p.add_argument("--num-cpus", type=_ranged(int, 1, 4096),
+                   help="CPUs of the local Ray (default: all). Range: 1..=4096")
+    p.add_argument("--cpus-per-task", type=_ranged(float, 0.01, 4096), default=1,
+                   help="Ray CPUs each task asks for (default 1). Range: 0.01..=4096")
+    p.add_argument("--threads", type=_ranged(int, 1, _MAX_THREADS),
+                   help=f"threads per stage process (default: --cpus-per-task). Range: 1..={_MAX_THREADS}")
+    p.add_argument("--retries", type=_ranged(int, 0, 10), default=1,
+                   help="retries of a failed task (default 1). Range: 0..=10")
     p.add_argument("--binary", help="the lidar-mcap binary, at this path on every node (default: each "
                    "node's $LIDAR_MCAP_BIN, then the wheel's lidar-mcap next to its Python, then PATH)")
     p.add_argument("--runtime-env", type=_runtime_env, metavar="JSON",
@@ -306,7 +332,8 @@ def main(argv: list[str] | None = None) -> int:
     c = sub.add_parser("complete", help="one task per shard of the scans, then merge")
     c.add_argument("input")
     c.add_argument("output")
-    c.add_argument("--shards", type=int, required=True)
+    c.add_argument("--shards", type=_ranged(int, 1, _MAX_SHARDS), required=True,
+                   help=f"shards of the scans, one task each (at most the scan count). Range: 1..={_MAX_SHARDS}")
     c.add_argument("--inject-failure", help=argparse.SUPPRESS)  # tests: SHARD[:TIMES]
     i = sub.add_parser("ingest", help="one task per sequence")
     i.add_argument("layout", choices=["semantickitti", "kitti360"])

@@ -143,6 +143,52 @@ def test_a_runtime_env_that_is_no_json_object_exits_2(drive, text, says):
     assert not (drive / "z.mcap").exists()
 
 
+@pytest.mark.parametrize("flags, says", [
+    (["complete", "IN", "OUT", "--shards", "0"], "argument --shards: 0 is outside its range 1..=100000"),
+    (["--retries", "-1", "complete", "IN", "OUT", "--shards", "2"], "argument --retries"),
+    (["--retries", "11", "complete", "IN", "OUT", "--shards", "2"], "argument --retries"),
+    (["--cpus-per-task", "0", "complete", "IN", "OUT", "--shards", "2"], "argument --cpus-per-task"),
+    (["--cpus-per-task", "nan", "complete", "IN", "OUT", "--shards", "2"], "argument --cpus-per-task"),
+    (["--threads", "1000", "complete", "IN", "OUT", "--shards", "2"], "argument --threads"),
+    (["--num-cpus", "0", "complete", "IN", "OUT", "--shards", "2"], "argument --num-cpus"),
+])
+def test_numbers_outside_their_range_exit_2(drive, flags, says):
+    """Every number of the driver has a range (its --help states it), enforced by the parser."""
+    out = drive / "range.mcap"
+    flags = [drive / "drive.mcap" if f == "IN" else out if f == "OUT" else f for f in flags]
+    env = dict(os.environ, LIDAR_MCAP_BIN=binary(), PYTHONPATH=str(ROOT / "python"))
+    res = subprocess.run([sys.executable, "-m", "lidar_mcap.ray", *map(str, flags)],
+                         capture_output=True, text=True, env=env, timeout=60)
+    assert res.returncode == 2 and says in res.stderr, res.stderr
+    assert not out.exists()
+
+
+def test_the_help_states_every_numbers_range():
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "python"))
+    top = subprocess.run([sys.executable, "-m", "lidar_mcap.ray", "--help"], capture_output=True,
+                         text=True, env=env).stdout
+    sub = subprocess.run([sys.executable, "-m", "lidar_mcap.ray", "complete", "--help"],
+                         capture_output=True, text=True, env=env).stdout
+    import re
+
+    # An option's entry: from its line ("  --flag ...") to the next option's.
+    entries = re.split(r"\n  (?=-)", top + sub)
+    for flag in ["--num-cpus", "--cpus-per-task", "--threads", "--retries", "--shards"]:
+        entry = next(e for e in entries if e.startswith(flag + " "))
+        assert "Range:" in entry, entry
+
+
+def test_more_shards_than_scans_warns_and_runs_one_scan_each(drive, tmp_path):
+    small = tmp_path / "small.mcap"
+    run("ingest", "semantickitti", drive / "sim", "--sequence", "00", "--frames", "0..2", "-o", small)
+    res = driver("complete", small, tmp_path / "o.mcap", "--shards", 5, *FLAGS)
+    assert res.returncode == 0, res.stderr
+    assert "warning: --shards 5 is more than the 2 scans" in res.stderr, res.stderr
+    unsharded = tmp_path / "u.mcap"
+    run("complete", small, unsharded, *FLAGS)
+    assert (tmp_path / "o.mcap").read_bytes() == unsharded.read_bytes()
+
+
 def test_from_the_wheel_venv_with_nothing_but_pip(wheel_venv, drive):
     """`python -m lidar_mcap.ray complete --shards 3` with the wheel's Python, no --binary, no
     $LIDAR_MCAP_BIN and no lidar-mcap on PATH: the tasks and the driver find the wheel's command,

@@ -27,6 +27,38 @@ fn py_err(e: crate::Error) -> PyErr {
     LidarMcapError::new_err(e.to_string())
 }
 
+/// The most points exact EMD matches: its cost matrix holds n² f64 (512 MiB at 8192) and the
+/// assignment takes O(n³); the CLI's `--emd-points` has the same bound.
+const MAX_EMD_POINTS: usize = 8192;
+
+/// `value` if it lies in `low..=high`, else a ValueError naming the argument and its range (a
+/// NaN is outside every range), so no value the code cannot honour is taken silently.
+fn in_range<T: PartialOrd + std::fmt::Display + Copy>(
+    name: &str,
+    value: T,
+    low: T,
+    high: T,
+) -> PyResult<T> {
+    if value >= low && value <= high {
+        Ok(value)
+    } else {
+        Err(PyValueError::new_err(format!(
+            "{name}={value} is outside its range {low}..={high}"
+        )))
+    }
+}
+
+/// A float that must be above 0 and at most `high`.
+fn positive(name: &str, value: f32, high: f32) -> PyResult<f32> {
+    if value > 0.0 && value <= high {
+        Ok(value)
+    } else {
+        Err(PyValueError::new_err(format!(
+            "{name}={value} must be above 0 and at most {high}"
+        )))
+    }
+}
+
 fn frames(range: Option<&str>) -> PyResult<FrameRange> {
     range
         .map(|r| r.parse::<FrameRange>().map_err(py_err))
@@ -291,6 +323,7 @@ fn emd(
     seed: u64,
     approximate: bool,
 ) -> PyResult<f64> {
+    let points = in_range("points", points, 1, MAX_EMD_POINTS)?;
     let (a, b) = (points_from(a, "a")?, points_from(b, "b")?);
     py.detach(|| {
         if approximate {
@@ -312,6 +345,9 @@ fn iou(
     voxel: f32,
     range: f32,
 ) -> PyResult<f64> {
+    // Coordinates are within ±100 km (the readers refuse others).
+    let range = positive("range", range, 100_000.0)?;
+    let voxel = positive("voxel", voxel, range)?;
     let (a, b) = (points_from(a, "a")?, points_from(b, "b")?);
     let counts = py
         .detach(|| crate::metrics::iou_counts(&a, &b, voxel, range))
@@ -341,6 +377,7 @@ fn evaluate(
         points_from(ground_truth, "ground_truth")?,
     );
     let scan = scan.map(|s| points_from(s, "scan")).transpose()?;
+    let emd_points = in_range("emd_points", emd_points, 1, MAX_EMD_POINTS)?;
     if !(unseen_distance.is_finite() && unseen_distance > 0.0 && unseen_distance <= 50.0) {
         return Err(PyValueError::new_err(format!(
             "unseen_distance {unseen_distance} must be above 0 and at most 50"
@@ -386,6 +423,13 @@ fn complete(
         return Err(PyValueError::new_err(
             "diffusion=False runs the refiner on the scan's own points: refine=False, model, steps and cfg do not apply",
         ));
+    }
+    if let Some(steps) = steps {
+        // A teacher samples with at most its 1000 diffusion timesteps; a student with 1, 2, 4, 8.
+        in_range("steps", steps, 1, 1000)?;
+    }
+    if let Some(cfg) = cfg {
+        in_range("cfg", cfg, 0.0, 100.0)?;
     }
     let scan = points_from(points, "points")?;
     let completed = py

@@ -50,4 +50,6 @@ def complete(points: _Cloud, steps: Optional[int] = None, seed: int = 0, model: 
     are refined 6x by `refiner` (None: the embedded refiner); refine=False returns the coarse
     diffusion output. diffusion=False is `complete --no-diffusion`: the refiner on the scan's
     own points (refine=False, model, steps and cfg do not apply). The refined scene also holds
-    the scan's own (cropped) points, as `complete` writes it; scan_points=False leaves them out."""
+    the scan's own (cropped) points, as `complete` writes it; scan_points=False leaves them out.
+    Ranges: steps 1..=1000 (a student: 1, 2, 4 or 8), cfg 0..=100, seed any. A value outside
+    raises ValueError naming it."""

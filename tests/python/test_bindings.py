@@ -1,5 +1,7 @@
 """`import lidar_mcap`: numpy arrays equal numpy's own reading of the files; errors are exceptions
 with the CLI's messages."""
+import re
+
 import numpy as np
 from scipy.spatial import cKDTree
 import pytest
@@ -118,3 +120,38 @@ def test_unseen_metrics_equal_a_scipy_computation(real_root):
     assert got["unseen_recall_0.5"] == pytest.approx((gt_pred[unseen] < 0.5).mean(), abs=one_gt)
     assert got["unseen_precision_0.2"] == pytest.approx((pred_gt[off] < 0.2).mean(), abs=one_pred)
     assert "unseen_share" not in lidar_mcap.metrics.evaluate(pred, gt, emd_points=64)
+
+
+@pytest.mark.parametrize("call, says", [
+    (lambda m, c: m.emd(c, c, points=0), "points=0 is outside its range 1..=8192"),
+    (lambda m, c: m.emd(c, c, points=100000), "points=100000"),
+    (lambda m, c: m.evaluate(c, c, emd_points=0), "emd_points=0"),
+    (lambda m, c: m.evaluate(c, c, unseen_distance=float("nan")), "unseen_distance"),
+    (lambda m, c: m.iou(c, c, voxel=0.0), "voxel=0"),
+    (lambda m, c: m.iou(c, c, voxel=float("nan")), "voxel=NaN"),
+    (lambda m, c: m.iou(c, c, voxel=0.5, range=-1.0), "range=-1"),
+    (lambda m, c: m.iou(c, c, voxel=60.0, range=50.0), "voxel=60"),
+])
+def test_metric_arguments_outside_their_range_raise(call, says):
+    import lidar_mcap.metrics as metrics
+    cloud = np.random.default_rng(0).random((50, 3)).astype(np.float32)
+    with pytest.raises(ValueError, match=re.escape(says)):
+        call(metrics, cloud)
+
+
+@pytest.mark.parametrize("kwargs, says", [
+    (dict(steps=0), "steps=0"),
+    (dict(steps=5000), "steps=5000"),
+    (dict(cfg=-1.0), "cfg=-1"),
+    (dict(cfg=float("inf")), "cfg=inf"),
+])
+def test_complete_arguments_outside_their_range_raise(kwargs, says):
+    cloud = np.random.default_rng(0).random((50, 3)).astype(np.float32) * 20
+    with pytest.raises(ValueError, match=re.escape(says)):
+        lidar_mcap.complete(cloud, **kwargs)
+
+
+def test_a_frames_range_that_does_not_parse_raises(real_root, tmp_path):
+    with pytest.raises(lidar_mcap.LidarMcapError, match="frames|range"):
+        lidar_mcap.ingest_semantickitti(real_root, "00", tmp_path / "x.mcap", frames="5..2")
+    assert not (tmp_path / "x.mcap").exists()

@@ -971,8 +971,8 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
         case(
             "complete: --limit 0",
             a!["complete", &map, &o_, "--limit", "0"],
-            1,
-            &["--limit 0"],
+            2,
+            &["--limit", "must be at least 1"],
         ),
         case(
             "complete: run on its own output",
@@ -1290,6 +1290,198 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
             a!["bench", "eval", s(&zero_bin), &good_bin, "--runs", "1"],
             1,
             &["zero.bin", "character device"],
+        ),
+        // Every numeric flag has a range its parser enforces (issue 29): one value out of
+        // range per newly ranged flag, each a usage error naming the flag and the range. The
+        // values are ones that earlier builds ran quickly (or refused with exit 1).
+        case(
+            "map: --radius 2000",
+            a!["map", &sim, &o_, "--radius", "2000"],
+            2,
+            &["--radius", "at most 1000"],
+        ),
+        case(
+            "map: --voxel-size 1e-4",
+            a!["map", &sim, &o_, "--voxel-size", "1e-4"],
+            2,
+            &["--voxel-size", "0.001 m minimum"],
+        ),
+        case(
+            "map: --cell-size 1e-6",
+            a!["map", &sim, &o_, "--cell-size", "1e-6"],
+            2,
+            &["--cell-size", "0.001 m minimum"],
+        ),
+        case(
+            "simulate: --frames 0",
+            a!["simulate", &o("sim-d"), "--frames", "0"],
+            2,
+            &["--frames", "1..=100000"],
+        ),
+        case(
+            "simulate: --azimuth-steps 0",
+            a![
+                "simulate",
+                &o("sim-e"),
+                "--frames",
+                "1",
+                "--azimuth-steps",
+                "0"
+            ],
+            2,
+            &["--azimuth-steps", "1..=100000"],
+        ),
+        case(
+            "bench eval: --runs 0",
+            a!["bench", "eval", &good_bin, &good_bin, "--runs", "0"],
+            2,
+            &["--runs", "1..=1000"],
+        ),
+        case(
+            "complete: --steps 0",
+            a!["complete", &map, &o_, "--steps", "0"],
+            2,
+            &["--steps", "1..=100000"],
+        ),
+        case(
+            "complete: --cfg 1e30",
+            a![
+                "complete",
+                &map,
+                &o_,
+                "--cfg",
+                "1e30",
+                "--limit",
+                "1",
+                "--no-refine"
+            ],
+            2,
+            &["--cfg", "between 0 and 20"],
+        ),
+        case(
+            "complete: --accumulate --map-voxel-size 1e-4",
+            a![
+                "complete",
+                &map,
+                &o_,
+                "--accumulate",
+                "--map-voxel-size",
+                "1e-4",
+                "--limit",
+                "1",
+                "--no-refine"
+            ],
+            2,
+            &["--map-voxel-size", "0.001 m minimum"],
+        ),
+        case(
+            "distill: --curvature-k 2",
+            a![
+                "distill",
+                &map,
+                "--teacher",
+                "x",
+                "-o",
+                &o("s.safetensors"),
+                "--curvature-k",
+                "2"
+            ],
+            2,
+            &["--curvature-k", "3..=10000"],
+        ),
+        case(
+            "distill: --max-keypoints 0",
+            a![
+                "distill",
+                &map,
+                "--teacher",
+                "x",
+                "-o",
+                &o("s.safetensors"),
+                "--max-keypoints",
+                "0"
+            ],
+            2,
+            &["--max-keypoints", "1..=100000"],
+        ),
+        case(
+            "distill: --trace-every 0",
+            a![
+                "distill",
+                &map,
+                "--teacher",
+                "x",
+                "-o",
+                &o("s.safetensors"),
+                "--trace-every",
+                "0"
+            ],
+            2,
+            &["--trace-every", "must be at least 1"],
+        ),
+        case(
+            "eval: --max-scans 0",
+            a![
+                "eval",
+                &map,
+                "--prediction",
+                "/velodyne/points",
+                "--max-scans",
+                "0"
+            ],
+            2,
+            &["--max-scans", "must be at least 1"],
+        ),
+        case(
+            "eval: --emd-points 0",
+            a![
+                "eval",
+                &map,
+                "--prediction",
+                "/velodyne/points",
+                "--emd-points",
+                "0"
+            ],
+            2,
+            &["--emd-points", "1..=16384"],
+        ),
+        case(
+            "metrics: --emd-points 0",
+            a!["metrics", &good_bin, &good_bin, "--emd-points", "0"],
+            2,
+            &["--emd-points", "1..=16384"],
+        ),
+        case(
+            "train: --steps 0",
+            a![
+                "train",
+                &map,
+                "-o",
+                &o("t.safetensors"),
+                "--preset",
+                "tiny",
+                "--steps",
+                "0"
+            ],
+            2,
+            &["--steps", "must be at least 1"],
+        ),
+        case(
+            "train-refiner: --offset-bound 100",
+            a![
+                "train-refiner",
+                s(&completed),
+                "-o",
+                &o("r.safetensors"),
+                "--preset",
+                "tiny",
+                "--steps",
+                "1",
+                "--offset-bound",
+                "100"
+            ],
+            2,
+            &["--offset-bound", "at most 50"],
         ),
     ];
     let cases: Vec<Case> = cases.into_iter().map(|c| c.leaves(&out, &[])).collect();

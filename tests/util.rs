@@ -4,8 +4,14 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// The binary under test: this build's, or the one `LIDAR_MCAP_BIN` names (to run the
+/// tests against another build, e.g. an older commit's, as evidence that a test can fail).
 pub fn bin() -> &'static str {
-    env!("CARGO_BIN_EXE_lidar-mcap")
+    static BIN: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    BIN.get_or_init(|| {
+        std::env::var("LIDAR_MCAP_BIN")
+            .unwrap_or_else(|_| env!("CARGO_BIN_EXE_lidar-mcap").to_string())
+    })
 }
 
 /// `../shared/data/semantickitti-real`, read in place (never copied: licence).

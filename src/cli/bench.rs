@@ -12,8 +12,10 @@ use lidar_mcap::dataset::{ReadOptions, SemanticKittiSequence, Sequence};
 pub struct BenchArgs {
     #[command(subcommand)]
     pub which: BenchCommand,
-    /// Runs per measurement.
-    #[arg(long, default_value_t = 5, global = true)]
+    /// Runs per measurement. Range: 1..=1000.
+    // 0 runs has no median; every run repeats the whole measurement (minutes for `model`),
+    // and a median needs nowhere near 1000.
+    #[arg(long, default_value_t = 5, global = true, value_parser = super::numbers::whole::<usize>(1, 1000))]
     pub runs: usize,
     /// Print JSON rows instead of a table.
     #[arg(long, global = true)]

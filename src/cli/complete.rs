@@ -66,7 +66,7 @@ pub struct CompleteArgs {
     #[arg(long, value_enum, default_value_t = RefinerInputArg::Anchored)]
     pub refiner_input: RefinerInputArg,
     /// Anchored input: diffusion points at least this far from every scan point fill it,
-    /// metres (0 < d ≤ 50).
+    /// metres. Range: > 0 and ≤ 50.
     #[arg(long, default_value_t = DEFAULT_FILL_DISTANCE, value_parser = super::numbers::fill_distance)]
     pub fill_distance: f32,
     /// Leave the scan's own points out of /completion/points: only the refined points. By
@@ -80,21 +80,26 @@ pub struct CompleteArgs {
     #[arg(long)]
     pub no_refine: bool,
     /// Sampling steps: 1, 2, 4 or 8 for a student (the paper's schedules); any count for a teacher.
-    /// Default: 8 for a student, 50 for a teacher.
-    #[arg(long)]
+    /// Default: 8 for a student, 50 for a teacher. Range: 1..=100000 (and at most the model's
+    /// diffusion steps, 1000 for every preset: checked when the model is loaded).
+    #[arg(long, value_parser = super::numbers::whole::<usize>(1, lidar_mcap::model::config::MAX_DIFFUSION_STEPS as u64))]
     pub steps: Option<usize>,
     /// Classifier-free guidance weight w in ε_u + w·(ε_c − ε_u); 1 disables guidance.
     /// Default: 4 for a teacher (best of 2-5 on held-out scans), 2 for a student (best of 1-4 on
     /// validation scans), 1 for a guidance-free student (its sidecar records the teacher_cfg it
-    /// was distilled with).
-    #[arg(long, value_parser = super::numbers::non_negative)]
+    /// was distilled with). Range: 0..=20.
+    // Past a few the guided noise leaves the scene: at w = 20 the lite student's CD is 10× that
+    // at 2, at 100 it is 39 m, and at 1e30 it writes points 1e29 m away.
+    #[arg(long, value_parser = super::numbers::non_negative_up_to(20.0))]
     pub cfg: Option<f32>,
+    /// Seed of the sampler; a scan's seed is this plus its index (wrapping). Range: any u64.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     #[arg(long, value_enum, default_value_t = SolverArg::Sde)]
     pub solver: SolverArg,
     /// Complete only the first N scans (the others are still copied), e.g. for a quick look.
-    #[arg(long)]
+    /// Range: ≥ 1.
+    #[arg(long, value_parser = super::numbers::whole::<usize>(1, u64::MAX))]
     pub limit: Option<usize>,
     /// Complete only the scans with index A ≤ i < B on --topic (file order; `A..` to the end).
     /// A scan's seed is --seed plus its index, so any split gives the unsharded run's messages.
@@ -116,11 +121,11 @@ pub struct CompleteArgs {
     /// builds) written on /completion/map at the end. Memory grows with the map, not the drive.
     #[arg(long)]
     pub accumulate: bool,
-    /// Voxel size of /completion/map, metres.
-    #[arg(long, default_value_t = 0.1, requires = "accumulate", value_parser = super::numbers::positive)]
+    /// Voxel size of /completion/map, metres. Range: ≥ 0.001.
+    #[arg(long, default_value_t = 0.1, requires = "accumulate", value_parser = super::numbers::voxel)]
     pub map_voxel_size: f32,
     /// Keep a voxel of /completion/map when at least this share of the completions whose range
-    /// covers it put a point in it (0 keeps every voxel any completion reached).
+    /// covers it put a point in it (0 keeps every voxel any completion reached). Range: 0..=1.
     #[arg(long, default_value_t = lidar_mcap::stages::accumulate::DEFAULT_MIN_FRACTION, requires = "accumulate", value_parser = super::numbers::share)]
     pub map_min_fraction: f32,
     #[command(flatten)]

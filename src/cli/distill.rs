@@ -33,7 +33,8 @@ pub struct DistillArgs {
     pub run: RunArgs,
     /// Guidance weight W of the teacher score the student learns, ε_u + W·(ε_c − ε_u). With
     /// W ≠ 1 the student samples with w = 1 (one forward per step), and its sidecar records W.
-    #[arg(long, default_value_t = 1.0, value_parser = super::numbers::non_negative)]
+    /// Range: 0..=20 (as `complete --cfg`).
+    #[arg(long, default_value_t = 1.0, value_parser = super::numbers::non_negative_up_to(20.0))]
     pub teacher_cfg: f32,
     /// Guidance distillation instead of score distillation: the student's conditional
     /// prediction regresses onto the frozen --teacher's guided one at W = --teacher-cfg, at
@@ -45,10 +46,10 @@ pub struct DistillArgs {
     /// the teacher, e.g. a guidance-free student from the unguided one.
     #[arg(long)]
     pub student_init: Option<PathBuf>,
-    /// λ_scene.
+    /// λ_scene. Range: ≥ 0.
     #[arg(long, default_value_t = 0.5, value_parser = super::numbers::non_negative)]
     pub scene_weight: f32,
-    /// λ_point.
+    /// λ_point. Range: ≥ 0.
     #[arg(long, default_value_t = 0.01, value_parser = super::numbers::non_negative)]
     pub point_weight: f32,
     /// Ablation: the KL term alone.
@@ -63,22 +64,28 @@ pub struct DistillArgs {
     /// Key-point selection: random, farthest or curvature.
     #[arg(long, default_value = "curvature")]
     pub keypoints: KeypointMode,
-    /// Fraction of ground-truth points drawn as key-point candidates.
+    /// Fraction of ground-truth points drawn as key-point candidates. Range: > 0 and ≤ 1.
     #[arg(long, default_value_t = 0.1, value_parser = super::numbers::fraction)]
     pub keypoint_fraction: f32,
-    /// Fraction of candidates kept by curvature.
+    /// Fraction of candidates kept by curvature. Range: > 0 and ≤ 1.
     #[arg(long, default_value_t = 1.0 / 3.0, value_parser = super::numbers::fraction)]
     pub curvature_keep: f32,
-    /// Neighbours of the curvature covariance.
-    #[arg(long, default_value_t = 180)]
+    /// Neighbours of the curvature covariance. Range: 3..=10000.
+    // A covariance needs 3 points; each candidate's search costs K log K, and K beyond 10 000
+    // (the paper's 180) is no longer local on a 25 000-point lite scene.
+    #[arg(long, default_value_t = 180, value_parser = super::numbers::whole::<usize>(3, 10_000))]
     pub curvature_k: usize,
-    /// Most key points (default scene_points / 30 of the preset).
-    #[arg(long)]
+    /// Most key points (default scene_points / 30 of the preset). Range: 1..=100000.
+    // 0 would silently turn the point-wise term off (--no-point-wise says that); the term takes
+    // O(n²) time: 10^10 pairs at the bound, 17 times lidiff's 6000 key points.
+    #[arg(long, value_parser = super::numbers::whole::<usize>(1, 100_000))]
     pub max_keypoints: Option<usize>,
     /// Write a trace MCAP: inputs, /distill/student_points every --trace-every iterations, /distill/losses.
     #[arg(long)]
     pub trace: Option<PathBuf>,
-    #[arg(long, default_value_t = 10)]
+    /// Iterations between two /distill/student_points messages of --trace (the last one is
+    /// always written). Range: ≥ 1.
+    #[arg(long, default_value_t = 10, value_parser = super::numbers::whole::<usize>(1, u64::MAX))]
     pub trace_every: usize,
 }
 

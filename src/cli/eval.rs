@@ -16,8 +16,12 @@ use std::collections::BTreeSet;
 #[derive(Debug, Args)]
 pub struct MetricArgs {
     /// EMD: points per cloud (seeded random subsample; clouds with fewer are used whole).
-    #[arg(long, default_value_t = lidar_mcap::metrics::DEFAULT_EMD_POINTS)]
+    /// Range: 1..=16384.
+    // The exact assignment holds an N × N f64 matrix and takes O(N³): 2 GiB and ~7 minutes a
+    // scan at 16384 (0.1 s at the default 1024, 8× per doubling).
+    #[arg(long, default_value_t = lidar_mcap::metrics::DEFAULT_EMD_POINTS, value_parser = super::numbers::whole::<usize>(1, 16_384))]
     pub emd_points: usize,
+    /// Seed of the EMD subsample. Range: any u64.
     #[arg(long, default_value_t = 0)]
     pub emd_seed: u64,
     /// EMD by the auction algorithm (within 0.1 mm of exact) instead of the exact assignment.
@@ -83,7 +87,8 @@ pub struct EvalArgs {
     #[arg(long)]
     pub write: Option<PathBuf>,
     /// Evaluate only the first N scans that have both clouds (e.g. after `complete --limit N`).
-    #[arg(long, visible_alias = "max-frames")]
+    /// Range: ≥ 1.
+    #[arg(long, visible_alias = "max-frames", value_parser = super::numbers::whole::<usize>(1, u64::MAX))]
     pub max_scans: Option<usize>,
     /// Evaluate only the pairs with index A ≤ i < B (in file order), e.g. one shard's share of
     /// a sequence: `--scans 0..100`. Pairs outside it are neither evaluated nor reported.
@@ -93,8 +98,8 @@ pub struct EvalArgs {
     /// is evaluated without them, with a note; that is an error only when the flag is given.
     #[arg(long)]
     pub scan_topic: Option<String>,
-    /// A ground-truth point farther than this from every scan point is unseen, metres
-    /// (0 < d ≤ 50).
+    /// A ground-truth point farther than this from every scan point is unseen, metres.
+    /// Range: > 0 and ≤ 50.
     #[arg(long, default_value_t = DEFAULT_UNSEEN_DISTANCE, value_parser = super::numbers::unseen_distance)]
     pub unseen_distance: f64,
     #[command(flatten)]

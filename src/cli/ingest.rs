@@ -43,14 +43,15 @@ pub struct CommonArgs {
     /// Frames to read: A..B (B excluded), A..=B, A.. or ..B. Default: all.
     #[arg(long)]
     pub frames: Option<FrameRange>,
-    /// zstd compression level of the MCAP chunks (1..=22).
+    /// zstd compression level of the MCAP chunks. Range: 1..=22.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=22))]
     pub zstd_level: u32,
     /// Uncompressed bytes per MCAP chunk. With the level, this fixes the output's bytes.
+    /// Range: 1024..=1073741824 (1 KiB to 1 GiB).
     #[arg(long, default_value_t = 4 * 1024 * 1024, value_parser = clap::value_parser!(u64).range(1024..=1 << 30))]
     pub chunk_size: u64,
     /// Threads reading and encoding scans, and zstd workers compressing chunks. Any count gives
-    /// the same output bytes. Default: every core.
+    /// the same output bytes. Default: every core. Range: 1..=256.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=256))]
     pub threads: Option<u32>,
 }
@@ -66,6 +67,7 @@ pub struct SemanticKittiArgs {
     #[arg(long)]
     pub allow_missing_labels: bool,
     /// Nanoseconds added to times.txt (default 1317600000000000000 = 2011-10-03T00:00:00Z).
+    /// Range: any u64 (a time that then passes u64 nanoseconds is an error naming its line).
     #[arg(long)]
     pub epoch_nanos: Option<u64>,
 }

@@ -40,32 +40,36 @@ pub struct MapArgs {
     /// Topic of the input scans.
     #[arg(long, default_value = SCAN_POINTS)]
     pub topic: String,
-    /// Map voxel edge in metres.
-    #[arg(long, default_value_t = 0.1, value_parser = super::numbers::positive)]
+    /// Map voxel edge in metres. Range: ≥ 0.001 (below 10 with --leave-one-out).
+    #[arg(long, default_value_t = 0.1, value_parser = super::numbers::voxel)]
     pub voxel_size: f32,
     #[arg(long, value_enum, default_value_t = VoxelModeArg::First)]
     pub voxel_mode: VoxelModeArg,
-    /// Points closer than this to the sensor (the ego vehicle) are not mapped.
+    /// Points closer than this to the sensor (the ego vehicle) are not mapped. Range: ≥ 0.
     #[arg(long, default_value_t = 3.5, value_parser = super::numbers::non_negative)]
     pub min_range: f32,
     /// Scans without labels: keep voxels observed in at least this many scans (≥ 1). Where any
-    /// scan has labels, labels decide and this is unused (a warning says so).
+    /// scan has labels, labels decide and this is unused (a warning says so). Range: ≥ 1.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     pub min_scans: u32,
-    /// Ground-truth radius around the sensor, metres (3-D distance).
-    #[arg(long, default_value_t = 50.0, value_parser = super::numbers::positive)]
+    /// Ground-truth radius around the sensor, metres (3-D distance). Range: > 0 and ≤ 1000.
+    // The crop visits the (2r / 10 m)² map tiles around the sensor for every scan: 40 000 at
+    // 1 km, billions at the 100 km a scan may span; no LiDAR sees past a few hundred metres.
+    #[arg(long, default_value_t = 50.0, value_parser = super::numbers::positive_up_to(1000.0))]
     pub radius: f32,
-    /// Ground truth keeps z > this (sensor frame).
+    /// Ground truth keeps z > this (sensor frame). Range: any finite number.
     #[arg(long, default_value_t = -4.0, allow_hyphen_values = true, value_parser = super::numbers::finite)]
     pub min_z: f32,
-    /// Ground truth keeps z < this (LiDiff's evaluation band uses 4.4).
+    /// Ground truth keeps z < this (LiDiff's evaluation band uses 4.4). Range: any finite
+    /// number above --min-z.
     #[arg(long, allow_hyphen_values = true, value_parser = super::numbers::finite)]
     pub max_z: Option<f32>,
     /// Shorthand for --max-z 4.4.
     #[arg(long, conflicts_with = "max_z")]
     pub eval_band: bool,
     /// Ground truth keeps only map points in the (x, y) cells of this size that the scan occupies.
-    #[arg(long, default_value_t = 10.0, value_parser = super::numbers::positive)]
+    /// Range: ≥ 0.001.
+    #[arg(long, default_value_t = 10.0, value_parser = super::numbers::voxel)]
     pub cell_size: f32,
     /// Do not restrict ground truth to the cells the scan occupies.
     #[arg(long)]
@@ -77,8 +81,8 @@ pub struct MapArgs {
     /// plain map of all scans.
     #[arg(long)]
     pub leave_one_out: bool,
-    /// Split /map/points into messages of at most this many points (1..=113025455: one
-    /// message's points must fit a protobuf bytes field, < 2 GiB, at 19 bytes a point).
+    /// Split /map/points into messages of at most this many points. Range: 1..=113025455
+    /// (one message's points must fit a protobuf bytes field, < 2 GiB, at 19 bytes a point).
     #[arg(long, default_value_t = 2_000_000, value_parser = max_map_message_points)]
     pub max_map_message_points: usize,
     #[command(flatten)]

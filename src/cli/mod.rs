@@ -9,6 +9,7 @@ mod info;
 mod ingest;
 mod map;
 mod merge;
+pub mod numbers;
 pub mod output;
 mod plot_log;
 mod progress;
@@ -93,100 +94,166 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
-/// clap value parsers for float flags: every float option is checked when it is parsed, and
-/// the error (exit status 2) names the flag, so `--radius inf` cannot hang a stage.
-pub mod numbers {
-    fn parse<T: std::str::FromStr + Copy + Into<f64>>(s: &str) -> Result<T, String> {
-        let v: T = s
-            .trim()
-            .parse()
-            .map_err(|_| format!("{s:?} is not a number"))?;
-        if !v.into().is_finite() {
-            return Err(format!("{s:?} is not finite"));
-        }
-        Ok(v)
+#[cfg(test)]
+mod tests {
+    use super::Cli;
+    use clap::{CommandFactory, Parser};
+    use std::any::TypeId;
+
+    /// Whether clap parses the argument into a number.
+    fn is_numeric(arg: &clap::Arg) -> bool {
+        let id = arg.get_value_parser().type_id();
+        [
+            TypeId::of::<u8>(),
+            TypeId::of::<u16>(),
+            TypeId::of::<u32>(),
+            TypeId::of::<u64>(),
+            TypeId::of::<usize>(),
+            TypeId::of::<i32>(),
+            TypeId::of::<i64>(),
+            TypeId::of::<f32>(),
+            TypeId::of::<f64>(),
+        ]
+        .iter()
+        .any(|t| id == *t)
     }
 
-    /// Any finite number.
-    pub fn finite(s: &str) -> Result<f32, String> {
-        parse(s)
-    }
-
-    /// A finite number for which `ok` holds, else "`s` must be `what`".
-    fn checked<T: std::str::FromStr + Copy + Into<f64>>(
-        s: &str,
-        ok: impl Fn(T) -> bool,
-        what: &str,
-    ) -> Result<T, String> {
-        let v: T = parse(s)?;
-        if ok(v) {
-            Ok(v)
-        } else {
-            Err(format!("{s} must be {what}"))
-        }
-    }
-
-    /// A finite number above 0.
-    pub fn positive(s: &str) -> Result<f32, String> {
-        checked(s, |v: f32| v > 0.0, "above 0")
-    }
-
-    /// A finite number of at least 0.
-    pub fn non_negative(s: &str) -> Result<f32, String> {
-        checked(s, |v: f32| v >= 0.0, "at least 0")
-    }
-
-    /// A fraction in (0, 1].
-    pub fn fraction(s: &str) -> Result<f32, String> {
-        checked(s, |v: f32| v > 0.0 && v <= 1.0, "above 0 and at most 1")
-    }
-
-    /// A share in [0, 1].
-    pub fn share(s: &str) -> Result<f32, String> {
-        checked(s, |v: f32| (0.0..=1.0).contains(&v), "between 0 and 1")
-    }
-
-    /// A finite `f64` above 0 (learning rates).
-    pub fn positive_f64(s: &str) -> Result<f64, String> {
-        checked(s, |v: f64| v > 0.0, "above 0")
-    }
-
-    /// `eval --unseen-distance`: in (0, 50] metres (beyond the 50 m crop nothing is unseen).
-    pub fn unseen_distance(s: &str) -> Result<f64, String> {
-        checked(s, |v: f64| v > 0.0 && v <= 50.0, "above 0 and at most 50")
-    }
-
-    /// `complete --fill-distance`: in (0, 50] metres.
-    pub fn fill_distance(s: &str) -> Result<f32, String> {
-        checked(s, |v: f32| v > 0.0 && v <= 50.0, "above 0 and at most 50")
-    }
-
-    /// A lattice spacing in metres: at least 1 cm, so that a typo cannot ask for billions of
-    /// points.
-    pub fn spacing(s: &str) -> Result<f32, String> {
-        let v = positive(s)?;
-        if v >= 0.01 {
-            Ok(v)
-        } else {
-            Err(format!("{s} m is below the 0.01 m minimum"))
-        }
-    }
-
-    #[cfg(test)]
-    mod tests {
-        use super::*;
-
-        #[test]
-        fn refuse_non_finite_and_out_of_range_values() {
-            for bad in ["inf", "-inf", "NaN", "x", ""] {
-                assert!(finite(bad).is_err(), "{bad}");
+    /// `(command path, flag)` of every numeric argument whose help (`-h`) or long help
+    /// (`--help`) does not state its range, over `cmd` and all its subcommands; `counted`
+    /// gets the numeric arguments seen.
+    fn unranged(cmd: &clap::Command, path: &str, counted: &mut usize, out: &mut Vec<String>) {
+        let path = format!("{path} {}", cmd.get_name());
+        for arg in cmd.get_arguments() {
+            if !arg.get_action().takes_values() || !is_numeric(arg) {
+                continue;
             }
-            assert_eq!(finite("-4").unwrap(), -4.0);
-            assert!(positive("0").is_err() && positive("1e-3").is_ok());
-            assert!(non_negative("-0.1").is_err() && non_negative("0").is_ok());
-            assert!(fraction("0").is_err() && fraction("1").is_ok() && fraction("1.5").is_err());
-            assert!(positive_f64("1e400").is_err());
-            assert!(spacing("0.001").is_err() && spacing("0.05").is_ok());
+            *counted += 1;
+            let help = arg.get_help().map(|h| h.to_string()).unwrap_or_default();
+            let long = arg.get_long_help().map(|h| h.to_string());
+            if !help.contains("Range: ") || long.is_some_and(|l| !l.contains("Range: ")) {
+                out.push(format!("{path} --{}", arg.get_id()));
+            }
+        }
+        for sub in cmd.get_subcommands() {
+            unranged(sub, &path, counted, out);
+        }
+    }
+
+    #[test]
+    fn every_numeric_flag_states_its_range_in_help() {
+        let mut cmd = Cli::command();
+        // Propagates global arguments (bench --runs) into the subcommands.
+        cmd.build();
+        let (mut counted, mut missing) = (0, Vec::new());
+        unranged(&cmd, "", &mut counted, &mut missing);
+        assert!(
+            missing.is_empty(),
+            "numeric flags without \"Range: \" in their help: {missing:?}"
+        );
+        // The walk does see the numeric flags (about 50 of them, with repeats per subcommand).
+        assert!(counted >= 45, "only {counted} numeric flags found");
+    }
+
+    /// The value parsers refuse out-of-range values as usage errors naming the flag, and take
+    /// the edges of each range.
+    #[test]
+    fn out_of_range_values_are_usage_errors() {
+        let refused: &[(&str, &str)] = &[
+            (
+                "ingest semantickitti r -o o --zstd-level 23",
+                "--zstd-level",
+            ),
+            ("ingest kitti360 r -o o --threads 0", "--threads"),
+            (
+                "ingest semantickitti r -o o --chunk-size 1023",
+                "--chunk-size",
+            ),
+            ("map i o --min-scans 0", "--min-scans"),
+            ("map i o --radius 1001", "--radius"),
+            ("map i o --voxel-size 0.0001", "--voxel-size"),
+            ("map i o --cell-size 0", "--cell-size"),
+            (
+                "map i o --max-map-message-points 0",
+                "--max-map-message-points",
+            ),
+            ("simulate d --frames 0", "--frames"),
+            ("simulate d --frames 100001", "--frames"),
+            ("simulate d --azimuth-steps 0", "--azimuth-steps"),
+            (
+                "simulate d --dense-truth-spacing 0.001",
+                "--dense-truth-spacing",
+            ),
+            ("bench --runs 0 simulate", "--runs"),
+            ("bench simulate --runs 1001", "--runs"),
+            ("train i -o o --steps 0", "--steps"),
+            ("train i -o o --lr 0", "--learning-rate"),
+            ("train-refiner i -o o --offset-bound 51", "--offset-bound"),
+            ("train-refiner i -o o --fill-distance 0", "--fill-distance"),
+            ("complete i o --steps 0", "--steps"),
+            ("complete i o --steps 100001", "--steps"),
+            ("complete i o --cfg 21", "--cfg"),
+            ("complete i o --limit 0", "--limit"),
+            (
+                "complete i o --accumulate --map-voxel-size 0.0001",
+                "--map-voxel-size",
+            ),
+            (
+                "complete i o --accumulate --map-min-fraction 1.5",
+                "--map-min-fraction",
+            ),
+            (
+                "distill i --teacher t -o s --curvature-k 2",
+                "--curvature-k",
+            ),
+            (
+                "distill i --teacher t -o s --max-keypoints 0",
+                "--max-keypoints",
+            ),
+            (
+                "distill i --teacher t -o s --trace-every 0",
+                "--trace-every",
+            ),
+            (
+                "distill i --teacher t -o s --teacher-cfg 25",
+                "--teacher-cfg",
+            ),
+            ("distill i --teacher t -o s --steps 0", "--steps"),
+            ("eval i --max-scans 0", "--max-scans"),
+            ("eval i --emd-points 0", "--emd-points"),
+            ("eval i --emd-points 16385", "--emd-points"),
+            ("eval i --unseen-distance 51", "--unseen-distance"),
+            ("metrics p g --emd-points 0", "--emd-points"),
+        ];
+        for (line, flag) in refused {
+            let argv = std::iter::once("lidar-mcap").chain(line.split(' '));
+            match Cli::try_parse_from(argv) {
+                Ok(_) => panic!("`{line}` was accepted"),
+                Err(e) => {
+                    assert_eq!(
+                        e.kind(),
+                        clap::error::ErrorKind::ValueValidation,
+                        "{line}: {e}"
+                    );
+                    assert_eq!(e.exit_code(), 2, "{line}");
+                    assert!(e.to_string().contains(flag), "{line}: {e}");
+                }
+            }
+        }
+        let taken = [
+            "ingest semantickitti r -o o --zstd-level 22 --epoch-nanos 18446744073709551615",
+            "map i o --min-scans 1 --radius 1000 --voxel-size 0.001 --max-map-message-points 113025455",
+            "simulate d --frames 100000 --azimuth-steps 100000 --seed 18446744073709551615",
+            "bench --runs 1000 simulate",
+            "train i -o o --steps 1 --warmup-steps 0 --checkpoint-every 0",
+            "complete i o --steps 100000 --cfg 20 --limit 1",
+            "distill i --teacher t -o s --curvature-k 3 --max-keypoints 100000 --trace-every 1",
+            "eval i --max-scans 1 --emd-points 16384 --unseen-distance 50",
+        ];
+        for line in taken {
+            let argv = std::iter::once("lidar-mcap").chain(line.split(' '));
+            if let Err(e) = Cli::try_parse_from(argv) {
+                panic!("`{line}` was refused: {e}");
+            }
         }
     }
 }

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use clap::Args;
 
 use lidar_mcap::mcap_io::topics::{GROUND_TRUTH_POINTS, SCAN_POINTS};
+use lidar_mcap::model::training::Schedule;
 use lidar_mcap::model::{Artifacts, RunConfig, RunOptions};
 
 /// Inputs, topics, output, run length and logs of a training command.
@@ -19,21 +20,23 @@ pub struct RunArgs {
     #[arg(short, long)]
     pub output: PathBuf,
     /// Total optimiser steps (batch 1; a resumed run continues up to this count).
-    /// Default: train 4000, distill 200, train-refiner 2000.
-    #[arg(long)]
+    /// Default: train 4000, distill 200, train-refiner 2000. Range: ≥ 1.
+    #[arg(long, value_parser = super::numbers::whole::<usize>(1, u64::MAX))]
     pub steps: Option<usize>,
     /// Peak learning rate. Default: train 1e-4 (Adam), distill 3e-5 (SGD, the paper's),
-    /// train-refiner 1e-3 (Adam).
+    /// train-refiner 1e-3 (Adam). Range: > 0.
     #[arg(long, visible_alias = "lr", value_parser = super::numbers::positive_f64)]
     pub learning_rate: Option<f64>,
     /// Linear warm-up steps before the cosine decay (train, train-refiner).
-    /// Default: train 100, train-refiner 50.
+    /// Default: train 100, train-refiner 50. Range: ≥ 0; at most a tenth of --steps is used
+    /// (a warning says so).
     #[arg(long, alias = "warmup")]
     pub warmup_steps: Option<usize>,
+    /// Seed of initialisation, data order, noise and augmentations. Range: any u64.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Save a checkpoint every this many steps (0: only at the end).
-    /// Default: train 250, distill 50, train-refiner 100.
+    /// Default: train 250, distill 50, train-refiner 100. Range: ≥ 0.
     #[arg(long)]
     pub checkpoint_every: Option<usize>,
     /// Continue from this checkpoint of an earlier run (same configuration).
@@ -57,6 +60,19 @@ impl RunArgs {
         run.warmup_steps = self.warmup_steps.unwrap_or(run.warmup_steps);
         run.checkpoint_every = self.checkpoint_every.unwrap_or(run.checkpoint_every);
         run.seed = self.seed;
+        if let Some(warmup) = self.warmup_steps {
+            match run.schedule {
+                Schedule::Constant => eprintln!(
+                    "warning: --warmup-steps {warmup} is unused: this run's learning rate is constant"
+                ),
+                Schedule::WarmupCosine if warmup > run.steps / 10 => eprintln!(
+                    "warning: --warmup-steps {warmup} is more than a tenth of --steps {}: {} warm-up steps are used",
+                    run.steps,
+                    run.steps / 10
+                ),
+                Schedule::WarmupCosine => {}
+            }
+        }
         let artifacts = Artifacts {
             output: self.output.clone(),
             resume: self.resume.clone(),

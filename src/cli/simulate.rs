@@ -32,17 +32,22 @@ pub struct SimulateArgs {
     /// Sequence number (default 00 for SemanticKITTI, 0000 for KITTI-360).
     #[arg(long)]
     pub sequence: Option<String>,
-    #[arg(long, default_value_t = 50)]
+    /// Scans to simulate, one every 0.1 s. Range: 1..=100000.
+    // The street along the whole drive is generated up front and held (about 11 kB a frame):
+    // 100 000 frames is 2.8 hours of driving, 20 times KITTI's longest sequence, ~1 GiB of scene.
+    #[arg(long, default_value_t = 50, value_parser = super::numbers::whole::<usize>(1, 100_000))]
     pub frames: usize,
+    /// Seed of the street, the drive and the sensor noise. Range: any u64.
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
     /// Firings per laser per revolution (2083 ≈ the HDL-64E at 10 Hz; small values for fixtures).
-    #[arg(long, default_value_t = DEFAULT_AZIMUTH_STEPS)]
+    /// Range: 1..=100000 (the sensor model's limit: 6.4 M rays a scan).
+    #[arg(long, default_value_t = DEFAULT_AZIMUTH_STEPS, value_parser = super::numbers::whole::<usize>(1, 100_000))]
     pub azimuth_steps: usize,
     /// Also write the static scene's surfaces sampled directly (dense_truth.bin + .label, world frame).
     #[arg(long)]
     pub dense_truth: bool,
-    /// Dense truth lattice spacing, metres.
+    /// Dense truth lattice spacing, metres. Range: ≥ 0.01.
     #[arg(long, default_value_t = 0.05, value_parser = super::numbers::spacing)]
     pub dense_truth_spacing: f32,
     /// KITTI-360: give every frame a pose (the default leaves some out, as the real data does).

@@ -28,7 +28,8 @@ pub struct TrainRefinerArgs {
     #[arg(long, default_value = "lite")]
     pub preset: Preset,
     /// Largest offset of a refined point from its coarse point, per axis, metres (tanh bound).
-    #[arg(long, value_parser = super::numbers::positive)]
+    /// Range: > 0 and ≤ 50 (beyond the 50 m crop an offset leaves the scene).
+    #[arg(long, value_parser = super::numbers::positive_up_to(50.0))]
     pub offset_bound: Option<f32>,
     /// Train LiDiff's plain refiner, which sees only the coarse completion (no scan offsets).
     #[arg(long)]
@@ -44,6 +45,7 @@ pub struct TrainRefinerArgs {
     #[arg(long, value_enum, default_value_t = TrainInputArg::Anchored)]
     pub refiner_input: TrainInputArg,
     /// Anchored input: coarse points at least this far from every scan point fill it, metres.
+    /// Range: > 0 and ≤ 50.
     #[arg(long, default_value_t = DEFAULT_FILL_DISTANCE, value_parser = super::numbers::fill_distance)]
     pub fill_distance: f32,
     /// Start from this refiner's weights (same network), with a fresh optimiser and schedule:

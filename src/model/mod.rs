@@ -144,10 +144,13 @@ impl CompletionModel {
                 "a student model samples with 1, 2, 4 or 8 steps (the paper's schedules), not {steps}"
             )));
         }
-        Ok(evenly_spaced_timesteps(
-            self.config().diffusion_steps,
-            steps,
-        ))
+        let diffusion_steps = self.config().diffusion_steps;
+        if steps > diffusion_steps {
+            return Err(Error::invalid(format!(
+                "this model has {diffusion_steps} diffusion steps, so it samples with at most {diffusion_steps} steps, not {steps}"
+            )));
+        }
+        Ok(evenly_spaced_timesteps(diffusion_steps, steps))
     }
 
     /// Sampling options with the role's defaults for what the caller leaves out (steps and

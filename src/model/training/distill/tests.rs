@@ -278,7 +278,14 @@ fn a_guided_teacher_score_drives_the_student_and_is_recorded() {
     };
     assert_eq!(defaults(&plain), 2.0);
     assert_eq!(defaults(&student), 1.0);
-    assert_eq!(defaults(&CompletionModel::load(&teacher).unwrap()), 4.0);
+    let teacher = CompletionModel::load(&teacher).unwrap();
+    assert_eq!(defaults(&teacher), 4.0);
+    // A teacher samples with any count up to its diffusion steps, and no more.
+    let steps = teacher.config().diffusion_steps;
+    assert_eq!(teacher.timesteps(steps).unwrap().len(), steps);
+    let err = teacher.timesteps(steps + 1).unwrap_err().to_string();
+    assert!(err.contains("at most"), "{err}");
+    assert!(student.timesteps(3).is_err() && student.timesteps(8).is_ok());
 }
 
 /// `--guided-regression` from a student: the student's conditional prediction moves towards

@@ -27,9 +27,9 @@ fn py_err(e: crate::Error) -> PyErr {
     LidarMcapError::new_err(e.to_string())
 }
 
-/// The most points exact EMD matches: its cost matrix holds n² f64 (512 MiB at 8192) and the
+/// The most points exact EMD matches: its cost matrix holds n² f64 (2 GiB at 16384) and the
 /// assignment takes O(n³); the CLI's `--emd-points` has the same bound.
-const MAX_EMD_POINTS: usize = 8192;
+const MAX_EMD_POINTS: usize = 16384;
 
 /// `value` if it lies in `low..=high`, else a ValueError naming the argument and its range (a
 /// NaN is outside every range), so no value the code cannot honour is taken silently.
@@ -425,11 +425,12 @@ fn complete(
         ));
     }
     if let Some(steps) = steps {
-        // A teacher samples with at most its 1000 diffusion timesteps; a student with 1, 2, 4, 8.
-        in_range("steps", steps, 1, 1000)?;
+        // As `complete --steps`: a student samples with 1, 2, 4 or 8, a teacher with at most
+        // its diffusion steps (both checked when the model is loaded).
+        in_range("steps", steps, 1, 100_000)?;
     }
     if let Some(cfg) = cfg {
-        in_range("cfg", cfg, 0.0, 100.0)?;
+        in_range("cfg", cfg, 0.0, 20.0)?;
     }
     let scan = points_from(points, "points")?;
     let completed = py

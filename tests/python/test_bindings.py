@@ -123,7 +123,7 @@ def test_unseen_metrics_equal_a_scipy_computation(real_root):
 
 
 @pytest.mark.parametrize("call, says", [
-    (lambda m, c: m.emd(c, c, points=0), "points=0 is outside its range 1..=8192"),
+    (lambda m, c: m.emd(c, c, points=0), "points=0 is outside its range 1..=16384"),
     (lambda m, c: m.emd(c, c, points=100000), "points=100000"),
     (lambda m, c: m.evaluate(c, c, emd_points=0), "emd_points=0"),
     (lambda m, c: m.evaluate(c, c, unseen_distance=float("nan")), "unseen_distance"),
@@ -141,7 +141,7 @@ def test_metric_arguments_outside_their_range_raise(call, says):
 
 @pytest.mark.parametrize("kwargs, says", [
     (dict(steps=0), "steps=0"),
-    (dict(steps=5000), "steps=5000"),
+    (dict(steps=200000), "steps=200000"),
     (dict(cfg=-1.0), "cfg=-1"),
     (dict(cfg=float("inf")), "cfg=inf"),
 ])

@@ -2,6 +2,8 @@
 //! clap; each subcommand turns its flags into library options and calls the library.
 
 mod bench;
+#[cfg(test)]
+mod cli_doc;
 mod complete;
 mod distill;
 mod eval;

@@ -11,7 +11,9 @@ const REGENERATE: &str = "UPDATE_CLI_DOC=1 cargo test --release --bin lidar-mcap
 
 /// The whole page: a header, then one section per command in depth-first order.
 fn render() -> String {
-    let mut root = super::Cli::command().term_width(WIDTH).max_term_width(WIDTH);
+    let mut root = super::Cli::command()
+        .term_width(WIDTH)
+        .max_term_width(WIDTH);
     root.build();
     let mut out = format!(
         "# Command-line reference\n\n\
@@ -41,7 +43,10 @@ fn section(cmd: &mut clap::Command, path: &str, depth: usize, toc: &mut String, 
         .collect();
     toc.push_str(&format!("{}- [`{path}`](#{anchor})\n", "  ".repeat(depth)));
     let help = cmd.render_long_help().to_string();
-    let help: String = help.lines().map(|l| l.trim_end().to_string() + "\n").collect();
+    let help: String = help
+        .lines()
+        .map(|l| l.trim_end().to_string() + "\n")
+        .collect();
     body.push_str(&format!("## {path}\n\n```text\n{}```\n\n", help));
     let names: Vec<String> = cmd
         .get_subcommands()

@@ -38,7 +38,7 @@ RUN = {
     "README.md: lidar-mcap map drive.mcap drive-map.mcap --topic /kitti/velodyne_points   # a ROS 2 log (tf2: world, else map, else odom)": {"drive.mcap": "drive-2.mcap"},
     "docs/commands.md: lidar-mcap ingest semantickitti ../shared/data/semantickitti-real --sequence 00 --frames 0..6 \\": [],
     "docs/commands.md: lidar-mcap info 00.mcap             # table": ["00.mcap"],
-    "docs/commands.md: lidar-mcap map 00.mcap 00-map.mcap --radius 50": ["00.mcap", "drive.mcap"],
+    "docs/commands.md: lidar-mcap map 00.mcap 00-map.mcap --radius 50": {"00.mcap": "00.mcap", "drive.mcap": "drive-2.mcap"},
     "docs/commands.md: lidar-mcap plot-log refiner.loss.csv -o refiner.loss.png": ["refiner.loss.csv"],
 }
 

@@ -73,6 +73,8 @@ fn cli_doc_matches_the_long_help() {
             .zip(fresh.lines())
             .position(|(a, b)| a != b)
             .map_or_else(|| "the end".to_string(), |i| format!("line {}", i + 1));
-        panic!("docs/cli.md is stale (first difference at {line}); regenerate it with\n    {REGENERATE}");
+        panic!(
+            "docs/cli.md is stale (first difference at {line}); regenerate it with\n    {REGENERATE}"
+        );
     }
 }

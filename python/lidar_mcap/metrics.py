@@ -1,5 +1,5 @@
 """Completion metrics on numpy clouds (float32/float64, shape (N, 3) or (N, 4)), computed by the
-Rust core with the GIL released. Definitions as `lidar-mcap eval` (see the README)."""
+Rust core with the GIL released. Definitions as `lidar-mcap eval` (see docs/commands.md, "eval and metrics")."""
 from ._native import (  # noqa: F401
     metrics_chamfer as chamfer,
     metrics_emd as emd,

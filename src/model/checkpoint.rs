@@ -56,7 +56,7 @@ impl ModelRole {
     ///   the guidance in its conditional branch, so it samples with w = 1: one forward a step.
     /// - A student distilled from the unguided teacher still gains from its unconditional
     ///   branch (the teacher's, untouched by distillation): on validation scans w = 2 beat
-    ///   w = 1, 3 and 4 (README, "The distilled student"), within the paper's 2.0-3.5.
+    ///   w = 1, 3 and 4 (docs/model.md, "The distilled student"), within the paper's 2.0-3.5.
     pub fn default_cfg(self, teacher_cfg: Option<f32>) -> f32 {
         match (self, teacher_cfg) {
             (Self::Teacher, _) => 4.0,

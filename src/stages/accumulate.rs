@@ -23,7 +23,7 @@ pub struct AccumulateOptions {
     pub max_points_per_message: usize,
 }
 
-/// The default vote, chosen on a validation drive (seed 101, README).
+/// The default vote, chosen on a validation drive (seed 101, docs/drive-map.md).
 pub const DEFAULT_MIN_FRACTION: f32 = 0.1;
 
 impl Default for AccumulateOptions {

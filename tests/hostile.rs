@@ -407,6 +407,8 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
     let mut lines: Vec<&str> = text.lines().collect();
     lines[2] = lines[1];
     write_file(&same_times, (lines.join("\n") + "\n").as_bytes());
+    let gap = dataset_copy(d, "gap");
+    std::fs::remove_file(gap.join("sequences/00/velodyne/000001.bin")).unwrap();
     let k360_back = d.join("k360back");
     crate::util::copy_tree(&fixtures().join("kitti360-sim"), &k360_back);
     let stamps =
@@ -598,6 +600,32 @@ fn malformed_inputs_fail_cleanly_with_bounded_time_and_memory() {
             },
             1,
             &["frames 4..9 are past the last scan (4 scans)"],
+        ),
+        case(
+            "ingest: a scan missing inside the --frames range",
+            {
+                let mut v = ingest(&gap, &o_);
+                v.extend(["--frames".to_string(), "0..3".to_string()]);
+                v
+            },
+            1,
+            &["frames 1 of --frames 0..3 have no .bin file"],
+        ),
+        case(
+            "ingest: KITTI-360 --frames past the last scan",
+            a![
+                "ingest",
+                "kitti360",
+                s(&fixtures().join("kitti360-sim")),
+                "--sequence",
+                "0000",
+                "-o",
+                o_,
+                "--frames",
+                "0..999"
+            ],
+            1,
+            &["..999 are past the last scan ("],
         ),
         case(
             "ingest: a label file that is a directory, with --allow-missing-labels",

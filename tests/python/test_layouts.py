@@ -106,6 +106,10 @@ def original(tmp_path_factory):
         "--allow-missing-labels", "-o", scans)
     mapped = d / "map.mcap"
     run("map", scans, mapped)
+    evaluated = d / "eval.mcap"
+    run("eval", mapped, "--prediction", "/velodyne/points", "--write", evaluated)
+    for written in (scans, mapped, evaluated):  # what ingest, map and eval --write make
+        assert run("info", "--check", written).stdout == "ok\n"
     return scans, mapped
 
 

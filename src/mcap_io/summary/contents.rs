@@ -92,7 +92,11 @@ pub fn contents_of(path: &Path, map: &[u8], section: &[u8]) -> Result<Contents> 
         from_summary: !lacking.any(),
     };
     if lacking.any() {
-        fill_from_data(path, &mut summary, pending, &mut contents, lacking)?;
+        // The bytes already in hand (a mapped file, or a fuzzer's input), not the path again.
+        let name = path.display().to_string();
+        let limit = crate::mcap_io::read::record_limit(map.len() as u64);
+        let input = McapInput::with_limit(std::io::Cursor::new(map), name, limit);
+        fill_from_data(path, input, &mut summary, pending, &mut contents, lacking)?;
     }
     contents.summary = summary;
     Ok(contents)
@@ -109,6 +113,7 @@ pub fn contents_from_data(path: &Path) -> Result<Contents> {
     };
     fill_from_data(
         path,
+        McapInput::open(path)?,
         &mut summary,
         Vec::new(),
         &mut contents,
@@ -234,6 +239,7 @@ fn indexed_metadata(
 /// messages (so `messages_on` and the seek by chunk work as on an indexed file).
 fn fill_from_data(
     path: &Path,
+    mut input: McapInput<impl std::io::Read>,
     summary: &mut mcap::Summary,
     pending: Vec<PendingChannel>,
     contents: &mut Contents,
@@ -243,7 +249,6 @@ fn fill_from_data(
     let mut channels: BTreeMap<u16, records::Channel> = BTreeMap::new();
     let mut stats = records::Statistics::default();
     let (mut start, mut end) = (u64::MAX, 0u64);
-    let mut input = McapInput::open(path)?;
     while let Some(event) = input.next_event() {
         match event? {
             InputEvent::Message { header, .. } => {

@@ -91,8 +91,11 @@ def test_ctrl_c_ends_both_the_same_way(installed, drive):
     for exe, env, name in ((binary(), None, "int-cargo"), (installed, clean_env(), "int-wheel")):
         out = drive / name / "out.mcap"
         out.parent.mkdir()
+        # SIGINT's default action, as at a terminal: a test run started in the background (a
+        # non-interactive `cmd &`) inherits SIGINT ignored, and exec keeps it ignored.
         proc = subprocess.Popen([exe, "complete", drive / "drive.mcap", out, "--steps", "8"],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         start = time.time()
         while not any(".partial" in p.name for p in out.parent.iterdir()):
             assert proc.poll() is None and time.time() - start < 60, "no .partial appeared"

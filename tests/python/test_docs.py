@@ -45,6 +45,7 @@ RUN = {
 TRAINS = "trains a model (an hour or more on 2 cores)"
 BENCH = "a benchmark: minutes of timed runs"
 SKIP = {
+    'docs/model.md: for v in "full:" "nopoint:--no-point-wise" "noscene:--no-scene-wise" "none:--no-structural"; do': TRAINS,
     "README.md: # 1. The demo: the built-in simulator makes a 40-scan drive (seed 1001, never trained on)":
         "the demo and the test suite themselves (CI runs tests/run.sh)",
     "README.md: SEED=0 bash benches/real_frames.sh": BENCH,

@@ -45,25 +45,48 @@ pub fn check_record(opcode: u8, body: &[u8]) -> Result<(), String> {
     .map_err(what)
 }
 
-/// Checks every record of a section (`opcode, u64 length, body` repeated) of `bytes`.
-pub fn check_section(bytes: &[u8]) -> Result<(), String> {
+/// The records of a section (`opcode, u64 length, body` repeated, as the summary section and
+/// a chunk's decompressed records are): each one's offset in `bytes`, opcode and body, or an
+/// error for a header or body that runs past the end (the last item then).
+pub fn records(bytes: &[u8]) -> impl Iterator<Item = Result<(usize, u8, &[u8]), String>> {
     let mut at = 0usize;
-    while at < bytes.len() {
-        let header = bytes
-            .get(at..at + 9)
-            .ok_or_else(|| format!("a record header cut short at byte {at}"))?;
+    std::iter::from_fn(move || {
+        if at >= bytes.len() {
+            return None;
+        }
+        let start = at;
+        at = usize::MAX; // an error ends the walk
+        let Some(header) = bytes.get(start..start + 9) else {
+            return Some(Err(format!("a record header cut short at byte {start}")));
+        };
         let opcode = header[0];
         let len = u64::from_le_bytes(header[1..9].try_into().unwrap_or([0; 8]));
-        let body = usize::try_from(len)
+        let Some(body) = usize::try_from(len)
             .ok()
-            .and_then(|len| bytes.get(at + 9..(at + 9).checked_add(len)?))
-            .ok_or_else(|| {
-                format!("a record at byte {at} declares {len} bytes, past the end of its section")
-            })?;
+            .and_then(|len| bytes.get(start + 9..(start + 9).checked_add(len)?))
+        else {
+            return Some(Err(format!(
+                "a record at byte {start} declares {len} bytes, past the end of its section"
+            )));
+        };
+        at = start + 9 + body.len();
+        Some(Ok((start, opcode, body)))
+    })
+}
+
+/// Checks every record of a section (see [`records`]) of `bytes`.
+pub fn check_section(bytes: &[u8]) -> Result<(), String> {
+    for record in records(bytes) {
+        let (_, opcode, body) = record?;
         check_record(opcode, body)?;
-        at += 9 + body.len();
     }
     Ok(())
+}
+
+/// A record's body parsed by `mcap`, after [`check_record`] has checked its lengths.
+pub fn parse(opcode: u8, body: &[u8]) -> Result<mcap::records::Record<'_>, String> {
+    check_record(opcode, body)?;
+    mcap::parse_record(opcode, body).map_err(|e| e.to_string())
 }
 
 struct Walk<'a> {

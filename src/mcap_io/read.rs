@@ -210,10 +210,7 @@ impl<R: Read> McapInput<R> {
                     ));
                 }
                 LinearReadEvent::Record { opcode, data } => {
-                    if let Err(e) = super::guard::check_record(opcode, data) {
-                        return Some(Err(self.fail(e)));
-                    }
-                    match mcap::parse_record(opcode, data) {
+                    match super::guard::parse(opcode, data) {
                         Ok(r) => r.into_owned(),
                         Err(e) => return Some(Err(self.fail(e))),
                     }

@@ -64,7 +64,7 @@ type PendingChannel = records::Channel;
 /// The contents of a file with a summary section (`section`, its bytes in `map`), completed
 /// from the data section where the summary lacks something.
 pub fn contents_of(path: &Path, map: &[u8], section: &[u8]) -> Result<Contents> {
-    let (mut summary, pending) = parse_section(path, section)?;
+    let (summary, pending) = parse_section(path, section)?;
     let lacking = lacking(&summary, &pending);
     let metadata = if lacking.metadata {
         Vec::new()
@@ -86,7 +86,7 @@ pub fn contents_of(path: &Path, map: &[u8], section: &[u8]) -> Result<Contents> 
             .collect()
     };
     let mut contents = Contents {
-        summary: mcap::Summary::default(),
+        summary,
         metadata,
         attachments,
         from_summary: !lacking.any(),
@@ -96,15 +96,13 @@ pub fn contents_of(path: &Path, map: &[u8], section: &[u8]) -> Result<Contents> 
         let name = path.display().to_string();
         let limit = crate::mcap_io::read::record_limit(map.len() as u64);
         let input = McapInput::with_limit(std::io::Cursor::new(map), name, limit);
-        fill_from_data(path, input, &mut summary, pending, &mut contents, lacking)?;
+        fill_from_data(path, input, pending, &mut contents, lacking)?;
     }
-    contents.summary = summary;
     Ok(contents)
 }
 
 /// The contents of a file without a summary section, from one pass over its data.
 pub fn contents_from_data(path: &Path) -> Result<Contents> {
-    let mut summary = mcap::Summary::default();
     let mut contents = Contents {
         summary: mcap::Summary::default(),
         metadata: Vec::new(),
@@ -114,41 +112,26 @@ pub fn contents_from_data(path: &Path) -> Result<Contents> {
     fill_from_data(
         path,
         McapInput::open(path)?,
-        &mut summary,
         Vec::new(),
         &mut contents,
         Lacking::everything(),
     )?;
-    contents.summary = summary;
     Ok(contents)
 }
 
 /// The summary section's records, one by one; channels whose schema is not in it are returned
 /// apart.
 fn parse_section(path: &Path, section: &[u8]) -> Result<(mcap::Summary, Vec<PendingChannel>)> {
-    let bad =
-        |e: String| Error::invalid(format!("{}: not a readable MCAP file: {e}", path.display()));
-    super::super::guard::check_section(section).map_err(bad)?;
+    let bad = |e: String| unreadable(path, e);
     let mut summary = mcap::Summary::default();
     let mut channels = Vec::new();
-    let mut at = 0usize;
-    while at < section.len() {
-        // `check_section` proved every record's header and length.
-        let opcode = section[at];
-        let len = u64::from_le_bytes(section[at + 1..at + 9].try_into().unwrap_or([0; 8])) as usize;
-        let body = &section[at + 9..at + 9 + len];
-        at += 9 + len;
-        let record = mcap::parse_record(opcode, body)
+    for record in super::super::guard::records(section) {
+        let (at, opcode, body) = record.map_err(bad)?;
+        let record = super::super::guard::parse(opcode, body)
             .map_err(|e| bad(format!("summary record at byte {at}: {e}")))?;
         match record {
             Record::Schema { header, data } => {
-                let schema = mcap::Schema {
-                    id: header.id,
-                    name: header.name,
-                    encoding: header.encoding,
-                    data: data.into_owned().into(),
-                };
-                summary.schemas.insert(schema.id, Arc::new(schema));
+                summary.schemas.insert(header.id, schema_of(header, data));
             }
             Record::Channel(c) => channels.push(c),
             Record::Statistics(s) => summary.stats = Some(s),
@@ -163,6 +146,25 @@ fn parse_section(path: &Path, section: &[u8]) -> Result<(mcap::Summary, Vec<Pend
         .filter_map(|c| add_channel(&mut summary, c).err())
         .collect();
     Ok((summary, pending))
+}
+
+fn unreadable(path: &Path, problem: String) -> Error {
+    Error::invalid(format!(
+        "{}: not a readable MCAP file: {problem}",
+        path.display()
+    ))
+}
+
+fn schema_of(
+    header: records::SchemaHeader,
+    data: std::borrow::Cow<'_, [u8]>,
+) -> Arc<mcap::Schema<'static>> {
+    Arc::new(mcap::Schema {
+        id: header.id,
+        name: header.name,
+        encoding: header.encoding,
+        data: data.into_owned().into(),
+    })
 }
 
 /// Adds a channel whose schema is known (or which has none); gives it back otherwise.
@@ -216,8 +218,7 @@ fn indexed_metadata(
     map: &[u8],
     summary: &mcap::Summary,
 ) -> Result<Vec<records::Metadata>> {
-    let bad =
-        |e: String| Error::invalid(format!("{}: not a readable MCAP file: {e}", path.display()));
+    let bad = |e: String| unreadable(path, e);
     let mut indexes: Vec<&records::MetadataIndex> = summary.metadata_indexes.iter().collect();
     indexes.sort_by_key(|m| m.offset);
     indexes
@@ -240,7 +241,6 @@ fn indexed_metadata(
 fn fill_from_data(
     path: &Path,
     mut input: McapInput<impl std::io::Read>,
-    summary: &mut mcap::Summary,
     pending: Vec<PendingChannel>,
     contents: &mut Contents,
     lacking: Lacking,
@@ -261,14 +261,9 @@ fn fill_from_data(
                 end = end.max(header.log_time);
             }
             InputEvent::Record(Record::Schema { header, data }) => {
-                schemas.entry(header.id).or_insert_with(|| {
-                    Arc::new(mcap::Schema {
-                        id: header.id,
-                        name: header.name,
-                        encoding: header.encoding,
-                        data: data.into_owned().into(),
-                    })
-                });
+                schemas
+                    .entry(header.id)
+                    .or_insert_with(|| schema_of(header, data));
             }
             InputEvent::Record(Record::Channel(c)) => {
                 channels.entry(c.id).or_insert(c);
@@ -293,6 +288,7 @@ fn fill_from_data(
             InputEvent::Record(_) => {}
         }
     }
+    let summary = &mut contents.summary;
     if lacking.channels || lacking.statistics {
         for (id, schema) in schemas {
             summary.schemas.entry(id).or_insert(schema);
@@ -300,11 +296,13 @@ fn fill_from_data(
         for c in pending.into_iter().chain(channels.into_values()) {
             let (id, topic, schema_id) = (c.id, c.topic.clone(), c.schema_id);
             if add_channel(summary, c).is_err() {
-                return Err(Error::invalid(format!(
-                    "{}: not a readable MCAP file: channel {id} ({topic}) refers to schema \
-                     {schema_id}, which the file does not hold",
-                    path.display()
-                )));
+                return Err(unreadable(
+                    path,
+                    format!(
+                        "channel {id} ({topic}) refers to schema {schema_id}, which the file does \
+                         not hold"
+                    ),
+                ));
             }
         }
     }

@@ -69,34 +69,15 @@ impl<R: Read> Walk<R> {
         times: (u64, u64),
         open: &mut OpenChunk,
     ) {
-        let mut at = 0usize;
-        while at < records.len() {
-            let Some(head) = records.get(at..at + 9) else {
-                self.problem(
-                    "chunk",
-                    chunk,
-                    format!("a record cut short at byte {at} of its records"),
-                );
-                return;
+        for record in crate::mcap_io::guard::records(records) {
+            let (at, opcode, body) = match record {
+                Ok(r) => r,
+                Err(e) => {
+                    self.problem("chunk", chunk, format!("its records: {e}"));
+                    return;
+                }
             };
-            let opcode = head[0];
-            let length = u64::from_le_bytes(head[1..9].try_into().unwrap_or([0; 8]));
-            let Some(body) = usize::try_from(length)
-                .ok()
-                .and_then(|l| records.get(at + 9..(at + 9).checked_add(l)?))
-            else {
-                self.problem(
-                    "chunk",
-                    chunk,
-                    format!(
-                        "a {} at byte {at} of its records runs past their end",
-                        kind(opcode)
-                    ),
-                );
-                return;
-            };
-            let parsed = crate::mcap_io::guard::check_record(opcode, body)
-                .and_then(|()| mcap::parse_record(opcode, body).map_err(|e| e.to_string()));
+            let parsed = crate::mcap_io::guard::parse(opcode, body);
             match parsed {
                 Err(e) => self.problem("chunk", chunk, format!("byte {at} of its records: {e}")),
                 Ok(Record::Schema { header, .. }) => {
@@ -125,7 +106,6 @@ impl<R: Read> Walk<R> {
                     format!("a {} inside a chunk", kind(r.opcode())),
                 ),
             }
-            at += 9 + body.len();
         }
     }
 

@@ -35,8 +35,13 @@ fi
 work=${WORK:-$(mktemp -d)}
 mkdir -p "$work"
 echo "work folder: $work" >&2
-refine=(--refiner "$REFINER")
+# One diffusion sample per scan, guided at every step unless GUIDANCE names an interval (the
+# tables' sampling; the embedded student's defaults pool 2 samples guided at t <= 375), and the
+# refined scene not carved.
+GUIDANCE=${GUIDANCE:-all}
+refine=(--refiner "$REFINER" --keep-free-space)
 [[ $REFINER == none ]] && refine=(--no-refine)
+refine+=(--samples 1 --guidance-interval "$GUIDANCE")
 
 # run NAME MODEL STEPS CFG: complete + eval every held-out file
 run() {

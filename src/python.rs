@@ -401,9 +401,12 @@ fn evaluate(
 /// into the library. With `refine` (the default) the refiner (`refiner`, None: the embedded
 /// one) refines the scan's own points plus the diffusion's points off the scan, and the scan's
 /// own points follow (`scan_points=False` leaves them out); `refine=False` returns the coarse
-/// diffusion output. `diffusion=False` is `complete --no-diffusion`.
+/// diffusion output. `diffusion=False` is `complete --no-diffusion`. `samples` is `complete
+/// --samples` (None: the model's default); refined points in the scan's free space are removed
+/// with `free_space_margin` metres, as `complete` removes them (None keeps them:
+/// `--keep-free-space`).
 #[pyfunction]
-#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true, scan_points = true))]
+#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true, scan_points = true, samples = None, free_space_margin = Some(crate::model::DEFAULT_FREE_SPACE_MARGIN)))]
 #[allow(clippy::too_many_arguments)]
 fn complete(
     py: Python<'_>,
@@ -416,13 +419,23 @@ fn complete(
     refiner: Option<PathBuf>,
     diffusion: bool,
     scan_points: bool,
+    samples: Option<usize>,
+    free_space_margin: Option<f32>,
 ) -> PyResult<Py<PyArray2<f32>>> {
     use crate::model::{DEFAULT_FILL_DISTANCE, RefinerInput, complete_scan};
     use crate::stages::complete::{NamedModel, NamedRefiner};
-    if !diffusion && (!refine || model.is_some() || steps.is_some() || cfg.is_some()) {
+    if !diffusion
+        && (!refine || model.is_some() || steps.is_some() || cfg.is_some() || samples.is_some())
+    {
         return Err(PyValueError::new_err(
-            "diffusion=False runs the refiner on the scan's own points: refine=False, model, steps and cfg do not apply",
+            "diffusion=False runs the refiner on the scan's own points: refine=False, model, steps, cfg and samples do not apply",
         ));
+    }
+    if let Some(samples) = samples {
+        in_range("samples", samples, 1, 16)?;
+    }
+    if let Some(margin) = free_space_margin {
+        in_range("free_space_margin", margin, 0.0, 50.0)?;
     }
     if let Some(steps) = steps {
         // As `complete --steps`: a student samples with 1, 2, 4 or 8, a teacher with at most
@@ -449,12 +462,14 @@ fn complete(
                 Some(n) => n.model.sample_options(
                     steps,
                     cfg,
+                    None,
                     seed,
                     crate::model::Solver::DpmSolverPp2MSde,
                 )?,
                 None => crate::model::SampleOptions {
                     timesteps: Vec::new(),
                     cfg_weight: 1.0,
+                    guidance_interval: crate::model::GuidanceInterval::ALL,
                     seed,
                     solver: crate::model::Solver::DpmSolverPp2MSde,
                 },
@@ -483,8 +498,13 @@ fn complete(
                 refiner.as_ref().map(|r| &r.model),
                 &scan,
                 &sample,
-                input,
-                scan_points,
+                &crate::model::PipelineOptions {
+                    input,
+                    keep_scan: scan_points,
+                    samples: samples
+                        .unwrap_or(named.as_ref().map_or(1, |n| n.model.sidecar().default_samples())),
+                    free_space_margin,
+                },
             )?;
             Ok(completion.points)
         })

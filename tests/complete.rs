@@ -2,6 +2,7 @@
 //! clear errors on bad input.
 
 use std::io::Write;
+use std::path::Path;
 
 use crate::util::*;
 
@@ -151,11 +152,16 @@ fn a_refiner_trained_on_complete_outputs_refines_into_points_and_keeps_the_coars
 
     let refined = dir.path().join("refined.mcap");
     let again = dir.path().join("again.mcap");
-    // LiDiff's input (the coarse completion alone) and output (the refined points alone), so
-    // that each coarse point has its 6 children.
+    // LiDiff's input (the coarse completion alone) and output (the refined points alone, none
+    // carved), so that each coarse point has its 6 children.
     for out in [&refined, &again] {
         let mut args = vec!["complete", s(&map), s(out), "--refiner", s(&refiner)];
-        args.extend(["--refiner-input", "diffusion", "--no-scan-points"]);
+        args.extend([
+            "--refiner-input",
+            "diffusion",
+            "--no-scan-points",
+            "--keep-free-space",
+        ]);
         args.extend(common);
         run_ok(&args);
     }
@@ -220,11 +226,12 @@ fn a_refiner_trained_on_complete_outputs_refines_into_points_and_keeps_the_coars
     assert!(err.contains("/completion/points"), "{err}");
 }
 
-/// The shipped default is the distilled student (models/lite-student.*), sampled with the
-/// student's defaults when the user names neither steps nor guidance, then refined by the
-/// shipped refiner (models/lite-refiner-anchored.*).
+/// The shipped default is the distilled student (models/lite-student.*), sampled with its
+/// sidecar's defaults when the user names neither steps, samples nor guidance (2 samples of 4
+/// steps, w = 2 at t ≤ 375), then refined by the shipped refiner (models/lite-refiner-anchored.*)
+/// and carved.
 #[test]
-fn the_embedded_default_is_the_distilled_student_at_8_steps_w_2() {
+fn the_embedded_default_is_the_distilled_student_with_its_sidecar_sampling() {
     let (dir, _, map) = ingested_and_mapped();
     let out = dir.path().join("default.mcap");
     run_ok(&["complete", s(&map), s(&out), "--limit", "1"]);
@@ -233,11 +240,16 @@ fn the_embedded_default_is_the_distilled_student_at_8_steps_w_2() {
     let meta = &json["metadata"]["lidar-mcap.completion"];
     assert_eq!(meta["model"], "lite-student (embedded)");
     assert_eq!(meta["role"], "student");
-    assert_eq!(meta["steps"], "8");
-    assert_eq!(meta["timesteps"], "999,874,749,624,500,375,250,125");
+    assert_eq!(meta["steps"], "4");
+    assert_eq!(meta["timesteps"], "999,749,500,250");
     assert_eq!(meta["cfg_weight"], "2");
+    // Guided only at t ≤ 375 (its sidecar's interval): 250 of the 4 steps.
+    assert_eq!(meta["guidance_interval"], "0..=375");
+    assert_eq!(meta["guided_steps"], "1");
+    assert_eq!(meta["samples"], "2");
     assert_eq!(meta["scans"], "1");
     assert_eq!(meta["refiner"], "lite-refiner-anchored (embedded)");
+    assert_eq!(meta["free_space_margin"], "0.5");
     assert_eq!(meta["refiner_preset"], "lite");
     let msgs = messages(&out);
     let count = |topic: &str| msgs.iter().filter(|m| m.0 == topic).count();
@@ -418,6 +430,7 @@ fn no_diffusion_refines_the_scan_writes_no_coarse_channel_and_refuses_the_diffus
         &["--model", "models/lite-teacher.safetensors"],
         &["--steps", "2"],
         &["--cfg", "1"],
+        &["--guidance-interval", "all"],
         &["--solver", "ode"],
     ] {
         let mut args = vec!["complete", s(&map), s(&out), "--no-diffusion"];
@@ -443,4 +456,121 @@ fn the_default_gives_the_refiner_the_scan_and_the_diffusion_where_the_scan_has_n
     assert_eq!(meta["coarse_topic"], "/completion/coarse");
     let fill: f64 = meta["fill_distance"].as_str().unwrap().parse().unwrap();
     assert!(fill > 0.0);
+}
+
+/// `complete MAP OUT --limit 1 FLAGS…`, then the output's completion record.
+fn complete_first_scan(map: &Path, out: &Path, flags: &[&str]) -> serde_json::Value {
+    let mut args = vec!["complete", s(map), s(out), "--limit", "1"];
+    args.extend_from_slice(flags);
+    run_ok(&args);
+    let json: serde_json::Value =
+        serde_json::from_str(&run_ok(&["info", s(out), "--json"])).unwrap();
+    json["metadata"]["lidar-mcap.completion"].clone()
+}
+
+/// The first cloud on `topic` of an output.
+fn first_cloud(out: &Path, topic: &str) -> foxglove::messages::PointCloud {
+    let m = messages(out).into_iter().find(|m| m.0 == topic).unwrap();
+    prost::Message::decode(&m.5[..]).unwrap()
+}
+
+/// `--guidance-interval` changes which steps run the unconditional forward, and is recorded;
+/// `all` with the teacher's defaults is the sampler as it was (every step guided).
+#[test]
+fn the_guidance_interval_is_applied_and_recorded() {
+    let (dir, _, map) = ingested_and_mapped();
+    let mut runs = Vec::new();
+    for (name, interval, guided) in [
+        ("all", "all", "8"),
+        ("low", "0..=250", "2"),
+        ("none", "1000..=1000", "0"),
+    ] {
+        let out = dir.path().join(format!("{name}.mcap"));
+        let meta = complete_first_scan(
+            &map,
+            &out,
+            &["--steps", "8", "--guidance-interval", interval],
+        );
+        assert_eq!(meta["guidance_interval"], interval, "{meta}");
+        assert_eq!(meta["guided_steps"], guided, "{meta}");
+        runs.push(first_cloud(&out, "/completion/coarse").data);
+    }
+    assert_ne!(runs[0], runs[1], "guiding fewer steps changes the sample");
+    // No guided step is the same as w = 1.
+    let w1 = dir.path().join("w1.mcap");
+    let meta = complete_first_scan(&map, &w1, &["--steps", "8", "--cfg", "1"]);
+    assert_eq!(meta["guided_steps"], "0");
+    assert_eq!(
+        first_cloud(&w1, "/completion/coarse").data,
+        runs[2],
+        "an interval with no step in it samples at w = 1"
+    );
+
+    let bad = dir.path().join("bad.mcap");
+    for interval in ["375..=0", "0..375", "x"] {
+        let result = run(&[
+            "complete",
+            s(&map),
+            s(&bad),
+            "--guidance-interval",
+            interval,
+        ]);
+        assert_eq!(result.status.code(), Some(2), "{interval} is a usage error");
+    }
+    assert!(!bad.exists());
+}
+
+/// Free-space carving removes refined points, counts them, and `--keep-free-space` keeps them:
+/// the carved scene is the kept one minus exactly the recorded points.
+#[test]
+fn free_space_carving_removes_and_counts_refined_points() {
+    let (dir, _, map) = ingested_and_mapped();
+    let (carved, kept) = (dir.path().join("carved.mcap"), dir.path().join("kept.mcap"));
+    let meta = complete_first_scan(&map, &carved, &["--free-space-margin", "0.1"]);
+    let removed: usize = meta["carved_points"].as_str().unwrap().parse().unwrap();
+    assert!(
+        removed > 0,
+        "the simulated scan's completion has points in free space: {meta}"
+    );
+    let meta = complete_first_scan(&map, &kept, &["--keep-free-space"]);
+    assert!(meta.get("free_space_margin").is_none() && meta.get("carved_points").is_none());
+    let points = |out: &Path| {
+        let cloud = first_cloud(out, "/completion/points");
+        cloud.data.len() / cloud.point_stride as usize
+    };
+    assert_eq!(points(&kept) - points(&carved), removed);
+    let result = run(&[
+        "complete",
+        s(&map),
+        s(&kept),
+        "--no-refine",
+        "--keep-free-space",
+    ]);
+    assert_eq!(result.status.code(), Some(2), "carving needs the refiner");
+}
+
+/// `--samples N` pools N diffusion samples into the coarse scene; the first is the one sample
+/// of `--samples 1`, and the others differ from it.
+#[test]
+fn samples_pool_independent_diffusion_samples_the_first_being_the_single_one() {
+    let (dir, _, map) = ingested_and_mapped();
+    let coarse_of = |samples: &str| {
+        let out = dir.path().join(format!("s{samples}.mcap"));
+        let meta = complete_first_scan(&map, &out, &["--steps", "1", "--samples", samples]);
+        assert_eq!(meta["samples"], samples);
+        first_cloud(&out, "/completion/coarse")
+    };
+    let (one, two) = (coarse_of("1"), coarse_of("2"));
+    assert_eq!(two.data.len(), 2 * one.data.len());
+    let (first, second) = two.data.split_at(one.data.len());
+    assert_eq!(first, &one.data[..], "sample 0 is the single sample");
+    assert_ne!(second, first, "sample 1 has its own noise");
+    let result = run(&[
+        "complete",
+        s(&map),
+        s(&dir.path().join("x.mcap")),
+        "--samples",
+        "0",
+    ]);
+    assert_eq!(result.status.code(), Some(2));
 }

@@ -6,7 +6,11 @@
 //! Deliberate changes so far: issues 26 and 29 changed the map's and the completion's
 //! metadata records (`lidar-mcap.map` gained `leave_one_out` and `voxel_filter`,
 //! `lidar-mcap.completion` `coarse_source`; the code that makes the clouds of these runs did
-//! not change). Before that, the completion's hash, twice. First when inference moved to its
+//! not change). Issue 26's second round gave the embedded student new sampling defaults (2
+//! samples, 4 steps, guidance at t ≤ 375), so the completion below names the old ones
+//! (`--samples 1 --guidance-interval all`), and its record gained `guidance_interval`,
+//! `guided_steps` and `samples`: every message is the previous binary's, byte for byte (checked
+//! with `info --messages`), and only the record changed the file's hash. Before that, the completion's hash, twice. First when inference moved to its
 //! own path (issue 15: plain rows and a register-tiled sparse convolution, the same network
 //! with its sums in another order; `inference_path_equals_burn_path_on_lite_and_lidiff_presets`
 //! holds the two to 1e-5 relative). Then when the convolution became register-blocked small
@@ -109,6 +113,10 @@ fn simulate_ingest_map_and_unrefined_complete_give_the_recorded_bytes() {
         "--seed",
         "3",
         "--no-refine",
+        "--samples",
+        "1",
+        "--guidance-interval",
+        "all",
     ]);
     for (file, hash) in [
         (
@@ -133,7 +141,7 @@ fn simulate_ingest_map_and_unrefined_complete_give_the_recorded_bytes() {
     let completion = sha256(&d("sk-c1.mcap"));
     if fma() {
         assert_eq!(
-            completion, "865541dcaf2d54aaded597cd96a66d74e0f72da76763d9424b46bfab16acb31a",
+            completion, "54b1fb2f26ad273fd7012247dc17dad932a3ef4871d3fbadbabff536eb8d7cd1",
             "sk-c1.mcap"
         );
     } else {

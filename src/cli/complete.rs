@@ -6,7 +6,7 @@ use clap::{Args, ValueEnum};
 use lidar_mcap::map::MapConfig;
 use lidar_mcap::mcap_io::CloudEncoding;
 use lidar_mcap::mcap_io::topics::SCAN_POINTS;
-use lidar_mcap::model::{DEFAULT_FILL_DISTANCE, RefinerInput, Solver};
+use lidar_mcap::model::{DEFAULT_FILL_DISTANCE, DEFAULT_FREE_SPACE_MARGIN, RefinerInput, Solver};
 use lidar_mcap::stages::complete::{
     AccumulateOptions, CompleteOptions, NamedModel, NamedRefiner, run_complete,
 };
@@ -59,7 +59,7 @@ pub struct CompleteArgs {
     pub model: Option<PathBuf>,
     /// The baseline without diffusion: the refiner runs on the scan's own points (the crop,
     /// farthest-point sampled to the refiner's coarse_points). No /completion/coarse.
-    #[arg(long, conflicts_with_all = ["no_refine", "model", "steps", "cfg", "solver", "refiner_input", "fill_distance"])]
+    #[arg(long, conflicts_with_all = ["no_refine", "model", "steps", "cfg", "guidance_interval", "samples", "solver", "refiner_input", "fill_distance"])]
     pub no_diffusion: bool,
     /// What the refiner is given: the scan's points plus the diffusion's where the scan has
     /// none (anchored), or the diffusion's scene alone (diffusion, as LiDiff).
@@ -73,6 +73,22 @@ pub struct CompleteArgs {
     /// default the refined scene also holds the scan's points (cropped), exactly as measured.
     #[arg(long, conflicts_with = "no_refine")]
     pub no_scan_points: bool,
+    /// Remove the refined points that lie in space the scan's beams passed through: a point with
+    /// the beams just above and below it (in elevation, in its 0.4° azimuth column) both
+    /// reaching more than this many metres farther. Occluded points and points between beams
+    /// that stopped at them are kept. Range: ≥ 0 and ≤ 50.
+    #[arg(long, default_value_t = DEFAULT_FREE_SPACE_MARGIN, value_parser = super::numbers::free_space_margin, conflicts_with = "no_refine")]
+    pub free_space_margin: f32,
+    /// Independent diffusion samples per scan, their points pooled into the coarse scene (and
+    /// so into the refiner's input): each sample puts its points elsewhere around the
+    /// surfaces, so more samples cover more of what the sensor missed, at one diffusion's time
+    /// each. Default: the model's (its sidecar's `default_samples`, chosen on validation drives:
+    /// 2 for the embedded student; 1 when absent). Range: 1..=16.
+    #[arg(long, value_parser = super::numbers::whole::<usize>(1, 16))]
+    pub samples: Option<usize>,
+    /// Keep every refined point, including those in the scan's free space.
+    #[arg(long, conflicts_with_all = ["no_refine", "free_space_margin"])]
+    pub keep_free_space: bool,
     /// A refiner checkpoint (from `train-refiner`). Default: the embedded refiner.
     #[arg(long, conflicts_with = "no_refine")]
     pub refiner: Option<PathBuf>,
@@ -80,7 +96,8 @@ pub struct CompleteArgs {
     #[arg(long)]
     pub no_refine: bool,
     /// Sampling steps: 1, 2, 4 or 8 for a student (the paper's schedules); any count for a teacher.
-    /// Default: 8 for a student, 50 for a teacher. Range: 1..=100000 (and at most the model's
+    /// Default: the model's sidecar `default_steps` (4 for the embedded student, chosen with its 2
+    /// samples on validation drives), else 8 for a student and 50 for a teacher. Range: 1..=100000 (and at most the model's
     /// diffusion steps, 1000 for every preset: checked when the model is loaded).
     #[arg(long, value_parser = super::numbers::whole::<usize>(1, lidar_mcap::model::config::MAX_DIFFUSION_STEPS as u64))]
     pub steps: Option<usize>,
@@ -92,6 +109,12 @@ pub struct CompleteArgs {
     // at 2, at 100 it is 39 m, and at 1e30 it writes points 1e29 m away.
     #[arg(long, value_parser = super::numbers::non_negative_up_to(20.0))]
     pub cfg: Option<f32>,
+    /// The timesteps --cfg applies at, LO..=HI (both included) or `all`; the other steps run one
+    /// conditioned forward (w = 1), so each step outside it costs half. Default: the model's
+    /// (its sidecar's `guidance_interval`, chosen on validation drives; `all` when absent).
+    /// Range: 0 ≤ LO ≤ HI.
+    #[arg(long, value_name = "LO..=HI")]
+    pub guidance_interval: Option<lidar_mcap::model::GuidanceInterval>,
     /// Seed of the sampler; a scan's seed is this plus its index (wrapping). Range: any u64.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -183,6 +206,7 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         topic: a.topic,
         steps: a.steps,
         cfg_weight: a.cfg,
+        guidance_interval: a.guidance_interval,
         seed: a.seed,
         solver: match a.solver {
             SolverArg::Sde => Solver::DpmSolverPp2MSde,
@@ -213,6 +237,8 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
             },
         },
         keep_scan: !a.no_scan_points,
+        free_space_margin: (!a.keep_free_space).then_some(a.free_space_margin),
+        samples: a.samples,
         ..Default::default()
     };
     let pb = super::progress::bar(0, "complete", "scans");

@@ -194,6 +194,14 @@ mod tests {
             ("complete i o --steps 0", "--steps"),
             ("complete i o --steps 100001", "--steps"),
             ("complete i o --cfg 21", "--cfg"),
+            ("complete i o --samples 0", "--samples"),
+            ("complete i o --samples 17", "--samples"),
+            ("complete i o --free-space-margin 51", "--free-space-margin"),
+            ("complete i o --free-space-margin=-1", "--free-space-margin"),
+            (
+                "complete i o --guidance-interval 9..=3",
+                "--guidance-interval",
+            ),
             ("complete i o --limit 0", "--limit"),
             (
                 "complete i o --accumulate --map-voxel-size 0.0001",
@@ -248,6 +256,8 @@ mod tests {
             "bench --runs 1000 simulate",
             "train i -o o --steps 1 --warmup-steps 0 --checkpoint-every 0",
             "complete i o --steps 100000 --cfg 20 --limit 1",
+            "complete i o --samples 16 --free-space-margin 0 --guidance-interval 0..=0",
+            "complete i o --samples 1 --free-space-margin 50 --guidance-interval all",
             "distill i --teacher t -o s --curvature-k 3 --max-keypoints 100000 --trace-every 1",
             "eval i --max-scans 1 --emd-points 16384 --unseen-distance 50",
         ];

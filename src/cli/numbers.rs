@@ -94,6 +94,15 @@ pub fn fill_distance(s: &str) -> Result<f32, String> {
     checked(s, |v: f32| v > 0.0 && v <= 50.0, "above 0 and at most 50")
 }
 
+/// `complete --free-space-margin`: metres in [0, 50].
+pub fn free_space_margin(s: &str) -> Result<f32, String> {
+    checked(
+        s,
+        |v: f32| (0.0..=50.0).contains(&v),
+        "at least 0 and at most 50",
+    )
+}
+
 /// A finite number in (0, `max`].
 pub fn positive_up_to(
     max: f32,

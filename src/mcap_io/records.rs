@@ -252,6 +252,12 @@ metadata_record! {
         pub steps: Option<usize>,
         pub timesteps: Option<CommaList<usize>>,
         pub cfg_weight: Option<f32>,
+        /// The timesteps guided with `cfg_weight` (`LO..=HI`, or `all`), and how many of the
+        /// steps that made; absent in files written before the interval existed (all steps).
+        pub guidance_interval: Option<String>,
+        pub guided_steps: Option<usize>,
+        /// Diffusion samples pooled per scan (absent in files written before `--samples`: 1).
+        pub samples: Option<usize>,
         /// The DPM-Solver++ variant (`DpmSolverPp2MSde`).
         pub solver: Option<String>,
         pub seed: u64,
@@ -277,6 +283,10 @@ metadata_record! {
         pub refiner_scan_points: Option<usize>,
         /// Whether `/completion/points` also holds the scan's own (cropped) points.
         pub includes_scan: Option<bool>,
+        /// The margin of free-space carving, metres, and the refined points it removed over
+        /// all scans; absent when the refined scene was not carved.
+        pub free_space_margin: Option<f32>,
+        pub carved_points: Option<u64>,
         pub seconds_per_scan_median: Option<Decimals<3>>,
         pub refine_seconds_per_scan_median: Option<Decimals<3>>,
         pub seconds_total: Option<Decimals<3>>,
@@ -363,6 +373,9 @@ mod tests {
             steps: Some(8),
             timesteps: Some(CommaList(vec![999, 874, 749])),
             cfg_weight: Some(2.0),
+            guidance_interval: Some("0..=250".into()),
+            guided_steps: Some(2),
+            samples: Some(2),
             solver: Some("DpmSolverPp2MSde".into()),
             seed: 0,
             scan_points: Some(2500),
@@ -377,6 +390,8 @@ mod tests {
             fill_distance: None,
             refiner_scan_points: None,
             includes_scan: None,
+            free_space_margin: Some(0.3),
+            carved_points: Some(1234),
             seconds_per_scan_median: Some(Decimals(1.25)),
             refine_seconds_per_scan_median: None,
             seconds_total: None,

@@ -535,7 +535,7 @@ fn per_scan(b: &Bench, models: &PerScanModels) -> Result<Vec<BenchRow>> {
     ];
     for (model, role, steps) in per_scan {
         let Some(model) = model else { continue };
-        let options = model.sample_options(Some(steps), None, 0, Solver::default())?;
+        let options = model.sample_options(Some(steps), None, None, 0, Solver::default())?;
         let cfg = options.cfg_weight;
         let seconds = time_fallible(if steps > 8 { runs.min(3) } else { runs }, || {
             model.complete(&pair.scan, &options)

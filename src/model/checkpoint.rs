@@ -14,6 +14,7 @@ use crate::error::{Error, Result};
 
 use super::config::ModelConfig;
 use super::network::DiffusionNetwork;
+use super::sampler::GuidanceInterval;
 
 /// Tag written into every sidecar, so a wrong JSON file fails with a clear message.
 pub const SIDECAR_FORMAT: &str = "lidar-mcap-diffusion/1";
@@ -99,12 +100,38 @@ pub struct Sidecar {
     /// ([`ModelRole::default_cfg`]). Absent in teachers and in students that predate it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub teacher_cfg: Option<f32>,
+    /// The timesteps this network is guided at when the user names none, chosen on validation
+    /// drives (docs/model.md); absent means every step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guidance_interval: Option<GuidanceInterval>,
+    /// The sampling steps and the diffusion samples per scan `complete` uses when the user
+    /// names none, chosen with the interval on validation drives; absent means the role's
+    /// steps ([`ModelRole::default_steps`]) and one sample.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub default_steps: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub default_samples: Option<usize>,
 }
 
 impl Sidecar {
     /// The guidance weight this network samples with when the user names none.
     pub fn default_cfg(&self) -> f32 {
         self.role.default_cfg(self.teacher_cfg)
+    }
+
+    /// The sampling steps when the user names none.
+    pub fn default_steps(&self) -> usize {
+        self.default_steps.unwrap_or(self.role.default_steps())
+    }
+
+    /// Diffusion samples pooled per scan when the user names none.
+    pub fn default_samples(&self) -> usize {
+        self.default_samples.unwrap_or(1)
+    }
+
+    /// The timesteps guided when the user names none.
+    pub fn default_guidance_interval(&self) -> GuidanceInterval {
+        self.guidance_interval.unwrap_or(GuidanceInterval::ALL)
     }
 }
 

@@ -11,6 +11,7 @@ pub mod benchmark;
 pub mod checkpoint;
 pub mod config;
 pub mod diffusion;
+pub mod free_space;
 pub mod network;
 pub mod pipeline;
 pub mod preprocess;
@@ -39,9 +40,12 @@ pub use diffusion::NoiseSchedule;
 pub use distill::{DistillConfig, DistillLosses, Distiller};
 pub use network::cpu::keep_freed_memory;
 pub use network::{Condition, DiffusionNetwork};
-pub use pipeline::{Completion, DEFAULT_FILL_DISTANCE, RefinerInput, complete_scan};
+pub use pipeline::{
+    Completion, DEFAULT_FILL_DISTANCE, DEFAULT_FREE_SPACE_MARGIN, PipelineOptions, RefinerInput,
+    complete_scan,
+};
 pub use refine::{RefinerConfig, RefinerModel, RefinerNetwork};
-pub use sampler::{Solver, evenly_spaced_timesteps};
+pub use sampler::{GuidanceInterval, Solver, evenly_spaced_timesteps};
 pub use structural::{KeypointMode, KeypointSelection};
 pub use train::{TrainOptions, TrainProgress, TrainSummary, TrainingPair, train};
 pub use training::refiner::{
@@ -56,17 +60,29 @@ pub struct SampleOptions {
     pub timesteps: Vec<usize>,
     /// Classifier-free guidance weight `w` in `ε_u + w (ε_c − ε_u)` (1: condition only).
     pub cfg_weight: f32,
+    /// The timesteps that get `cfg_weight`; the others sample with w = 1 (one forward).
+    pub guidance_interval: GuidanceInterval,
     pub seed: u64,
     pub solver: Solver,
 }
 
 impl SampleOptions {
+    /// How many steps run the second, unconditional forward.
+    pub fn guided_steps(&self) -> usize {
+        if self.cfg_weight == 1.0 {
+            0
+        } else {
+            self.guidance_interval.guided_steps(&self.timesteps)
+        }
+    }
+
     /// `steps` evenly spaced timesteps from 999, the teacher's default guidance weight and
     /// LiDiff's SDE solver.
     pub fn new(steps: usize) -> Self {
         Self {
             timesteps: evenly_spaced_timesteps(1000, steps),
             cfg_weight: ModelRole::Teacher.default_cfg(None),
+            guidance_interval: GuidanceInterval::ALL,
             seed: 0,
             solver: Solver::DpmSolverPp2MSde,
         }
@@ -154,19 +170,23 @@ impl CompletionModel {
     }
 
     /// Sampling options with the role's defaults for what the caller leaves out (steps and
-    /// guidance: [`ModelRole::default_steps`], [`Sidecar::default_cfg`]); the one place the
-    /// CLI, Python and the stage resolve them.
+    /// guidance: [`ModelRole::default_steps`], [`Sidecar::default_cfg`],
+    /// [`Sidecar::default_guidance_interval`]); the one place the CLI, Python and the stage
+    /// resolve them.
     pub fn sample_options(
         &self,
         steps: Option<usize>,
         cfg_weight: Option<f32>,
+        guidance_interval: Option<GuidanceInterval>,
         seed: u64,
         solver: Solver,
     ) -> Result<SampleOptions> {
-        let steps = steps.unwrap_or(self.role().default_steps());
+        let steps = steps.unwrap_or(self.sidecar.default_steps());
         Ok(SampleOptions {
             timesteps: self.timesteps(steps)?,
             cfg_weight: cfg_weight.unwrap_or(self.sidecar.default_cfg()),
+            guidance_interval: guidance_interval
+                .unwrap_or(self.sidecar.default_guidance_interval()),
             seed,
             solver,
         })
@@ -258,13 +278,12 @@ impl CompletionModel {
             y_start,
             opts.seed.wrapping_add(2),
             |y, timestep| {
-                self.guided_epsilon(
-                    &absolute(y),
-                    timestep,
-                    &condition,
-                    &unconditional,
-                    opts.cfg_weight,
-                )
+                let weight = if opts.guidance_interval.contains(timestep) {
+                    opts.cfg_weight
+                } else {
+                    1.0
+                };
+                self.guided_epsilon(&absolute(y), timestep, &condition, &unconditional, weight)
             },
         )?;
         Ok(absolute(&y))

@@ -25,6 +25,71 @@ use crate::spatial::nearest_distances;
 /// point fill the refiner's input. Chosen on the simulated validation drive (seed 101).
 pub const DEFAULT_FILL_DISTANCE: f32 = 0.1;
 
+/// `--free-space-margin`'s default, metres: a refined point is removed when the beams on both
+/// sides of it reached this much farther (`free_space`). Chosen on the simulated validation
+/// drive (seed 101; docs/model.md).
+pub const DEFAULT_FREE_SPACE_MARGIN: f32 = 0.5;
+
+/// How the pipeline composes the stages around the diffusion model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PipelineOptions {
+    /// What the refiner is given (no effect without a refiner).
+    pub input: RefinerInput,
+    /// The refined scene also holds the scan's own (cropped) points, as measured.
+    pub keep_scan: bool,
+    /// Remove refined points in the scan's free space with this margin, metres
+    /// ([`super::free_space`]); `None` keeps them.
+    pub free_space_margin: Option<f32>,
+    /// Independent diffusion samples pooled into the coarse scene (≥ 1).
+    pub samples: usize,
+}
+
+impl Default for PipelineOptions {
+    fn default() -> Self {
+        Self {
+            input: RefinerInput::Anchored {
+                fill_distance: DEFAULT_FILL_DISTANCE,
+            },
+            keep_scan: true,
+            free_space_margin: Some(DEFAULT_FREE_SPACE_MARGIN),
+            samples: 1,
+        }
+    }
+}
+
+/// The seed of diffusion sample `k` of a scan sampled with `seed`: the scan's own seed for the
+/// first (so one sample is the model's plain output), well-mixed others for the rest.
+pub fn sample_seed(seed: u64, k: usize) -> u64 {
+    if k == 0 {
+        seed
+    } else {
+        seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+    }
+}
+
+/// `samples` independent completions of `scan` by `model`, pooled. Each sample starts from
+/// the scan repeated plus fresh noise and lands its points somewhere else on the surfaces
+/// around it; pooled, they cover more of what the sensor missed than one sample does.
+pub fn diffusion_samples(
+    model: &CompletionModel,
+    scan: &[Point],
+    sample: &SampleOptions,
+    samples: usize,
+) -> Result<Vec<Point>> {
+    if samples == 0 {
+        return Err(Error::invalid("the diffusion needs at least one sample"));
+    }
+    let mut pooled = Vec::new();
+    for k in 0..samples {
+        let options = SampleOptions {
+            seed: sample_seed(sample.seed, k),
+            ..sample.clone()
+        };
+        pooled.extend(model.complete(scan, &options)?);
+    }
+    Ok(pooled)
+}
+
 /// What the refiner starts from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum RefinerInput {
@@ -64,6 +129,8 @@ pub struct Completion {
     pub refiner_input_points: usize,
     /// Seconds the refiner took (its input's composition included).
     pub refine_seconds: f64,
+    /// Refined points removed for lying in the scan's free space.
+    pub carved_points: usize,
 }
 
 /// What the refiner is given for `input`: the diffusion's `coarse` scene, and the refiner's
@@ -106,22 +173,28 @@ pub fn unseen_points(coarse: &[Point], scan: &[Point], fill_distance: f32) -> Re
         .collect())
 }
 
-/// Completes one raw sensor-frame scan. `model` is needed unless `input` is
-/// [`RefinerInput::Scan`]; without `refiner` the coarse scene is the result (and `input` must
+/// Completes one raw sensor-frame scan. `model` is needed unless the input is
+/// [`RefinerInput::Scan`]; without `refiner` the coarse scene is the result (and the input must
 /// use the diffusion). With `keep_scan` the refined scene also holds the scan's own points
 /// (the refiner's crop), as measured: the refiner moves every point it is given, and a
-/// measured point is better where it stands.
+/// measured point is better where it stands. With `free_space_margin` the refined points in the
+/// scan's free space are removed first ([`super::free_space`]).
 pub fn complete_scan(
     model: Option<&CompletionModel>,
     refiner: Option<&RefinerModel>,
     scan: &[Point],
     sample: &SampleOptions,
-    input: RefinerInput,
-    keep_scan: bool,
+    pipeline: &PipelineOptions,
 ) -> Result<Completion> {
+    let PipelineOptions {
+        input,
+        keep_scan,
+        free_space_margin,
+        samples,
+    } = *pipeline;
     let coarse = if input.uses_diffusion() {
         let model = model.ok_or_else(|| Error::invalid("no diffusion model to complete with"))?;
-        Some(model.complete(scan, sample)?)
+        Some(diffusion_samples(model, scan, sample, samples)?)
     } else {
         None
     };
@@ -134,6 +207,7 @@ pub fn complete_scan(
             points,
             refiner_input_points: 0,
             refine_seconds: 0.0,
+            carved_points: 0,
         });
     };
     let start = Instant::now();
@@ -153,9 +227,13 @@ pub fn complete_scan(
         config.coarse_points,
         sample.seed.wrapping_add(3),
     )?;
-    let mut points = refiner
+    let refined = refiner
         .refine(&given, scan)
         .map_err(|e| Error::invalid(format!("refining: {e}")))?;
+    let (mut points, carved_points) = match free_space_margin {
+        Some(margin) => super::free_space::carve(refined, scan, margin),
+        None => (refined, 0),
+    };
     if keep_scan {
         points.extend(cropped);
     }
@@ -164,6 +242,7 @@ pub fn complete_scan(
         points,
         refiner_input_points: given.len(),
         refine_seconds: start.elapsed().as_secs_f64(),
+        carved_points,
     })
 }
 

@@ -21,6 +21,70 @@ pub enum Solver {
     DpmSolverPp2MSde,
 }
 
+/// The timesteps at which classifier-free guidance is applied, `lo ≤ t ≤ hi`; elsewhere the
+/// network runs once, conditioned (w = 1). Guidance pays for a second forward per step, and
+/// where it does not change the result that forward is wasted: Kynkäänniemi et al. (2024,
+/// "Applying guidance in a limited interval improves sample and distribution quality") found it
+/// harmful at the highest noise levels and idle at the lowest. `lo..=hi` on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct GuidanceInterval {
+    pub lo: usize,
+    pub hi: usize,
+}
+
+impl GuidanceInterval {
+    /// Every timestep: guidance at each step, as LiDiff and ScoreLiDAR sample.
+    pub const ALL: GuidanceInterval = GuidanceInterval {
+        lo: 0,
+        hi: usize::MAX,
+    };
+
+    pub fn contains(&self, timestep: usize) -> bool {
+        (self.lo..=self.hi).contains(&timestep)
+    }
+
+    /// How many of `timesteps` are guided.
+    pub fn guided_steps(&self, timesteps: &[usize]) -> usize {
+        timesteps.iter().filter(|&&t| self.contains(t)).count()
+    }
+}
+
+impl std::fmt::Display for GuidanceInterval {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if *self == Self::ALL {
+            write!(f, "all")
+        } else {
+            write!(f, "{}..={}", self.lo, self.hi)
+        }
+    }
+}
+
+impl std::str::FromStr for GuidanceInterval {
+    type Err = String;
+
+    /// `LO..=HI` (timesteps, both included) or `all`.
+    fn from_str(text: &str) -> std::result::Result<Self, String> {
+        if text == "all" {
+            return Ok(Self::ALL);
+        }
+        let (lo, hi) = text.split_once("..=").ok_or_else(|| {
+            format!("expected LO..=HI (timesteps, both included) or all, got {text:?}")
+        })?;
+        let number = |s: &str| {
+            s.trim()
+                .parse::<usize>()
+                .map_err(|_| format!("{s:?} is not a timestep (a whole number ≥ 0)"))
+        };
+        let (lo, hi) = (number(lo)?, number(hi)?);
+        if lo > hi {
+            return Err(format!(
+                "the interval {lo}..={hi} is empty: LO must be at most HI"
+            ));
+        }
+        Ok(Self { lo, hi })
+    }
+}
+
 /// `count` timesteps evenly spaced from `steps − 1` down to 0 (exclusive of 0 unless count
 /// covers it), rounded: `linspace(999, 0, count + 1)[..count]`, which for count 8 gives
 /// 999, 874, 749, 624, 500, 375, 250, 125 and for count 1 gives 999.
@@ -133,6 +197,26 @@ pub fn dpm_solver_pp(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn guidance_interval_parses_counts_and_prints_back() {
+        let interval: GuidanceInterval = "125..=624".parse().unwrap();
+        assert_eq!(interval, GuidanceInterval { lo: 125, hi: 624 });
+        let eight = evenly_spaced_timesteps(1000, 8);
+        // 999, 874, 749 above; 624, 500, 375, 250, 125 inside.
+        assert_eq!(interval.guided_steps(&eight), 5);
+        assert_eq!(GuidanceInterval::ALL.guided_steps(&eight), 8);
+        assert_eq!(interval.guided_steps(&[999]), 0);
+        assert_eq!(
+            interval.to_string().parse::<GuidanceInterval>(),
+            Ok(interval)
+        );
+        assert_eq!("all".parse::<GuidanceInterval>(), Ok(GuidanceInterval::ALL));
+        assert_eq!(GuidanceInterval::ALL.to_string(), "all");
+        for bad in ["624..=125", "125..624", "x..=3", "", "1..=-2"] {
+            assert!(bad.parse::<GuidanceInterval>().is_err(), "{bad:?} parsed");
+        }
+    }
 
     /// Exact ε-predictor of the training process `y_t = y_0 + σ_t ε` for 1-D data N(μ, s²):
     /// `E[ε | y_t] = σ (y − μ) / (s² + σ²)`.

@@ -21,7 +21,8 @@ use crate::mcap_io::{
     CloudEncoding, Coloring, DecodedCloud, InputEvent, McapOptions, McapOutput, decode_message,
 };
 use crate::model::{
-    Completion, DEFAULT_FILL_DISTANCE, RefinerInput, SampleOptions, Solver, complete_scan,
+    Completion, DEFAULT_FILL_DISTANCE, DEFAULT_FREE_SPACE_MARGIN, GuidanceInterval,
+    PipelineOptions, RefinerInput, SampleOptions, Solver, complete_scan,
 };
 use crate::stages::StageInput;
 pub use crate::stages::accumulate::AccumulateOptions;
@@ -50,6 +51,8 @@ pub struct CompleteOptions {
     pub steps: Option<usize>,
     /// Guidance weight; `None`: the model role's default.
     pub cfg_weight: Option<f32>,
+    /// Timesteps the guidance applies at; `None`: the model's default (its sidecar's).
+    pub guidance_interval: Option<GuidanceInterval>,
     pub seed: u64,
     pub solver: Solver,
     /// Complete only the first N scans (the rest are still copied); `None` completes all.
@@ -77,6 +80,12 @@ pub struct CompleteOptions {
     pub refiner_input: RefinerInput,
     /// The refined scene also holds the scan's own (cropped) points, as measured.
     pub keep_scan: bool,
+    /// Remove refined points in the scan's free space, with this margin in metres (`None`:
+    /// keep them all).
+    pub free_space_margin: Option<f32>,
+    /// Diffusion samples pooled into the coarse scene; `None`: the model's default (its
+    /// sidecar's `default_samples`, else 1).
+    pub samples: Option<usize>,
     pub mcap: McapOptions,
 }
 
@@ -100,6 +109,7 @@ impl Default for CompleteOptions {
             topic: SCAN_POINTS.to_string(),
             steps: None,
             cfg_weight: None,
+            guidance_interval: None,
             seed: 0,
             solver: Solver::DpmSolverPp2MSde,
             limit: None,
@@ -113,6 +123,8 @@ impl Default for CompleteOptions {
                 fill_distance: DEFAULT_FILL_DISTANCE,
             },
             keep_scan: true,
+            free_space_margin: Some(DEFAULT_FREE_SPACE_MARGIN),
+            samples: None,
             mcap: McapOptions::default(),
         }
     }
@@ -136,6 +148,8 @@ pub struct CompleteSummary {
     /// The sampling steps and guidance weight used (the role's defaults where not given).
     pub steps: usize,
     pub cfg_weight: f32,
+    /// How many of the steps were guided (the others ran one forward, w = 1).
+    pub guided_steps: usize,
     pub seconds_per_scan_median: f64,
     pub seconds: f64,
     pub output_bytes: u64,
@@ -235,6 +249,7 @@ struct Tally {
     dropped: u64,
     per_scan: Vec<f64>,
     refine_seconds: Vec<f64>,
+    carved_points: u64,
     /// The scans a completion is paired with by stamp later (`eval`, `merge`) must be unique.
     repeats: RepeatedStamps,
 }
@@ -419,13 +434,18 @@ impl<'a> Run<'a> {
             networks.refiner.map(|r| &r.model),
             &scan.cloud.points,
             &sample,
-            options.refiner_input,
-            options.keep_scan,
+            &PipelineOptions {
+                input: options.refiner_input,
+                keep_scan: options.keep_scan,
+                free_space_margin: options.free_space_margin,
+                samples: networks.samples,
+            },
         )
         .map_err(at)?;
         if networks.refiner.is_some() {
             self.tally.refine_seconds.push(completion.refine_seconds);
         }
+        self.tally.carved_points += completion.carved_points as u64;
         let completed = self.write_scenes(this, &header, &scan, completion)?;
         if let (Some(acc), Some((world_from_lidar, world)), Some(settings)) =
             (self.accumulating.as_mut(), pose, &options.accumulate)
@@ -530,6 +550,7 @@ impl<'a> Run<'a> {
             scans: self.tally.scans,
             steps: self.networks.sampling.timesteps.len(),
             cfg_weight: self.networks.sampling.cfg_weight,
+            guided_steps: self.networks.sampling.guided_steps(),
             seconds_per_scan_median: median,
             seconds: start.elapsed().as_secs_f64(),
             output_bytes,

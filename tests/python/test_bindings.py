@@ -67,17 +67,30 @@ def test_metrics_equal_the_cli(real_root, tmp_path):
 
 def test_complete_with_the_embedded_model(real_root):
     raw = np.fromfile(real_root / SEQ / "velodyne/000000.bin", dtype="<f4").reshape(-1, 4)
-    a = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, refine=False)
-    b = lidar_mcap.complete(raw[:, :3], steps=1, seed=3, cfg=1.0, refine=False)
+    a = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, refine=False, samples=1)
+    b = lidar_mcap.complete(raw[:, :3], steps=1, seed=3, cfg=1.0, refine=False, samples=1)
     assert a.dtype == np.float32 and a.shape == (25000, 3)
     np.testing.assert_array_equal(a, b)
+    # The embedded student pools 2 samples by default; the first is the single sample.
+    pooled = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, refine=False)
+    assert pooled.shape == (50000, 3)
+    np.testing.assert_array_equal(pooled[:25000], a)
+    assert not np.array_equal(pooled[25000:], a)
     assert np.abs(a).max() < 60, "completion stays near the 50 m scene"
     # The default refines the scan's own points (25,000 farthest-point samples) and the
     # diffusion's points off the scan: 6 children each, so more than 150,000 points; the
     # scan's own points (its crop) follow them.
-    refined = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, scan_points=False)
+    refined = lidar_mcap.complete(
+        raw, steps=1, seed=3, cfg=1.0, scan_points=False, free_space_margin=None
+    )
     assert refined.dtype == np.float32 and refined.shape[0] % 6 == 0
     assert refined.shape[0] > 150000
+    # Carving removes refined points, and only removes: the carved scene is a subset, in order.
+    carved = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, scan_points=False)
+    assert 0 < len(refined) - len(carved) < len(refined) // 4
+    kept = {tuple(p) for p in refined.tolist()}
+    assert all(tuple(p) in kept for p in carved.tolist())
+    refined = carved
     full = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0)
     np.testing.assert_array_equal(full[: len(refined)], refined)
     x, y, z = raw[:, 0], raw[:, 1], raw[:, 2]
@@ -87,15 +100,21 @@ def test_complete_with_the_embedded_model(real_root):
     np.testing.assert_array_equal(full, lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0))
     # Without diffusion: the refiner on the scan's own points, each child within the refiner's
     # 1 m tanh bound (per axis) of a scan point.
-    baseline = lidar_mcap.complete(raw, seed=3, diffusion=False, scan_points=False)
+    baseline = lidar_mcap.complete(
+        raw, seed=3, diffusion=False, scan_points=False, free_space_margin=None
+    )
     assert baseline.shape == (150000, 3)
-    with_scan = lidar_mcap.complete(raw, seed=3, diffusion=False)
+    with_scan = lidar_mcap.complete(raw, seed=3, diffusion=False, free_space_margin=None)
     np.testing.assert_array_equal(with_scan[:150000], baseline)
     assert len(with_scan) > 150000, "the scan's own points follow the refined ones"
     distances, _ = cKDTree(raw[:, :3]).query(baseline)
     assert distances.max() <= 3**0.5 + 1e-5
     with pytest.raises(ValueError, match="diffusion=False"):
         lidar_mcap.complete(raw, steps=1, diffusion=False)
+    with pytest.raises(ValueError, match="diffusion=False"):
+        lidar_mcap.complete(raw, samples=2, diffusion=False)
+    with pytest.raises(ValueError, match="samples"):
+        lidar_mcap.complete(raw, samples=0)
     with pytest.raises(lidar_mcap.LidarMcapError, match="no points between"):
         lidar_mcap.complete(np.zeros((10, 3), dtype=np.float32), steps=1)
 

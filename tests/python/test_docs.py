@@ -31,7 +31,7 @@ RUN = {
     "README.md: lidar-mcap info 00.mcap             # table": ["00.mcap"],
     "README.md: lidar-mcap map 00.mcap 00-map.mcap --radius 50": ["00.mcap"],
     "README.md: lidar-mcap simulate sim --layout semantickitti --sequence 00 --frames 5 --seed 7": [],
-    "README.md: lidar-mcap complete 00-map.mcap 00-completed.mcap                # embedded student (8 steps, w = 2) + embedded refiner": {"00-map.mcap": "00-map-2.mcap"},
+    "README.md: lidar-mcap complete 00-map.mcap 00-completed.mcap                # embedded student (2 samples × 4 steps, w = 2 at t ≤ 375) + refiner": {"00-map.mcap": "00-map-2.mcap"},
     "README.md: lidar-mcap complete 00-map.mcap shard-0.mcap --scans 0..3 --new-channels-only --steps 1": ["00-map.mcap"],
     "README.md: lidar-mcap plot-log models/lite-refiner.loss.csv -o refiner.loss.png": [],
     "README.md: lidar-mcap eval 00-completed.mcap --prediction /velodyne/points --prediction /completion/coarse \\": {"00-completed.mcap": "00-completed-2.mcap"},
@@ -64,7 +64,7 @@ SKIP = {
     "docs/commands.md: lidar-mcap train sim-1-map.mcap sim-2-map.mcap -o teacher.safetensors --preset lite --steps 8000": TRAINS,
     "docs/commands.md: lidar-mcap distill sim-1-map.mcap sim-2-map.mcap --teacher models/lite-teacher.safetensors \\": TRAINS,
     "docs/commands.md: # ScoreLiDAR against the guided teacher score ε_u + W·(ε_c − ε_u):": TRAINS,
-    "docs/commands.md: lidar-mcap complete 00-map.mcap 00-completed.mcap              # embedded student (8 steps, w = 2) + embedded refiner":
+    "docs/commands.md: lidar-mcap complete 00-map.mcap 00-completed.mcap              # embedded student (2 samples × 4 steps) + embedded refiner":
         "eleven completions of every scan, a teacher at 50 steps among them (the README's complete block runs)",
     "docs/commands.md: lidar-mcap merge 00-map.mcap shard-0.mcap shard-1.mcap shard-2.mcap -o 00-completed.mcap":
         "needs three shards (the README's merge block makes two and merges them)",
@@ -88,11 +88,14 @@ SKIP = {
         "a table run: six scans completed at 8 steps, then three evals (the README's complete and eval blocks run the same commands)",
     "docs/model.md: lidar-mcap simulate sim-101 --frames 40 --seed 101": "a table run: a 40-scan drive, one row per flag set",
     "docs/model.md: for s in 1 2 3 4 5; do": TRAINS,
+    "docs/model.md: for s in 1 2 3 4 5; do   # the second round's refiner: its coarse inputs": TRAINS,
     "docs/model.md: SEED=0 bash benches/real_frames.sh        # SEED=1, SEED=2 for the other seeds": BENCH,
     "docs/model.md: INPUT=sim-1003-map.mcap N=3 bash benches/real_frames.sh": BENCH + " (needs the held-out drive)",
     "docs/model.md: for r in 1 2 3; do": BENCH + " (needs the held-out drive)",
     "docs/model.md: lidar-mcap complete real-loo.mcap default.mcap --limit 1": "redraws a picture with ../shared/tools/bev_plot.py",
-    "docs/model.md: for m in \"--model models/lite-teacher.safetensors --steps 50\" \"--steps 8\" \"--steps 1\" \\":
+    "docs/model.md: lidar-mcap complete sim-101-map.mcap c.mcap --limit 5 --no-refine --samples 1 --steps 8 --guidance-interval 0..=375":
+        "a table run on the validation drive, one row per flag set",
+    "docs/model.md: for m in \"--model models/lite-teacher.safetensors --steps 50\" \"--steps 8 --samples 1\" \\":
         BENCH + " (needs the held-out drive)",
     "docs/python.md: bash scripts/build-wheel.sh   # → dist/lidar_mcap-0.1.0-cp39-abi3-linux_x86_64.whl (path on stdout)":
         "builds and installs the wheel (tests/run.sh builds it; test_wheel.py installs it into a fresh venv)",

@@ -349,6 +349,9 @@ fn save_training_checkpoint(
         config: config.clone(),
         training: Some(log.training_state(optimizer_file, checkpoint::param_ids(network))),
         teacher_cfg: None,
+        guidance_interval: None,
+        default_steps: None,
+        default_samples: None,
     };
     checkpoint::save(&network.valid(), &sidecar, output)
 }

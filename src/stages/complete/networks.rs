@@ -5,7 +5,7 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 use crate::input::hex_sha256;
-use crate::model::{CompletionModel, RefinerModel, SampleOptions};
+use crate::model::{CompletionModel, GuidanceInterval, RefinerModel, SampleOptions};
 
 use super::CompleteOptions;
 
@@ -105,6 +105,8 @@ pub(super) struct Networks<'a> {
     pub(super) model: Option<&'a NamedModel>,
     pub(super) refiner: Option<&'a NamedRefiner>,
     pub(super) sampling: SampleOptions,
+    /// Diffusion samples pooled per scan (`--samples`, or the model's default).
+    pub(super) samples: usize,
     /// The range the scans are cropped to, which the map of `--accumulate` covers.
     pub(super) max_range: f32,
 }
@@ -130,12 +132,14 @@ impl<'a> Networks<'a> {
             Some(m) => m.model.sample_options(
                 options.steps,
                 options.cfg_weight,
+                options.guidance_interval,
                 options.seed,
                 options.solver,
             )?,
             None => SampleOptions {
                 timesteps: Vec::new(),
                 cfg_weight: 1.0,
+                guidance_interval: GuidanceInterval::ALL,
                 seed: options.seed,
                 solver: options.solver,
             },
@@ -145,10 +149,14 @@ impl<'a> Networks<'a> {
             (None, Some(r)) => r.model.config().max_range,
             (None, None) => unreachable!("checked above"),
         };
+        let samples = options
+            .samples
+            .unwrap_or(model.map_or(1, |m| m.model.sidecar().default_samples()));
         Ok(Self {
             model,
             refiner,
             sampling,
+            samples,
             max_range,
         })
     }

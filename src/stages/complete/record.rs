@@ -41,6 +41,9 @@ impl Run<'_> {
             steps: model.map(|_| sampling.timesteps.len()),
             timesteps: model.map(|_| CommaList(sampling.timesteps.clone())),
             cfg_weight: model.map(|_| sampling.cfg_weight),
+            guidance_interval: model.map(|_| sampling.guidance_interval.to_string()),
+            guided_steps: model.map(|_| sampling.guided_steps()),
+            samples: model.map(|_| self.networks.samples),
             solver: model.map(|_| format!("{:?}", options.solver)),
             seed: options.seed,
             scan_points: config.map(|c| c.scan_points),
@@ -57,6 +60,10 @@ impl Run<'_> {
                 _ => None,
             },
             includes_scan: refiner.map(|_| options.keep_scan),
+            free_space_margin: refiner.and(options.free_space_margin),
+            carved_points: refiner
+                .and(options.free_space_margin)
+                .map(|_| self.tally.carved_points),
             refiner_scan_points: match refiner_input {
                 Some(RefinerInput::Diffusion) | None => None,
                 Some(_) => refiner_config.map(|c| c.coarse_points),

@@ -534,6 +534,9 @@ impl Distiller {
                     .training_state(None, checkpoint::param_ids(&self.student)),
             ),
             teacher_cfg: Some(self.config.teacher_cfg),
+            guidance_interval: None,
+            default_steps: None,
+            default_samples: None,
         }
     }
 

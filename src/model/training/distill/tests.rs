@@ -16,6 +16,9 @@ fn tiny_teacher(dir: &Path) -> PathBuf {
         config,
         training: None,
         teacher_cfg: None,
+        guidance_interval: None,
+        default_steps: None,
+        default_samples: None,
     };
     checkpoint::save(&network, &sidecar, &path).unwrap();
     path
@@ -272,7 +275,7 @@ fn a_guided_teacher_score_drives_the_student_and_is_recorded() {
     assert_eq!(plain.sidecar().teacher_cfg, Some(1.0));
     assert_eq!(student.sidecar().teacher_cfg, Some(3.0));
     let defaults = |m: &CompletionModel| {
-        m.sample_options(None, None, 0, crate::model::Solver::default())
+        m.sample_options(None, None, None, 0, crate::model::Solver::default())
             .unwrap()
             .cfg_weight
     };

@@ -406,7 +406,7 @@ fn evaluate(
 /// with `free_space_margin` metres, as `complete` removes them (None keeps them:
 /// `--keep-free-space`).
 #[pyfunction]
-#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true, scan_points = true, samples = None, free_space_margin = Some(crate::model::DEFAULT_FREE_SPACE_MARGIN)))]
+#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true, scan_points = true, samples = None, free_space_margin = Some(crate::model::DEFAULT_FREE_SPACE_MARGIN), guidance_interval = None))]
 #[allow(clippy::too_many_arguments)]
 fn complete(
     py: Python<'_>,
@@ -421,18 +421,30 @@ fn complete(
     scan_points: bool,
     samples: Option<usize>,
     free_space_margin: Option<f32>,
+    guidance_interval: Option<String>,
 ) -> PyResult<Py<PyArray2<f32>>> {
     use crate::model::{DEFAULT_FILL_DISTANCE, RefinerInput, complete_scan};
     use crate::stages::complete::{NamedModel, NamedRefiner};
     if !diffusion
-        && (!refine || model.is_some() || steps.is_some() || cfg.is_some() || samples.is_some())
+        && (!refine
+            || model.is_some()
+            || steps.is_some()
+            || cfg.is_some()
+            || samples.is_some()
+            || guidance_interval.is_some())
     {
         return Err(PyValueError::new_err(
-            "diffusion=False runs the refiner on the scan's own points: refine=False, model, steps, cfg and samples do not apply",
+            "diffusion=False runs the refiner on the scan's own points: refine=False, model, steps, cfg, samples and guidance_interval do not apply",
         ));
     }
+    let guidance_interval = guidance_interval
+        .map(|text| {
+            text.parse::<crate::model::GuidanceInterval>()
+                .map_err(|e| PyValueError::new_err(format!("guidance_interval: {e}")))
+        })
+        .transpose()?;
     if let Some(samples) = samples {
-        in_range("samples", samples, 1, 16)?;
+        in_range("samples", samples, 1, crate::model::checkpoint::MAX_SAMPLES)?;
     }
     if let Some(margin) = free_space_margin {
         in_range("free_space_margin", margin, 0.0, 50.0)?;
@@ -462,7 +474,7 @@ fn complete(
                 Some(n) => n.model.sample_options(
                     steps,
                     cfg,
-                    None,
+                    guidance_interval,
                     seed,
                     crate::model::Solver::DpmSolverPp2MSde,
                 )?,

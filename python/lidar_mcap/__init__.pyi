@@ -44,16 +44,18 @@ def complete(points: _Cloud, steps: Optional[int] = None, seed: int = 0, model: 
              cfg: Optional[float] = None, refine: bool = True,
              refiner: Optional[_Path] = None, diffusion: bool = True,
              scan_points: bool = True, samples: Optional[int] = None,
-             free_space_margin: Optional[float] = 0.5) -> npt.NDArray[np.float32]:
+             free_space_margin: Optional[float] = 0.5,
+             guidance_interval: Optional[str] = None) -> npt.NDArray[np.float32]:
     """Completes one sensor-frame scan ((N, 3) or (N, 4)) into a dense (M, 3) scene. Defaults: the
     model's sidecar's (teacher 50 steps, w = 4, one sample; the embedded student 2 samples of 4
     steps, w = 2 at t <= 375). model=None uses the embedded model. With refine=True (default)
     the scan's points plus the diffusion's points where the scan has none are refined 6x by
     `refiner` (None: the embedded refiner), and the refined points in the scan's free space are
     removed (free_space_margin metres, as `complete --free-space-margin`; None keeps them);
-    refine=False returns the coarse diffusion output (`samples` samples pooled). diffusion=False
-    is `complete --no-diffusion`: the refiner on the scan's own points (refine=False, model,
-    steps, cfg and samples do not apply). The refined scene also holds the scan's own (cropped)
+    refine=False returns the coarse diffusion output (`samples` samples pooled). guidance_interval
+    is `--guidance-interval` ("LO..=HI" or "all"; None: the model's). diffusion=False is
+    `complete --no-diffusion`: the refiner on the scan's own points (refine=False, model, steps,
+    cfg, samples and guidance_interval do not apply). The refined scene also holds the scan's own (cropped)
     points, as `complete` writes it; scan_points=False leaves them out. Ranges: steps 1..=100000
     (a student: 1, 2, 4 or 8), cfg 0..=20, samples 1..=16, free_space_margin 0..=50, seed any. A
     value outside raises ValueError naming it."""

@@ -74,8 +74,9 @@ pub struct CompleteArgs {
     #[arg(long, conflicts_with = "no_refine")]
     pub no_scan_points: bool,
     /// Remove the refined points that lie in space the scan's beams passed through: a point with
-    /// the beams just above and below it (in elevation, in its 0.4° azimuth column) both
-    /// reaching more than this many metres farther. Occluded points and points between beams
+    /// the beams just above and below it (in elevation, in its 0.4° azimuth column; a beam
+    /// reaches as far as the nearest of its returns there) both reaching more than this many
+    /// metres farther. Occluded points and points between beams
     /// that stopped at them are kept. Range: ≥ 0 and ≤ 50.
     #[arg(long, default_value_t = DEFAULT_FREE_SPACE_MARGIN, value_parser = super::numbers::free_space_margin, conflicts_with = "no_refine")]
     pub free_space_margin: f32,
@@ -84,7 +85,7 @@ pub struct CompleteArgs {
     /// surfaces, so more samples cover more of what the sensor missed, at one diffusion's time
     /// each. Default: the model's (its sidecar's `default_samples`, chosen on validation drives:
     /// 2 for the embedded student; 1 when absent). Range: 1..=16.
-    #[arg(long, value_parser = super::numbers::whole::<usize>(1, 16))]
+    #[arg(long, value_parser = super::numbers::whole::<usize>(1, lidar_mcap::model::checkpoint::MAX_SAMPLES as u64))]
     pub samples: Option<usize>,
     /// Keep every refined point, including those in the scan's free space.
     #[arg(long, conflicts_with_all = ["no_refine", "free_space_margin"])]
@@ -92,7 +93,8 @@ pub struct CompleteArgs {
     /// A refiner checkpoint (from `train-refiner`). Default: the embedded refiner.
     #[arg(long, conflicts_with = "no_refine")]
     pub refiner: Option<PathBuf>,
-    /// Write the diffusion model's output on /completion/points, unrefined.
+    /// Write the diffusion model's output on /completion/points, unrefined (all --samples of it,
+    /// pooled: 2 × 25,000 points for the embedded student; --samples 1 for one sample).
     #[arg(long)]
     pub no_refine: bool,
     /// Sampling steps: 1, 2, 4 or 8 for a student (the paper's schedules); any count for a teacher.
@@ -101,7 +103,9 @@ pub struct CompleteArgs {
     /// diffusion steps, 1000 for every preset: checked when the model is loaded).
     #[arg(long, value_parser = super::numbers::whole::<usize>(1, lidar_mcap::model::config::MAX_DIFFUSION_STEPS as u64))]
     pub steps: Option<usize>,
-    /// Classifier-free guidance weight w in ε_u + w·(ε_c − ε_u); 1 disables guidance.
+    /// Classifier-free guidance weight w in ε_u + w·(ε_c − ε_u), at the steps inside
+    /// --guidance-interval (the embedded student's: t ≤ 375, so none of its 1 or 2 steps); 1
+    /// disables guidance.
     /// Default: 4 for a teacher (best of 2-5 on held-out scans), 2 for a student (best of 1-4 on
     /// validation scans), 1 for a guidance-free student (its sidecar records the teacher_cfg it
     /// was distilled with). Range: 0..=20.
@@ -202,6 +206,7 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
             embedded
         }
     };
+    warn_if_unguided(model.as_ref(), &a);
     let options = CompleteOptions {
         topic: a.topic,
         steps: a.steps,
@@ -267,8 +272,13 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         summary.scans,
         match &model {
             Some(m) => format!(
-                "{} ({} steps, cfg {})",
-                m.name, summary.steps, summary.cfg_weight
+                "{} ({} steps, {} sample{}, cfg {} at {} of the steps)",
+                m.name,
+                summary.steps,
+                summary.samples,
+                if summary.samples == 1 { "" } else { "s" },
+                summary.cfg_weight,
+                summary.guided_steps
             ),
             None => "no diffusion (the scan's own points)".into(),
         },
@@ -291,4 +301,33 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// A `--cfg` the guidance interval leaves no step for would be silently ignored: say so.
+fn warn_if_unguided(model: Option<&NamedModel>, a: &CompleteArgs) {
+    let (Some(model), Some(w)) = (model, a.cfg) else {
+        return;
+    };
+    // Invalid steps are the stage's to report, with its context.
+    let Ok(sampling) = model.model.sample_options(
+        a.steps,
+        Some(w),
+        a.guidance_interval,
+        a.seed,
+        Solver::default(),
+    ) else {
+        return;
+    };
+    if w != 1.0 && sampling.guided_steps() == 0 {
+        eprintln!(
+            "note: --cfg {w} applies only at the timesteps in the guidance interval {}, and none of the steps ({}) is in it, so every step samples at w = 1; --guidance-interval all guides every step",
+            sampling.guidance_interval,
+            sampling
+                .timesteps
+                .iter()
+                .map(|t| t.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
 }

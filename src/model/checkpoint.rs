@@ -149,9 +149,44 @@ impl Sidecar {
             ));
         }
         sidecar.config.validate()?;
+        sidecar.check_sampling_defaults(path)?;
         Ok(sidecar)
     }
+
+    /// The sampling defaults take the values `complete` would accept for them on the command
+    /// line: a sidecar is edited by hand as often as it is written by a run.
+    fn check_sampling_defaults(&self, path: &Path) -> Result<()> {
+        let bad = |what: String| Err(Error::format(path, format!("model sidecar: {what}")));
+        if let Some(GuidanceInterval { lo, hi }) = self.guidance_interval
+            && lo > hi
+        {
+            return bad(format!(
+                "guidance_interval {lo}..={hi} is empty (lo must be at most hi)"
+            ));
+        }
+        if let Some(samples) = self.default_samples
+            && !(1..=MAX_SAMPLES).contains(&samples)
+        {
+            return bad(format!(
+                "default_samples {samples} is outside 1..={MAX_SAMPLES}"
+            ));
+        }
+        if let Some(steps) = self.default_steps {
+            let most = self.config.diffusion_steps;
+            let student_schedule = self.role != ModelRole::Student || [1, 2, 4, 8].contains(&steps);
+            if steps == 0 || steps > most || !student_schedule {
+                return bad(format!(
+                    "default_steps {steps} is not a step count this {} samples with",
+                    self.role.name()
+                ));
+            }
+        }
+        Ok(())
+    }
 }
+
+/// The most diffusion samples `complete --samples` pools per scan.
+pub const MAX_SAMPLES: usize = 16;
 
 /// `X.json` for `X.safetensors`.
 pub fn sidecar_path(weights: &Path) -> PathBuf {
@@ -294,4 +329,55 @@ pub fn assign_param_ids<M: Module>(module: M, ids: &[u64]) -> Result<M> {
         )));
     }
     Ok(module.map(&mut IdAssigner { ids, next: 0 }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The shipped student's sidecar with `edit` applied, parsed.
+    fn student_with(edit: impl FnOnce(&mut serde_json::Value)) -> Result<Sidecar> {
+        let mut json: serde_json::Value =
+            serde_json::from_str(include_str!("../../models/lite-student.json")).unwrap();
+        edit(&mut json);
+        Sidecar::parse(&json.to_string(), Path::new("student.json"))
+    }
+
+    #[test]
+    fn sampling_defaults_are_read_and_checked() {
+        let shipped = student_with(|_| {}).unwrap();
+        assert_eq!((shipped.default_steps(), shipped.default_samples()), (4, 2));
+        assert_eq!(
+            shipped.default_guidance_interval(),
+            GuidanceInterval { lo: 0, hi: 375 }
+        );
+        // Without the keys: the role's steps, one sample, every step guided.
+        let bare = student_with(|j| {
+            for key in ["default_steps", "default_samples", "guidance_interval"] {
+                j.as_object_mut().unwrap().remove(key);
+            }
+        })
+        .unwrap();
+        assert_eq!((bare.default_steps(), bare.default_samples()), (8, 1));
+        assert_eq!(bare.default_guidance_interval(), GuidanceInterval::ALL);
+        for (key, value, says) in [
+            (
+                "guidance_interval",
+                serde_json::json!({"lo": 900, "hi": 5}),
+                "is empty",
+            ),
+            ("default_samples", serde_json::json!(0), "outside 1..=16"),
+            ("default_samples", serde_json::json!(17), "outside 1..=16"),
+            ("default_steps", serde_json::json!(3), "not a step count"),
+            ("default_steps", serde_json::json!(0), "not a step count"),
+        ] {
+            let err = student_with(|j| j[key] = value.clone())
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains(says) && err.contains("student.json"),
+                "{key}: {err}"
+            );
+        }
+    }
 }

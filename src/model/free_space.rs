@@ -20,6 +20,12 @@ const AZIMUTH_COLUMNS: usize = 900;
 /// 0.33-0.5° apart): between them some beams returned nothing, and nothing is known.
 const MAX_BEAM_GAP_RADIANS: f32 = 1.2 * std::f32::consts::PI / 180.0;
 
+/// Returns within this much elevation of the one nearest to a point belong to the same beam: a
+/// column holds 2-3 returns of each ring, and at a silhouette edge (a pole before a wall) they
+/// differ in range. The beam counts as reaching only as far as the nearest of them, so a point
+/// that completes the pole is not carved by the wall's return beside it.
+const SAME_BEAM_RADIANS: f32 = 0.15 * std::f32::consts::PI / 180.0;
+
 /// The scan as a range image: per azimuth column, its returns as (elevation, range), sorted by
 /// elevation. The sensor is at the origin of the scan's frame.
 pub struct FreeSpace {
@@ -32,12 +38,20 @@ fn column_of(p: &Point) -> usize {
     ((unit * AZIMUTH_COLUMNS as f32) as usize).min(AZIMUTH_COLUMNS - 1)
 }
 
+/// In f64, so that no finite coordinate overflows into an infinite range.
 fn elevation_and_range(p: &Point) -> (f32, f32) {
-    let horizontal = (p[0] * p[0] + p[1] * p[1]).sqrt();
-    (
-        p[2].atan2(horizontal),
-        (horizontal * horizontal + p[2] * p[2]).sqrt(),
-    )
+    let [x, y, z] = p.map(f64::from);
+    let horizontal = x.hypot(y);
+    (z.atan2(horizontal) as f32, horizontal.hypot(z) as f32)
+}
+
+/// The nearest range among `returns` (walked away from the point in elevation) that lie within
+/// [`SAME_BEAM_RADIANS`] of `edge`, the first of them: one beam's reach.
+fn beam_reach<'a>(returns: impl Iterator<Item = &'a (f32, f32)>, edge: f32) -> f32 {
+    returns
+        .take_while(|(e, _)| (e - edge).abs() <= SAME_BEAM_RADIANS)
+        .map(|&(_, r)| r)
+        .fold(f32::INFINITY, f32::min)
 }
 
 impl FreeSpace {
@@ -51,29 +65,33 @@ impl FreeSpace {
             }
         }
         for column in &mut columns {
-            column.sort_by(|a, b| a.0.total_cmp(&b.0));
+            column.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
         }
         Self { columns }
     }
 
     /// Whether the beams on both sides of `p` in elevation, in its azimuth column, reached
-    /// more than `margin` metres farther than `p`.
+    /// more than `margin` metres farther than `p`: every return of the nearest beam below it
+    /// and of the nearest beam above it.
     pub fn contains(&self, p: &Point, margin: f32) -> bool {
+        if !p.iter().all(|v| v.is_finite()) {
+            return false;
+        }
         let (elevation, range) = elevation_and_range(p);
         if !(range.is_finite() && range > 0.0) {
             return false;
         }
         let column = &self.columns[column_of(p)];
         let above = column.partition_point(|&(e, _)| e < elevation);
-        let (Some(&(e_below, r_below)), Some(&(e_above, r_above))) = (
+        let (Some(&(e_below, _)), Some(&(e_above, _))) = (
             above.checked_sub(1).and_then(|i| column.get(i)),
             column.get(above),
         ) else {
             return false;
         };
         e_above - e_below <= MAX_BEAM_GAP_RADIANS
-            && r_below > range + margin
-            && r_above > range + margin
+            && beam_reach(column[..above].iter().rev(), e_below) > range + margin
+            && beam_reach(column[above..].iter(), e_above) > range + margin
     }
 }
 
@@ -129,6 +147,37 @@ mod tests {
         assert!(!free.contains(&[15.0, 0.0, 3.0], 0.3));
         // Outside the fan of azimuths (no returns in that column): kept.
         assert!(!free.contains(&[0.0, 15.0, 0.1], 0.3));
+    }
+
+    #[test]
+    fn a_beam_reaches_only_as_far_as_its_nearest_return_in_the_column() {
+        // One ring at elevation 0 and one at 0.4°, each with two returns in the same azimuth
+        // column: a pole at 10 m and the wall behind it at 30 m. A point at 10 m between the
+        // rings completes the pole: the beams stopped there, so it is not free space, whatever
+        // the order of the returns.
+        let at = |e: f32, r: f32, azimuth: f32| -> Point {
+            let (e, a) = (e.to_radians(), azimuth.to_radians());
+            [r * e.cos() * a.cos(), r * e.cos() * a.sin(), r * e.sin()]
+        };
+        let point = at(0.2, 10.0, 0.2);
+        for order in [[30.0f32, 10.0], [10.0, 30.0]] {
+            let scan: Vec<Point> = [0.0f32, 0.4]
+                .into_iter()
+                .flat_map(|e| [at(e, order[0], 0.1), at(e, order[1], 0.3)])
+                .collect();
+            assert!(
+                !FreeSpace::from_scan(&scan).contains(&point, 0.3),
+                "{order:?}"
+            );
+            // Without the pole's returns the same point is in front of the wall: free.
+            let wall: Vec<Point> = scan.into_iter().filter(|p| p[0] > 20.0).collect();
+            assert!(FreeSpace::from_scan(&wall).contains(&point, 0.3));
+        }
+        // A finite but huge coordinate does not overflow into a beam to infinity, and a
+        // non-finite point is never carved.
+        let far = FreeSpace::from_scan(&[[3e19, 0.0, -1e17], [3e19, 0.0, 1e17]]);
+        assert!(far.contains(&[10.0, 0.0, 0.0], 0.3));
+        assert!(!far.contains(&[f32::NAN, 0.0, 0.0], 0.3));
     }
 
     #[test]

@@ -150,6 +150,8 @@ pub struct CompleteSummary {
     pub cfg_weight: f32,
     /// How many of the steps were guided (the others ran one forward, w = 1).
     pub guided_steps: usize,
+    /// Diffusion samples pooled per scan.
+    pub samples: usize,
     pub seconds_per_scan_median: f64,
     pub seconds: f64,
     pub output_bytes: u64,
@@ -551,6 +553,7 @@ impl<'a> Run<'a> {
             steps: self.networks.sampling.timesteps.len(),
             cfg_weight: self.networks.sampling.cfg_weight,
             guided_steps: self.networks.sampling.guided_steps(),
+            samples: self.networks.samples,
             seconds_per_scan_median: median,
             seconds: start.elapsed().as_secs_f64(),
             output_bytes,

@@ -115,6 +115,16 @@ def test_complete_with_the_embedded_model(real_root):
         lidar_mcap.complete(raw, samples=2, diffusion=False)
     with pytest.raises(ValueError, match="samples"):
         lidar_mcap.complete(raw, samples=0)
+    # One step at t = 999 is outside the embedded student's interval (t <= 375): unguided, the
+    # same as cfg=1; "all" guides it.
+    coarse = dict(steps=1, seed=3, refine=False, samples=1)
+    np.testing.assert_array_equal(lidar_mcap.complete(raw, **coarse), a)
+    guided = lidar_mcap.complete(raw, guidance_interval="all", **coarse)
+    assert not np.array_equal(guided, a)
+    with pytest.raises(ValueError, match="guidance_interval"):
+        lidar_mcap.complete(raw, guidance_interval="375..=0", **coarse)
+    with pytest.raises(ValueError, match="diffusion=False"):
+        lidar_mcap.complete(raw, guidance_interval="all", diffusion=False)
     with pytest.raises(lidar_mcap.LidarMcapError, match="no points between"):
         lidar_mcap.complete(np.zeros((10, 3), dtype=np.float32), steps=1)
 

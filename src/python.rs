@@ -478,13 +478,10 @@ fn complete(
                     seed,
                     crate::model::Solver::DpmSolverPp2MSde,
                 )?,
-                None => crate::model::SampleOptions {
-                    timesteps: Vec::new(),
-                    cfg_weight: 1.0,
-                    guidance_interval: crate::model::GuidanceInterval::ALL,
+                None => crate::model::SampleOptions::without_diffusion(
                     seed,
-                    solver: crate::model::Solver::DpmSolverPp2MSde,
-                },
+                    crate::model::Solver::DpmSolverPp2MSde,
+                ),
             };
             let refiner = if refine {
                 Some(match &refiner {

@@ -171,15 +171,33 @@ impl Sidecar {
                 "default_samples {samples} is outside 1..={MAX_SAMPLES}"
             ));
         }
-        if let Some(steps) = self.default_steps {
-            let most = self.config.diffusion_steps;
-            let student_schedule = self.role != ModelRole::Student || [1, 2, 4, 8].contains(&steps);
-            if steps == 0 || steps > most || !student_schedule {
-                return bad(format!(
-                    "default_steps {steps} is not a step count this {} samples with",
-                    self.role.name()
-                ));
-            }
+        if let Some(steps) = self.default_steps
+            && let Err(e) = self.check_steps(steps)
+        {
+            return bad(format!(
+                "default_steps {steps} is not a step count this {} samples with: {e}",
+                self.role.name()
+            ));
+        }
+        Ok(())
+    }
+
+    /// Whether this network samples with `steps` steps: a student with ScoreLiDAR's 1, 2, 4 or
+    /// 8, any network with at least 1 and at most its diffusion steps.
+    pub fn check_steps(&self, steps: usize) -> Result<()> {
+        if steps == 0 {
+            return Err(Error::invalid("sampling needs at least 1 step"));
+        }
+        if self.role == ModelRole::Student && ![1, 2, 4, 8].contains(&steps) {
+            return Err(Error::invalid(format!(
+                "a student model samples with 1, 2, 4 or 8 steps (the paper's schedules), not {steps}"
+            )));
+        }
+        let diffusion_steps = self.config.diffusion_steps;
+        if steps > diffusion_steps {
+            return Err(Error::invalid(format!(
+                "this model has {diffusion_steps} diffusion steps, so it samples with at most {diffusion_steps} steps, not {steps}"
+            )));
         }
         Ok(())
     }

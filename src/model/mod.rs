@@ -67,6 +67,26 @@ pub struct SampleOptions {
 }
 
 impl SampleOptions {
+    /// The options of a run without diffusion (`--no-diffusion`): no timesteps, no guidance.
+    pub fn without_diffusion(seed: u64, solver: Solver) -> Self {
+        Self {
+            timesteps: Vec::new(),
+            cfg_weight: 1.0,
+            guidance_interval: GuidanceInterval::ALL,
+            seed,
+            solver,
+        }
+    }
+
+    /// The guidance weight at `timestep`: `cfg_weight` inside the interval, 1 outside it.
+    pub fn weight_at(&self, timestep: usize) -> f32 {
+        if self.guidance_interval.contains(timestep) {
+            self.cfg_weight
+        } else {
+            1.0
+        }
+    }
+
     /// How many steps run the second, unconditional forward.
     pub fn guided_steps(&self) -> usize {
         if self.cfg_weight == 1.0 {
@@ -152,25 +172,15 @@ impl CompletionModel {
     /// from 999: 8 → 999, 874, …, 125; only 1, 2, 4 or 8 steps), the same even spacing for a
     /// teacher at any count.
     pub fn timesteps(&self, steps: usize) -> Result<Vec<usize>> {
-        if steps == 0 {
-            return Err(Error::invalid("sampling needs at least 1 step"));
-        }
-        if self.role() == ModelRole::Student && ![1, 2, 4, 8].contains(&steps) {
-            return Err(Error::invalid(format!(
-                "a student model samples with 1, 2, 4 or 8 steps (the paper's schedules), not {steps}"
-            )));
-        }
-        let diffusion_steps = self.config().diffusion_steps;
-        if steps > diffusion_steps {
-            return Err(Error::invalid(format!(
-                "this model has {diffusion_steps} diffusion steps, so it samples with at most {diffusion_steps} steps, not {steps}"
-            )));
-        }
-        Ok(evenly_spaced_timesteps(diffusion_steps, steps))
+        self.sidecar.check_steps(steps)?;
+        Ok(evenly_spaced_timesteps(
+            self.config().diffusion_steps,
+            steps,
+        ))
     }
 
-    /// Sampling options with the role's defaults for what the caller leaves out (steps and
-    /// guidance: [`ModelRole::default_steps`], [`Sidecar::default_cfg`],
+    /// Sampling options with the model's defaults for what the caller leaves out (steps and
+    /// guidance: [`Sidecar::default_steps`], [`Sidecar::default_cfg`],
     /// [`Sidecar::default_guidance_interval`]); the one place the CLI, Python and the stage
     /// resolve them.
     pub fn sample_options(
@@ -278,12 +288,13 @@ impl CompletionModel {
             y_start,
             opts.seed.wrapping_add(2),
             |y, timestep| {
-                let weight = if opts.guidance_interval.contains(timestep) {
-                    opts.cfg_weight
-                } else {
-                    1.0
-                };
-                self.guided_epsilon(&absolute(y), timestep, &condition, &unconditional, weight)
+                self.guided_epsilon(
+                    &absolute(y),
+                    timestep,
+                    &condition,
+                    &unconditional,
+                    opts.weight_at(timestep),
+                )
             },
         )?;
         Ok(absolute(&y))

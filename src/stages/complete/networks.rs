@@ -5,7 +5,7 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 use crate::input::hex_sha256;
-use crate::model::{CompletionModel, GuidanceInterval, RefinerModel, SampleOptions};
+use crate::model::{CompletionModel, RefinerModel, SampleOptions};
 
 use super::CompleteOptions;
 
@@ -136,13 +136,7 @@ impl<'a> Networks<'a> {
                 options.seed,
                 options.solver,
             )?,
-            None => SampleOptions {
-                timesteps: Vec::new(),
-                cfg_weight: 1.0,
-                guidance_interval: GuidanceInterval::ALL,
-                seed: options.seed,
-                solver: options.solver,
-            },
+            None => SampleOptions::without_diffusion(options.seed, options.solver),
         };
         let max_range = match (model, refiner) {
             (Some(m), _) => m.model.config().max_range,

@@ -60,6 +60,37 @@ fn train_resume_distill_and_complete_with_the_student() {
         s(&teacher),
     ]);
     assert!(err.contains("different configuration"), "{err}");
+    // Fine-tuning from it: a fresh run of 2 steps (its own log), refused beside --resume and
+    // for another preset.
+    let tuned = dir.path().join("tuned.safetensors");
+    let fine_tune = |preset| {
+        vec![
+            "train",
+            "--data",
+            s(&map),
+            "--preset",
+            preset,
+            "--steps",
+            "2",
+            "--init",
+            s(&teacher),
+            "-o",
+            s(&tuned),
+        ]
+    };
+    run_ok(&fine_tune("tiny"));
+    let sidecar: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("tuned.json")).unwrap())
+            .unwrap();
+    assert_eq!(sidecar["training"]["step"], 2);
+    let csv = std::fs::read_to_string(dir.path().join("tuned.loss.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    let err = run_err(&fine_tune("lite"));
+    assert!(err.contains("different configuration"), "{err}");
+    let mut with_resume = fine_tune("tiny");
+    with_resume.extend(["--resume", s(&teacher)]);
+    let err = run_err(&with_resume);
+    assert!(err.contains("--resume"), "{err}");
 
     let student = dir.path().join("student.safetensors");
     let trace = dir.path().join("trace.mcap");

@@ -279,3 +279,48 @@ fn simulated_sequence_ingests_registers_and_maps() {
         "map is {median} m (median) from the simulator's surfaces"
     );
 }
+
+#[test]
+fn a_randomised_drive_keeps_the_poses_and_goes_through_ingest_and_map() {
+    let dir = tempdir();
+    let simulate = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "simulate",
+            s(&out),
+            "--frames",
+            "3",
+            "--azimuth-steps",
+            "360",
+            "--seed",
+            "4",
+        ];
+        args.extend_from_slice(extra);
+        run_ok(&args);
+        files(&out)
+    };
+    let plain = simulate("plain", &[]);
+    let randomised = simulate("randomised", &["--randomize"]);
+    assert_eq!(randomised, simulate("again", &["--randomize"]), "seeded");
+    let file = |set: &[(String, Vec<u8>)], name: &str| {
+        set.iter()
+            .find(|f| f.0.ends_with(name))
+            .unwrap_or_else(|| panic!("no {name}"))
+            .1
+            .clone()
+    };
+    assert_eq!(file(&plain, "poses.txt"), file(&randomised, "poses.txt"));
+    assert_eq!(file(&plain, "times.txt"), file(&randomised, "times.txt"));
+    assert_ne!(file(&plain, "000001.bin"), file(&randomised, "000001.bin"));
+    let ingest = dir.path().join("r.mcap");
+    let map = dir.path().join("r-map.mcap");
+    run_ok(&[
+        "ingest",
+        "semantickitti",
+        s(&dir.path().join("randomised")),
+        "-o",
+        s(&ingest),
+    ]);
+    run_ok(&["map", s(&ingest), s(&map)]);
+    assert_eq!(decode_scans(&ingest).len(), 3);
+}

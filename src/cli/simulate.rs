@@ -53,6 +53,16 @@ pub struct SimulateArgs {
     /// KITTI-360: give every frame a pose (the default leaves some out, as the real data does).
     #[arg(long)]
     pub no_pose_gaps: bool,
+    /// Domain randomisation, drawn from --seed: rough terrain, clutter (bins, crates, bollards,
+    /// bicycles, low walls), shrubs, per-laser range bias, noise and dropout, and (3 drives in 4)
+    /// each firing taken from where the car was during the 0.1 s sweep. Poses stay exact.
+    #[arg(long)]
+    pub randomize: bool,
+    /// With --randomize: give each motion-distorted scan's points in the frame of the scan's
+    /// pose (a deskewed scan, as an IMU-compensated pipeline delivers it) instead of the frame
+    /// the sensor had when it fired.
+    #[arg(long, requires = "randomize")]
+    pub deskew: bool,
     /// Write into a sequence folder that already has files (they may be left over otherwise).
     #[arg(long)]
     pub overwrite: bool,
@@ -79,6 +89,8 @@ pub fn run(a: SimulateArgs) -> anyhow::Result<()> {
         dense_truth: a.dense_truth,
         dense_truth_spacing: a.dense_truth_spacing,
         pose_gaps: !a.no_pose_gaps,
+        randomize: a.randomize,
+        deskew: a.deskew,
         ..Default::default()
     };
     let target = options.sequence_dir();

@@ -1,7 +1,7 @@
 use anyhow::Context;
 use clap::Args;
 
-use lidar_mcap::model::{ModelConfig, Preset, RunConfig, TrainOptions, TrainingPair, train};
+use lidar_mcap::model::{ModelConfig, Preset, RunConfig, TrainOptions, TrainingPair, train_from};
 use lidar_mcap::runs::load_training_pairs;
 
 use super::run_args::RunArgs;
@@ -23,6 +23,10 @@ pub struct TrainArgs {
     /// Model preset: tiny (tests), lite (CPU default), lidiff (paper scale).
     #[arg(long, default_value = "lite")]
     pub preset: Preset,
+    /// Start from this model's weights (same preset and configuration), with a fresh optimiser
+    /// and schedule: fine-tuning on new data. Unlike --resume, the run's step count starts at 0.
+    #[arg(long, conflicts_with = "resume")]
+    pub init: Option<std::path::PathBuf>,
 }
 
 /// Scan / ground-truth pairs of every file, cropped to `config`'s model, with a progress bar.
@@ -73,7 +77,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         options.run.steps,
         50,
     );
-    let summary = train(&config, &pairs, &options, &mut |p| {
+    let summary = train_from(&config, &pairs, &options, a.init.as_deref(), &mut |p| {
         let detail = format!(
             "lr {:.1e} {:.2} s/step",
             p.learning_rate, p.seconds_per_step

@@ -47,7 +47,7 @@ pub use pipeline::{
 pub use refine::{RefinerConfig, RefinerModel, RefinerNetwork};
 pub use sampler::{GuidanceInterval, Solver, evenly_spaced_timesteps};
 pub use structural::{KeypointMode, KeypointSelection};
-pub use train::{TrainOptions, TrainProgress, TrainSummary, TrainingPair, train};
+pub use train::{TrainOptions, TrainProgress, TrainSummary, TrainingPair, train, train_from};
 pub use training::refiner::{
     RefinerExample, RefinerLoss, RefinerTrainOptions, train_refiner, train_refiner_from,
 };

@@ -22,7 +22,10 @@
 //! ```
 
 mod actors;
+mod benchmark;
+mod clutter;
 mod dense;
+pub mod domain;
 pub mod layout;
 mod scene;
 pub mod sensor;
@@ -36,9 +39,9 @@ use std::time::Instant;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::bench::{BenchRow, time_runs};
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
+pub use benchmark::benchmark;
 use layout::{Kitti360Writer, SemanticKittiWriter};
 use scene::{Scene, stream_seed};
 pub use sensor::{DEFAULT_AZIMUTH_STEPS, Hdl64e, SensorScan};
@@ -49,6 +52,7 @@ use world::PartSet;
 /// SemanticKITTI label ids of the classes the simulator produces.
 pub mod semantic {
     pub const CAR: u16 = 10;
+    pub const BICYCLE: u16 = 11;
     pub const PERSON: u16 = 30;
     pub const ROAD: u16 = 40;
     pub const PARKING: u16 = 44;
@@ -97,6 +101,11 @@ pub struct SimulateOptions {
     /// KITTI-360 only: leave some frames without a pose, as the real `poses.txt` does (see
     /// [`layout::kitti360_pose_omitted`]).
     pub pose_gaps: bool,
+    /// Domain randomisation ([`domain::Domain`]): rough terrain, clutter, shrubs, per-laser
+    /// errors and motion distortion drawn from the seed.
+    pub randomize: bool,
+    /// With `randomize`, motion-distorted sweeps give their points in the scan pose's frame.
+    pub deskew: bool,
 }
 
 impl Default for SimulateOptions {
@@ -113,6 +122,8 @@ impl Default for SimulateOptions {
             dense_truth_radius: 40.0,
             scan_period_secs: 0.1,
             pose_gaps: true,
+            randomize: false,
+            deskew: false,
         }
     }
 }
@@ -183,6 +194,8 @@ pub struct Simulation {
     seed: u64,
     timestamps_secs: Vec<f64>,
     world_from_lidar: Vec<Pose>,
+    /// How each sweep moves with the car (a randomised drive): `Some(deskewed)`.
+    motion_distortion: Option<bool>,
 }
 
 impl Simulation {
@@ -193,6 +206,17 @@ impl Simulation {
         azimuth_steps: usize,
         scan_period_secs: f64,
     ) -> Result<Self> {
+        Self::in_domain(seed, frames, azimuth_steps, scan_period_secs, None)
+    }
+
+    /// [`Simulation::new`] in a randomised `domain` (`None`: the plain simulator).
+    pub fn in_domain(
+        seed: u64,
+        frames: usize,
+        azimuth_steps: usize,
+        scan_period_secs: f64,
+        domain: Option<&domain::Domain>,
+    ) -> Result<Self> {
         if frames == 0 {
             return Err(Error::invalid("simulate needs at least one frame"));
         }
@@ -201,7 +225,12 @@ impl Simulation {
                 "scan period must be in 0.001..10 s, got {scan_period_secs}"
             )));
         }
-        let sensor = Hdl64e::kitti(azimuth_steps)?;
+        let mut sensor = Hdl64e::kitti(azimuth_steps)?;
+        sensor.beam_errors = domain.map(|d| sensor::BeamErrors {
+            bias: d.beam_bias,
+            noise_sigma: d.beam_noise,
+            dropout: d.beam_dropout,
+        });
         let motion = EgoMotion::random(&mut ChaCha8Rng::seed_from_u64(stream_seed(seed, 100)));
         let timestamps_secs = trajectory::scan_timestamps(
             &mut ChaCha8Rng::seed_from_u64(stream_seed(seed, 101)),
@@ -209,7 +238,13 @@ impl Simulation {
             scan_period_secs,
         );
         let duration = timestamps_secs.last().copied().unwrap_or(0.0);
-        let scene = scene::generate(seed, motion.s_at(0.0), motion.s_at(duration), duration);
+        let scene = scene::generate(
+            seed,
+            motion.s_at(0.0),
+            motion.s_at(duration),
+            duration,
+            domain,
+        );
         let world_from_lidar = timestamps_secs
             .iter()
             .map(|&t| motion.world_from_lidar(&scene.street, t))
@@ -222,6 +257,7 @@ impl Simulation {
             seed,
             timestamps_secs,
             world_from_lidar,
+            motion_distortion: domain.filter(|d| d.motion_distortion).map(|d| d.deskewed),
         })
     }
 
@@ -293,11 +329,30 @@ impl Simulation {
             (position.x, position.y),
             f64::from(self.sensor.max_range) + 10.0,
         );
-        Ok(self.sensor.sweep(
+        let motion = self.motion_distortion.map(|deskewed| sensor::SweepMotion {
+            displacement: self.sweep_displacement(time, pose),
+            deskewed,
+        });
+        Ok(self.sensor.sweep_moving(
             &[&dynamics, &window.objects, &window.ground],
             pose,
             stream_seed(self.seed, 1000 + index as u64),
+            motion,
         ))
+    }
+
+    /// How far the sensor moves during the sweep around `time`, in the frame of its `pose` then.
+    fn sweep_displacement(&self, time: f64, pose: &Pose) -> [f32; 3] {
+        let half = 0.05;
+        let start = self
+            .motion
+            .world_from_lidar(&self.scene.street, time - half);
+        let end = self
+            .motion
+            .world_from_lidar(&self.scene.street, time + half);
+        let world = end.translation() - start.translation();
+        let local = pose.rotation_matrix().transpose() * world;
+        [local.x as f32, local.y as f32, local.z as f32]
     }
 
     /// The dense ground truth in the simulation's world frame.
@@ -396,11 +451,16 @@ fn simulate_into(
             opts.dense_truth_spacing
         )));
     }
-    let simulation = Simulation::new(
+    let domain = opts.randomize.then(|| domain::Domain {
+        deskewed: opts.deskew,
+        ..domain::Domain::draw(opts.seed)
+    });
+    let simulation = Simulation::in_domain(
         opts.seed,
         opts.frames,
         opts.azimuth_steps,
         opts.scan_period_secs,
+        domain.as_ref(),
     )?;
     let scene_secs = start.elapsed().as_secs_f64();
     let mut writer = match opts.layout {
@@ -470,114 +530,6 @@ fn simulate_into(
         frames_without_pose,
         files,
     })
-}
-
-fn thread_pool(threads: usize) -> Result<rayon::ThreadPool> {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| Error::invalid(format!("cannot start a {threads}-thread pool: {e}")))
-}
-
-/// CPU seconds this process has used (user + system, all threads), from `/proc/self/stat`
-/// (Linux, 100 ticks per second). The benchmark machines are shared: CPU time says what a run
-/// cost even when other processes stretch its wall-clock time.
-fn process_cpu_secs() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
-    let user: f64 = fields.get(11)?.parse().ok()?;
-    let system: f64 = fields.get(12)?.parse().ok()?;
-    Some((user + system) / 100.0)
-}
-
-fn cpu_note(cpu_secs: Option<f64>, per: usize) -> String {
-    match cpu_secs {
-        Some(cpu) => format!("CPU {:.4} s each (all threads)", cpu / per.max(1) as f64),
-        None => "CPU time not available".to_string(),
-    }
-}
-
-/// Benchmarks the simulator at full resolution (64 × 2083 rays): scene generation, one sweep on
-/// one and two threads, and `simulate` end to end (writing SemanticKITTI files to a temporary
-/// folder) on one and two threads. Wall-clock medians; the notes add CPU time per sweep.
-pub fn benchmark(runs: usize) -> Result<Vec<BenchRow>> {
-    let runs = runs.max(1);
-    let frames = 50;
-    let mut rows = Vec::new();
-    let (scene_runs, simulation) = time_runs(runs.min(3), || {
-        Simulation::new(7, frames, DEFAULT_AZIMUTH_STEPS, 0.1)
-    });
-    let simulation = simulation.ok_or_else(|| Error::invalid("no benchmark run"))??;
-    rows.push(BenchRow::new(
-        "sim: scene generation (50-frame street)",
-        "s",
-        scene_runs,
-        format!("{} primitives in the static Bvhs", simulation.scene_parts()),
-    ));
-    // The first scan of a stretch builds its static hierarchies; keep that out of the timings.
-    simulation.scan(0)?;
-    for threads in [1, 2] {
-        let pool = thread_pool(threads)?;
-        let mut points = 0;
-        let mut index = 0;
-        let cpu_start = process_cpu_secs();
-        let (seconds, _) = time_runs(runs, || {
-            let scan = pool.install(|| simulation.scan(index % frames));
-            index += 1;
-            points = scan.map(|s| s.points.len()).unwrap_or(0);
-        });
-        let cpu = process_cpu_secs()
-            .zip(cpu_start)
-            .map(|(end, start)| end - start);
-        rows.push(BenchRow::new(
-            format!("sim: one sweep (ray casting + sensor model), {threads} thread(s)"),
-            "s",
-            seconds,
-            format!(
-                "{} rays, {points} points; {}; target <= 0.03 s on 2 threads",
-                simulation.sensor().rays(),
-                cpu_note(cpu, runs)
-            ),
-        ));
-    }
-    let out_dir = tempfile::tempdir().map_err(|source| Error::io(std::env::temp_dir(), source))?;
-    let scans = 20;
-    for threads in [1, 2] {
-        let pool = thread_pool(threads)?;
-        let options = SimulateOptions {
-            out_dir: out_dir.path().to_path_buf(),
-            frames: scans,
-            ..SimulateOptions::default()
-        };
-        let mut per_scan = Vec::new();
-        let mut throughput = Vec::new();
-        let cpu_start = process_cpu_secs();
-        let repeats = runs.min(3);
-        for _ in 0..repeats {
-            let summary = pool.install(|| simulate(&options, &mut |_, _| {}))?;
-            per_scan.push(summary.seconds_per_scan);
-            throughput.push(summary.frames as f64 / summary.total_secs);
-        }
-        let cpu = process_cpu_secs()
-            .zip(cpu_start)
-            .map(|(end, start)| end - start);
-        rows.push(BenchRow::new(
-            format!("sim: end to end per scan (sweep + write .bin/.label), {threads} thread(s)"),
-            "s",
-            per_scan,
-            format!(
-                "{} incl. scene generation; target <= 0.1 s on 1 thread (the sensor's 10 Hz)",
-                cpu_note(cpu, repeats * scans)
-            ),
-        ));
-        rows.push(BenchRow::new(
-            format!("sim: simulate throughput incl. scene generation, {threads} thread(s)"),
-            "scans/s",
-            throughput,
-            format!("{scans} scans per run, SemanticKITTI layout"),
-        ));
-    }
-    Ok(rows)
 }
 
 #[cfg(test)]

@@ -11,6 +11,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::actors::{self, Actor, CarShape, person_parts};
+use super::clutter;
+use super::domain::Domain;
 use super::semantic;
 use super::street::{GroundKind, PARKING_INNER, ROAD_HALF_WIDTH, SIDEWALK_OUTER, Street};
 use super::world::{Part, PartSet, Primitive, Surface};
@@ -84,30 +86,30 @@ pub struct Scene {
 }
 
 /// Places objects given in street coordinates.
-struct Placer<'a> {
+pub(super) struct Placer<'a> {
     street: &'a Street,
-    parts: Vec<Part>,
+    pub(super) parts: Vec<Part>,
     /// Arc length of the object each part belongs to (filled by `mark`).
     part_s: Vec<f32>,
     next_instance: u16,
 }
 
 impl Placer<'_> {
-    fn ground(&self, s: f64, d: f64) -> Vector {
+    pub(super) fn ground(&self, s: f64, d: f64) -> Vector {
         let (x, y) = self.street.to_world(s, d);
         Vector::new(x as f32, y as f32, self.street.surface_height(s, d) as f32)
     }
 
-    fn heading(&self, s: f64) -> f32 {
+    pub(super) fn heading(&self, s: f64) -> f32 {
         self.street.frame_at(s).heading as f32
     }
 
     /// Records that the parts added since the last mark belong to an object at arc length `s`.
-    fn mark(&mut self, s: f64) {
+    pub(super) fn mark(&mut self, s: f64) {
         self.part_s.resize(self.parts.len(), s as f32);
     }
 
-    fn instance(&mut self) -> u16 {
+    pub(super) fn instance(&mut self) -> u16 {
         let id = self.next_instance;
         self.next_instance = if id == u16::MAX { 1 } else { id + 1 };
         id
@@ -115,7 +117,7 @@ impl Placer<'_> {
 
     /// A box aligned with the street, centred at street coordinates `at = (s, d)`, `size =
     /// (along, across)` metres wide and `height` tall, its bottom at world height `bottom`.
-    fn street_box(
+    pub(super) fn street_box(
         &mut self,
         at: (f64, f64),
         size: (f64, f64),
@@ -134,7 +136,14 @@ impl Placer<'_> {
         self.mark(s);
     }
 
-    fn vertical_capsule(&mut self, s: f64, d: f64, height: f32, radius: f32, surface: Surface) {
+    pub(super) fn vertical_capsule(
+        &mut self,
+        s: f64,
+        d: f64,
+        height: f32,
+        radius: f32,
+        surface: Surface,
+    ) {
         let base = self.ground(s, d);
         self.parts.push(Part::new(
             Primitive::Capsule(Capsule::new(
@@ -147,7 +156,7 @@ impl Placer<'_> {
         self.mark(s);
     }
 
-    fn ball(&mut self, center: Vector, radius: f32, surface: Surface) {
+    pub(super) fn ball(&mut self, center: Vector, radius: f32, surface: Surface) {
         self.parts.push(Part::new(
             Primitive::Ball {
                 shape: Ball::new(radius),
@@ -476,10 +485,22 @@ fn parked_cars(placer: &mut Placer<'_>, rng: &mut ChaCha8Rng, side: f64, stretch
 
 /// Generates the scene for a drive over ego arc lengths `s_first..s_last` lasting `duration_secs`.
 /// Static objects cover 130 m beyond both ends (more than the sensor's range).
-pub fn generate(seed: u64, s_first: f64, s_last: f64, duration_secs: f64) -> Scene {
+///
+/// A randomised drive (`domain`) roughens the terrain and adds clutter and shrubs on both sides;
+/// everything else is drawn from the same streams as without it.
+pub fn generate(
+    seed: u64,
+    s_first: f64,
+    s_last: f64,
+    duration_secs: f64,
+    domain: Option<&Domain>,
+) -> Scene {
     let margin = 130.0;
     let (s_lo, s_hi) = (s_first - margin, s_last + margin);
-    let street = Street::generate(&mut stream(seed, 1), s_lo - 20.0, s_hi + 20.0);
+    let mut street = Street::generate(&mut stream(seed, 1), s_lo - 20.0, s_hi + 20.0);
+    if let Some(domain) = domain {
+        street.roughen_terrain(domain.terrain_roughness);
+    }
     let mut placer = Placer {
         street: &street,
         parts: Vec::new(),
@@ -497,6 +518,10 @@ pub fn generate(seed: u64, s_first: f64, s_last: f64, duration_secs: f64) -> Sce
         buildings(&mut placer, &mut stream(seed, tag + 1), side, s_lo, s_hi);
         furniture(&mut placer, &mut stream(seed, tag + 2), side, s_lo, s_hi);
         parked_cars(&mut placer, &mut stream(seed, tag + 3), side, &parking[k]);
+        if let Some(domain) = domain {
+            let rng = &mut stream(seed, tag + 4);
+            clutter::place(&mut placer, rng, side, (s_lo, s_hi), domain);
+        }
     }
     let first_moving = placer.next_instance;
     // Every placement marks its parts; this only guards against a placement that forgot to.
@@ -527,9 +552,9 @@ mod tests {
 
     #[test]
     fn scene_has_every_static_class_and_is_deterministic() {
-        let a = generate(7, 0.0, 50.0, 5.0);
-        let b = generate(7, 0.0, 50.0, 5.0);
-        let c = generate(8, 0.0, 50.0, 5.0);
+        let a = generate(7, 0.0, 50.0, 5.0, None);
+        let b = generate(7, 0.0, 50.0, 5.0, None);
+        let c = generate(8, 0.0, 50.0, 5.0, None);
         assert_eq!(a.objects.len(), b.objects.len());
         assert_ne!(a.objects.len(), c.objects.len());
         let labels: std::collections::BTreeSet<u16> = a

@@ -2,9 +2,10 @@
 //! `azimuth_steps` firings, 120 m range, centimetre range noise, intensity from the incidence angle
 //! and the surface's albedo, and a small fraction of lost returns.
 //!
-//! The sweep is instantaneous (every ray leaves from the scan's pose). KITTI's odometry scans are
-//! not motion-compensated either, but an instantaneous sweep makes the written poses exact, which
-//! is what a test oracle needs.
+//! The sweep is instantaneous (every ray leaves from the scan's pose), which makes the written
+//! poses exact, as a test oracle needs. KITTI's odometry scans are not motion-compensated: a
+//! randomised drive ([`super::domain`]) moves the sensor over the turn ([`Hdl64e::sweep_moving`])
+//! and gives each laser its own bias, noise and dropout ([`BeamErrors`]).
 
 use nalgebra::{Matrix3, Vector3};
 use parry3d::math::Vector;
@@ -37,8 +38,28 @@ pub struct Hdl64e {
     pub range_noise_sigma: f32,
     /// Probability that a return is lost regardless of range.
     pub dropout: f32,
+    /// Per-laser errors of a randomised drive (`None`: every laser has the sigma and dropout
+    /// above and no bias).
+    pub beam_errors: Option<BeamErrors>,
     /// Unit ray directions in the sensor frame, beam-major.
     directions: Vec<[f32; 3]>,
+}
+
+/// How the sensor moves during one sweep (see [`Hdl64e::sweep_moving`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SweepMotion {
+    /// The sensor's displacement over the turn, in the scan pose's frame, metres.
+    pub displacement: [f32; 3],
+    /// Points in the scan pose's frame (motion-compensated) instead of the firing's.
+    pub deskewed: bool,
+}
+
+/// Per-laser range bias, range noise and dropout (see [`super::domain::Domain`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BeamErrors {
+    pub bias: [f32; BEAMS],
+    pub noise_sigma: [f32; BEAMS],
+    pub dropout: [f32; BEAMS],
 }
 
 /// One simulated scan: KITTI's `x, y, z, intensity` quadruples in the sensor frame and the
@@ -100,6 +121,7 @@ impl Hdl64e {
             min_range: 2.5,
             range_noise_sigma: 0.012,
             dropout: 0.02,
+            beam_errors: None,
             directions,
         })
     }
@@ -114,6 +136,24 @@ impl Hdl64e {
     /// draws of each beam come from their own stream seeded by `(seed, beam)`, so the result does
     /// not depend on how rayon splits the beams over threads.
     pub fn sweep(&self, sets: &[&PartSet], world_from_lidar: &Pose, seed: u64) -> SensorScan {
+        self.sweep_moving(sets, world_from_lidar, seed, None)
+    }
+
+    /// [`Hdl64e::sweep`] with the sensor moving during the turn: firing `k` of each ring leaves
+    /// from the scan pose plus `(k / steps − ½)` of the motion's displacement. Its point is given
+    /// in the frame the sensor had then (the car's turn during the sweep is neglected), as an
+    /// uncompensated real scan gives it: the world is smeared by up to half the displacement,
+    /// with a seam straight ahead where the turn begins and ends. A deskewed motion gives it in
+    /// the scan pose's frame instead, as a perfect motion compensation would.
+    pub fn sweep_moving(
+        &self,
+        sets: &[&PartSet],
+        world_from_lidar: &Pose,
+        seed: u64,
+        motion: Option<SweepMotion>,
+    ) -> SensorScan {
+        let displacement = motion.map(|m| m.displacement);
+        let deskewed = motion.is_some_and(|m| m.deskewed);
         let rotation: Matrix3<f64> = world_from_lidar.rotation_matrix();
         let r: [[f32; 3]; 3] = [
             [
@@ -144,7 +184,13 @@ impl Hdl64e {
                     labels: Vec::with_capacity(steps),
                 };
                 let mut hint = None;
-                for local in &self.directions[beam * steps..(beam + 1) * steps] {
+                let (sigma, dropout) = match &self.beam_errors {
+                    None => (self.range_noise_sigma, self.dropout),
+                    Some(e) => (e.noise_sigma[beam], e.dropout[beam]),
+                };
+                let bias = self.beam_errors.as_ref().map(|e| e.bias[beam]);
+                let directions = &self.directions[beam * steps..(beam + 1) * steps];
+                for (k, local) in directions.iter().enumerate() {
                     let dir = Vector::new(
                         r[0][0] * local[0] + r[0][1] * local[1] + r[0][2] * local[2],
                         r[1][0] * local[0] + r[1][1] * local[1] + r[1][2] * local[2],
@@ -153,9 +199,24 @@ impl Hdl64e {
                     // Draw every ray's random numbers whether or not it hits, so that one changed
                     // ray does not shift the noise of all the rays after it.
                     let lost: f32 = rng.random();
-                    let range_error = rng.sample::<f32, _>(StandardNormal) * self.range_noise_sigma;
+                    let range_error = rng.sample::<f32, _>(StandardNormal) * sigma;
                     let intensity_error = rng.sample::<f32, _>(StandardNormal) * 0.025;
-                    let ray = Ray::new(origin, dir);
+                    let shift = displacement.map(|d| {
+                        let f = k as f32 / steps as f32 - 0.5;
+                        [d[0] * f, d[1] * f, d[2] * f]
+                    });
+                    let ray_origin = match shift {
+                        None => origin,
+                        Some(v) => {
+                            origin
+                                + Vector::new(
+                                    r[0][0] * v[0] + r[0][1] * v[1] + r[0][2] * v[2],
+                                    r[1][0] * v[0] + r[1][1] * v[1] + r[1][2] * v[2],
+                                    r[2][0] * v[0] + r[2][1] * v[1] + r[2][2] * v[2],
+                                )
+                        }
+                    };
+                    let ray = Ray::new(ray_origin, dir);
                     let Some((key, hit)) = cast_scene(sets, &ray, self.max_range, hint) else {
                         continue;
                     };
@@ -168,24 +229,29 @@ impl Hdl64e {
                     // Weak returns fade out towards the end of the range: dark, far, grazing surfaces
                     // are lost first.
                     let far = ((hit.distance - 50.0) / 70.0).clamp(0.0, 1.0);
-                    let loss = self.dropout + far * far * (1.0 - albedo * cos_incidence.sqrt());
+                    let loss = dropout + far * far * (1.0 - albedo * cos_incidence.sqrt());
                     if lost < loss {
                         continue;
                     }
-                    let range = hit.distance + range_error;
+                    let range = match bias {
+                        None => hit.distance + range_error,
+                        Some(b) => hit.distance + range_error + b,
+                    };
                     if range < self.min_range || range > self.max_range {
                         continue;
                     }
+                    // In the frame the sensor had when it fired, as a real driver reports it,
+                    // or moved into the scan pose's frame when deskewed.
+                    let at = [local[0] * range, local[1] * range, local[2] * range];
+                    let at = match shift {
+                        Some(v) if deskewed => [at[0] + v[0], at[1] + v[1], at[2] + v[2]],
+                        _ => at,
+                    };
                     let raw = albedo * (0.5 + 0.5 * cos_incidence) * (1.0 - 0.0015 * hit.distance)
                         + intensity_error;
                     // KITTI stores reflectance in steps of 0.01.
                     let intensity = (raw.clamp(0.0, 1.0) * 100.0).round() / 100.0;
-                    ring.points.push([
-                        local[0] * range,
-                        local[1] * range,
-                        local[2] * range,
-                        intensity,
-                    ]);
+                    ring.points.push([at[0], at[1], at[2], intensity]);
                     ring.labels.push(hit.surface.label_value());
                 }
                 ring
@@ -241,6 +307,72 @@ mod tests {
         assert_eq!(scan, again);
         let other = sensor.sweep(&[&ground], &pose, 2);
         assert_ne!(scan, other);
+    }
+
+    #[test]
+    fn a_moving_sweep_has_its_seam_straight_ahead_and_per_beam_errors_apply() {
+        let mut sensor = Hdl64e::kitti(720).unwrap();
+        // A wall 10 m ahead, facing the sensor.
+        let wall = PartSet::new(vec![Part::new(
+            Primitive::oriented_box(
+                Vector::new(10.5, 0.0, 0.0),
+                Vector::new(0.5, 30.0, 30.0),
+                0.0,
+            ),
+            Surface::new(50, 0, 0.6),
+        )]);
+        let pose = Pose::identity();
+        let ahead = |scan: &SensorScan, left: bool| -> f32 {
+            let xs: Vec<f32> = scan
+                .points
+                .iter()
+                .filter(|p| p[0] > 5.0 && p[2].abs() < 1.0 && p[1].abs() < 0.4)
+                // Strictly off the first firing (y = 0), which starts the turn.
+                .filter(|p| if left { p[1] > 1e-3 } else { p[1] < -1e-3 })
+                .map(|p| p[0])
+                .collect();
+            assert!(!xs.is_empty());
+            xs.iter().sum::<f32>() / xs.len() as f32
+        };
+        let still = sensor.sweep(&[&wall], &pose, 3);
+        assert_eq!(still, sensor.sweep_moving(&[&wall], &pose, 3, None));
+        assert!((ahead(&still, true) - 10.0).abs() < 0.05);
+        assert!((ahead(&still, false) - 10.0).abs() < 0.05);
+        // Moving 1 m forward over the turn: the first firings (just left of ahead) leave 0.5 m
+        // behind the scan pose, the last ones (just right of it) 0.5 m in front.
+        let motion = SweepMotion {
+            displacement: [1.0, 0.0, 0.0],
+            deskewed: false,
+        };
+        let moving = sensor.sweep_moving(&[&wall], &pose, 3, Some(motion));
+        assert!((ahead(&moving, true) - 10.5).abs() < 0.05);
+        assert!((ahead(&moving, false) - 9.5).abs() < 0.05);
+        // Deskewed, the points are back in the scan pose's frame: the wall at 10 m again.
+        let deskewed = SweepMotion {
+            deskewed: true,
+            ..motion
+        };
+        let deskewed = sensor.sweep_moving(&[&wall], &pose, 3, Some(deskewed));
+        assert!((ahead(&deskewed, true) - 10.0).abs() < 0.05);
+        assert!((ahead(&deskewed, false) - 10.0).abs() < 0.05);
+        // A per-beam bias moves every return of its laser alone.
+        let mut errors = BeamErrors {
+            bias: [0.0; BEAMS],
+            noise_sigma: [sensor.range_noise_sigma; BEAMS],
+            dropout: [0.0; BEAMS],
+        };
+        errors.bias[6] = 0.3;
+        sensor.beam_errors = Some(errors);
+        let biased = sensor.sweep(&[&wall], &pose, 3);
+        let elevation = sensor.elevations[6] as f32;
+        let on_beam = |p: &&[f32; 4]| {
+            let e = (p[2] / (p[0] * p[0] + p[1] * p[1]).sqrt()).atan();
+            (e - elevation).abs() < 0.001 && p[1].abs() < 0.4 && p[0] > 5.0
+        };
+        let x: Vec<f32> = biased.points.iter().filter(on_beam).map(|p| p[0]).collect();
+        assert!(!x.is_empty());
+        assert!(x.iter().all(|&x| (x - 10.3).abs() < 0.06), "{x:?}");
+        assert!(biased.points.len() >= still.points.len(), "no dropout");
     }
 
     #[test]

@@ -199,6 +199,13 @@ impl Street {
         }
     }
 
+    /// Scales the terrain's short bumps (domain randomisation: rough verges and lots).
+    pub fn roughen_terrain(&mut self, factor: f64) {
+        for wave in &mut self.terrain_waves {
+            wave.amplitude *= factor;
+        }
+    }
+
     /// Arc length covered by the centre line.
     pub fn s_range(&self) -> (f64, f64) {
         match (self.segments.first(), self.segments.last()) {

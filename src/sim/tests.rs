@@ -493,3 +493,33 @@ fn bad_options_are_rejected() {
     .unwrap();
     assert_eq!(calls, vec![(1, 2), (2, 2)]);
 }
+
+#[test]
+fn a_randomised_drive_is_seeded_keeps_its_poses_and_adds_clutter() {
+    let domain = domain::Domain::draw(7);
+    let plain = Simulation::new(7, 2, 256, 0.1).unwrap();
+    let randomised = Simulation::in_domain(7, 2, 256, 0.1, Some(&domain)).unwrap();
+    let again = Simulation::in_domain(7, 2, 256, 0.1, Some(&domain)).unwrap();
+    // The same drive through a busier world: same poses and times, more parts, other scans.
+    assert_eq!(plain.world_from_lidar(), randomised.world_from_lidar());
+    assert_eq!(plain.timestamps_secs(), randomised.timestamps_secs());
+    assert!(randomised.scene_parts() > plain.scene_parts() + 50);
+    let scan = randomised.scan(1).unwrap();
+    assert_eq!(scan, again.scan(1).unwrap());
+    assert_ne!(scan, plain.scan(1).unwrap());
+    let labels: BTreeSet<u32> = scan.labels.iter().map(|l| l & 0xFFFF).collect();
+    assert!(labels.contains(&u32::from(semantic::ROAD)));
+    // simulate --randomize writes the randomised drive; without it, the plain one.
+    let dirs: Vec<tempfile::TempDir> = (0..2).map(|_| tempfile::tempdir().unwrap()).collect();
+    let mut opts = options(dirs[0].path(), 2, 7, 256);
+    opts.randomize = true;
+    simulate(&opts, &mut |_, _| {}).unwrap();
+    simulate(&options(dirs[1].path(), 2, 7, 256), &mut |_, _| {}).unwrap();
+    let file = Path::new("sequences/00/velodyne/000001.bin");
+    let written = read_points(&dirs[0].path().join(file));
+    assert_eq!(written, scan.points);
+    assert_eq!(
+        read_points(&dirs[1].path().join(file)),
+        plain.scan(1).unwrap().points
+    );
+}

@@ -40,6 +40,7 @@ RUN = {
     "docs/commands.md: lidar-mcap info 00.mcap             # table": ["00.mcap"],
     "docs/commands.md: lidar-mcap map 00.mcap 00-map.mcap --radius 50": {"00.mcap": "00.mcap", "drive.mcap": "drive-2.mcap"},
     "docs/commands.md: lidar-mcap plot-log refiner.loss.csv -o refiner.loss.png": ["refiner.loss.csv"],
+    "docs/commands.md: lidar-mcap simulate rsim --frames 40 --seed 21 --randomize": [],
 }
 
 TRAINS = "trains a model (an hour or more on 2 cores)"
@@ -62,6 +63,7 @@ SKIP = {
     "docs/commands.md: lidar-mcap simulate sim --layout semantickitti --sequence 00 --frames 50 --seed 7":
         "simulates 100 scans (the README's 5-scan simulate block runs)",
     "docs/commands.md: lidar-mcap train sim-1-map.mcap sim-2-map.mcap -o teacher.safetensors --preset lite --steps 8000": TRAINS,
+    "docs/commands.md: lidar-mcap train sim-{1..6}-map.mcap rsim-{21..32}-map.mcap --init models/lite-teacher.safetensors \\": TRAINS,
     "docs/commands.md: lidar-mcap distill sim-1-map.mcap sim-2-map.mcap --teacher models/lite-teacher.safetensors \\": TRAINS,
     "docs/commands.md: # ScoreLiDAR against the guided teacher score ε_u + W·(ε_c − ε_u):": TRAINS,
     "docs/commands.md: lidar-mcap complete 00-map.mcap 00-completed.mcap              # embedded student (2 samples × 4 steps) + embedded refiner":
@@ -91,6 +93,8 @@ SKIP = {
     "docs/model.md: for s in 1 2 3 4 5; do   # the second round's refiner: its coarse inputs": TRAINS,
     "docs/model.md: SEED=0 bash benches/real_frames.sh        # SEED=1, SEED=2 for the other seeds": BENCH,
     "docs/model.md: INPUT=sim-1003-map.mcap N=3 bash benches/real_frames.sh": BENCH + " (needs the held-out drive)",
+    "docs/randomized-training.md: for s in $(seq 21 32); do": TRAINS,
+    "docs/randomized-training.md: bash benches/short_drives.sh sd": BENCH,
     "docs/model.md: for r in 1 2 3; do": BENCH + " (needs the held-out drive)",
     "docs/model.md: lidar-mcap complete real-loo.mcap default.mcap --limit 1": "redraws a picture with ../shared/tools/bev_plot.py",
     "docs/model.md: lidar-mcap complete sim-101-map.mcap c.mcap --limit 5 --no-refine --samples 1 --steps 8 --guidance-interval 0..=375":

@@ -245,11 +245,41 @@ impl LossRow for TeacherLoss {
     }
 }
 
+/// The model at `path` (to resume or fine-tune), refused unless trained with `config`.
+fn load_same_config(
+    path: &Path,
+    config: &ModelConfig,
+    device: &Device,
+) -> Result<(DiffusionNetwork, Sidecar)> {
+    let (network, sidecar) = checkpoint::load(path, device)?;
+    if &sidecar.config != config {
+        return Err(Error::invalid(format!(
+            "{}: checkpoint was trained with a different configuration (preset {:?})",
+            path.display(),
+            sidecar.config.preset
+        )));
+    }
+    Ok((network, sidecar))
+}
+
 /// Trains a teacher on `pairs`. `on_step` sees every step (for a progress bar).
 pub fn train(
     config: &ModelConfig,
     pairs: &[TrainingPair],
     opts: &TrainOptions,
+    on_step: &mut dyn FnMut(&TrainProgress),
+) -> Result<TrainSummary> {
+    train_from(config, pairs, opts, None, on_step)
+}
+
+/// [`train`] starting from the weights of the teacher at `init` (fine-tuning on new data: same
+/// configuration, fresh optimiser and schedule, step count from 0) instead of a seeded
+/// initialisation.
+pub fn train_from(
+    config: &ModelConfig,
+    pairs: &[TrainingPair],
+    opts: &TrainOptions,
+    init: Option<&Path>,
     on_step: &mut dyn FnMut(&TrainProgress),
 ) -> Result<TrainSummary> {
     config.validate()?;
@@ -263,20 +293,16 @@ pub fn train(
     let schedule = NoiseSchedule::from_config(config);
     let mut optimizer: ModuleOptimizer = AdamConfig::new().init();
     let (mut network, first_step, seconds_before) = match &opts.artifacts.resume {
-        None => (
-            DiffusionNetwork::new(config, opts.run.seed, &device)?,
-            0,
-            0.0,
-        ),
+        None => match init {
+            None => (
+                DiffusionNetwork::new(config, opts.run.seed, &device)?,
+                0,
+                0.0,
+            ),
+            Some(path) => (load_same_config(path, config, &device)?.0, 0, 0.0),
+        },
         Some(path) => {
-            let (network, sidecar) = checkpoint::load(path, &device)?;
-            if &sidecar.config != config {
-                return Err(Error::invalid(format!(
-                    "{}: checkpoint was trained with a different configuration (preset {:?})",
-                    path.display(),
-                    sidecar.config.preset
-                )));
-            }
+            let (network, sidecar) = load_same_config(path, config, &device)?;
             let state = sidecar
                 .training
                 .ok_or_else(|| Error::format(path, "checkpoint has no training state to resume"))?;
@@ -507,5 +533,46 @@ mod tests {
         let mut again = resumed.clone();
         again.artifacts.resume = Some(resumed.artifacts.output.clone());
         assert!(train(&config, &pairs, &again, &mut |_| {}).is_err());
+    }
+
+    #[test]
+    fn fine_tuning_starts_from_the_given_weights_with_a_fresh_run() {
+        let config = ModelConfig::preset(Preset::Tiny);
+        let pairs: Vec<TrainingPair> = (0..2).map(|s| synthetic_pair(s, 10.0, 0.25, 16)).collect();
+        let dir = tempfile::tempdir().unwrap();
+        let first = dir.path().join("first.safetensors");
+        let mut opts = TrainOptions::new(RunConfig::teacher(3), &first);
+        opts.run.warmup_steps = 0;
+        opts.run.learning_rate = 1e-2;
+        train(&config, &pairs, &opts, &mut |_| {}).unwrap();
+        let mut tuned = opts.clone();
+        tuned.artifacts.output = dir.path().join("tuned.safetensors");
+        tuned.run.steps = 1;
+        tuned.run.learning_rate = 1e-12;
+        let summary = train_from(&config, &pairs, &tuned, Some(&first), &mut |_| {}).unwrap();
+        assert_eq!((summary.first_step, summary.final_step), (0, 1));
+        let start = checkpoint::parameter_values(CompletionModel::load(&first).unwrap().network());
+        let end = CompletionModel::load(&tuned.artifacts.output).unwrap();
+        assert_eq!(end.sidecar().training.as_ref().unwrap().step, 1);
+        let end = checkpoint::parameter_values(end.network());
+        let seeded = checkpoint::parameter_values(
+            &DiffusionNetwork::new(&config, 0, &Device::flex()).unwrap(),
+        );
+        let largest = |a: &[f32], b: &[f32]| {
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max)
+        };
+        assert!(largest(&start, &end) < 1e-6, "moved from the init");
+        assert!(
+            largest(&seeded, &end) > 1e-3,
+            "started from the seed instead"
+        );
+        // A model of another configuration is refused.
+        let mut other = config.clone();
+        other.regularization_weight = 1.0;
+        let err = train_from(&other, &pairs, &tuned, Some(&first), &mut |_| {}).unwrap_err();
+        assert!(err.to_string().contains("different configuration"), "{err}");
     }
 }

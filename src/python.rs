@@ -510,8 +510,7 @@ fn complete(
                 &crate::model::PipelineOptions {
                     input,
                     keep_scan: scan_points,
-                    samples: samples
-                        .unwrap_or(named.as_ref().map_or(1, |n| n.model.sidecar().default_samples())),
+                    samples: crate::model::sample_count(named.as_ref().map(|n| &n.model), samples),
                     free_space_margin,
                 },
             )?;

@@ -42,7 +42,7 @@ pub use network::cpu::keep_freed_memory;
 pub use network::{Condition, DiffusionNetwork};
 pub use pipeline::{
     Completion, DEFAULT_FILL_DISTANCE, DEFAULT_FREE_SPACE_MARGIN, PipelineOptions, RefinerInput,
-    complete_scan,
+    complete_scan, sample_count,
 };
 pub use refine::{RefinerConfig, RefinerModel, RefinerNetwork};
 pub use sampler::{GuidanceInterval, Solver, evenly_spaced_timesteps};

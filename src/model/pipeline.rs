@@ -67,6 +67,12 @@ pub fn sample_seed(seed: u64, k: usize) -> u64 {
     }
 }
 
+/// The diffusion samples pooled per scan: `requested` (`--samples`), else the model's sidecar
+/// default (`default_samples`, 1 when absent), and 1 without a diffusion model.
+pub fn sample_count(model: Option<&CompletionModel>, requested: Option<usize>) -> usize {
+    requested.unwrap_or(model.map_or(1, |m| m.sidecar().default_samples()))
+}
+
 /// `samples` independent completions of `scan` by `model`, pooled. Each sample starts from
 /// the scan repeated plus fresh noise and lands its points somewhere else on the surfaces
 /// around it; pooled, they cover more of what the sensor missed than one sample does.

@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use super::scene::stream_seed;
-use super::sensor::BEAMS;
+use super::sensor::{BEAMS, BeamErrors};
 
 /// The nuisance parameters of one randomised drive.
 #[derive(Debug, Clone, PartialEq)]
@@ -22,12 +22,9 @@ pub struct Domain {
     pub clutter_per_100m: f64,
     /// Shrub clumps (several overlapping balls) per 100 m of each side, on the terrain.
     pub shrubs_per_100m: f64,
-    /// Per-laser range bias, metres (a calibration error: each ring sits a little off).
-    pub beam_bias: [f32; BEAMS],
-    /// Per-laser standard deviation of the range noise, metres.
-    pub beam_noise: [f32; BEAMS],
-    /// Per-laser probability that a return is lost (weak or badly aligned lasers).
-    pub beam_dropout: [f32; BEAMS],
+    /// Per-laser range bias (a calibration error: each ring sits a little off), range noise
+    /// and dropout (weak or badly aligned lasers).
+    pub beam_errors: BeamErrors,
     /// Whether each firing leaves from where the car was at its time in the 0.1 s sweep (as in
     /// KITTI's raw scans) instead of from the scan's pose.
     pub motion_distortion: bool,
@@ -45,21 +42,21 @@ impl Domain {
         let noise_lo: f32 = rng.random_range(0.008..0.015);
         let noise_hi: f32 = noise_lo * rng.random_range(1.0..3.0);
         let dropout_hi: f32 = rng.random_range(0.02..0.15);
-        let mut beam_bias = [0.0; BEAMS];
-        let mut beam_noise = [0.0; BEAMS];
-        let mut beam_dropout = [0.0; BEAMS];
+        let mut beam_errors = BeamErrors {
+            bias: [0.0; BEAMS],
+            noise_sigma: [0.0; BEAMS],
+            dropout: [0.0; BEAMS],
+        };
         for beam in 0..BEAMS {
-            beam_bias[beam] = rng.sample::<f32, _>(StandardNormal) * bias_sigma;
-            beam_noise[beam] = rng.random_range(noise_lo..=noise_hi);
-            beam_dropout[beam] = rng.random_range(0.01..=dropout_hi);
+            beam_errors.bias[beam] = rng.sample::<f32, _>(StandardNormal) * bias_sigma;
+            beam_errors.noise_sigma[beam] = rng.random_range(noise_lo..=noise_hi);
+            beam_errors.dropout[beam] = rng.random_range(0.01..=dropout_hi);
         }
         Self {
             terrain_roughness: rng.random_range(1.0..4.0),
             clutter_per_100m: rng.random_range(2.0..20.0),
             shrubs_per_100m: rng.random_range(2.0..25.0),
-            beam_bias,
-            beam_noise,
-            beam_dropout,
+            beam_errors,
             motion_distortion: rng.random_bool(0.75),
             deskewed: false,
         }
@@ -76,8 +73,18 @@ mod tests {
         assert_eq!(a, Domain::draw(3));
         assert_ne!(a, Domain::draw(4));
         assert!((1.0..4.0).contains(&a.terrain_roughness));
-        assert!(a.beam_noise.iter().all(|&s| (0.008..=0.045).contains(&s)));
-        assert!(a.beam_dropout.iter().all(|&p| (0.01..=0.15).contains(&p)));
-        assert!(a.beam_bias.iter().all(|b| b.abs() < 0.2));
+        assert!(
+            a.beam_errors
+                .noise_sigma
+                .iter()
+                .all(|&s| (0.008..=0.045).contains(&s))
+        );
+        assert!(
+            a.beam_errors
+                .dropout
+                .iter()
+                .all(|&p| (0.01..=0.15).contains(&p))
+        );
+        assert!(a.beam_errors.bias.iter().all(|b| b.abs() < 0.2));
     }
 }

@@ -226,11 +226,7 @@ impl Simulation {
             )));
         }
         let mut sensor = Hdl64e::kitti(azimuth_steps)?;
-        sensor.beam_errors = domain.map(|d| sensor::BeamErrors {
-            bias: d.beam_bias,
-            noise_sigma: d.beam_noise,
-            dropout: d.beam_dropout,
-        });
+        sensor.beam_errors = domain.map(|d| d.beam_errors.clone());
         let motion = EgoMotion::random(&mut ChaCha8Rng::seed_from_u64(stream_seed(seed, 100)));
         let timestamps_secs = trajectory::scan_timestamps(
             &mut ChaCha8Rng::seed_from_u64(stream_seed(seed, 101)),

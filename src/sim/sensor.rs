@@ -174,6 +174,14 @@ impl Hdl64e {
         ];
         let t: Vector3<f64> = world_from_lidar.translation();
         let origin = Vector::new(t.x as f32, t.y as f32, t.z as f32);
+        // A sensor-frame vector in the world frame.
+        let to_world = |v: &[f32; 3]| {
+            Vector::new(
+                r[0][0] * v[0] + r[0][1] * v[1] + r[0][2] * v[2],
+                r[1][0] * v[0] + r[1][1] * v[1] + r[1][2] * v[2],
+                r[2][0] * v[0] + r[2][1] * v[1] + r[2][2] * v[2],
+            )
+        };
         let steps = self.azimuth_steps;
         let rings: Vec<SensorScan> = (0..BEAMS)
             .into_par_iter()
@@ -184,18 +192,13 @@ impl Hdl64e {
                     labels: Vec::with_capacity(steps),
                 };
                 let mut hint = None;
-                let (sigma, dropout) = match &self.beam_errors {
-                    None => (self.range_noise_sigma, self.dropout),
-                    Some(e) => (e.noise_sigma[beam], e.dropout[beam]),
+                let (sigma, dropout, bias) = match &self.beam_errors {
+                    None => (self.range_noise_sigma, self.dropout, None),
+                    Some(e) => (e.noise_sigma[beam], e.dropout[beam], Some(e.bias[beam])),
                 };
-                let bias = self.beam_errors.as_ref().map(|e| e.bias[beam]);
                 let directions = &self.directions[beam * steps..(beam + 1) * steps];
                 for (k, local) in directions.iter().enumerate() {
-                    let dir = Vector::new(
-                        r[0][0] * local[0] + r[0][1] * local[1] + r[0][2] * local[2],
-                        r[1][0] * local[0] + r[1][1] * local[1] + r[1][2] * local[2],
-                        r[2][0] * local[0] + r[2][1] * local[1] + r[2][2] * local[2],
-                    );
+                    let dir = to_world(local);
                     // Draw every ray's random numbers whether or not it hits, so that one changed
                     // ray does not shift the noise of all the rays after it.
                     let lost: f32 = rng.random();
@@ -207,14 +210,7 @@ impl Hdl64e {
                     });
                     let ray_origin = match shift {
                         None => origin,
-                        Some(v) => {
-                            origin
-                                + Vector::new(
-                                    r[0][0] * v[0] + r[0][1] * v[1] + r[0][2] * v[2],
-                                    r[1][0] * v[0] + r[1][1] * v[1] + r[1][2] * v[2],
-                                    r[2][0] * v[0] + r[2][1] * v[1] + r[2][2] * v[2],
-                                )
-                        }
+                        Some(v) => origin + to_world(&v),
                     };
                     let ray = Ray::new(ray_origin, dir);
                     let Some((key, hit)) = cast_scene(sets, &ray, self.max_range, hint) else {

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 use crate::input::hex_sha256;
-use crate::model::{CompletionModel, RefinerModel, SampleOptions};
+use crate::model::{CompletionModel, RefinerModel, SampleOptions, sample_count};
 
 use super::CompleteOptions;
 
@@ -143,9 +143,7 @@ impl<'a> Networks<'a> {
             (None, Some(r)) => r.model.config().max_range,
             (None, None) => unreachable!("checked above"),
         };
-        let samples = options
-            .samples
-            .unwrap_or(model.map_or(1, |m| m.model.sidecar().default_samples()));
+        let samples = sample_count(model.map(|m| &m.model), options.samples);
         Ok(Self {
             model,
             refiner,

@@ -404,9 +404,9 @@ fn evaluate(
 /// diffusion output. `diffusion=False` is `complete --no-diffusion`. `samples` is `complete
 /// --samples` (None: the model's default); refined points in the scan's free space are removed
 /// with `free_space_margin` metres, as `complete` removes them (None keeps them:
-/// `--keep-free-space`).
+/// `--keep-free-space`); `fill_max_distance` is `complete --fill-max-distance`.
 #[pyfunction]
-#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true, scan_points = true, samples = None, free_space_margin = Some(crate::model::DEFAULT_FREE_SPACE_MARGIN), guidance_interval = None))]
+#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true, scan_points = true, samples = None, free_space_margin = Some(crate::model::DEFAULT_FREE_SPACE_MARGIN), guidance_interval = None, fill_max_distance = None))]
 #[allow(clippy::too_many_arguments)]
 fn complete(
     py: Python<'_>,
@@ -422,6 +422,7 @@ fn complete(
     samples: Option<usize>,
     free_space_margin: Option<f32>,
     guidance_interval: Option<String>,
+    fill_max_distance: Option<f32>,
 ) -> PyResult<Py<PyArray2<f32>>> {
     use crate::model::{DEFAULT_FILL_DISTANCE, RefinerInput, complete_scan};
     use crate::stages::complete::{NamedModel, NamedRefiner};
@@ -431,11 +432,19 @@ fn complete(
             || steps.is_some()
             || cfg.is_some()
             || samples.is_some()
-            || guidance_interval.is_some())
+            || guidance_interval.is_some()
+            || fill_max_distance.is_some())
     {
         return Err(PyValueError::new_err(
-            "diffusion=False runs the refiner on the scan's own points: refine=False, model, steps, cfg, samples and guidance_interval do not apply",
+            "diffusion=False runs the refiner on the scan's own points: refine=False, model, steps, cfg, samples, guidance_interval and fill_max_distance do not apply",
         ));
+    }
+    if let Some(limit) = fill_max_distance
+        && !(limit > DEFAULT_FILL_DISTANCE && limit <= 50.0)
+    {
+        return Err(PyValueError::new_err(format!(
+            "fill_max_distance={limit} is out of range: above the fill distance {DEFAULT_FILL_DISTANCE} and at most 50"
+        )));
     }
     let guidance_interval = guidance_interval
         .map(|text| {
@@ -498,6 +507,7 @@ fn complete(
             let input = if diffusion {
                 RefinerInput::Anchored {
                     fill_distance: DEFAULT_FILL_DISTANCE,
+                    fill_max_distance,
                 }
             } else {
                 RefinerInput::Scan

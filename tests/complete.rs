@@ -432,6 +432,7 @@ fn no_diffusion_refines_the_scan_writes_no_coarse_channel_and_refuses_the_diffus
         &["--cfg", "1"],
         &["--guidance-interval", "all"],
         &["--solver", "ode"],
+        &["--fill-max-distance", "0.5"],
     ] {
         let mut args = vec!["complete", s(&map), s(&out), "--no-diffusion"];
         args.extend_from_slice(flags);
@@ -456,6 +457,25 @@ fn the_default_gives_the_refiner_the_scan_and_the_diffusion_where_the_scan_has_n
     assert_eq!(meta["coarse_topic"], "/completion/coarse");
     let fill: f64 = meta["fill_distance"].as_str().unwrap().parse().unwrap();
     assert!(fill > 0.0);
+    assert!(meta.get("fill_max_distance").is_none(), "{meta}");
+    // --fill-max-distance fills only near the scan: fewer points refined, and recorded; a
+    // limit at or below --fill-distance would fill nothing and is a usage error.
+    let (all, near) = (dir.path().join("all.mcap"), dir.path().join("near.mcap"));
+    complete_first_scan(&map, &all, &["--steps", "1"]);
+    let meta = complete_first_scan(&map, &near, &["--steps", "1", "--fill-max-distance", "0.3"]);
+    assert_eq!(meta["fill_max_distance"], "0.3");
+    let size = |out: &Path| first_cloud(out, "/completion/points").data.len();
+    assert!(
+        size(&near) < size(&all),
+        "{} vs {}",
+        size(&near),
+        size(&all)
+    );
+    let bad = dir.path().join("bad.mcap");
+    let result = run(&["complete", s(&map), s(&bad), "--fill-max-distance", "0.1"]);
+    assert_eq!(result.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&result.stderr).contains("--fill-distance"));
+    assert!(!bad.exists());
 }
 
 /// `complete MAP OUT --limit 1 FLAGS…`, then the output's completion record.

@@ -91,6 +91,39 @@ fn train_resume_distill_and_complete_with_the_student() {
     with_resume.extend(["--resume", s(&teacher)]);
     let err = run_err(&with_resume);
     assert!(err.contains("--resume"), "{err}");
+    // Fine-tuned to condition on 4x the tiny preset's 256 scan points: the sidecar and the
+    // completion record say so, and fewer than the scene starts from is refused.
+    let mut denser = fine_tune("tiny");
+    denser.extend(["--condition-points", "1024"]);
+    run_ok(&denser);
+    let sidecar: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("tuned.json")).unwrap())
+            .unwrap();
+    assert_eq!(sidecar["config"]["condition_points"], 1024);
+    let dense_out = dir.path().join("dense.mcap");
+    run_ok(&[
+        "complete",
+        s(&map),
+        s(&dense_out),
+        "--model",
+        s(&tuned),
+        "--steps",
+        "2",
+        "--samples",
+        "2",
+        "--limit",
+        "1",
+        "--no-refine",
+    ]);
+    let json: serde_json::Value =
+        serde_json::from_str(&run_ok(&["info", s(&dense_out), "--json"])).unwrap();
+    let record = &json["metadata"]["lidar-mcap.completion"];
+    assert_eq!(record["condition_points"], "1024", "{record}");
+    assert_eq!(record["scan_points"], "256", "{record}");
+    let mut sparser = fine_tune("tiny");
+    sparser.extend(["--condition-points", "100"]);
+    let err = run_err(&sparser);
+    assert!(err.contains("condition_points"), "{err}");
 
     let student = dir.path().join("student.safetensors");
     let trace = dir.path().join("trace.mcap");

@@ -59,7 +59,7 @@ pub struct CompleteArgs {
     pub model: Option<PathBuf>,
     /// The baseline without diffusion: the refiner runs on the scan's own points (the crop,
     /// farthest-point sampled to the refiner's coarse_points). No /completion/coarse.
-    #[arg(long, conflicts_with_all = ["no_refine", "model", "steps", "cfg", "guidance_interval", "samples", "solver", "refiner_input", "fill_distance"])]
+    #[arg(long, conflicts_with_all = ["no_refine", "model", "steps", "cfg", "guidance_interval", "samples", "solver", "refiner_input", "fill_distance", "fill_max_distance"])]
     pub no_diffusion: bool,
     /// What the refiner is given: the scan's points plus the diffusion's where the scan has
     /// none (anchored), or the diffusion's scene alone (diffusion, as LiDiff).
@@ -69,6 +69,12 @@ pub struct CompleteArgs {
     /// metres. Range: > 0 and ≤ 50.
     #[arg(long, default_value_t = DEFAULT_FILL_DISTANCE, value_parser = super::numbers::fill_distance)]
     pub fill_distance: f32,
+    /// Anchored input: fill only with diffusion points closer than this to some scan point,
+    /// metres (by default every point past --fill-distance fills). Nearer fill is more often
+    /// confirmed where the ground truth covers little beyond the scan (docs/model.md, "Filling
+    /// near the scan"). Range: above --fill-distance and at most 50.
+    #[arg(long, value_parser = super::numbers::fill_distance)]
+    pub fill_max_distance: Option<f32>,
     /// Leave the scan's own points out of /completion/points: only the refined points. By
     /// default the refined scene also holds the scan's points (cropped), exactly as measured.
     #[arg(long, conflicts_with = "no_refine")]
@@ -178,6 +184,18 @@ pub enum EncodingArg {
 }
 
 pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
+    if let Some(limit) = a.fill_max_distance
+        && limit <= a.fill_distance
+    {
+        clap::Error::raw(
+            clap::error::ErrorKind::ValueValidation,
+            format!(
+                "--fill-max-distance {limit} must be above --fill-distance {}: nothing would fill\n",
+                a.fill_distance
+            ),
+        )
+        .exit();
+    }
     let model = match (&a.model, a.no_diffusion) {
         (_, true) => None,
         (Some(path), false) => Some(NamedModel::load(path).with_context(|| format!("loading model {}", path.display()))?),
@@ -239,6 +257,7 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
             (false, RefinerInputArg::Diffusion) => RefinerInput::Diffusion,
             (false, RefinerInputArg::Anchored) => RefinerInput::Anchored {
                 fill_distance: a.fill_distance,
+                fill_max_distance: a.fill_max_distance,
             },
         },
         keep_scan: !a.no_scan_points,

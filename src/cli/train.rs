@@ -27,6 +27,12 @@ pub struct TrainArgs {
     /// and schedule: fine-tuning on new data. Unlike --resume, the run's step count starts at 0.
     #[arg(long, conflicts_with = "resume")]
     pub init: Option<std::path::PathBuf>,
+    /// Condition the denoiser on this many farthest-point samples of the scan instead of the
+    /// preset's scan_points (2,500 for lite); the scene still starts from scan_points of them.
+    /// Works with --init (the weights do not depend on it). Range: more than the preset's
+    /// scan_points, at most 4,000,000.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=4_000_000))]
+    pub condition_points: Option<u64>,
 }
 
 /// Scan / ground-truth pairs of every file, cropped to `config`'s model, with a progress bar.
@@ -60,7 +66,11 @@ pub fn load_pairs(
 }
 
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
-    let config = ModelConfig::preset(a.preset);
+    let config = ModelConfig {
+        condition_points: a.condition_points.map(|n| n as usize),
+        ..ModelConfig::preset(a.preset)
+    };
+    config.validate()?;
     let files = a.run.inputs.files()?;
     let pairs = load_pairs(
         &files,

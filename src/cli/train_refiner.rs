@@ -74,6 +74,7 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
         TrainInputArg::Diffusion => RefinerInput::Diffusion,
         TrainInputArg::Anchored => RefinerInput::Anchored {
             fill_distance: a.fill_distance,
+            fill_max_distance: None,
         },
         TrainInputArg::Scan => RefinerInput::Scan,
     };

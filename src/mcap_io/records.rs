@@ -262,6 +262,9 @@ metadata_record! {
         pub solver: Option<String>,
         pub seed: u64,
         pub scan_points: Option<usize>,
+        /// The scan points the diffusion was conditioned on, when more than `scan_points`
+        /// (a model trained with `train --condition-points`).
+        pub condition_points: Option<usize>,
         pub scene_points: Option<usize>,
         pub scans: usize,
         /// `diffusion` (the model below made the coarse scene) or `scan` (`--no-diffusion`:
@@ -278,6 +281,8 @@ metadata_record! {
         /// points at least `fill_distance` metres from the scan).
         pub refiner_input: Option<String>,
         pub fill_distance: Option<f32>,
+        /// `--fill-max-distance`: diffusion points fill only closer than this to the scan.
+        pub fill_max_distance: Option<f32>,
         /// The most scan points the refiner was given (its `coarse_points`; a smaller crop is
         /// given whole).
         pub refiner_scan_points: Option<usize>,
@@ -379,6 +384,7 @@ mod tests {
             solver: Some("DpmSolverPp2MSde".into()),
             seed: 0,
             scan_points: Some(2500),
+            condition_points: None,
             scene_points: Some(25000),
             scans: 3,
             refiner: None,
@@ -389,6 +395,7 @@ mod tests {
             refiner_input: None,
             fill_distance: None,
             refiner_scan_points: None,
+            fill_max_distance: None,
             includes_scan: None,
             free_space_margin: Some(0.3),
             carved_points: Some(1234),

@@ -206,31 +206,39 @@ fn outside(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
         (b.runs, &b.config, &b.pair, &b.scan, &b.device, &b.network);
     let mut rows = Vec::new();
     let sweep = resample_to_count(&pair.ground_truth, 120_000, rng);
-    let (fps_seconds, _) = time_runs(runs, || {
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
-        black_box(farthest_point_sample(&sweep, config.scan_points, &mut rng));
-    });
-    rows.push(BenchRow::new(
-        format!(
-            "farthest point sampling, 120,000 -> {} points",
-            config.scan_points
+    // The lite condition, then what a dense one (`train --condition-points 25000`) costs.
+    for (count, when) in [
+        (
+            config.scan_points,
+            "every completion and training step does one",
         ),
-        "s",
-        fps_seconds,
-        "every completion and training step does one",
-    ));
-    let encoder_seconds = time_fallible(runs, || {
-        network.condition_encoder.encode(scan, config, device)
-    })?;
-    rows.push(BenchRow::new(
-        format!(
-            "condition encoder, {} scan points (lite)",
-            config.scan_points
-        ),
-        "s",
-        encoder_seconds,
-        "once per scan",
-    ));
+        (25_000, "a dense condition's sample, once per scan"),
+    ] {
+        let mut sampled = Vec::new();
+        let (fps_seconds, _) = time_runs(runs, || {
+            sampled = farthest_point_sample(&sweep, count, &mut ChaCha8Rng::seed_from_u64(1));
+        });
+        rows.push(BenchRow::new(
+            format!("farthest point sampling, 120,000 -> {count} points"),
+            "s",
+            fps_seconds,
+            when,
+        ));
+        let condition = if count == config.scan_points {
+            scan
+        } else {
+            &sampled
+        };
+        let encoder_seconds = time_fallible(runs, || {
+            network.condition_encoder.encode(condition, config, device)
+        })?;
+        rows.push(BenchRow::new(
+            format!("condition encoder, {count} scan points (lite)"),
+            "s",
+            encoder_seconds,
+            "once per scan",
+        ));
+    }
     Ok(rows)
 }
 
@@ -567,9 +575,17 @@ mod tests {
         assert!(e.contains("\"gemm\"") && e.contains("per-scan"), "{e}");
         let rows = benchmark(1, &PerScanModels::default(), &[Section::Outside]).unwrap();
         let names: Vec<_> = rows.iter().map(|r| r.name.as_str()).collect();
-        assert_eq!(names.len(), 3, "{names:?}");
-        assert!(names[0].starts_with("farthest point sampling"), "{names:?}");
-        assert!(names[1].starts_with("condition encoder"), "{names:?}");
-        assert_eq!(names[2], "model benchmark peak RSS");
+        assert_eq!(names.len(), 5, "{names:?}");
+        for dense in [0, 2] {
+            assert!(
+                names[dense].starts_with("farthest point sampling"),
+                "{names:?}"
+            );
+            assert!(
+                names[dense + 1].starts_with("condition encoder"),
+                "{names:?}"
+            );
+        }
+        assert_eq!(names[4], "model benchmark peak RSS");
     }
 }

@@ -72,10 +72,17 @@ pub struct ModelConfig {
     pub preset: Preset,
     /// Edge of the finest voxels, metres.
     pub voxel_size: f32,
-    /// Points the input scan is farthest-point sampled to.
+    /// Points of the scan's farthest-point sample the scene starts from (and, without
+    /// `condition_points`, the condition too).
     pub scan_points: usize,
     /// Points of the completed scene (the scan repeated `scene_points / scan_points` times).
     pub scene_points: usize,
+    /// Points of the scan the condition encoder sees, when more than `scan_points`: the
+    /// condition is then a denser farthest-point sample, and the scene still starts from
+    /// `scan_points` (`preprocess::condition_sample`). LiDiff conditions on the whole scan;
+    /// `None` (every sidecar before this field) conditions on the `scan_points` sample.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub condition_points: Option<usize>,
     /// Stem, down-stage and up-stage widths (`2 * stages + 1` entries).
     pub channels: Vec<usize>,
     /// Residual blocks after each down or up convolution (LiDiff: 2).
@@ -110,6 +117,7 @@ impl ModelConfig {
             voxel_size: 0.1,
             scan_points: 2_500,
             scene_points: 25_000,
+            condition_points: None,
             channels: vec![16, 24, 32, 48, 32, 24, 16],
             residual_blocks: 1,
             timestep_embedding: 32,
@@ -149,6 +157,11 @@ impl ModelConfig {
     /// Number of down (and up) stages.
     pub fn stages(&self) -> usize {
         self.channels.len() / 2
+    }
+
+    /// Points of the scan the condition encoder sees.
+    pub fn condition_count(&self) -> usize {
+        self.condition_points.unwrap_or(self.scan_points)
     }
 
     /// Width of the condition encoder's output (the deepest down stage).
@@ -192,6 +205,14 @@ impl ModelConfig {
             return fail(format!(
                 "need 0 < scan_points <= scene_points, got {} and {}",
                 self.scan_points, self.scene_points
+            ));
+        }
+        if let Some(c) = self.condition_points
+            && !(self.scan_points < c && c <= MAX_POINTS)
+        {
+            return fail(format!(
+                "need scan_points < condition_points <= {MAX_POINTS}, got {} and {c}",
+                self.scan_points
             ));
         }
         if self.timestep_embedding < 2 || !self.timestep_embedding.is_multiple_of(2) {
@@ -254,6 +275,19 @@ mod tests {
         assert_eq!(lidiff.stages(), 4);
         assert_eq!(lidiff.condition_channels(), 256);
         assert_eq!((lidiff.scan_points, lidiff.scene_points), (18_000, 180_000));
+        assert!(
+            !json.contains("condition_points"),
+            "sidecars without a denser condition are written as before: {json}"
+        );
+        let mut denser = ModelConfig::preset(Preset::Lite);
+        denser.condition_points = Some(25_000);
+        denser.validate().unwrap();
+        assert_eq!(denser.condition_count(), 25_000);
+        for not_denser in [100, 2_500] {
+            denser.condition_points = Some(not_denser);
+            let e = denser.validate().unwrap_err().to_string();
+            assert!(e.contains("condition_points"), "{not_denser}: {e}");
+        }
         let e = "huge".parse::<Preset>().unwrap_err().to_string();
         assert!(e.contains("huge") && e.contains("lidiff"), "{e}");
     }

@@ -207,8 +207,17 @@ impl CompletionModel {
         checkpoint::save(&self.network, &self.sidecar, path)
     }
 
-    /// The model input for a raw sensor-frame scan: cropped and farthest-point sampled.
-    pub fn prepare_scan(&self, scan: &[Point], seed: u64) -> Result<Vec<Point>> {
+    /// The model input for a raw sensor-frame scan: cropped, and farthest-point sampled to
+    /// what the condition encoder sees and what the scene starts from.
+    pub fn prepare_scan(&self, scan: &[Point], seed: u64) -> Result<preprocess::ConditionSample> {
+        Ok(self.crop_and_sample(scan, seed)?.1)
+    }
+
+    fn crop_and_sample(
+        &self,
+        scan: &[Point],
+        seed: u64,
+    ) -> Result<(Vec<Point>, preprocess::ConditionSample)> {
         let config = self.config();
         let cropped = preprocess::crop_scan(scan, config);
         if cropped.is_empty() {
@@ -218,11 +227,37 @@ impl CompletionModel {
             )));
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        Ok(preprocess::farthest_point_sample(
-            &cropped,
-            config.scan_points,
-            &mut rng,
-        ))
+        let sampled = preprocess::condition_sample(&cropped, config, &mut rng);
+        Ok((cropped, sampled))
+    }
+
+    /// Crops, samples and encodes a scan for the diffusion samples drawn from it (the samples
+    /// seeded with `seed`). A dense condition is encoded here once, for all of them.
+    pub fn prepare(&self, scan: &[Point], seed: u64) -> Result<PreparedScan> {
+        let (cropped, sampled) = self.crop_and_sample(scan, seed)?;
+        let condition = self.network.condition_encoder.encode(
+            &sampled.condition,
+            self.config(),
+            &self.device,
+        )?;
+        Ok(PreparedScan {
+            cropped,
+            anchor: sampled.anchor,
+            seed,
+            condition,
+        })
+    }
+
+    /// The checks of [`sample`](Self::sample)'s options, made before any work on the scan.
+    pub fn check_options(&self, opts: &SampleOptions) -> Result<()> {
+        sampler::check_timesteps(&opts.timesteps, &self.schedule)?;
+        if !opts.cfg_weight.is_finite() {
+            return Err(Error::invalid(format!(
+                "guidance weight must be finite, got {}",
+                opts.cfg_weight
+            )));
+        }
+        Ok(())
     }
 
     /// Guided noise prediction `ε_u + w (ε_c − ε_u)` for the absolute points `x_t`.
@@ -255,20 +290,38 @@ impl CompletionModel {
     /// `scene_points` plus N(0, I) noise, then DPM-Solver++ on the offsets from the repeated
     /// scan. All solver state is local to this call.
     pub fn complete(&self, scan: &[Point], opts: &SampleOptions) -> Result<Vec<Point>> {
+        self.check_options(opts)?;
+        self.sample(&self.prepare(scan, opts.seed)?, opts)
+    }
+
+    /// One diffusion sample of a prepared scan with `opts.seed`: starting from the crop's
+    /// `scan_points` farthest-point sample seeded with `opts.seed` (the prepared anchor when
+    /// the seeds are the same), repeated to `scene_points`, plus noise seeded with it. A dense
+    /// condition (`condition_points`) is the prepared one, shared by a scan's samples;
+    /// otherwise each sample is conditioned on its own starting sample.
+    pub fn sample(&self, prepared: &PreparedScan, opts: &SampleOptions) -> Result<Vec<Point>> {
         let config = self.config();
-        sampler::check_timesteps(&opts.timesteps, &self.schedule)?;
-        if !opts.cfg_weight.is_finite() {
-            return Err(Error::invalid(format!(
-                "guidance weight must be finite, got {}",
-                opts.cfg_weight
-            )));
-        }
-        let prepared = self.prepare_scan(scan, opts.seed)?;
-        let x_init = preprocess::repeat_to_count(&prepared, config.scene_points);
-        let condition = self
-            .network
-            .condition_encoder
-            .encode(&prepared, config, &self.device)?;
+        self.check_options(opts)?;
+        let own;
+        let (anchor, condition) = if opts.seed == prepared.seed {
+            (prepared.anchor.clone(), &prepared.condition)
+        } else {
+            let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+            let anchor =
+                preprocess::farthest_point_sample(&prepared.cropped, config.scan_points, &mut rng);
+            if config.condition_points.is_some() {
+                (anchor, &prepared.condition)
+            } else {
+                // Without a dense condition the condition is the anchor: each sample sees the
+                // scan through its own sample of it, as before dense conditions existed.
+                own = self
+                    .network
+                    .condition_encoder
+                    .encode(&anchor, config, &self.device)?;
+                (anchor, &own)
+            }
+        };
+        let x_init = preprocess::repeat_to_count(&anchor, config.scene_points);
         let unconditional = Condition::unconditional(config, &self.device);
         let mut rng = ChaCha8Rng::seed_from_u64(opts.seed.wrapping_add(1));
         let y_start: Vec<f32> = (0..x_init.len() * 3)
@@ -291,7 +344,7 @@ impl CompletionModel {
                 self.guided_epsilon(
                     &absolute(y),
                     timestep,
-                    &condition,
+                    condition,
                     &unconditional,
                     opts.weight_at(timestep),
                 )
@@ -299,6 +352,15 @@ impl CompletionModel {
         )?;
         Ok(absolute(&y))
     }
+}
+
+/// A scan prepared for sampling ([`CompletionModel::prepare`]): its crop, the anchor of the
+/// samples seeded with `seed`, and the condition encoded.
+pub struct PreparedScan {
+    cropped: Vec<Point>,
+    anchor: Vec<Point>,
+    seed: u64,
+    condition: Condition,
 }
 
 /// The values of a tensor, row-major.

@@ -49,6 +49,7 @@ impl Default for PipelineOptions {
         Self {
             input: RefinerInput::Anchored {
                 fill_distance: DEFAULT_FILL_DISTANCE,
+                fill_max_distance: None,
             },
             keep_scan: true,
             free_space_margin: Some(DEFAULT_FREE_SPACE_MARGIN),
@@ -73,9 +74,10 @@ pub fn sample_count(model: Option<&CompletionModel>, requested: Option<usize>) -
     requested.unwrap_or(model.map_or(1, |m| m.sidecar().default_samples()))
 }
 
-/// `samples` independent completions of `scan` by `model`, pooled. Each sample starts from
-/// the scan repeated plus fresh noise and lands its points somewhere else on the surfaces
-/// around it; pooled, they cover more of what the sensor missed than one sample does.
+/// `samples` independent completions of `scan` by `model`, pooled. The scan is cropped once;
+/// each sample starts from its own farthest-point sample of it, repeated, plus fresh noise, and
+/// lands its points somewhere else on the surfaces around it; pooled, they cover more of what
+/// the sensor missed than one sample does. A dense condition is encoded once and shared.
 pub fn diffusion_samples(
     model: &CompletionModel,
     scan: &[Point],
@@ -85,13 +87,15 @@ pub fn diffusion_samples(
     if samples == 0 {
         return Err(Error::invalid("the diffusion needs at least one sample"));
     }
+    model.check_options(sample)?;
+    let prepared = model.prepare(scan, sample.seed)?;
     let mut pooled = Vec::new();
     for k in 0..samples {
         let options = SampleOptions {
             seed: sample_seed(sample.seed, k),
             ..sample.clone()
         };
-        pooled.extend(model.complete(scan, &options)?);
+        pooled.extend(model.sample(&prepared, &options)?);
     }
     Ok(pooled)
 }
@@ -104,8 +108,12 @@ pub enum RefinerInput {
     /// The scan's own points only: no diffusion (the `--no-diffusion` baseline).
     Scan,
     /// The scan's own points, plus the diffusion's points at least `fill_distance` from every
-    /// scan point (the unseen part of the scene).
-    Anchored { fill_distance: f32 },
+    /// scan point (the unseen part of the scene) and, with `fill_max_distance`, closer than
+    /// that to some scan point (fill only near what the sensor saw).
+    Anchored {
+        fill_distance: f32,
+        fill_max_distance: Option<f32>,
+    },
 }
 
 impl RefinerInput {
@@ -157,9 +165,16 @@ pub fn refiner_input(
     Ok(match input {
         RefinerInput::Diffusion => coarse.to_vec(),
         RefinerInput::Scan => sample(),
-        RefinerInput::Anchored { fill_distance } => {
+        RefinerInput::Anchored {
+            fill_distance,
+            fill_max_distance,
+        } => {
             let mut given = sample();
-            given.extend(unseen_points(coarse, cropped_scan, fill_distance)?);
+            let unseen = unseen_points(coarse, cropped_scan, fill_distance)?;
+            given.extend(match fill_max_distance {
+                Some(limit) => near_points(&unseen, cropped_scan, limit)?,
+                None => unseen,
+            });
             given
         }
     })
@@ -175,6 +190,20 @@ pub fn unseen_points(coarse: &[Point], scan: &[Point], fill_distance: f32) -> Re
         .iter()
         .zip(distances)
         .filter(|(_, d)| *d >= fill_distance as f64)
+        .map(|(p, _)| *p)
+        .collect())
+}
+
+/// The points of `points` closer than `limit` to some point of `scan`, in order.
+pub fn near_points(points: &[Point], scan: &[Point], limit: f32) -> Result<Vec<Point>> {
+    if points.is_empty() || scan.is_empty() {
+        return Ok(Vec::new());
+    }
+    let distances = nearest_distances(points, scan)?;
+    Ok(points
+        .iter()
+        .zip(distances)
+        .filter(|(_, d)| *d < limit as f64)
         .map(|(p, _)| *p)
         .collect())
 }
@@ -255,6 +284,68 @@ pub fn complete_scan(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::checkpoint::{ModelRole, SIDECAR_FORMAT, Sidecar};
+    use crate::model::preprocess::crop_scan;
+    use crate::model::synthetic::synthetic_pair;
+    use crate::model::{DiffusionNetwork, ModelConfig, Preset};
+    use burn::tensor::Device;
+
+    /// A tiny teacher with seeded weights, conditioned on `condition_points`.
+    fn tiny_model(condition_points: Option<usize>) -> CompletionModel {
+        let config = ModelConfig {
+            condition_points,
+            ..ModelConfig::preset(Preset::Tiny)
+        };
+        let network = DiffusionNetwork::new(&config, 0, &Device::flex()).unwrap();
+        let sidecar = Sidecar {
+            format: SIDECAR_FORMAT.into(),
+            role: ModelRole::Teacher,
+            config,
+            training: None,
+            teacher_cfg: None,
+            guidance_interval: None,
+            default_steps: None,
+            default_samples: None,
+        };
+        CompletionModel::from_parts(network, sidecar, Device::flex())
+    }
+
+    #[test]
+    fn pooled_samples_see_the_scan_through_their_own_sample_unless_the_condition_is_dense() {
+        let scan = synthetic_pair(0, 10.0, 0.25, 16).scan;
+        let mut options = SampleOptions::new(2);
+        options.seed = 5;
+        let second = SampleOptions {
+            seed: sample_seed(5, 1),
+            ..options.clone()
+        };
+        let n = ModelConfig::preset(Preset::Tiny).scene_points;
+        // Without a dense condition, the second sample is the plain completion at its seed.
+        let plain = tiny_model(None);
+        let pooled = diffusion_samples(&plain, &scan, &options, 2).unwrap();
+        assert_eq!(pooled[..n], plain.complete(&scan, &options).unwrap()[..]);
+        assert_eq!(pooled[n..], plain.complete(&scan, &second).unwrap()[..]);
+        // With one, both samples read the first sample's condition: the second is not the
+        // plain completion at its seed, which would encode its own.
+        let crop = crop_scan(&scan, plain.config()).len();
+        let dense = tiny_model(Some(4 * 256));
+        assert!(crop > 4 * 256, "the crop has {crop} points");
+        let pooled = diffusion_samples(&dense, &scan, &options, 2).unwrap();
+        assert_eq!(pooled[..n], dense.complete(&scan, &options).unwrap()[..]);
+        assert_ne!(pooled[n..], dense.complete(&scan, &second).unwrap()[..]);
+        // A crop smaller than the condition is the condition whole; the scene still starts
+        // from the farthest-point sample, not from the crop's first points.
+        let whole = tiny_model(Some(crop + 1));
+        let sampled = whole.prepare_scan(&scan, 5).unwrap();
+        assert_eq!(sampled.condition.len(), crop);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let cropped = crop_scan(&scan, whole.config());
+        assert_eq!(
+            sampled.anchor,
+            farthest_point_sample(&cropped, 256, &mut rng)
+        );
+        assert_ne!(sampled.anchor[..], cropped[..256]);
+    }
 
     #[test]
     fn unseen_points_keep_only_what_is_far_from_the_scan() {
@@ -272,9 +363,31 @@ mod tests {
             vec![[10.5, 0.6, 0.0], [13.0, 0.0, 0.0], [10.0, 0.0, 0.5]]
         );
         assert_eq!(
-            RefinerInput::Anchored { fill_distance: 0.5 }.name(),
+            RefinerInput::Anchored {
+                fill_distance: 0.5,
+                fill_max_distance: None
+            }
+            .name(),
             "scan+diffusion"
         );
         assert!(!RefinerInput::Scan.uses_diffusion());
+        // With a limit, only the unseen points near the scan fill it (strict `<` again).
+        assert_eq!(
+            near_points(&far, &scan, 0.6).unwrap(),
+            vec![[10.0, 0.0, 0.5]],
+            "0.6 away is not within 0.6"
+        );
+        let given = refiner_input(
+            RefinerInput::Anchored {
+                fill_distance: 0.5,
+                fill_max_distance: Some(1.0),
+            },
+            &coarse,
+            &scan,
+            2,
+            0,
+        )
+        .unwrap();
+        assert_eq!(given[2..], [[10.5, 0.6, 0.0], [10.0, 0.0, 0.5]]);
     }
 }

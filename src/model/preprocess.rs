@@ -274,6 +274,37 @@ fn update(nearest: &mut [u32], x: &[f32], y: &[f32], z: &[f32], c: Point) -> u32
     body(nearest, x, y, z, c)
 }
 
+/// A crop as the diffusion model sees it ([`condition_sample`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConditionSample {
+    /// What the condition encoder sees: `condition_count` farthest-point samples of the crop
+    /// (the whole crop when it has no more).
+    pub condition: Vec<Point>,
+    /// What the scene starts from: the crop's `scan_points` farthest-point sample drawn with
+    /// the same generator state.
+    pub anchor: Vec<Point>,
+}
+
+/// The condition's and the anchor's samples of a crop. When the crop has more points than the
+/// condition, the anchor is the condition's first `scan_points`, since a prefix of a
+/// farthest-point sample is the smaller sample: it costs nothing. `rng` advances as the
+/// condition's sample alone advances it, so a model without a dense condition draws exactly
+/// what it drew before dense conditions existed.
+pub fn condition_sample(
+    cropped: &[Point],
+    config: &ModelConfig,
+    rng: &mut ChaCha8Rng,
+) -> ConditionSample {
+    let before = rng.clone();
+    let condition = farthest_point_sample(cropped, config.condition_count(), rng);
+    let anchor = if cropped.len() > config.condition_count() {
+        condition[..condition.len().min(config.scan_points)].to_vec()
+    } else {
+        farthest_point_sample(cropped, config.scan_points, &mut before.clone())
+    };
+    ConditionSample { condition, anchor }
+}
+
 /// Exactly `count` points: a random subset when there are more, otherwise whole copies of the
 /// cloud followed by a random subset for the remainder. Empty input gives empty output.
 pub fn resample_to_count(points: &[Point], count: usize, rng: &mut ChaCha8Rng) -> Vec<Point> {
@@ -449,6 +480,10 @@ mod tests {
         let start = ChaCha8Rng::seed_from_u64(5).random_range(0..points.len());
         let fast = farthest_point_sample(&points, 25, &mut a);
         assert_eq!(fast, brute_force_fps(&points, 25, start));
+        // A prefix of a larger sample is the smaller one: the anchor of a denser condition
+        // (`condition_sample`) is the sample the scene would start from alone.
+        let more = farthest_point_sample(&points, 300, &mut ChaCha8Rng::seed_from_u64(5));
+        assert_eq!(&more[..25], &fast[..]);
     }
 
     #[test]

@@ -115,6 +115,13 @@ def test_complete_with_the_embedded_model(real_root):
         lidar_mcap.complete(raw, samples=2, diffusion=False)
     with pytest.raises(ValueError, match="samples"):
         lidar_mcap.complete(raw, samples=0)
+    # Filling only near the scan: fewer points refined than the default's.
+    near = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, fill_max_distance=0.3)
+    assert 0 < len(near) < len(full)
+    with pytest.raises(ValueError, match="fill_max_distance"):
+        lidar_mcap.complete(raw, steps=1, fill_max_distance=0.1)
+    with pytest.raises(ValueError, match="diffusion=False"):
+        lidar_mcap.complete(raw, fill_max_distance=0.5, diffusion=False)
     # One step at t = 999 is outside the embedded student's interval (t <= 375): unguided, the
     # same as cfg=1; "all" guides it.
     coarse = dict(steps=1, seed=3, refine=False, samples=1)

@@ -47,6 +47,7 @@ impl Run<'_> {
             solver: model.map(|_| format!("{:?}", options.solver)),
             seed: options.seed,
             scan_points: config.map(|c| c.scan_points),
+            condition_points: config.and_then(|c| c.condition_points),
             scene_points: config.map(|c| c.scene_points),
             scans: self.tally.scans,
             refiner: refiner.map(|r| r.name.clone()),
@@ -56,7 +57,13 @@ impl Run<'_> {
             coarse_topic: self.coarse_channel.map(|_| COMPLETION_COARSE_POINTS.into()),
             refiner_input: refiner_input.map(|i| i.name().into()),
             fill_distance: match refiner_input {
-                Some(RefinerInput::Anchored { fill_distance }) => Some(fill_distance),
+                Some(RefinerInput::Anchored { fill_distance, .. }) => Some(fill_distance),
+                _ => None,
+            },
+            fill_max_distance: match refiner_input {
+                Some(RefinerInput::Anchored {
+                    fill_max_distance, ..
+                }) => fill_max_distance,
                 _ => None,
             },
             includes_scan: refiner.map(|_| options.keep_scan),

@@ -54,7 +54,7 @@ use crate::model::config::ModelConfig;
 use crate::model::diffusion::{NoiseSchedule, denoising_loss};
 use crate::model::network::{Condition, Denoiser, DiffusionNetwork, SparseHierarchy};
 use crate::model::preprocess::{
-    Augmentation, crop_ground_truth, crop_scan, farthest_point_sample, repeat_to_count,
+    Augmentation, condition_sample, crop_ground_truth, crop_scan, repeat_to_count,
 };
 use crate::model::{CompletionModel, SampleOptions, tensor_values};
 use crate::spatial::KdTree;
@@ -120,10 +120,11 @@ pub fn one_step_sample(
     Ok(x_t - eps * sigma)
 }
 
-/// One prepared example: the augmented scan and ground truth and the frozen condition, plain
+/// One prepared example: the augmented anchor and ground truth and the frozen condition, plain
 /// and as an autodiff constant.
 struct Example {
-    scan: Vec<Point>,
+    /// The points the scene starts from (the condition's are encoded in `condition`).
+    anchor: Vec<Point>,
     ground_truth: Vec<Point>,
     condition: Condition,
     training_condition: Condition,
@@ -302,7 +303,7 @@ impl Distiller {
         }
 
         // 1. The student's one-step sample.
-        let x_init = repeat_to_count(&example.scan, self.model.scene_points);
+        let x_init = repeat_to_count(&example.anchor, self.model.scene_points);
         let points = x_init.len();
         let y = standard_normal(points * 3, &mut rng);
         let student_x0 = one_step_sample(
@@ -379,20 +380,21 @@ impl Distiller {
                 model.max_range
             )));
         }
-        let prepared = farthest_point_sample(&cropped, model.scan_points, rng);
+        let sampled = condition_sample(&cropped, model, rng);
         let augmentation = Augmentation::random(rng);
-        let scan = augmentation.apply_all(&prepared);
+        let anchor = augmentation.apply_all(&sampled.anchor);
         let ground_truth = augmentation.apply_all(&ground_truth);
-        let condition = self
-            .teacher
-            .condition_encoder
-            .encode(&scan, model, &self.plain)?;
+        let condition = self.teacher.condition_encoder.encode(
+            &augmentation.apply_all(&sampled.condition),
+            model,
+            &self.plain,
+        )?;
         // The autodiff copy of the features is a constant leaf for the student and the
         // auxiliary model.
         let mut training_condition = condition.clone();
         training_condition.features = training_condition.features.autodiff();
         Ok(Example {
-            scan,
+            anchor,
             ground_truth,
             condition,
             training_condition,

@@ -68,12 +68,12 @@ fn the_training_sampler_is_the_one_step_completion() {
     // complete()'s inputs for this seed: the prepared scan, and y from seed + 1.
     let config = model.config();
     let prepared = model.prepare_scan(&pair.scan, 11).unwrap();
-    let x_init = repeat_to_count(&prepared, config.scene_points);
+    let x_init = repeat_to_count(&prepared.anchor, config.scene_points);
     let y = standard_normal(x_init.len() * 3, &mut ChaCha8Rng::seed_from_u64(12));
     let condition = model
         .network()
         .condition_encoder
-        .encode(&prepared, config, &Device::flex())
+        .encode(&prepared.condition, config, &Device::flex())
         .unwrap();
     let sampled = one_step_sample(
         &model.network().denoiser,

@@ -114,6 +114,20 @@ pub struct Sidecar {
 }
 
 impl Sidecar {
+    /// A teacher's sidecar: `config` and the training state, no sampling defaults.
+    pub fn teacher(config: ModelConfig, training: Option<TrainingState>) -> Self {
+        Self {
+            format: SIDECAR_FORMAT.to_string(),
+            role: ModelRole::Teacher,
+            config,
+            training,
+            teacher_cfg: None,
+            guidance_interval: None,
+            default_steps: None,
+            default_samples: None,
+        }
+    }
+
     /// The guidance weight this network samples with when the user names none.
     pub fn default_cfg(&self) -> f32 {
         self.role.default_cfg(self.teacher_cfg)

@@ -284,7 +284,7 @@ pub fn complete_scan(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::checkpoint::{ModelRole, SIDECAR_FORMAT, Sidecar};
+    use crate::model::checkpoint::Sidecar;
     use crate::model::preprocess::crop_scan;
     use crate::model::synthetic::synthetic_pair;
     use crate::model::{DiffusionNetwork, ModelConfig, Preset};
@@ -297,17 +297,7 @@ mod tests {
             ..ModelConfig::preset(Preset::Tiny)
         };
         let network = DiffusionNetwork::new(&config, 0, &Device::flex()).unwrap();
-        let sidecar = Sidecar {
-            format: SIDECAR_FORMAT.into(),
-            role: ModelRole::Teacher,
-            config,
-            training: None,
-            teacher_cfg: None,
-            guidance_interval: None,
-            default_steps: None,
-            default_samples: None,
-        };
-        CompletionModel::from_parts(network, sidecar, Device::flex())
+        CompletionModel::from_parts(network, Sidecar::teacher(config, None), Device::flex())
     }
 
     #[test]

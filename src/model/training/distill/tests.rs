@@ -10,16 +10,7 @@ fn tiny_teacher(dir: &Path) -> PathBuf {
     let config = ModelConfig::preset(Preset::Tiny);
     let network = DiffusionNetwork::new(&config, 7, &Device::flex()).unwrap();
     let path = dir.join("teacher.safetensors");
-    let sidecar = Sidecar {
-        format: SIDECAR_FORMAT.to_string(),
-        role: ModelRole::Teacher,
-        config,
-        training: None,
-        teacher_cfg: None,
-        guidance_interval: None,
-        default_steps: None,
-        default_samples: None,
-    };
+    let sidecar = Sidecar::teacher(config, None);
     checkpoint::save(&network, &sidecar, &path).unwrap();
     path
 }

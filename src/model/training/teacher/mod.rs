@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::error::{Error, Result};
 use crate::geometry::Point;
-use crate::model::checkpoint::{self, ModelRole, SIDECAR_FORMAT, Sidecar};
+use crate::model::checkpoint::{self, Sidecar};
 use crate::model::config::ModelConfig;
 use crate::model::diffusion::{NoiseSchedule, denoising_loss};
 use crate::model::network::{Condition, DiffusionNetwork};
@@ -396,16 +396,10 @@ fn save_training_checkpoint(
     log: &RunLog<TeacherLoss>,
 ) -> Result<()> {
     let optimizer_file = save_adam(optimizer, output)?;
-    let sidecar = Sidecar {
-        format: SIDECAR_FORMAT.to_string(),
-        role: ModelRole::Teacher,
-        config: config.clone(),
-        training: Some(log.training_state(optimizer_file, checkpoint::param_ids(network))),
-        teacher_cfg: None,
-        guidance_interval: None,
-        default_steps: None,
-        default_samples: None,
-    };
+    let sidecar = Sidecar::teacher(
+        config.clone(),
+        Some(log.training_state(optimizer_file, checkpoint::param_ids(network))),
+    );
     checkpoint::save(&network.valid(), &sidecar, output)
 }
 

@@ -170,40 +170,39 @@ pub fn refiner_input(
             fill_max_distance,
         } => {
             let mut given = sample();
-            let unseen = unseen_points(coarse, cropped_scan, fill_distance)?;
-            given.extend(match fill_max_distance {
-                Some(limit) => near_points(&unseen, cropped_scan, limit)?,
-                None => unseen,
-            });
+            given.extend(unseen_points(
+                coarse,
+                cropped_scan,
+                fill_distance,
+                fill_max_distance,
+            )?);
             given
         }
     })
 }
 
-/// The points of `coarse` at least `fill_distance` from every point of `scan`, in order.
-pub fn unseen_points(coarse: &[Point], scan: &[Point], fill_distance: f32) -> Result<Vec<Point>> {
+/// The points of `coarse` at least `fill_distance` from every point of `scan` and, with
+/// `fill_max_distance`, closer than that to some point of it, in order: one nearest-distance
+/// pass decides both bounds.
+pub fn unseen_points(
+    coarse: &[Point],
+    scan: &[Point],
+    fill_distance: f32,
+    fill_max_distance: Option<f32>,
+) -> Result<Vec<Point>> {
     if coarse.is_empty() || scan.is_empty() {
-        return Ok(coarse.to_vec());
+        // Every point is unseen, and none is near an empty scan.
+        return Ok(match fill_max_distance {
+            Some(_) => Vec::new(),
+            None => coarse.to_vec(),
+        });
     }
     let distances = nearest_distances(coarse, scan)?;
+    let within = |d: f64| fill_max_distance.is_none_or(|limit| d < limit as f64);
     Ok(coarse
         .iter()
         .zip(distances)
-        .filter(|(_, d)| *d >= fill_distance as f64)
-        .map(|(p, _)| *p)
-        .collect())
-}
-
-/// The points of `points` closer than `limit` to some point of `scan`, in order.
-pub fn near_points(points: &[Point], scan: &[Point], limit: f32) -> Result<Vec<Point>> {
-    if points.is_empty() || scan.is_empty() {
-        return Ok(Vec::new());
-    }
-    let distances = nearest_distances(points, scan)?;
-    Ok(points
-        .iter()
-        .zip(distances)
-        .filter(|(_, d)| *d < limit as f64)
+        .filter(|(_, d)| *d >= fill_distance as f64 && within(*d))
         .map(|(p, _)| *p)
         .collect())
 }
@@ -346,7 +345,7 @@ mod tests {
             [13.0, 0.0, 0.0],
             [10.0, 0.0, 0.5],
         ];
-        let far = unseen_points(&coarse, &scan, 0.5).unwrap();
+        let far = unseen_points(&coarse, &scan, 0.5, None).unwrap();
         // 0.5 exactly counts as unseen (the `<` of the metrics: within means closer than).
         assert_eq!(
             far,
@@ -363,7 +362,7 @@ mod tests {
         assert!(!RefinerInput::Scan.uses_diffusion());
         // With a limit, only the unseen points near the scan fill it (strict `<` again).
         assert_eq!(
-            near_points(&far, &scan, 0.6).unwrap(),
+            unseen_points(&coarse, &scan, 0.5, Some(0.6)).unwrap(),
             vec![[10.0, 0.0, 0.5]],
             "0.6 away is not within 0.6"
         );

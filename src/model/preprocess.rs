@@ -295,12 +295,12 @@ pub fn condition_sample(
     config: &ModelConfig,
     rng: &mut ChaCha8Rng,
 ) -> ConditionSample {
-    let before = rng.clone();
+    let mut before = rng.clone();
     let condition = farthest_point_sample(cropped, config.condition_count(), rng);
     let anchor = if cropped.len() > config.condition_count() {
         condition[..condition.len().min(config.scan_points)].to_vec()
     } else {
-        farthest_point_sample(cropped, config.scan_points, &mut before.clone())
+        farthest_point_sample(cropped, config.scan_points, &mut before)
     };
     ConditionSample { condition, anchor }
 }

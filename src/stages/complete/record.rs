@@ -31,6 +31,13 @@ impl Run<'_> {
         let config = model.map(|m| m.model.config());
         let refiner_config = refiner.map(|r| r.model.config());
         let refiner_input = refiner.map(|_| options.refiner_input);
+        let (fill_distance, fill_max_distance) = match refiner_input {
+            Some(RefinerInput::Anchored {
+                fill_distance,
+                fill_max_distance,
+            }) => (Some(fill_distance), fill_max_distance),
+            _ => (None, None),
+        };
         let timing = |seconds: f64| options.record_timing.then_some(Decimals(seconds));
         CompletionRecord {
             coarse_source: Some(if model.is_some() { "diffusion" } else { "scan" }.into()),
@@ -56,16 +63,8 @@ impl Run<'_> {
             upsampling: refiner_config.map(|c| c.upsampling),
             coarse_topic: self.coarse_channel.map(|_| COMPLETION_COARSE_POINTS.into()),
             refiner_input: refiner_input.map(|i| i.name().into()),
-            fill_distance: match refiner_input {
-                Some(RefinerInput::Anchored { fill_distance, .. }) => Some(fill_distance),
-                _ => None,
-            },
-            fill_max_distance: match refiner_input {
-                Some(RefinerInput::Anchored {
-                    fill_max_distance, ..
-                }) => fill_max_distance,
-                _ => None,
-            },
+            fill_distance,
+            fill_max_distance,
             includes_scan: refiner.map(|_| options.keep_scan),
             free_space_margin: refiner.and(options.free_space_margin),
             carved_points: refiner

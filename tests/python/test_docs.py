@@ -98,6 +98,7 @@ SKIP = {
     'docs/model.md: bash benches/short_drives.sh sd near-0.3="--fill-max-distance 0.3" near-0.5="--fill-max-distance 0.5" \\': BENCH,
     "docs/dense-condition.md: lidar-mcap train sim-{1..6}-map.mcap rsim-{21..32}-map.mcap \\": TRAINS,
     "docs/dense-condition.md: lidar-mcap distill --teacher teacher-c25k.safetensors sim-{1..6}-map.mcap rsim-{21..32}-map.mcap \\": TRAINS,
+    "docs/far-fill.md: # the validation drives": BENCH + " (two 40-scan drives simulated, mapped and completed)",
     "docs/model.md: for r in 1 2 3; do": BENCH + " (needs the held-out drive)",
     "docs/model.md: lidar-mcap complete real-loo.mcap default.mcap --limit 1": "redraws a picture with ../shared/tools/bev_plot.py",
     "docs/model.md: lidar-mcap complete sim-101-map.mcap c.mcap --limit 5 --no-refine --samples 1 --steps 8 --guidance-interval 0..=375":

@@ -9,9 +9,10 @@
 #   306886d default                       the student@8 guided at every step, its coarse scene
 #                                         alone refined by OLD_REFINER (default
 #                                         models/lite-refiner.safetensors), without the scan's
-#                                         points in the output, not carved
+#                                         points in the output, not carved, not projected
 #   --no-diffusion, OLD_REFINER           the refiner on the scan's own points (the issue's
-#                                         "refiner alone": its 150,000 points only, not carved)
+#                                         "refiner alone": its 150,000 points only, not carved
+#                                         or projected)
 #   default                               this binary's default (the embedded student at its
 #                                         sidecar's 4 steps and 2 samples, and the refiner)
 #   default's coarse                      /completion/coarse of the same run (the diffusion output)
@@ -20,6 +21,9 @@
 #   teacher@50 + refiner                  models/lite-teacher.safetensors, 50 steps, w = 4
 #   default without carving               the default with --keep-free-space
 #   one sample at 8 steps                 the default with --steps 8 --samples 1
+#   default without surface projection    the default with --no-surface-projection (the default
+#                                         before issue 26's sixth round)
+#   --no-diffusion without projection     --no-diffusion --no-surface-projection
 # INPUT (an output of `map`) with N scans replaces the real frames, e.g. a held-out simulated
 # drive: `INPUT=held-map.mcap N=3 benches/real_frames.sh`.
 set -euo pipefail
@@ -58,14 +62,16 @@ row() {
 }
 row old-default /velodyne/points,/completion/points --refiner-input diffusion \
   --refiner "$OLD_REFINER" --no-scan-points --keep-free-space --guidance-interval all \
-  --steps 8 --samples 1
+  --steps 8 --samples 1 --no-surface-projection
 row old-no-diffusion /completion/points --no-diffusion --refiner "$OLD_REFINER" --no-scan-points \
-  --keep-free-space
+  --keep-free-space --no-surface-projection
 row default /completion/points,/completion/coarse
 row no-diffusion /completion/points --no-diffusion
 row teacher50 /completion/points --model "$TEACHER" --steps 50
 row default-uncarved /completion/points --keep-free-space
 row one-sample /completion/points --steps 8 --samples 1
+row default-unprojected /completion/points --no-surface-projection
+row no-diffusion-unprojected /completion/points --no-diffusion --no-surface-projection
 
 python3 - "$work" "$N" "$SEED" <<'PY'
 import json, sys
@@ -84,16 +90,20 @@ rows.append(("306886d default: student@8, coarse alone refined (old refiner)", e
 ev, secs, _ = load("old-no-diffusion")
 rows.append(("--no-diffusion, old refiner", ev["summary"], ev["frames"], secs))
 ev, secs, refine = load("default")
-rows.append(("**default: student@4, 2 samples, guided at t ≤ 375, scan + unseen diffusion, refined, carved**", ev["summaries"]["/completion/points"], ev["frames_by_prediction"]["/completion/points"], secs))
+rows.append(("**default: student@4, 2 samples, guided at t ≤ 375, scan + unseen diffusion, refined, carved, projected**", ev["summaries"]["/completion/points"], ev["frames_by_prediction"]["/completion/points"], secs))
 rows.append(("default's coarse (diffusion output)", ev["summaries"]["/completion/coarse"], ev["frames_by_prediction"]["/completion/coarse"], secs - refine))
 ev, secs, _ = load("no-diffusion")
-rows.append(("--no-diffusion, new refiner, carved", ev["summary"], ev["frames"], secs))
+rows.append(("--no-diffusion, new refiner, carved, projected", ev["summary"], ev["frames"], secs))
 ev, secs, _ = load("teacher50")
-rows.append(("teacher@50 w=4, scan + unseen diffusion, refined, carved", ev["summary"], ev["frames"], secs))
+rows.append(("teacher@50 w=4, scan + unseen diffusion, refined, carved, projected", ev["summary"], ev["frames"], secs))
 ev, secs, _ = load("default-uncarved")
 rows.append(("default without free-space carving (--keep-free-space)", ev["summary"], ev["frames"], secs))
 ev, secs, _ = load("one-sample")
 rows.append(("default with one sample at 8 steps (--steps 8 --samples 1)", ev["summary"], ev["frames"], secs))
+ev, secs, _ = load("default-unprojected")
+rows.append(("default without surface projection (--no-surface-projection)", ev["summary"], ev["frames"], secs))
+ev, secs, _ = load("no-diffusion-unprojected")
+rows.append(("--no-diffusion without surface projection", ev["summary"], ev["frames"], secs))
 keys = ["cd", "jsd_bev", "jsd_3d", "emd", "iou_0.5", "iou_0.2", "iou_0.1", "precision", "recall", "fscore",
         "unseen_share", "unseen_recall_0.2", "unseen_recall_0.5", "unseen_precision_0.2"]
 print(f"seed {seed}, {rows[0][1]['frames']} scans")

@@ -404,9 +404,11 @@ fn evaluate(
 /// diffusion output. `diffusion=False` is `complete --no-diffusion`. `samples` is `complete
 /// --samples` (None: the model's default); refined points in the scan's free space are removed
 /// with `free_space_margin` metres, as `complete` removes them (None keeps them:
-/// `--keep-free-space`); `fill_max_distance` is `complete --fill-max-distance`.
+/// `--keep-free-space`); `fill_max_distance` is `complete --fill-max-distance`; `surface_cell`
+/// is `complete --surface-cell` (None leaves the refined points unprojected:
+/// `--no-surface-projection`).
 #[pyfunction]
-#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true, scan_points = true, samples = None, free_space_margin = Some(crate::model::DEFAULT_FREE_SPACE_MARGIN), guidance_interval = None, fill_max_distance = None))]
+#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true, scan_points = true, samples = None, free_space_margin = Some(crate::model::DEFAULT_FREE_SPACE_MARGIN), guidance_interval = None, fill_max_distance = None, surface_cell = Some(crate::model::DEFAULT_SURFACE_CELL)))]
 #[allow(clippy::too_many_arguments)]
 fn complete(
     py: Python<'_>,
@@ -423,6 +425,7 @@ fn complete(
     free_space_margin: Option<f32>,
     guidance_interval: Option<String>,
     fill_max_distance: Option<f32>,
+    surface_cell: Option<f32>,
 ) -> PyResult<Py<PyArray2<f32>>> {
     use crate::model::{DEFAULT_FILL_DISTANCE, RefinerInput, complete_scan};
     use crate::stages::complete::{NamedModel, NamedRefiner};
@@ -457,6 +460,13 @@ fn complete(
     }
     if let Some(margin) = free_space_margin {
         in_range("free_space_margin", margin, 0.0, 50.0)?;
+    }
+    if let Some(cell) = surface_cell
+        && !(cell > 0.0 && cell <= 5.0)
+    {
+        return Err(PyValueError::new_err(format!(
+            "surface_cell={cell} is out of range: greater than 0 and at most 5"
+        )));
     }
     if let Some(steps) = steps {
         // As `complete --steps`: a student samples with 1, 2, 4 or 8, a teacher with at most
@@ -522,6 +532,7 @@ fn complete(
                     keep_scan: scan_points,
                     samples: crate::model::sample_count(named.as_ref().map(|n| &n.model), samples),
                     free_space_margin,
+                    surface_cell,
                 },
             )?;
             Ok(completion.points)

@@ -479,7 +479,7 @@ fn the_default_gives_the_refiner_the_scan_and_the_diffusion_where_the_scan_has_n
 }
 
 /// `complete MAP OUT --limit 1 FLAGS…`, then the output's completion record.
-fn complete_first_scan(map: &Path, out: &Path, flags: &[&str]) -> serde_json::Value {
+pub fn complete_first_scan(map: &Path, out: &Path, flags: &[&str]) -> serde_json::Value {
     let mut args = vec!["complete", s(map), s(out), "--limit", "1"];
     args.extend_from_slice(flags);
     run_ok(&args);
@@ -489,7 +489,7 @@ fn complete_first_scan(map: &Path, out: &Path, flags: &[&str]) -> serde_json::Va
 }
 
 /// The first cloud on `topic` of an output.
-fn first_cloud(out: &Path, topic: &str) -> foxglove::messages::PointCloud {
+pub fn first_cloud(out: &Path, topic: &str) -> foxglove::messages::PointCloud {
     let m = messages(out).into_iter().find(|m| m.0 == topic).unwrap();
     prost::Message::decode(&m.5[..]).unwrap()
 }

@@ -12,3 +12,4 @@ mod merge;
 mod model;
 mod pinned;
 mod simulate;
+mod surface;

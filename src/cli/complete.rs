@@ -6,7 +6,9 @@ use clap::{Args, ValueEnum};
 use lidar_mcap::map::MapConfig;
 use lidar_mcap::mcap_io::CloudEncoding;
 use lidar_mcap::mcap_io::topics::SCAN_POINTS;
-use lidar_mcap::model::{DEFAULT_FILL_DISTANCE, DEFAULT_FREE_SPACE_MARGIN, RefinerInput, Solver};
+use lidar_mcap::model::{
+    DEFAULT_FILL_DISTANCE, DEFAULT_FREE_SPACE_MARGIN, DEFAULT_SURFACE_CELL, RefinerInput, Solver,
+};
 use lidar_mcap::stages::complete::{
     AccumulateOptions, CompleteOptions, NamedModel, NamedRefiner, run_complete,
 };
@@ -96,6 +98,16 @@ pub struct CompleteArgs {
     /// Keep every refined point, including those in the scan's free space.
     #[arg(long, conflicts_with_all = ["no_refine", "free_space_margin"])]
     pub keep_free_space: bool,
+    /// Move each refined point onto the plane of the completion around it (the points of the
+    /// 3 × 3 × 3 cells of this many metres around it, the scan's included), where those points
+    /// lie on a plane and the point is within 1.5 cells of it: the refiner's few-centimetre
+    /// scatter across the surfaces goes, vegetation and edges stay. The scan's own points are
+    /// not moved. Range: > 0 and ≤ 5.
+    #[arg(long, default_value_t = DEFAULT_SURFACE_CELL, value_parser = super::numbers::surface_cell, conflicts_with = "no_refine")]
+    pub surface_cell: f32,
+    /// Leave the refined points where the refiner put them (no surface projection).
+    #[arg(long, conflicts_with_all = ["no_refine", "surface_cell"])]
+    pub no_surface_projection: bool,
     /// A refiner checkpoint (from `train-refiner`). Default: the embedded refiner.
     #[arg(long, conflicts_with = "no_refine")]
     pub refiner: Option<PathBuf>,
@@ -263,6 +275,7 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         keep_scan: !a.no_scan_points,
         free_space_margin: (!a.keep_free_space).then_some(a.free_space_margin),
         samples: a.samples,
+        surface_cell: (!a.no_surface_projection).then_some(a.surface_cell),
         ..Default::default()
     };
     let pb = super::progress::bar(0, "complete", "scans");

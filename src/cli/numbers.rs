@@ -94,6 +94,15 @@ pub fn fill_distance(s: &str) -> Result<f32, String> {
     checked(s, |v: f32| v > 0.0 && v <= 50.0, "above 0 and at most 50")
 }
 
+/// `complete --surface-cell`: metres in (0, 5].
+pub fn surface_cell(s: &str) -> Result<f32, String> {
+    checked(
+        s,
+        |v: f32| v > 0.0 && v <= 5.0,
+        "greater than 0 and at most 5",
+    )
+}
+
 /// `complete --free-space-margin`: metres in [0, 50].
 pub fn free_space_margin(s: &str) -> Result<f32, String> {
     checked(

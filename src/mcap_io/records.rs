@@ -292,6 +292,9 @@ metadata_record! {
         /// all scans; absent when the refined scene was not carved.
         pub free_space_margin: Option<f32>,
         pub carved_points: Option<u64>,
+        /// The cell of surface projection, metres (the refined points moved onto the local
+        /// planes of the completion); absent when they were left as refined.
+        pub surface_cell: Option<f32>,
         pub seconds_per_scan_median: Option<Decimals<3>>,
         pub refine_seconds_per_scan_median: Option<Decimals<3>>,
         pub seconds_total: Option<Decimals<3>>,
@@ -399,6 +402,7 @@ mod tests {
             includes_scan: None,
             free_space_margin: Some(0.3),
             carved_points: Some(1234),
+            surface_cell: Some(0.2),
             seconds_per_scan_median: Some(Decimals(1.25)),
             refine_seconds_per_scan_median: None,
             seconds_total: None,

@@ -17,6 +17,7 @@ pub mod pipeline;
 pub mod preprocess;
 pub mod refine;
 pub mod sampler;
+pub mod surface;
 pub mod synthetic;
 pub mod training;
 
@@ -47,6 +48,7 @@ pub use pipeline::{
 pub use refine::{RefinerConfig, RefinerModel, RefinerNetwork};
 pub use sampler::{GuidanceInterval, Solver, evenly_spaced_timesteps};
 pub use structural::{KeypointMode, KeypointSelection};
+pub use surface::DEFAULT_SURFACE_CELL;
 pub use train::{TrainOptions, TrainProgress, TrainSummary, TrainingPair, train, train_from};
 pub use training::refiner::{
     RefinerExample, RefinerLoss, RefinerTrainOptions, train_refiner, train_refiner_from,

@@ -42,6 +42,9 @@ pub struct PipelineOptions {
     pub free_space_margin: Option<f32>,
     /// Independent diffusion samples pooled into the coarse scene (≥ 1).
     pub samples: usize,
+    /// Move the refined points onto the planes of the completion around them, with cells of
+    /// this many metres ([`super::surface`]); `None` leaves them where the refiner put them.
+    pub surface_cell: Option<f32>,
 }
 
 impl Default for PipelineOptions {
@@ -54,6 +57,7 @@ impl Default for PipelineOptions {
             keep_scan: true,
             free_space_margin: Some(DEFAULT_FREE_SPACE_MARGIN),
             samples: 1,
+            surface_cell: Some(super::surface::DEFAULT_SURFACE_CELL),
         }
     }
 }
@@ -212,7 +216,8 @@ pub fn unseen_points(
 /// use the diffusion). With `keep_scan` the refined scene also holds the scan's own points
 /// (the refiner's crop), as measured: the refiner moves every point it is given, and a
 /// measured point is better where it stands. With `free_space_margin` the refined points in the
-/// scan's free space are removed first ([`super::free_space`]).
+/// scan's free space are removed first ([`super::free_space`]); with `surface_cell` the rest are
+/// then moved onto the local planes of the completion ([`super::surface`]).
 pub fn complete_scan(
     model: Option<&CompletionModel>,
     refiner: Option<&RefinerModel>,
@@ -225,6 +230,7 @@ pub fn complete_scan(
         keep_scan,
         free_space_margin,
         samples,
+        surface_cell,
     } = *pipeline;
     let coarse = if input.uses_diffusion() {
         let model = model.ok_or_else(|| Error::invalid("no diffusion model to complete with"))?;
@@ -268,6 +274,9 @@ pub fn complete_scan(
         Some(margin) => super::free_space::carve(refined, scan, margin),
         None => (refined, 0),
     };
+    if let Some(cell) = surface_cell {
+        super::surface::project(&mut points, &cropped, cell);
+    }
     if keep_scan {
         points.extend(cropped);
     }

@@ -21,8 +21,8 @@ use crate::mcap_io::{
     CloudEncoding, Coloring, DecodedCloud, InputEvent, McapOptions, McapOutput, decode_message,
 };
 use crate::model::{
-    Completion, DEFAULT_FILL_DISTANCE, DEFAULT_FREE_SPACE_MARGIN, GuidanceInterval,
-    PipelineOptions, RefinerInput, SampleOptions, Solver, complete_scan,
+    Completion, DEFAULT_FILL_DISTANCE, DEFAULT_FREE_SPACE_MARGIN, DEFAULT_SURFACE_CELL,
+    GuidanceInterval, PipelineOptions, RefinerInput, SampleOptions, Solver, complete_scan,
 };
 use crate::stages::StageInput;
 pub use crate::stages::accumulate::AccumulateOptions;
@@ -86,6 +86,9 @@ pub struct CompleteOptions {
     /// Diffusion samples pooled into the coarse scene; `None`: the model's default (its
     /// sidecar's `default_samples`, else 1).
     pub samples: Option<usize>,
+    /// Move the refined points onto the local planes of the completion, with cells of this
+    /// many metres (`None`: leave them where the refiner put them).
+    pub surface_cell: Option<f32>,
     pub mcap: McapOptions,
 }
 
@@ -126,6 +129,7 @@ impl Default for CompleteOptions {
             keep_scan: true,
             free_space_margin: Some(DEFAULT_FREE_SPACE_MARGIN),
             samples: None,
+            surface_cell: Some(DEFAULT_SURFACE_CELL),
             mcap: McapOptions::default(),
         }
     }
@@ -442,6 +446,7 @@ impl<'a> Run<'a> {
                 keep_scan: options.keep_scan,
                 free_space_margin: options.free_space_margin,
                 samples: networks.samples,
+                surface_cell: options.surface_cell,
             },
         )
         .map_err(at)?;

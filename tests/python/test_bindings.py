@@ -80,31 +80,45 @@ def test_complete_with_the_embedded_model(real_root):
     # The default refines the scan's own points (25,000 farthest-point samples) and the
     # diffusion's points off the scan: 6 children each, so more than 150,000 points; the
     # scan's own points (its crop) follow them.
-    refined = lidar_mcap.complete(
-        raw, steps=1, seed=3, cfg=1.0, scan_points=False, free_space_margin=None
-    )
+    # Surface projection (on by default) moves the refined points; the comparisons of point
+    # sets below turn it off, and its own checks follow them.
+    plain = dict(steps=1, seed=3, cfg=1.0, surface_cell=None)
+    refined = lidar_mcap.complete(raw, scan_points=False, free_space_margin=None, **plain)
     assert refined.dtype == np.float32 and refined.shape[0] % 6 == 0
     assert refined.shape[0] > 150000
     # Carving removes refined points, and only removes: the carved scene is a subset, in order.
-    carved = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, scan_points=False)
+    carved = lidar_mcap.complete(raw, scan_points=False, **plain)
     assert 0 < len(refined) - len(carved) < len(refined) // 4
     kept = {tuple(p) for p in refined.tolist()}
     assert all(tuple(p) in kept for p in carved.tolist())
     refined = carved
-    full = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0)
+    full = lidar_mcap.complete(raw, **plain)
     np.testing.assert_array_equal(full[: len(refined)], refined)
     x, y, z = raw[:, 0], raw[:, 1], raw[:, 2]
     r2 = (x * x + y * y) + z * z  # float32, as the refiner's crop computes it
     crop = raw[(r2 > np.float32(3.5) ** 2) & (r2 < np.float32(2500)) & (z > -4), :3]
     np.testing.assert_array_equal(full[len(refined):], crop)
-    np.testing.assert_array_equal(full, lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0))
+    np.testing.assert_array_equal(full, lidar_mcap.complete(raw, **plain))
+    # Projected (the default): the same points, most of the refined ones moved, less than the
+    # 0.3 m limit each, the scan's own points not at all; deterministic.
+    projected = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0)
+    assert projected.shape == full.shape
+    np.testing.assert_array_equal(projected[len(refined):], crop)
+    shift = np.linalg.norm(projected[: len(refined)] - refined, axis=1)
+    assert (shift > 0).mean() > 0.5 and shift.max() < 0.3
+    np.testing.assert_array_equal(projected, lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0))
+    for bad in (0.0, -1.0, 5.5, float("nan")):
+        with pytest.raises(ValueError, match="surface_cell"):
+            lidar_mcap.complete(raw, steps=1, surface_cell=bad)
     # Without diffusion: the refiner on the scan's own points, each child within the refiner's
     # 1 m tanh bound (per axis) of a scan point.
     baseline = lidar_mcap.complete(
-        raw, seed=3, diffusion=False, scan_points=False, free_space_margin=None
+        raw, seed=3, diffusion=False, scan_points=False, free_space_margin=None, surface_cell=None
     )
     assert baseline.shape == (150000, 3)
-    with_scan = lidar_mcap.complete(raw, seed=3, diffusion=False, free_space_margin=None)
+    with_scan = lidar_mcap.complete(
+        raw, seed=3, diffusion=False, free_space_margin=None, surface_cell=None
+    )
     np.testing.assert_array_equal(with_scan[:150000], baseline)
     assert len(with_scan) > 150000, "the scan's own points follow the refined ones"
     distances, _ = cKDTree(raw[:, :3]).query(baseline)

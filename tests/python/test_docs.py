@@ -99,8 +99,11 @@ SKIP = {
     "docs/dense-condition.md: lidar-mcap train sim-{1..6}-map.mcap rsim-{21..32}-map.mcap \\": TRAINS,
     "docs/dense-condition.md: lidar-mcap distill --teacher teacher-c25k.safetensors sim-{1..6}-map.mcap rsim-{21..32}-map.mcap \\": TRAINS,
     "docs/far-fill.md: # the validation drives": BENCH + " (two 40-scan drives simulated, mapped and completed)",
+    "docs/surface-projection.md: cat > both.sh <<'EOF'": BENCH + " (seven validation drives, each completed four ways)",
     "docs/model.md: for r in 1 2 3; do": BENCH + " (needs the held-out drive)",
+    "docs/model.md: for r in 1 2 3 4 5; do": BENCH + " (needs the held-out drive)",
     "docs/model.md: lidar-mcap complete real-loo.mcap default.mcap --limit 1": "redraws a picture with ../shared/tools/bev_plot.py",
+    "docs/model.md: lidar-mcap complete real-loo.mcap projected.mcap --limit 1": "redraws a picture with ../shared/tools/bev_plot.py",
     "docs/model.md: lidar-mcap complete sim-101-map.mcap c.mcap --limit 5 --no-refine --samples 1 --steps 8 --guidance-interval 0..=375":
         "a table run on the validation drive, one row per flag set",
     "docs/model.md: for m in \"--model models/lite-teacher.safetensors --steps 50\" \"--steps 8 --samples 1\" \\":

@@ -70,6 +70,7 @@ impl Run<'_> {
             carved_points: refiner
                 .and(options.free_space_margin)
                 .map(|_| self.tally.carved_points),
+            surface_cell: refiner.and(options.surface_cell),
             refiner_scan_points: match refiner_input {
                 Some(RefinerInput::Diffusion) | None => None,
                 Some(_) => refiner_config.map(|c| c.coarse_points),

@@ -462,10 +462,10 @@ fn complete(
         in_range("free_space_margin", margin, 0.0, 50.0)?;
     }
     if let Some(cell) = surface_cell
-        && !(cell > 0.0 && cell <= 5.0)
+        && !(cell > 0.0 && cell <= 1.0)
     {
         return Err(PyValueError::new_err(format!(
-            "surface_cell={cell} is out of range: greater than 0 and at most 5"
+            "surface_cell={cell} is out of range: greater than 0 and at most 1"
         )));
     }
     if let Some(steps) = steps {

@@ -67,7 +67,7 @@ fn surface_projection_flags_are_checked() {
     let out = dir.path().join("bad.mcap");
     for flags in [
         &["--surface-cell", "0"][..],
-        &["--surface-cell", "5.5"],
+        &["--surface-cell", "1.5"],
         &["--surface-cell", "nan"],
         &["--surface-cell", "0.3", "--no-surface-projection"],
         &["--no-refine", "--surface-cell", "0.2"],

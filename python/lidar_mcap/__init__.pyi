@@ -64,5 +64,5 @@ def complete(points: _Cloud, steps: Optional[int] = None, seed: int = 0, model: 
     `--no-surface-projection`). The refined scene also holds the scan's own (cropped)
     points, as `complete` writes it; scan_points=False leaves them out. Ranges: steps 1..=100000
     (a student: 1, 2, 4 or 8), cfg 0..=20, samples 1..=16, free_space_margin 0..=50,
-    fill_max_distance above 0.1 and at most 50, surface_cell above 0 and at most 5, seed any. A
+    fill_max_distance above 0.1 and at most 50, surface_cell above 0 and at most 1, seed any. A
     value outside raises ValueError naming it."""

@@ -102,7 +102,7 @@ pub struct CompleteArgs {
     /// 3 × 3 × 3 cells of this many metres around it, the scan's included), where those points
     /// lie on a plane and the point is within 1.5 cells of it: the refiner's few-centimetre
     /// scatter across the surfaces goes, vegetation and edges stay. The scan's own points are
-    /// not moved. Range: > 0 and ≤ 5.
+    /// not moved. Range: > 0 and ≤ 1.
     #[arg(long, default_value_t = DEFAULT_SURFACE_CELL, value_parser = super::numbers::surface_cell, conflicts_with = "no_refine")]
     pub surface_cell: f32,
     /// Leave the refined points where the refiner put them (no surface projection).

@@ -94,12 +94,13 @@ pub fn fill_distance(s: &str) -> Result<f32, String> {
     checked(s, |v: f32| v > 0.0 && v <= 50.0, "above 0 and at most 50")
 }
 
-/// `complete --surface-cell`: metres in (0, 5].
+/// `complete --surface-cell`: metres in (0, 1]. A larger cell fits one plane to a block over 3 m
+/// wide and may move a point by more than 1.5 m: no longer the refiner's halo.
 pub fn surface_cell(s: &str) -> Result<f32, String> {
     checked(
         s,
-        |v: f32| v > 0.0 && v <= 5.0,
-        "greater than 0 and at most 5",
+        |v: f32| v > 0.0 && v <= 1.0,
+        "greater than 0 and at most 1",
     )
 }
 

@@ -107,7 +107,7 @@ def test_complete_with_the_embedded_model(real_root):
     shift = np.linalg.norm(projected[: len(refined)] - refined, axis=1)
     assert (shift > 0).mean() > 0.5 and shift.max() < 0.3
     np.testing.assert_array_equal(projected, lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0))
-    for bad in (0.0, -1.0, 5.5, float("nan")):
+    for bad in (0.0, -1.0, 1.5, float("nan")):
         with pytest.raises(ValueError, match="surface_cell"):
             lidar_mcap.complete(raw, steps=1, surface_cell=bad)
     # Without diffusion: the refiner on the scan's own points, each child within the refiner's

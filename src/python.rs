@@ -462,10 +462,11 @@ fn complete(
         in_range("free_space_margin", margin, 0.0, 50.0)?;
     }
     if let Some(cell) = surface_cell
-        && !(cell > 0.0 && cell <= 1.0)
+        && !(cell > 0.0 && cell <= crate::model::MAX_SURFACE_CELL)
     {
         return Err(PyValueError::new_err(format!(
-            "surface_cell={cell} is out of range: greater than 0 and at most 1"
+            "surface_cell={cell} is out of range: greater than 0 and at most {}",
+            crate::model::MAX_SURFACE_CELL
         )));
     }
     if let Some(steps) = steps {

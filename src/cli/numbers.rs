@@ -4,6 +4,8 @@
 //! ("Range: 1..=22.", "Range: > 0.", "Range: any u64."); a test in `cli` checks that every
 //! numeric flag says one.
 
+use lidar_mcap::model::MAX_SURFACE_CELL;
+
 /// A whole number of type `T` in `min..=max` (`max = u64::MAX`: no upper bound), else
 /// "`v` must be at least `min`" or "`v` is not in `min..=max`", as clap's own ranges say it.
 pub fn whole<T: TryFrom<u64> + Clone + Send + Sync + 'static>(
@@ -94,13 +96,12 @@ pub fn fill_distance(s: &str) -> Result<f32, String> {
     checked(s, |v: f32| v > 0.0 && v <= 50.0, "above 0 and at most 50")
 }
 
-/// `complete --surface-cell`: metres in (0, 1]. A larger cell fits one plane to a block over 3 m
-/// wide and may move a point by more than 1.5 m: no longer the refiner's halo.
+/// `complete --surface-cell`: metres in (0, [`MAX_SURFACE_CELL`]].
 pub fn surface_cell(s: &str) -> Result<f32, String> {
     checked(
         s,
-        |v: f32| v > 0.0 && v <= 1.0,
-        "greater than 0 and at most 1",
+        |v: f32| v > 0.0 && v <= MAX_SURFACE_CELL,
+        &format!("greater than 0 and at most {MAX_SURFACE_CELL}"),
     )
 }
 

@@ -48,7 +48,7 @@ pub use pipeline::{
 pub use refine::{RefinerConfig, RefinerModel, RefinerNetwork};
 pub use sampler::{GuidanceInterval, Solver, evenly_spaced_timesteps};
 pub use structural::{KeypointMode, KeypointSelection};
-pub use surface::DEFAULT_SURFACE_CELL;
+pub use surface::{DEFAULT_SURFACE_CELL, MAX_SURFACE_CELL};
 pub use train::{TrainOptions, TrainProgress, TrainSummary, TrainingPair, train, train_from};
 pub use training::refiner::{
     RefinerExample, RefinerLoss, RefinerTrainOptions, train_refiner, train_refiner_from,

@@ -20,12 +20,16 @@ use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use rayon::prelude::*;
 
 use crate::geometry::{Point, VoxelKey, voxel_at_point};
-use crate::model::network::voxels::VoxelLookup;
+use crate::model::network::voxels::{VoxelLookup, kernel_offsets};
 
 /// `--surface-cell`'s default, metres: the cell of the sums, so a point's plane is fitted to the
 /// points of a 0.6 m block around it. Chosen on the simulated validation drives
 /// (docs/surface-projection.md).
 pub const DEFAULT_SURFACE_CELL: f32 = 0.2;
+
+/// The largest `--surface-cell`, metres: a larger cell fits one plane to a block over 3 m wide
+/// and may move a point by more than 1.5 m, which is no longer the refiner's halo.
+pub const MAX_SURFACE_CELL: f32 = 1.0;
 
 /// A neighbourhood is a plane when its least spread holds less than this share of the total
 /// (`λ_min / (λ_1 + λ_2 + λ_3)` of the points' covariance).
@@ -141,13 +145,9 @@ impl Cells {
     /// The sums of the 3 × 3 × 3 cells centred on `key`, in a fixed order.
     fn block(&self, key: VoxelKey) -> Moments {
         let mut block = Moments::default();
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    if let Some(&i) = self.index.get(&[key[0] + dx, key[1] + dy, key[2] + dz]) {
-                        block.add(&self.moments[i]);
-                    }
-                }
+        for [dx, dy, dz] in kernel_offsets() {
+            if let Some(&i) = self.index.get(&[key[0] + dx, key[1] + dy, key[2] + dz]) {
+                block.add(&self.moments[i]);
             }
         }
         block

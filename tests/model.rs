@@ -140,6 +140,8 @@ fn train_resume_distill_and_complete_with_the_student() {
         s(&trace),
         "--trace-every",
         "2",
+        "--coverage-weight",
+        "0.5",
     ]);
     let sidecar: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("student.json")).unwrap())
@@ -150,7 +152,9 @@ fn train_resume_distill_and_complete_with_the_student() {
     assert_eq!(losses.len(), 3);
     let first: serde_json::Value = serde_json::from_slice(&losses[0].5).unwrap();
     assert!(
-        first["kl"].is_number() && first["scene_wise"].as_f64().unwrap() > 0.0,
+        first["kl"].is_number()
+            && first["scene_wise"].as_f64().unwrap() > 0.0
+            && first["coverage"].as_f64().unwrap() > 0.0,
         "{first}"
     );
     assert_eq!(

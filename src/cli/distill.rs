@@ -52,6 +52,11 @@ pub struct DistillArgs {
     /// λ_point. Range: ≥ 0.
     #[arg(long, default_value_t = 0.01, value_parser = super::numbers::non_negative)]
     pub point_weight: f32,
+    /// λ_coverage of the coverage term (not in the paper): every ground-truth point pulls its
+    /// nearest student point (the scene-wise term's reverse direction, Huber beyond 1 m), so
+    /// the student learns to reach what the scan missed. 0: off. Range: ≥ 0.
+    #[arg(long, default_value_t = 0.0, value_parser = super::numbers::non_negative)]
+    pub coverage_weight: f32,
     /// Ablation: the KL term alone.
     #[arg(long)]
     pub no_structural: bool,
@@ -113,6 +118,7 @@ pub fn run(a: DistillArgs) -> anyhow::Result<()> {
     config.guided_regression = a.guided_regression;
     config.scene_weight = a.scene_weight;
     config.point_weight = a.point_weight;
+    config.coverage_weight = a.coverage_weight;
     config.structural = !a.no_structural;
     config.scene_wise = !a.no_scene_wise;
     config.point_wise = !a.no_point_wise;

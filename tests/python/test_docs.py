@@ -100,6 +100,9 @@ SKIP = {
     "docs/dense-condition.md: lidar-mcap distill --teacher teacher-c25k.safetensors sim-{1..6}-map.mcap rsim-{21..32}-map.mcap \\": TRAINS,
     "docs/far-fill.md: # the validation drives": BENCH + " (two 40-scan drives simulated, mapped and completed)",
     "docs/surface-projection.md: cat > both.sh <<'EOF'": BENCH + " (seven validation drives, each completed four ways)",
+    "docs/coverage-and-samples.md: lidar-mcap distill sim-{1..12}-map.mcap --teacher models/lite-teacher.safetensors \\": TRAINS,
+    'docs/coverage-and-samples.md: for n in 2 4 8 16; do bash both.sh "1x$n" --steps 1 --samples $n; done':
+        BENCH + " (the seven validation drives of surface-projection.md, completed seven ways)",
     "docs/model.md: for r in 1 2 3; do": BENCH + " (needs the held-out drive)",
     "docs/model.md: for r in 1 2 3 4 5; do": BENCH + " (needs the held-out drive)",
     "docs/model.md: lidar-mcap complete real-loo.mcap default.mcap --limit 1": "redraws a picture with ../shared/tools/bev_plot.py",

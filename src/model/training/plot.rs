@@ -19,7 +19,9 @@ pub fn plot_log(csv: &Path, png: &Path) -> Result<usize> {
     let text = crate::input::read_text(csv, "loss log")?;
     match text.lines().next().unwrap_or_default() {
         super::teacher::TeacherLoss::HEADER => rows::<super::teacher::TeacherLoss>(&text, csv, png),
-        super::distill::DistillLosses::HEADER | super::distill::DistillLosses::HEADER_V1 => {
+        super::distill::DistillLosses::HEADER
+        | super::distill::DistillLosses::HEADER_V1
+        | super::distill::DistillLosses::HEADER_V2 => {
             rows::<super::distill::DistillLosses>(&text, csv, png)
         }
         super::refiner::RefinerLoss::HEADER => rows::<super::refiner::RefinerLoss>(&text, csv, png),

@@ -59,6 +59,49 @@ pub fn scene_wise_loss(student: &[Point], ground_truth: &[Point], tree: &KdTree)
     }
 }
 
+/// Distance beyond which a ground-truth point's pull on the student stops growing in
+/// [`coverage_loss`] (m): an unseen wall 8 m behind the scan pulls its nearest student point as
+/// hard as one 1 m behind it, so a few far points cannot drag the scene apart.
+pub const COVERAGE_HUBER: f64 = 1.0;
+
+/// Coverage loss, the scene-wise term's reverse direction: `(1/M) Σ_j h(min_i ||g_j − x_i||)`
+/// over the `M` ground-truth points `g_j`, with the Huber-like `h(d) = d²` up to `huber` and
+/// `huber (2d − huber)` beyond. The scene-wise term only pulls every student point onto the
+/// ground truth, which the scan's own surfaces satisfy, so nothing asks the student to reach
+/// the parts of the scene the sensor missed; here every ground-truth point pulls its nearest
+/// student point, by `h'(d) (x_i − g_j) / (d M)` (a point nearest to several sums their pulls).
+pub fn coverage_loss(student: &[Point], ground_truth: &[Point], huber: f64) -> LossGradient {
+    let mut gradient = vec![0.0f32; student.len() * 3];
+    let m = ground_truth.len();
+    if student.is_empty() || m == 0 {
+        return LossGradient {
+            value: 0.0,
+            gradient,
+        };
+    }
+    let tree = KdTree::new(student);
+    let mut value = 0.0;
+    for (g, found) in ground_truth.iter().zip(tree.nearest_all(ground_truth)) {
+        let Some(found) = found else { continue };
+        let x = student[found.index];
+        let offset = [0, 1, 2].map(|a| x[a] as f64 - g[a] as f64);
+        let d = offset.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let (h, slope) = if d <= huber {
+            (d * d, 2.0)
+        } else {
+            (huber * (2.0 * d - huber), 2.0 * huber / d)
+        };
+        value += h;
+        for axis in 0..3 {
+            gradient[found.index * 3 + axis] += (slope * offset[axis] / m as f64) as f32;
+        }
+    }
+    LossGradient {
+        value: value / m as f64,
+        gradient,
+    }
+}
+
 /// `(1/n²) Σ_ij (d_ij − D_ij)²`: the mean squared difference of the pairwise Euclidean
 /// distance matrices of `student_keypoints` (`d`) and `ground_truth_keypoints` (`D`), with its
 /// gradient with respect to the student key points, `(4/n²) Σ_j (d_ij − D_ij)(a_i − a_j)/d_ij`
@@ -243,6 +286,60 @@ mod tests {
             }
         }
         assert!(scene_wise_loss(&moved, &gt, &tree).value < loss.value);
+    }
+
+    #[test]
+    fn coverage_loss_matches_brute_force_value_and_gradient() {
+        let gt = random_points(300, 7);
+        // The student covers a quarter of the box, so most ground truth is farther than the
+        // Huber distance and both branches are exercised.
+        let student: Vec<Point> = random_points(80, 8)
+            .iter()
+            .map(|p| [p[0] * 0.25, p[1] * 0.25, p[2]])
+            .collect();
+        let brute = |s: &[Point]| {
+            gt.iter()
+                .map(|g| {
+                    let d = s
+                        .iter()
+                        .map(|x| {
+                            (0..3)
+                                .map(|k| (x[k] as f64 - g[k] as f64).powi(2))
+                                .sum::<f64>()
+                        })
+                        .fold(f64::INFINITY, f64::min)
+                        .sqrt();
+                    if d <= COVERAGE_HUBER {
+                        d * d
+                    } else {
+                        COVERAGE_HUBER * (2.0 * d - COVERAGE_HUBER)
+                    }
+                })
+                .sum::<f64>()
+                / gt.len() as f64
+        };
+        let loss = coverage_loss(&student, &gt, COVERAGE_HUBER);
+        let exact = brute(&student);
+        assert!(
+            (loss.value - exact).abs() < 1e-9 * exact,
+            "{} vs {exact}",
+            loss.value
+        );
+        let h = 1e-3f32;
+        for (i, axis) in [(0, 0), (13, 1), (41, 2), (79, 0)] {
+            let (mut plus, mut minus) = (student.clone(), student.clone());
+            plus[i][axis] += h;
+            minus[i][axis] -= h;
+            let numeric = (brute(&plus) - brute(&minus)) / (2.0 * h as f64);
+            let analytic = loss.gradient[i * 3 + axis] as f64;
+            assert!(
+                (numeric - analytic).abs() < 1e-3 * numeric.abs().max(1e-2),
+                "point {i} axis {axis}: {analytic} vs {numeric}"
+            );
+        }
+        // A student on the ground truth covers it: no loss, no pull.
+        let covered = coverage_loss(&gt, &gt, COVERAGE_HUBER);
+        assert!(covered.value < 1e-12 && covered.gradient.iter().all(|&g| g == 0.0));
     }
 
     #[test]

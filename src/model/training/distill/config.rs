@@ -44,6 +44,11 @@ pub struct DistillConfig {
     pub scene_weight: f32,
     /// `λ_point` (paper: 0.01).
     pub point_weight: f32,
+    /// `λ_coverage` of the coverage term, the scene-wise term's reverse direction
+    /// ([`coverage_loss`](crate::model::training::structural::coverage_loss); not in the
+    /// paper: 0, off). Part of the structural loss, so `--no-structural` turns it off too.
+    #[serde(default)]
+    pub coverage_weight: f32,
     /// The structural loss as a whole; off leaves the KL term alone (`--no-structural`).
     pub structural: bool,
     /// The scene-wise term (`--no-scene-wise`). Its value is reported even when off.
@@ -81,6 +86,7 @@ impl DistillConfig {
             student_init: None,
             scene_weight: 0.5,
             point_weight: 0.01,
+            coverage_weight: 0.0,
             structural: true,
             scene_wise: true,
             point_wise: true,
@@ -101,6 +107,11 @@ impl DistillConfig {
     /// Whether the point-wise term drives the student (and key points are selected at all).
     pub fn uses_point_wise(&self) -> bool {
         self.structural && self.point_wise && self.point_weight != 0.0
+    }
+
+    /// Whether the coverage term drives the student.
+    pub fn uses_coverage(&self) -> bool {
+        self.structural && self.coverage_weight != 0.0
     }
 
     /// The key-point rule for a teacher of `model`'s configuration.
@@ -125,6 +136,7 @@ impl DistillConfig {
             ("teacher guidance", self.teacher_cfg),
             ("scene-wise", self.scene_weight),
             ("point-wise", self.point_weight),
+            ("coverage", self.coverage_weight),
         ] {
             if !(weight.is_finite() && weight >= 0.0) {
                 return Err(Error::invalid(format!(
@@ -167,7 +179,8 @@ pub struct DistillLosses {
     pub scene_wise: f64,
     /// Mean squared difference of the key points' distance matrices; `None` when off.
     pub point_wise: Option<f64>,
-    /// `kl + λ_scene·scene_wise + λ_point·point_wise` over the terms in use.
+    /// `kl + λ_scene·scene_wise + λ_point·point_wise + λ_coverage·coverage` over the terms in
+    /// use.
     pub total_student: f64,
     pub auxiliary_timestep: usize,
     pub student_timestep: usize,
@@ -177,6 +190,8 @@ pub struct DistillLosses {
     pub seconds: f64,
     /// `--guided-regression`: mean squared difference from the guided target (the only term).
     pub guidance: Option<f64>,
+    /// The coverage term's value; `None` when off (and in logs from before it existed).
+    pub coverage: Option<f64>,
 }
 
 impl fmt::Display for DistillLosses {
@@ -196,6 +211,9 @@ impl fmt::Display for DistillLosses {
         if let Some(point) = self.point_wise {
             write!(f, " point {point:.4}")?;
         }
+        if let Some(coverage) = self.coverage {
+            write!(f, " coverage {coverage:.4}")?;
+        }
         // With the structural terms off the total is the KL term alone, far below 1e-4.
         write!(
             f,
@@ -209,11 +227,14 @@ impl DistillLosses {
     /// The header of logs written before the `guidance` column (the shipped student's).
     pub const HEADER_V1: &'static str = "step,auxiliary,kl,scene_wise,point_wise,total_student,\
 auxiliary_timestep,student_timestep,keypoints,seconds";
+    /// The header of logs written before the `coverage` column.
+    pub const HEADER_V2: &'static str = "step,auxiliary,kl,scene_wise,point_wise,total_student,\
+auxiliary_timestep,student_timestep,keypoints,seconds,guidance";
 }
 
 impl LossRow for DistillLosses {
     const HEADER: &'static str = "step,auxiliary,kl,scene_wise,point_wise,total_student,\
-auxiliary_timestep,student_timestep,keypoints,seconds,guidance";
+auxiliary_timestep,student_timestep,keypoints,seconds,guidance,coverage";
     const TITLE: &'static str = "distillation losses";
 
     fn step(&self) -> usize {
@@ -240,12 +261,13 @@ auxiliary_timestep,student_timestep,keypoints,seconds,guidance";
             ("point-wise", self.point_wise),
             ("total student", Some(self.total_student)),
             ("guidance", self.guidance),
+            ("coverage", self.coverage),
         ]
     }
 
     fn to_csv(&self) -> String {
         format!(
-            "{},{},{},{},{},{},{},{},{},{:.4},{}",
+            "{},{},{},{},{},{},{},{},{},{:.4},{},{}",
             self.step,
             self.auxiliary,
             self.kl,
@@ -256,23 +278,28 @@ auxiliary_timestep,student_timestep,keypoints,seconds,guidance";
             self.student_timestep,
             self.keypoints,
             self.seconds,
-            self.guidance.map(|v| v.to_string()).unwrap_or_default()
+            self.guidance.map(|v| v.to_string()).unwrap_or_default(),
+            self.coverage.map(|v| v.to_string()).unwrap_or_default()
         )
     }
 
     fn from_csv(line: &str, path: &Path, line_number: usize) -> Result<Self> {
         let fields: Vec<&str> = line.split(',').collect();
-        // Logs written before `guidance` existed have 10 fields.
-        if !(fields.len() == 10 || fields.len() == 11) {
+        // Logs written before `guidance` existed have 10 fields, before `coverage` 11.
+        if !(10..=12).contains(&fields.len()) {
             return Err(Error::parse(
                 path,
                 line_number,
-                format!("expected 11 fields, got {}", fields.len()),
+                format!("expected 12 fields, got {}", fields.len()),
             ));
         }
         let float = |i: usize, name: &str| csv_field::<f64>(&fields, i, name, path, line_number);
         let integer =
             |i: usize, name: &str| csv_field::<usize>(&fields, i, name, path, line_number);
+        let optional = |i: usize, name: &str| match fields.get(i) {
+            Some(field) if !field.is_empty() => float(i, name).map(Some),
+            _ => Ok(None),
+        };
         Ok(Self {
             step: integer(0, "step")?,
             auxiliary: float(1, "auxiliary")?,
@@ -288,10 +315,8 @@ auxiliary_timestep,student_timestep,keypoints,seconds,guidance";
             student_timestep: integer(7, "student_timestep")?,
             keypoints: integer(8, "keypoints")?,
             seconds: float(9, "seconds")?,
-            guidance: match fields.get(10) {
-                Some(field) if !field.is_empty() => Some(float(10, "guidance")?),
-                _ => None,
-            },
+            guidance: optional(10, "guidance")?,
+            coverage: optional(11, "coverage")?,
         })
     }
 }

@@ -10,7 +10,8 @@
 //!    (no guidance).
 //! 2. The auxiliary model takes one SGD step on the denoising loss of the *detached* `x̂0` at a
 //!    uniform timestep.
-//! 3. The student takes one SGD step on `L_KL + λ_scene L_scene + λ_point L_point`. The KL
+//! 3. The student takes one SGD step on `L_KL + λ_scene L_scene + λ_point L_point` (and
+//!    `λ_coverage L_coverage` with `--coverage-weight`). The KL
 //!    term's gradient on `x̂0` is `g = ε_θ(x̂_t) − ε_φ(x̂_t)` at a uniform timestep (normalised
 //!    by the number of points, like the scene-wise mean). It enters through the surrogate
 //!    [`gradient_surrogate`] `0.5·||x̂0 − sg(x̂0 − g)||²`, whose gradient is `g`; the research
@@ -60,7 +61,8 @@ use crate::model::{CompletionModel, SampleOptions, tensor_values};
 use crate::spatial::KdTree;
 
 use crate::model::training::structural::{
-    KeypointSelection, point_wise_loss, scene_wise_loss, select_keypoints_in,
+    COVERAGE_HUBER, KeypointSelection, coverage_loss, point_wise_loss, scene_wise_loss,
+    select_keypoints_in,
 };
 use crate::model::training::{RunLog, add_noise, standard_normal, training_device};
 
@@ -142,6 +144,7 @@ struct KlGradient {
 struct Structural {
     scene_wise: f64,
     point_wise: Option<f64>,
+    coverage: Option<f64>,
     keypoints: usize,
     weighted: f64,
 }
@@ -295,6 +298,7 @@ impl Distiller {
                 keypoints: 0,
                 seconds: start.elapsed().as_secs_f64(),
                 guidance: Some(value),
+                coverage: None,
             };
             if self.log.record(losses.clone())? {
                 self.save()?;
@@ -356,6 +360,7 @@ impl Distiller {
             keypoints: structural.keypoints,
             seconds: start.elapsed().as_secs_f64(),
             guidance: None,
+            coverage: structural.coverage,
         };
         if self.log.record(losses.clone())? {
             self.save()?;
@@ -517,9 +522,19 @@ impl Distiller {
         } else {
             (None, 0)
         };
+        let coverage = self.config.uses_coverage().then(|| {
+            let coverage = coverage_loss(x0, ground_truth, COVERAGE_HUBER);
+            let weight = self.config.coverage_weight;
+            for (g, c) in gradient.iter_mut().zip(&coverage.gradient) {
+                *g += weight * c;
+            }
+            weighted += weight as f64 * coverage.value;
+            coverage.value
+        });
         Ok(Structural {
             scene_wise: scene.value,
             point_wise,
+            coverage,
             keypoints,
             weighted,
         })

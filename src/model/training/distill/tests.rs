@@ -323,3 +323,73 @@ fn guided_regression_turns_a_guided_student_into_a_guidance_free_one() {
     assert_eq!(free.role(), ModelRole::Student);
     assert_eq!(free.sidecar().teacher_cfg, Some(2.0));
 }
+
+/// `--coverage-weight`: the term is logged and in the total, and it moves the student's sample
+/// towards the ground truth it did not reach, which the one-sided scene-wise term never asks.
+#[test]
+fn the_coverage_term_pulls_the_student_towards_missed_ground_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let teacher = tiny_teacher(dir.path());
+    let pair = &pairs()[0];
+    let run = |weight: f32, name: &str| {
+        let mut config = DistillConfig::new(6, dir.path().join(name));
+        config.coverage_weight = weight;
+        config.run.learning_rate = 1e-2;
+        config.run.checkpoint_every = 0;
+        let mut distiller = Distiller::new(&teacher, config).unwrap();
+        let mut last = None;
+        for _ in 0..6 {
+            last = Some(distiller.step(&pair.scan, &pair.ground_truth).unwrap());
+        }
+        let sample = distiller.student_sample(&pair.scan, 1, 0).unwrap();
+        let missed = coverage_loss(&sample, &pair.ground_truth, COVERAGE_HUBER).value;
+        (missed, last.unwrap())
+    };
+    let (off, plain) = run(0.0, "plain.safetensors");
+    let (on, covered) = run(50.0, "covered.safetensors");
+    assert_eq!(plain.coverage, None);
+    let coverage = covered.coverage.unwrap();
+    let expected = covered.kl
+        + 0.5 * covered.scene_wise
+        + 0.01 * covered.point_wise.unwrap()
+        + 50.0 * coverage;
+    assert!((covered.total_student - expected).abs() < 1e-6 * expected);
+    assert!(
+        on < 0.9 * off,
+        "coverage of the sample {on} with the term, {off} without"
+    );
+}
+
+/// A log row reads back as written with and without the coverage column, and a log of the
+/// format before it (11 fields) still reads, without coverage.
+#[test]
+fn loss_rows_round_trip_with_and_without_coverage() {
+    use crate::model::training::LossRow;
+    let path = Path::new("student.distill.csv");
+    for coverage in [None, Some(0.25)] {
+        let row = DistillLosses {
+            step: 3,
+            auxiliary: 0.5,
+            kl: 1e-5,
+            scene_wise: 0.1,
+            point_wise: Some(0.2),
+            total_student: 0.3,
+            auxiliary_timestep: 10,
+            student_timestep: 20,
+            keypoints: 5,
+            seconds: 1.5,
+            guidance: None,
+            coverage,
+        };
+        assert_eq!(
+            DistillLosses::from_csv(&row.to_csv(), path, 2).unwrap(),
+            row
+        );
+    }
+    let previous = "3,0.5,0.00001,0.1,0.2,0.3,10,20,5,1.5000,";
+    assert_eq!(
+        DistillLosses::from_csv(previous, path, 2).unwrap().coverage,
+        None
+    );
+    assert!(DistillLosses::from_csv("3,0.5", path, 2).is_err());
+}

@@ -9,7 +9,7 @@ ratio to `--no-diffusion`'s CD is the best any diffusion could reach on that gro
 INPUT holds the scans (/velodyne/points) and the ground truth (/ground_truth/points, e.g. of
 `map --leave-one-out`); each COMPLETED is a `complete` output of it (/completion/points), the
 first the one the perfect fill is added to. Prints one line per scan and the means. CD is
-`eval`'s: the mean of the two directions' mean nearest distances.
+`eval`'s own (`lidar_mcap.metrics.chamfer`), and the unseen part is `eval`'s (at least 0.5 m).
 """
 import argparse
 
@@ -17,16 +17,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 import lidar_mcap
+from lidar_mcap.metrics import chamfer
 
 UNSEEN_DISTANCE = 0.5
 
 
 def clouds(path, topic):
     return {s.timestamp_ns: s.points.astype(np.float64) for s in lidar_mcap.read_scans(path, topic=topic)}
-
-
-def chamfer(a, b):
-    return (cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean()) / 2
 
 
 def main():
@@ -40,7 +37,7 @@ def main():
     rows = []
     for stamp in sorted(completed[0]):
         scan, gt = scans[stamp], truth[stamp]
-        unseen = gt[cKDTree(scan).query(gt)[0] > UNSEEN_DISTANCE]
+        unseen = gt[cKDTree(scan).query(gt)[0] >= UNSEEN_DISTANCE]
         row = [chamfer(c[stamp], gt) for c in completed]
         row += [chamfer(np.vstack([completed[0][stamp], unseen]), gt), len(unseen) / len(gt)]
         rows.append(row)

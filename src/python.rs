@@ -406,9 +406,10 @@ fn evaluate(
 /// with `free_space_margin` metres, as `complete` removes them (None keeps them:
 /// `--keep-free-space`); `fill_max_distance` is `complete --fill-max-distance`; `surface_cell`
 /// is `complete --surface-cell` (None leaves the refined points unprojected:
-/// `--no-surface-projection`).
+/// `--no-surface-projection`); `agreement` and `agreement_voxel` are `complete --agreement`
+/// and `--agreement-voxel`.
 #[pyfunction]
-#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true, scan_points = true, samples = None, free_space_margin = Some(crate::model::DEFAULT_FREE_SPACE_MARGIN), guidance_interval = None, fill_max_distance = None, surface_cell = Some(crate::model::DEFAULT_SURFACE_CELL)))]
+#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true, scan_points = true, samples = None, free_space_margin = Some(crate::model::DEFAULT_FREE_SPACE_MARGIN), guidance_interval = None, fill_max_distance = None, surface_cell = Some(crate::model::DEFAULT_SURFACE_CELL), agreement = None, agreement_voxel = crate::model::DEFAULT_AGREEMENT_VOXEL))]
 #[allow(clippy::too_many_arguments)]
 fn complete(
     py: Python<'_>,
@@ -426,6 +427,8 @@ fn complete(
     guidance_interval: Option<String>,
     fill_max_distance: Option<f32>,
     surface_cell: Option<f32>,
+    agreement: Option<usize>,
+    agreement_voxel: f32,
 ) -> PyResult<Py<PyArray2<f32>>> {
     use crate::model::{DEFAULT_FILL_DISTANCE, RefinerInput, complete_scan};
     use crate::stages::complete::{NamedModel, NamedRefiner};
@@ -436,11 +439,31 @@ fn complete(
             || cfg.is_some()
             || samples.is_some()
             || guidance_interval.is_some()
-            || fill_max_distance.is_some())
+            || fill_max_distance.is_some()
+            || agreement.is_some())
     {
         return Err(PyValueError::new_err(
-            "diffusion=False runs the refiner on the scan's own points: refine=False, model, steps, cfg, samples, guidance_interval and fill_max_distance do not apply",
+            "diffusion=False runs the refiner on the scan's own points: refine=False, model, steps, cfg, samples, guidance_interval, fill_max_distance and agreement do not apply",
         ));
+    }
+    if agreement.is_some() && !refine {
+        return Err(PyValueError::new_err(
+            "agreement composes the refiner's input: refine=False returns the samples as drawn",
+        ));
+    }
+    if let Some(n) = agreement {
+        in_range(
+            "agreement",
+            n,
+            1,
+            samples.unwrap_or(crate::model::checkpoint::MAX_SAMPLES),
+        )?;
+    }
+    if !(agreement_voxel > 0.0 && agreement_voxel <= crate::model::MAX_SURFACE_CELL) {
+        return Err(PyValueError::new_err(format!(
+            "agreement_voxel={agreement_voxel} is out of range: greater than 0 and at most {}",
+            crate::model::MAX_SURFACE_CELL
+        )));
     }
     if let Some(limit) = fill_max_distance
         && !(limit > DEFAULT_FILL_DISTANCE && limit <= 50.0)
@@ -519,6 +542,10 @@ fn complete(
                 RefinerInput::Anchored {
                     fill_distance: DEFAULT_FILL_DISTANCE,
                     fill_max_distance,
+                    agreement: agreement.map(|min_samples| crate::model::Agreement {
+                        min_samples,
+                        voxel: agreement_voxel,
+                    }),
                 }
             } else {
                 RefinerInput::Scan

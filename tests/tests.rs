@@ -2,6 +2,7 @@
 
 mod util;
 
+mod agreement;
 mod complete;
 mod eval;
 mod fuzz_smoke;

@@ -7,7 +7,8 @@ use lidar_mcap::map::MapConfig;
 use lidar_mcap::mcap_io::CloudEncoding;
 use lidar_mcap::mcap_io::topics::SCAN_POINTS;
 use lidar_mcap::model::{
-    DEFAULT_FILL_DISTANCE, DEFAULT_FREE_SPACE_MARGIN, DEFAULT_SURFACE_CELL, RefinerInput, Solver,
+    Agreement, DEFAULT_AGREEMENT_VOXEL, DEFAULT_FILL_DISTANCE, DEFAULT_FREE_SPACE_MARGIN,
+    DEFAULT_SURFACE_CELL, RefinerInput, Solver,
 };
 use lidar_mcap::stages::complete::{
     AccumulateOptions, CompleteOptions, NamedModel, NamedRefiner, run_complete,
@@ -61,7 +62,7 @@ pub struct CompleteArgs {
     pub model: Option<PathBuf>,
     /// The baseline without diffusion: the refiner runs on the scan's own points (the crop,
     /// farthest-point sampled to the refiner's coarse_points). No /completion/coarse.
-    #[arg(long, conflicts_with_all = ["no_refine", "model", "steps", "cfg", "guidance_interval", "samples", "solver", "refiner_input", "fill_distance", "fill_max_distance"])]
+    #[arg(long, conflicts_with_all = ["no_refine", "model", "steps", "cfg", "guidance_interval", "samples", "solver", "refiner_input", "fill_distance", "fill_max_distance", "agreement"])]
     pub no_diffusion: bool,
     /// What the refiner is given: the scan's points plus the diffusion's where the scan has
     /// none (anchored), or the diffusion's scene alone (diffusion, as LiDiff).
@@ -95,6 +96,17 @@ pub struct CompleteArgs {
     /// 2 for the embedded student; 1 when absent). Range: 1..=16.
     #[arg(long, value_parser = super::numbers::whole::<usize>(1, lidar_mcap::model::checkpoint::MAX_SAMPLES as u64))]
     pub samples: Option<usize>,
+    /// Anchored input: keep the diffusion's fill only where at least N of the --samples put a
+    /// point within one voxel of each other (a voxel's 3 × 3 × 3 block of --agreement-voxel
+    /// cells), and give the refiner one point per kept voxel. A surface that is there is drawn
+    /// by most samples, a stray by one: the fill's own precision rises. 1 keeps every fill
+    /// voxel, once. Off by default (docs/agreement.md).
+    /// Range: 1 to the samples pooled.
+    #[arg(long, value_name = "N", value_parser = super::numbers::whole::<usize>(1, lidar_mcap::model::checkpoint::MAX_SAMPLES as u64), conflicts_with = "no_refine")]
+    pub agreement: Option<usize>,
+    /// The voxel of --agreement, metres (the refiner's own 0.1 m by default). Range: > 0 and ≤ 1.
+    #[arg(long, default_value_t = DEFAULT_AGREEMENT_VOXEL, value_parser = super::numbers::surface_cell, requires = "agreement")]
+    pub agreement_voxel: f32,
     /// Keep every refined point, including those in the scan's free space.
     #[arg(long, conflicts_with_all = ["no_refine", "free_space_margin"])]
     pub keep_free_space: bool,
@@ -208,6 +220,22 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         )
         .exit();
     }
+    if let (Some(n), Some(samples)) = (a.agreement, a.samples)
+        && n > samples
+    {
+        clap::Error::raw(
+            clap::error::ErrorKind::ValueValidation,
+            format!("--agreement {n} asks more samples to agree than --samples {samples} pools\n"),
+        )
+        .exit();
+    }
+    if a.agreement.is_some() && a.refiner_input != RefinerInputArg::Anchored {
+        clap::Error::raw(
+            clap::error::ErrorKind::ArgumentConflict,
+            "--agreement composes the anchored input's fill: it cannot go with --refiner-input diffusion\n",
+        )
+        .exit();
+    }
     let model = match (&a.model, a.no_diffusion) {
         (_, true) => None,
         (Some(path), false) => Some(NamedModel::load(path).with_context(|| format!("loading model {}", path.display()))?),
@@ -270,6 +298,10 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
             (false, RefinerInputArg::Anchored) => RefinerInput::Anchored {
                 fill_distance: a.fill_distance,
                 fill_max_distance: a.fill_max_distance,
+                agreement: a.agreement.map(|min_samples| Agreement {
+                    min_samples,
+                    voxel: a.agreement_voxel,
+                }),
             },
         },
         keep_scan: !a.no_scan_points,

@@ -75,6 +75,7 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
         TrainInputArg::Anchored => RefinerInput::Anchored {
             fill_distance: a.fill_distance,
             fill_max_distance: None,
+            agreement: None,
         },
         TrainInputArg::Scan => RefinerInput::Scan,
     };

@@ -283,6 +283,10 @@ metadata_record! {
         pub fill_distance: Option<f32>,
         /// `--fill-max-distance`: diffusion points fill only closer than this to the scan.
         pub fill_max_distance: Option<f32>,
+        /// `--agreement`: the fill kept where at least this many samples put a point within
+        /// one voxel of `agreement_voxel` metres, one point per voxel; absent without it.
+        pub agreement: Option<usize>,
+        pub agreement_voxel: Option<f32>,
         /// The most scan points the refiner was given (its `coarse_points`; a smaller crop is
         /// given whole).
         pub refiner_scan_points: Option<usize>,
@@ -399,6 +403,8 @@ mod tests {
             fill_distance: None,
             refiner_scan_points: None,
             fill_max_distance: None,
+            agreement: None,
+            agreement_voxel: None,
             includes_scan: None,
             free_space_margin: Some(0.3),
             carved_points: Some(1234),

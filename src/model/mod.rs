@@ -7,6 +7,7 @@
 //! [`train_refiner`]. The three training loops share one skeleton in [`training`]. Every
 //! random choice is seeded, and inference never builds an autodiff graph.
 
+pub mod agreement;
 pub mod benchmark;
 pub mod checkpoint;
 pub mod config;
@@ -42,8 +43,8 @@ pub use distill::{DistillConfig, DistillLosses, Distiller};
 pub use network::cpu::keep_freed_memory;
 pub use network::{Condition, DiffusionNetwork};
 pub use pipeline::{
-    Completion, DEFAULT_FILL_DISTANCE, DEFAULT_FREE_SPACE_MARGIN, PipelineOptions, RefinerInput,
-    complete_scan, sample_count,
+    Agreement, Completion, DEFAULT_AGREEMENT_VOXEL, DEFAULT_FILL_DISTANCE,
+    DEFAULT_FREE_SPACE_MARGIN, PipelineOptions, RefinerInput, complete_scan, sample_count,
 };
 pub use refine::{RefinerConfig, RefinerModel, RefinerNetwork};
 pub use sampler::{GuidanceInterval, Solver, evenly_spaced_timesteps};

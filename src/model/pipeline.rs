@@ -53,6 +53,7 @@ impl Default for PipelineOptions {
             input: RefinerInput::Anchored {
                 fill_distance: DEFAULT_FILL_DISTANCE,
                 fill_max_distance: None,
+                agreement: None,
             },
             keep_scan: true,
             free_space_margin: Some(DEFAULT_FREE_SPACE_MARGIN),
@@ -113,11 +114,51 @@ pub enum RefinerInput {
     Scan,
     /// The scan's own points, plus the diffusion's points at least `fill_distance` from every
     /// scan point (the unseen part of the scene) and, with `fill_max_distance`, closer than
-    /// that to some scan point (fill only near what the sensor saw).
+    /// that to some scan point (fill only near what the sensor saw); with `agreement`, only the
+    /// fill that several samples agree on, one point per voxel ([`super::agreement`]).
     Anchored {
         fill_distance: f32,
         fill_max_distance: Option<f32>,
+        agreement: Option<Agreement>,
     },
+}
+
+/// `--agreement`: a fill voxel is kept when at least `min_samples` of the pooled samples have a
+/// point in its 3×3×3 block of `voxel`-metre cells, and is given to the refiner as one point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Agreement {
+    pub min_samples: usize,
+    pub voxel: f32,
+}
+
+/// `--agreement-voxel`'s default, metres: the refiner's own voxel, so a kept voxel is one
+/// point of the refiner's grid, and agreement means samples within about 0.2 m of each other.
+pub const DEFAULT_AGREEMENT_VOXEL: f32 = 0.1;
+
+impl Agreement {
+    /// Checks the agreement against the samples pooled: it cannot ask for more than there are.
+    pub fn check(&self, samples: usize) -> Result<()> {
+        if samples > super::agreement::MAX_AGREEMENT_SAMPLES {
+            return Err(Error::invalid(format!(
+                "agreement counts at most {} samples, not {samples}",
+                super::agreement::MAX_AGREEMENT_SAMPLES
+            )));
+        }
+        if self.min_samples == 0 || self.min_samples > samples {
+            return Err(Error::invalid(format!(
+                "agreement of {} samples needs 1 to {samples} (the samples pooled)",
+                self.min_samples
+            )));
+        }
+        if !(self.voxel > 0.0 && self.voxel <= super::surface::MAX_SURFACE_CELL) {
+            return Err(Error::invalid(format!(
+                "agreement voxel {} m is out of range: greater than 0 and at most {} m",
+                self.voxel,
+                super::surface::MAX_SURFACE_CELL
+            )));
+        }
+        Ok(())
+    }
 }
 
 impl RefinerInput {
@@ -151,13 +192,15 @@ pub struct Completion {
     pub carved_points: usize,
 }
 
-/// What the refiner is given for `input`: the diffusion's `coarse` scene, and the refiner's
-/// crop of the scan (`cropped_scan`) farthest-point sampled to `coarse_points` with `seed` (a
-/// smaller crop is used whole). The one composition `complete` and `train-refiner` share, so a
-/// refiner is trained on exactly what it will be given.
+/// What the refiner is given for `input`: the diffusion's `coarse` scene (`samples` samples of
+/// equal size, pooled in order), and the refiner's crop of the scan (`cropped_scan`)
+/// farthest-point sampled to `coarse_points` with `seed` (a smaller crop is used whole). The
+/// one composition `complete` and `train-refiner` share, so a refiner is trained on exactly
+/// what it will be given.
 pub fn refiner_input(
     input: RefinerInput,
     coarse: &[Point],
+    samples: usize,
     cropped_scan: &[Point],
     coarse_points: usize,
     seed: u64,
@@ -172,14 +215,33 @@ pub fn refiner_input(
         RefinerInput::Anchored {
             fill_distance,
             fill_max_distance,
+            agreement,
         } => {
+            let unseen = |points: &[Point]| {
+                unseen_points(points, cropped_scan, fill_distance, fill_max_distance)
+            };
             let mut given = sample();
-            given.extend(unseen_points(
-                coarse,
-                cropped_scan,
-                fill_distance,
-                fill_max_distance,
-            )?);
+            match agreement {
+                None => given.extend(unseen(coarse)?),
+                Some(agreement) => {
+                    agreement.check(samples)?;
+                    if !coarse.len().is_multiple_of(samples) {
+                        return Err(Error::invalid(format!(
+                            "{} coarse points are not {samples} samples of equal size",
+                            coarse.len()
+                        )));
+                    }
+                    let fills = coarse
+                        .chunks(coarse.len().div_ceil(samples).max(1))
+                        .map(unseen)
+                        .collect::<Result<Vec<_>>>()?;
+                    given.extend(super::agreement::agreed_fill(
+                        &fills,
+                        agreement.voxel,
+                        agreement.min_samples,
+                    ));
+                }
+            }
             given
         }
     })
@@ -263,6 +325,7 @@ pub fn complete_scan(
     let given = refiner_input(
         input,
         coarse.as_deref().unwrap_or_default(),
+        samples,
         &cropped,
         config.coarse_points,
         sample.seed.wrapping_add(3),
@@ -363,7 +426,8 @@ mod tests {
         assert_eq!(
             RefinerInput::Anchored {
                 fill_distance: 0.5,
-                fill_max_distance: None
+                fill_max_distance: None,
+                agreement: None,
             }
             .name(),
             "scan+diffusion"
@@ -379,13 +443,58 @@ mod tests {
             RefinerInput::Anchored {
                 fill_distance: 0.5,
                 fill_max_distance: Some(1.0),
+                agreement: None,
             },
             &coarse,
+            1,
             &scan,
             2,
             0,
         )
         .unwrap();
         assert_eq!(given[2..], [[10.5, 0.6, 0.0], [10.0, 0.0, 0.5]]);
+    }
+
+    #[test]
+    fn agreement_keeps_the_fill_of_enough_samples_once_per_voxel() {
+        let scan = vec![[10.0f32, 0.0, 0.0]];
+        // Two samples of three points: both put a point near (12, 0, 0); each has a stray of
+        // its own; the first has one point on the scan, which is not fill.
+        let coarse = vec![
+            [12.01f32, 0.01, 0.01],
+            [15.05, 0.05, 0.05],
+            [10.01, 0.0, 0.0],
+            [12.05, 0.05, 0.05],
+            [12.03, 0.03, 0.03],
+            [8.05, 3.05, 0.05],
+        ];
+        let anchored = |min_samples| RefinerInput::Anchored {
+            fill_distance: 0.1,
+            fill_max_distance: None,
+            agreement: Some(Agreement {
+                min_samples,
+                voxel: DEFAULT_AGREEMENT_VOXEL,
+            }),
+        };
+        let given = refiner_input(anchored(2), &coarse, 2, &scan, 1, 0).unwrap();
+        // The scan's point, then the agreed voxel once, at the centroid of its three points.
+        assert_eq!(given.len(), 2);
+        assert_eq!(given[0], scan[0]);
+        assert!((given[1][0] - 12.03).abs() < 1e-5 && (given[1][1] - 0.03).abs() < 1e-5);
+        // One sample's agreement is every fill voxel once: three of them.
+        let every = refiner_input(anchored(1), &coarse, 2, &scan, 1, 0).unwrap();
+        assert_eq!(every.len(), 1 + 3);
+        // More agreeing samples than pooled is an error, not an empty fill.
+        let err = refiner_input(anchored(3), &coarse, 2, &scan, 1, 0).unwrap_err();
+        assert!(err.to_string().contains("1 to 2"), "{err}");
+        // Samples of unequal size cannot be told apart.
+        assert!(refiner_input(anchored(1), &coarse[..5], 2, &scan, 1, 0).is_err());
+        // An empty scene fills nothing.
+        assert_eq!(
+            refiner_input(anchored(2), &[], 2, &scan, 1, 0)
+                .unwrap()
+                .len(),
+            1
+        );
     }
 }

@@ -99,6 +99,7 @@ fn refiner_example(
         _ => refiner_input(
             input,
             &pair.first.points,
+            1,
             &scan,
             config.coarse_points,
             pair.timestamp_nanos,

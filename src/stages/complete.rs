@@ -125,6 +125,7 @@ impl Default for CompleteOptions {
             refiner_input: RefinerInput::Anchored {
                 fill_distance: DEFAULT_FILL_DISTANCE,
                 fill_max_distance: None,
+                agreement: None,
             },
             keep_scan: true,
             free_space_margin: Some(DEFAULT_FREE_SPACE_MARGIN),

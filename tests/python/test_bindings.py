@@ -136,6 +136,22 @@ def test_complete_with_the_embedded_model(real_root):
         lidar_mcap.complete(raw, steps=1, fill_max_distance=0.1)
     with pytest.raises(ValueError, match="diffusion=False"):
         lidar_mcap.complete(raw, fill_max_distance=0.5, diffusion=False)
+    # Agreement of the samples: one point per voxel the samples agree on, so less fill than
+    # every point of every sample, and less still when both must agree.
+    once = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, agreement=1)
+    both = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, agreement=2)
+    assert 0 < len(both) < len(once) < len(full)
+    np.testing.assert_array_equal(both, lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, agreement=2))
+    with pytest.raises(ValueError, match="agreement"):
+        lidar_mcap.complete(raw, steps=1, samples=2, agreement=3)
+    with pytest.raises(lidar_mcap.LidarMcapError, match="1 to 2"):
+        lidar_mcap.complete(raw, steps=1, agreement=3)
+    with pytest.raises(ValueError, match="agreement_voxel"):
+        lidar_mcap.complete(raw, steps=1, agreement=2, agreement_voxel=0.0)
+    with pytest.raises(ValueError, match="diffusion=False"):
+        lidar_mcap.complete(raw, agreement=1, diffusion=False)
+    with pytest.raises(ValueError, match="refine=False"):
+        lidar_mcap.complete(raw, steps=1, agreement=1, refine=False)
     # One step at t = 999 is outside the embedded student's interval (t <= 375): unguided, the
     # same as cfg=1; "all" guides it.
     coarse = dict(steps=1, seed=3, refine=False, samples=1)

@@ -103,6 +103,8 @@ SKIP = {
     "docs/coverage-and-samples.md: lidar-mcap distill sim-{1..12}-map.mcap --teacher models/lite-teacher.safetensors \\": TRAINS,
     'docs/coverage-and-samples.md: for n in 2 4 8 16; do bash both.sh "1x$n" --steps 1 --samples $n; done':
         BENCH + " (the seven validation drives of surface-projection.md, completed seven ways)",
+    "docs/agreement.md: bash both.sh a1 --agreement 1":
+        BENCH + " (the seven validation drives of surface-projection.md, completed five ways)",
     "docs/model.md: for r in 1 2 3; do": BENCH + " (needs the held-out drive)",
     "docs/model.md: for r in 1 2 3 4 5; do": BENCH + " (needs the held-out drive)",
     "docs/model.md: lidar-mcap complete real-loo.mcap default.mcap --limit 1": "redraws a picture with ../shared/tools/bev_plot.py",

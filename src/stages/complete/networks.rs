@@ -5,7 +5,7 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 use crate::input::hex_sha256;
-use crate::model::{CompletionModel, RefinerModel, SampleOptions, sample_count};
+use crate::model::{CompletionModel, RefinerInput, RefinerModel, SampleOptions, sample_count};
 
 use super::CompleteOptions;
 
@@ -144,6 +144,17 @@ impl<'a> Networks<'a> {
             (None, None) => unreachable!("checked above"),
         };
         let samples = sample_count(model.map(|m| &m.model), options.samples);
+        // Checked once here, so a bad --agreement fails before the output is begun.
+        if let (
+            RefinerInput::Anchored {
+                agreement: Some(agreement),
+                ..
+            },
+            Some(_),
+        ) = (options.refiner_input, refiner)
+        {
+            agreement.check(samples)?;
+        }
         Ok(Self {
             model,
             refiner,

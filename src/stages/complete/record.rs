@@ -31,12 +31,13 @@ impl Run<'_> {
         let config = model.map(|m| m.model.config());
         let refiner_config = refiner.map(|r| r.model.config());
         let refiner_input = refiner.map(|_| options.refiner_input);
-        let (fill_distance, fill_max_distance) = match refiner_input {
+        let (fill_distance, fill_max_distance, agreement) = match refiner_input {
             Some(RefinerInput::Anchored {
                 fill_distance,
                 fill_max_distance,
-            }) => (Some(fill_distance), fill_max_distance),
-            _ => (None, None),
+                agreement,
+            }) => (Some(fill_distance), fill_max_distance, agreement),
+            _ => (None, None, None),
         };
         let timing = |seconds: f64| options.record_timing.then_some(Decimals(seconds));
         CompletionRecord {
@@ -65,6 +66,8 @@ impl Run<'_> {
             refiner_input: refiner_input.map(|i| i.name().into()),
             fill_distance,
             fill_max_distance,
+            agreement: agreement.map(|a| a.min_samples),
+            agreement_voxel: agreement.map(|a| a.voxel),
             includes_scan: refiner.map(|_| options.keep_scan),
             free_space_margin: refiner.and(options.free_space_margin),
             carved_points: refiner

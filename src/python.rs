@@ -409,7 +409,7 @@ fn evaluate(
 /// `--no-surface-projection`); `agreement` and `agreement_voxel` are `complete --agreement`
 /// and `--agreement-voxel`.
 #[pyfunction]
-#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true, scan_points = true, samples = None, free_space_margin = Some(crate::model::DEFAULT_FREE_SPACE_MARGIN), guidance_interval = None, fill_max_distance = None, surface_cell = Some(crate::model::DEFAULT_SURFACE_CELL), agreement = None, agreement_voxel = crate::model::DEFAULT_AGREEMENT_VOXEL))]
+#[pyo3(signature = (points, steps = None, seed = 0, model = None, cfg = None, refine = true, refiner = None, diffusion = true, scan_points = true, samples = None, free_space_margin = Some(crate::model::DEFAULT_FREE_SPACE_MARGIN), guidance_interval = None, fill_max_distance = None, surface_cell = Some(crate::model::DEFAULT_SURFACE_CELL), agreement = None, agreement_voxel = None))]
 #[allow(clippy::too_many_arguments)]
 fn complete(
     py: Python<'_>,
@@ -428,7 +428,7 @@ fn complete(
     fill_max_distance: Option<f32>,
     surface_cell: Option<f32>,
     agreement: Option<usize>,
-    agreement_voxel: f32,
+    agreement_voxel: Option<f32>,
 ) -> PyResult<Py<PyArray2<f32>>> {
     use crate::model::{DEFAULT_FILL_DISTANCE, RefinerInput, complete_scan};
     use crate::stages::complete::{NamedModel, NamedRefiner};
@@ -459,10 +459,18 @@ fn complete(
             samples.unwrap_or(crate::model::checkpoint::MAX_SAMPLES),
         )?;
     }
-    if !(agreement_voxel > 0.0 && agreement_voxel <= crate::model::MAX_SURFACE_CELL) {
+    if agreement_voxel.is_some() && agreement.is_none() {
+        return Err(PyValueError::new_err(
+            "agreement_voxel is the voxel of agreement: pass agreement=N too",
+        ));
+    }
+    let agreement_voxel = agreement_voxel.unwrap_or(crate::model::DEFAULT_AGREEMENT_VOXEL);
+    let voxels = crate::model::AGREEMENT_VOXEL_RANGE;
+    if !voxels.contains(&agreement_voxel) {
         return Err(PyValueError::new_err(format!(
-            "agreement_voxel={agreement_voxel} is out of range: greater than 0 and at most {}",
-            crate::model::MAX_SURFACE_CELL
+            "agreement_voxel={agreement_voxel} is out of range: at least {} and at most {}",
+            voxels.start(),
+            voxels.end()
         )));
     }
     if let Some(limit) = fill_max_distance
@@ -501,6 +509,9 @@ fn complete(
         in_range("cfg", cfg, 0.0, 20.0)?;
     }
     let scan = points_from(points, "points")?;
+    // Set when `agreement` asks more samples than the model pools: a ValueError, found before
+    // the diffusion runs.
+    let mut pooled_too_few = None;
     let completed = py
         .detach(|| -> crate::Result<Vec<crate::geometry::Point>> {
             let named = if diffusion {
@@ -550,6 +561,11 @@ fn complete(
             } else {
                 RefinerInput::Scan
             };
+            let pooled = crate::model::sample_count(named.as_ref().map(|n| &n.model), samples);
+            if agreement.is_some_and(|n| n > pooled) {
+                pooled_too_few = Some(pooled);
+                return Ok(Vec::new());
+            }
             let completion = complete_scan(
                 named.as_ref().map(|n| &n.model),
                 refiner.as_ref().map(|r| &r.model),
@@ -558,7 +574,7 @@ fn complete(
                 &crate::model::PipelineOptions {
                     input,
                     keep_scan: scan_points,
-                    samples: crate::model::sample_count(named.as_ref().map(|n| &n.model), samples),
+                    samples: pooled,
                     free_space_margin,
                     surface_cell,
                 },
@@ -566,6 +582,11 @@ fn complete(
             Ok(completion.points)
         })
         .map_err(py_err)?;
+    if let (Some(pooled), Some(n)) = (pooled_too_few, agreement) {
+        return Err(PyValueError::new_err(format!(
+            "agreement={n} is out of range: 1 to the {pooled} samples the model pools"
+        )));
+    }
     let n = completed.len();
     let flat: Vec<f32> = completed.into_iter().flatten().collect();
     let array =

@@ -67,6 +67,10 @@ fn agreement_keeps_the_fill_the_samples_share_and_refuses_what_cannot_be_meant()
             &["--agreement", "2", "--agreement-voxel", "1.5"],
             "--agreement-voxel",
         ),
+        (
+            &["--agreement", "2", "--agreement-voxel", "0.005"],
+            "--agreement-voxel",
+        ),
     ] {
         let mut args = vec!["complete", s(&map), s(&out)];
         args.extend_from_slice(flags);

@@ -49,7 +49,7 @@ def complete(points: _Cloud, steps: Optional[int] = None, seed: int = 0, model: 
              fill_max_distance: Optional[float] = None,
              surface_cell: Optional[float] = 0.2,
              agreement: Optional[int] = None,
-             agreement_voxel: float = 0.1) -> npt.NDArray[np.float32]:
+             agreement_voxel: Optional[float] = None) -> npt.NDArray[np.float32]:
     """Completes one sensor-frame scan ((N, 3) or (N, 4)) into a dense (M, 3) scene. Defaults: the
     model's sidecar's (teacher 50 steps, w = 4, one sample; the embedded student 2 samples of 4
     steps, w = 2 at t <= 375). model=None uses the embedded model. With refine=True (default)
@@ -63,11 +63,11 @@ def complete(points: _Cloud, steps: Optional[int] = None, seed: int = 0, model: 
     `--fill-max-distance`: fill only with diffusion points closer than this to the scan (None:
     every point past the fill distance). surface_cell is `--surface-cell`: the refined points are
     moved onto the local planes of the completion, with cells of this many metres (None:
-    `--no-surface-projection`). agreement is `--agreement`: keep the fill only where at least
-    this many of the samples put a point within one voxel of agreement_voxel metres, one point
-    per voxel (None: every fill point). The refined scene also holds the scan's own (cropped)
+    `--no-surface-projection`). agreement is `--agreement`: keep the fill voxels (of
+    agreement_voxel metres, None: 0.1, which needs agreement) whose 3x3x3 block holds points of
+    at least this many samples, one point per voxel (None: every fill point). The refined scene also holds the scan's own (cropped)
     points, as `complete` writes it; scan_points=False leaves them out. Ranges: steps 1..=100000
     (a student: 1, 2, 4 or 8), cfg 0..=20, samples 1..=16, free_space_margin 0..=50,
     fill_max_distance above 0.1 and at most 50, surface_cell above 0 and at most 1, agreement
-    1 to the samples pooled, agreement_voxel above 0 and at most 1, seed any. A
+    1 to the samples pooled, agreement_voxel 0.01..=1, seed any. A
     value outside raises ValueError naming it."""

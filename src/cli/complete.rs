@@ -96,16 +96,16 @@ pub struct CompleteArgs {
     /// 2 for the embedded student; 1 when absent). Range: 1..=16.
     #[arg(long, value_parser = super::numbers::whole::<usize>(1, lidar_mcap::model::checkpoint::MAX_SAMPLES as u64))]
     pub samples: Option<usize>,
-    /// Anchored input: keep the diffusion's fill only where at least N of the --samples put a
-    /// point within one voxel of each other (a voxel's 3 × 3 × 3 block of --agreement-voxel
-    /// cells), and give the refiner one point per kept voxel. A surface that is there is drawn
-    /// by most samples, a stray by one: the fill's own precision rises. 1 keeps every fill
-    /// voxel, once. Off by default (docs/agreement.md).
+    /// Anchored input: bin the diffusion's fill into voxels of --agreement-voxel metres, keep a
+    /// voxel only where its 3 × 3 × 3 block holds points of at least N distinct --samples, and
+    /// give the refiner one point per kept voxel. A surface that is there is drawn by most
+    /// samples, a stray by one: the fill's own precision rises. 1 keeps every fill voxel,
+    /// once. Off by default (docs/agreement.md).
     /// Range: 1 to the samples pooled.
     #[arg(long, value_name = "N", value_parser = super::numbers::whole::<usize>(1, lidar_mcap::model::checkpoint::MAX_SAMPLES as u64), conflicts_with = "no_refine")]
     pub agreement: Option<usize>,
-    /// The voxel of --agreement, metres (the refiner's own 0.1 m by default). Range: > 0 and ≤ 1.
-    #[arg(long, default_value_t = DEFAULT_AGREEMENT_VOXEL, value_parser = super::numbers::surface_cell, requires = "agreement")]
+    /// The voxel of --agreement, metres (the refiner's own 0.1 m by default). Range: 0.01..=1.
+    #[arg(long, default_value_t = DEFAULT_AGREEMENT_VOXEL, value_parser = super::numbers::agreement_voxel, requires = "agreement")]
     pub agreement_voxel: f32,
     /// Keep every refined point, including those in the scan's free space.
     #[arg(long, conflicts_with_all = ["no_refine", "free_space_margin"])]
@@ -255,6 +255,10 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
                 anyhow::ensure!(
                     !a.no_diffusion,
                     "--no-diffusion needs a refiner, and this binary has none embedded: pass --refiner"
+                );
+                anyhow::ensure!(
+                    a.agreement.is_none(),
+                    "--agreement composes the refiner's input, and this binary has no refiner embedded: pass --refiner"
                 );
                 eprintln!(
                     "note: this binary has no embedded refiner (models/lite-refiner-anchored or lite-refiner); \

@@ -105,6 +105,16 @@ pub fn surface_cell(s: &str) -> Result<f32, String> {
     )
 }
 
+/// `complete --agreement-voxel`: metres in [`AGREEMENT_VOXEL_RANGE`].
+pub fn agreement_voxel(s: &str) -> Result<f32, String> {
+    let range = lidar_mcap::model::AGREEMENT_VOXEL_RANGE;
+    checked(
+        s,
+        |v: f32| range.contains(&v),
+        &format!("at least {} and at most {}", range.start(), range.end()),
+    )
+}
+
 /// `complete --free-space-margin`: metres in [0, 50].
 pub fn free_space_margin(s: &str) -> Result<f32, String> {
     checked(

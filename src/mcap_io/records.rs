@@ -283,8 +283,9 @@ metadata_record! {
         pub fill_distance: Option<f32>,
         /// `--fill-max-distance`: diffusion points fill only closer than this to the scan.
         pub fill_max_distance: Option<f32>,
-        /// `--agreement`: the fill kept where at least this many samples put a point within
-        /// one voxel of `agreement_voxel` metres, one point per voxel; absent without it.
+        /// `--agreement`: the fill kept in the voxels of `agreement_voxel` metres whose 3×3×3
+        /// block holds points of at least this many samples, one point per voxel; absent
+        /// without it.
         pub agreement: Option<usize>,
         pub agreement_voxel: Option<f32>,
         /// The most scan points the refiner was given (its `coarse_points`; a smaller crop is

@@ -29,7 +29,8 @@ struct Votes {
 
 /// One point per voxel of edge `voxel` (the centroid of its points) for the voxels whose 3×3×3
 /// block holds points of at least `min_samples` of the `fills` (one per diffusion sample), in
-/// voxel order, so the result does not depend on the order of the points within a sample.
+/// voxel order: which voxels are kept, and in what order, does not depend on the order of the
+/// points within a sample (a centroid's last bit may).
 /// `min_samples` 1 keeps every occupied voxel: the pooled fill, one point per voxel.
 pub fn agreed_fill(fills: &[Vec<Point>], voxel: f32, min_samples: usize) -> Vec<Point> {
     assert!(

@@ -43,7 +43,7 @@ pub use distill::{DistillConfig, DistillLosses, Distiller};
 pub use network::cpu::keep_freed_memory;
 pub use network::{Condition, DiffusionNetwork};
 pub use pipeline::{
-    Agreement, Completion, DEFAULT_AGREEMENT_VOXEL, DEFAULT_FILL_DISTANCE,
+    AGREEMENT_VOXEL_RANGE, Agreement, Completion, DEFAULT_AGREEMENT_VOXEL, DEFAULT_FILL_DISTANCE,
     DEFAULT_FREE_SPACE_MARGIN, PipelineOptions, RefinerInput, complete_scan, sample_count,
 };
 pub use refine::{RefinerConfig, RefinerModel, RefinerNetwork};

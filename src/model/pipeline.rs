@@ -135,6 +135,10 @@ pub struct Agreement {
 /// point of the refiner's grid, and agreement means samples within about 0.2 m of each other.
 pub const DEFAULT_AGREEMENT_VOXEL: f32 = 0.1;
 
+/// The voxels `--agreement-voxel` takes, metres: below 1 cm no two samples' points share a
+/// voxel (and far points' keys would near `i32`'s bounds), above 1 m one block spans 3 m.
+pub const AGREEMENT_VOXEL_RANGE: std::ops::RangeInclusive<f32> = 0.01..=1.0;
+
 impl Agreement {
     /// Checks the agreement against the samples pooled: it cannot ask for more than there are.
     pub fn check(&self, samples: usize) -> Result<()> {
@@ -150,11 +154,12 @@ impl Agreement {
                 self.min_samples
             )));
         }
-        if !(self.voxel > 0.0 && self.voxel <= super::surface::MAX_SURFACE_CELL) {
+        if !AGREEMENT_VOXEL_RANGE.contains(&self.voxel) {
             return Err(Error::invalid(format!(
-                "agreement voxel {} m is out of range: greater than 0 and at most {} m",
+                "agreement voxel {} m is out of range: at least {} and at most {} m",
                 self.voxel,
-                super::surface::MAX_SURFACE_CELL
+                AGREEMENT_VOXEL_RANGE.start(),
+                AGREEMENT_VOXEL_RANGE.end()
             )));
         }
         Ok(())

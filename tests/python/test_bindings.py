@@ -144,10 +144,13 @@ def test_complete_with_the_embedded_model(real_root):
     np.testing.assert_array_equal(both, lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, agreement=2))
     with pytest.raises(ValueError, match="agreement"):
         lidar_mcap.complete(raw, steps=1, samples=2, agreement=3)
-    with pytest.raises(lidar_mcap.LidarMcapError, match="1 to 2"):
+    with pytest.raises(ValueError, match="1 to the 2 samples"):
         lidar_mcap.complete(raw, steps=1, agreement=3)
+    for bad in (0.0, 0.005, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="agreement_voxel"):
+            lidar_mcap.complete(raw, steps=1, agreement=2, agreement_voxel=bad)
     with pytest.raises(ValueError, match="agreement_voxel"):
-        lidar_mcap.complete(raw, steps=1, agreement=2, agreement_voxel=0.0)
+        lidar_mcap.complete(raw, steps=1, agreement_voxel=0.2)
     with pytest.raises(ValueError, match="diffusion=False"):
         lidar_mcap.complete(raw, agreement=1, diffusion=False)
     with pytest.raises(ValueError, match="refine=False"):

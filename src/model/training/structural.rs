@@ -70,7 +70,13 @@ pub const COVERAGE_HUBER: f64 = 1.0;
 /// ground truth, which the scan's own surfaces satisfy, so nothing asks the student to reach
 /// the parts of the scene the sensor missed; here every ground-truth point pulls its nearest
 /// student point, by `h'(d) (x_i − g_j) / (d M)` (a point nearest to several sums their pulls).
-pub fn coverage_loss(student: &[Point], ground_truth: &[Point], huber: f64) -> LossGradient {
+/// `student_tree` is the k-d tree of `student`, shared with [`point_wise_loss`].
+pub fn coverage_loss(
+    student: &[Point],
+    student_tree: &KdTree,
+    ground_truth: &[Point],
+    huber: f64,
+) -> LossGradient {
     let mut gradient = vec![0.0f32; student.len() * 3];
     let m = ground_truth.len();
     if student.is_empty() || m == 0 {
@@ -79,9 +85,11 @@ pub fn coverage_loss(student: &[Point], ground_truth: &[Point], huber: f64) -> L
             gradient,
         };
     }
-    let tree = KdTree::new(student);
     let mut value = 0.0;
-    for (g, found) in ground_truth.iter().zip(tree.nearest_all(ground_truth)) {
+    for (g, found) in ground_truth
+        .iter()
+        .zip(student_tree.nearest_all(ground_truth))
+    {
         let Some(found) = found else { continue };
         let x = student[found.index];
         let offset = [0, 1, 2].map(|a| x[a] as f64 - g[a] as f64);
@@ -159,8 +167,10 @@ pub fn distance_matrix_loss(
 /// Point-wise loss: each ground-truth key point is matched to its nearest student point, and
 /// [`distance_matrix_loss`] compares the two sets. The gradient is scattered back onto the
 /// student points (a point matched by several key points sums their gradients).
+/// `student_tree` is the k-d tree of `student`, shared with [`coverage_loss`].
 pub fn point_wise_loss(
     student: &[Point],
+    student_tree: &KdTree,
     ground_truth_keypoints: &[Point],
 ) -> Result<LossGradient> {
     let mut gradient = vec![0.0f32; student.len() * 3];
@@ -170,8 +180,7 @@ pub fn point_wise_loss(
             gradient,
         });
     }
-    let tree = KdTree::new(student);
-    let matched: Vec<usize> = tree
+    let matched: Vec<usize> = student_tree
         .nearest_all(ground_truth_keypoints)
         .into_iter()
         .map(|found| found.map_or(0, |n| n.index))
@@ -318,7 +327,7 @@ mod tests {
                 .sum::<f64>()
                 / gt.len() as f64
         };
-        let loss = coverage_loss(&student, &gt, COVERAGE_HUBER);
+        let loss = coverage_loss(&student, &KdTree::new(&student), &gt, COVERAGE_HUBER);
         let exact = brute(&student);
         assert!(
             (loss.value - exact).abs() < 1e-9 * exact,
@@ -338,7 +347,7 @@ mod tests {
             );
         }
         // A student on the ground truth covers it: no loss, no pull.
-        let covered = coverage_loss(&gt, &gt, COVERAGE_HUBER);
+        let covered = coverage_loss(&gt, &KdTree::new(&gt), &gt, COVERAGE_HUBER);
         assert!(covered.value < 1e-12 && covered.gradient.iter().all(|&g| g == 0.0));
     }
 
@@ -356,7 +365,7 @@ mod tests {
                 .iter()
                 .map(|p| [p[0] + 500.0, p[1], p[2]]),
         );
-        let loss = point_wise_loss(&student, &gt_keypoints).unwrap();
+        let loss = point_wise_loss(&student, &KdTree::new(&student), &gt_keypoints).unwrap();
         assert!(loss.value < 1e-3, "{}", loss.value);
         assert_eq!(loss.gradient.len(), student.len() * 3);
         // The clutter is never matched, so it gets no gradient.

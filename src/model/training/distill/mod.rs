@@ -491,8 +491,8 @@ impl Distiller {
         })
     }
 
-    /// Adds the weighted structural gradients (scene-wise, and point-wise on freshly selected
-    /// key points) to `gradient`; the scene-wise value is computed even when its term is off.
+    /// Adds the weighted structural gradients (scene-wise, point-wise, coverage) to `gradient`;
+    /// the scene-wise value is computed even when off, the student's k-d tree once if needed.
     fn add_structural(
         &self,
         x0: &[Point],
@@ -502,6 +502,8 @@ impl Distiller {
     ) -> Result<Structural> {
         let tree = KdTree::new(ground_truth);
         let scene = scene_wise_loss(x0, ground_truth, &tree);
+        let student = std::cell::OnceCell::new();
+        let student_tree = || student.get_or_init(|| KdTree::new(x0));
         let mut weighted = 0.0;
         if self.config.uses_scene_wise() {
             let weight = self.config.scene_weight;
@@ -512,7 +514,7 @@ impl Distiller {
         }
         let (point_wise, keypoints) = if self.config.uses_point_wise() {
             let keypoints = select_keypoints_in(ground_truth, &tree, &self.selection, rng);
-            let point = point_wise_loss(x0, &keypoints)?;
+            let point = point_wise_loss(x0, student_tree(), &keypoints)?;
             let weight = self.config.point_weight;
             for (g, p) in gradient.iter_mut().zip(&point.gradient) {
                 *g += weight * p;
@@ -523,7 +525,7 @@ impl Distiller {
             (None, 0)
         };
         let coverage = self.config.uses_coverage().then(|| {
-            let coverage = coverage_loss(x0, ground_truth, COVERAGE_HUBER);
+            let coverage = coverage_loss(x0, student_tree(), ground_truth, COVERAGE_HUBER);
             let weight = self.config.coverage_weight;
             for (g, c) in gradient.iter_mut().zip(&coverage.gradient) {
                 *g += weight * c;

@@ -342,7 +342,8 @@ fn the_coverage_term_pulls_the_student_towards_missed_ground_truth() {
             last = Some(distiller.step(&pair.scan, &pair.ground_truth).unwrap());
         }
         let sample = distiller.student_sample(&pair.scan, 1, 0).unwrap();
-        let missed = coverage_loss(&sample, &pair.ground_truth, COVERAGE_HUBER).value;
+        let tree = crate::spatial::KdTree::new(&sample);
+        let missed = coverage_loss(&sample, &tree, &pair.ground_truth, COVERAGE_HUBER).value;
         (missed, last.unwrap())
     };
     let (off, plain) = run(0.0, "plain.safetensors");

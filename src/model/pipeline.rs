@@ -132,7 +132,7 @@ pub struct Agreement {
 }
 
 /// `--agreement-voxel`'s default, metres: the refiner's own voxel, so a kept voxel is one
-/// point of the refiner's grid, and agreement means samples within about 0.2 m of each other.
+/// point of the refiner's grid, and agreeing samples have points in the same 0.3 m block.
 pub const DEFAULT_AGREEMENT_VOXEL: f32 = 0.1;
 
 /// The voxels `--agreement-voxel` takes, metres: below 1 cm no two samples' points share a
@@ -222,12 +222,10 @@ pub fn refiner_input(
             fill_max_distance,
             agreement,
         } => {
-            let unseen = |points: &[Point]| {
-                unseen_points(points, cropped_scan, fill_distance, fill_max_distance)
-            };
+            let unseen = unseen_mask(coarse, cropped_scan, fill_distance, fill_max_distance)?;
             let mut given = sample();
             match agreement {
-                None => given.extend(unseen(coarse)?),
+                None => given.extend(masked(coarse, &unseen)),
                 Some(agreement) => {
                     agreement.check(samples)?;
                     if !coarse.len().is_multiple_of(samples) {
@@ -236,10 +234,13 @@ pub fn refiner_input(
                             coarse.len()
                         )));
                     }
-                    let fills = coarse
-                        .chunks(coarse.len().div_ceil(samples).max(1))
-                        .map(unseen)
-                        .collect::<Result<Vec<_>>>()?;
+                    // One nearest-distance pass over the pool, split by sample afterwards.
+                    let size = (coarse.len() / samples).max(1);
+                    let fills: Vec<Vec<Point>> = coarse
+                        .chunks(size)
+                        .zip(unseen.chunks(size))
+                        .map(|(points, unseen)| masked(points, unseen))
+                        .collect();
                     given.extend(super::agreement::agreed_fill(
                         &fills,
                         agreement.voxel,
@@ -261,20 +262,35 @@ pub fn unseen_points(
     fill_distance: f32,
     fill_max_distance: Option<f32>,
 ) -> Result<Vec<Point>> {
+    let unseen = unseen_mask(coarse, scan, fill_distance, fill_max_distance)?;
+    Ok(masked(coarse, &unseen))
+}
+
+/// The points whose `mask` entry is set, in order.
+fn masked(points: &[Point], mask: &[bool]) -> Vec<Point> {
+    points
+        .iter()
+        .zip(mask)
+        .filter(|(_, keep)| **keep)
+        .map(|(p, _)| *p)
+        .collect()
+}
+
+/// Per point of `coarse`, whether [`unseen_points`] keeps it.
+fn unseen_mask(
+    coarse: &[Point],
+    scan: &[Point],
+    fill_distance: f32,
+    fill_max_distance: Option<f32>,
+) -> Result<Vec<bool>> {
     if coarse.is_empty() || scan.is_empty() {
         // Every point is unseen, and none is near an empty scan.
-        return Ok(match fill_max_distance {
-            Some(_) => Vec::new(),
-            None => coarse.to_vec(),
-        });
+        return Ok(vec![fill_max_distance.is_none(); coarse.len()]);
     }
-    let distances = nearest_distances(coarse, scan)?;
     let within = |d: f64| fill_max_distance.is_none_or(|limit| d < limit as f64);
-    Ok(coarse
-        .iter()
-        .zip(distances)
-        .filter(|(_, d)| *d >= fill_distance as f64 && within(*d))
-        .map(|(p, _)| *p)
+    Ok(nearest_distances(coarse, scan)?
+        .into_iter()
+        .map(|d| d >= fill_distance as f64 && within(d))
         .collect())
 }
 

@@ -86,3 +86,101 @@ fn agreement_keeps_the_fill_the_samples_share_and_refuses_what_cannot_be_meant()
     assert!(err.contains("agreement of 3 samples needs 1 to 2"), "{err}");
     assert_only(&refused, &[]);
 }
+
+/// `train-refiner --agreement N` trains on the fill `complete --agreement N` would give the
+/// refiner: the samples are split as the completion record says, the weights differ from a run
+/// on the pooled fill, the same seed gives the same bytes, and what cannot be meant is refused.
+#[test]
+fn a_refiner_trains_on_the_agreed_fill() {
+    let (dir, _, map) = ingested_and_mapped();
+    let path = |name: &str| dir.path().join(name);
+    let coarse = path("coarse.mcap");
+    run_ok(&[
+        "complete",
+        s(&map),
+        s(&coarse),
+        "--limit",
+        "2",
+        "--steps",
+        "1",
+        "--samples",
+        "3",
+        "--no-refine",
+        "--seed",
+        "1",
+    ]);
+    let train = |out: &str, flags: &[&str]| {
+        let out = path(out);
+        let mut args = vec![
+            "train-refiner",
+            s(&coarse),
+            "--preset",
+            "tiny",
+            "--steps",
+            "1",
+        ];
+        args.extend_from_slice(flags);
+        args.extend(["-o", s(&out)]);
+        run_ok(&args);
+        std::fs::read(out).unwrap()
+    };
+    let pooled = train("pooled.safetensors", &[]);
+    let agreed = train("agreed.safetensors", &["--agreement", "2"]);
+    let again = train("again.safetensors", &["--agreement", "2"]);
+    assert_ne!(
+        pooled, agreed,
+        "--agreement changes what the refiner is given"
+    );
+    assert_eq!(agreed, again, "the same seed gives the same bytes");
+
+    let out = path("refused.safetensors");
+    let refuse = |flags: &[&str]| {
+        let mut args = vec![
+            "train-refiner",
+            s(&coarse),
+            "--preset",
+            "tiny",
+            "--steps",
+            "1",
+        ];
+        args.extend_from_slice(flags);
+        args.extend(["-o", s(&out)]);
+        run(&args)
+    };
+    for (flags, says) in [
+        (
+            &["--agreement", "1", "--refiner-input", "diffusion"][..],
+            "--refiner-input",
+        ),
+        (
+            &["--agreement", "1", "--refiner-input", "scan"],
+            "--refiner-input",
+        ),
+        (&["--agreement-voxel", "0.2"], "--agreement"),
+        (&["--agreement", "0"], "--agreement"),
+    ] {
+        let result = refuse(flags);
+        assert_eq!(result.status.code(), Some(2), "{flags:?} is a usage error");
+        let err = String::from_utf8_lossy(&result.stderr);
+        assert!(err.contains(says), "{flags:?}: {err}");
+    }
+    let result = refuse(&["--agreement", "4"]);
+    assert_eq!(result.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&result.stderr);
+    assert!(err.contains("agreement of 4 samples needs 1 to 3"), "{err}");
+    // A file without a completion record cannot say how its samples are pooled.
+    let err = run_err(&[
+        "train-refiner",
+        s(&map),
+        "--preset",
+        "tiny",
+        "--steps",
+        "1",
+        "--agreement",
+        "1",
+        "-o",
+        s(&out),
+    ]);
+    assert!(err.contains("lidar-mcap.completion"), "{err}");
+    assert!(!out.exists(), "a refused run writes nothing");
+}

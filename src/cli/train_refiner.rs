@@ -1,10 +1,13 @@
 use anyhow::Context;
 use clap::Args;
 
+use lidar_mcap::mcap_io::records::{CompletionRecord, MetadataRecord};
+use lidar_mcap::mcap_io::topics::COMPLETION_METADATA;
 use lidar_mcap::mcap_io::topics::COMPLETION_POINTS;
+use lidar_mcap::model::pipeline::Agreement;
 use lidar_mcap::model::{
-    DEFAULT_FILL_DISTANCE, Preset, RefinerConfig, RefinerInput, RefinerTrainOptions, RunConfig,
-    train_refiner_from,
+    DEFAULT_AGREEMENT_VOXEL, DEFAULT_FILL_DISTANCE, Preset, RefinerConfig, RefinerInput,
+    RefinerTrainOptions, RunConfig, train_refiner_from,
 };
 use lidar_mcap::runs::load_refiner_examples;
 
@@ -48,6 +51,15 @@ pub struct TrainRefinerArgs {
     /// Range: > 0 and ≤ 50.
     #[arg(long, default_value_t = DEFAULT_FILL_DISTANCE, value_parser = super::numbers::fill_distance)]
     pub fill_distance: f32,
+    /// Anchored input: keep the fill as `complete --agreement N` does (the voxels whose
+    /// 3 × 3 × 3 block holds points of at least N distinct samples, one centroid each), so the
+    /// refiner is trained on what that flag gives it. Each file's completion record says how
+    /// many samples its coarse completions pool. Range: 1 to those samples.
+    #[arg(long, value_name = "N", value_parser = super::numbers::whole::<usize>(1, lidar_mcap::model::checkpoint::MAX_SAMPLES as u64))]
+    pub agreement: Option<usize>,
+    /// The voxel of --agreement, metres. Range: 0.01..=1.
+    #[arg(long, default_value_t = DEFAULT_AGREEMENT_VOXEL, value_parser = super::numbers::agreement_voxel, requires = "agreement")]
+    pub agreement_voxel: f32,
     /// Start from this refiner's weights (same network), with a fresh optimiser and schedule:
     /// fine-tuning. Unlike --resume, the run's step count starts at 0.
     #[arg(long, conflicts_with = "resume")]
@@ -70,12 +82,23 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
     config.scan_context = !a.no_scan_context;
     config.validate()?;
     let files = a.run.inputs.files()?;
+    let agreement = a.agreement.map(|min_samples| Agreement {
+        min_samples,
+        voxel: a.agreement_voxel,
+    });
+    if agreement.is_some() && a.refiner_input != TrainInputArg::Anchored {
+        clap::Error::raw(
+            clap::error::ErrorKind::ArgumentConflict,
+            "--agreement composes the anchored input's fill: it cannot go with --refiner-input diffusion or scan\n",
+        )
+        .exit();
+    }
     let input = match a.refiner_input {
         TrainInputArg::Diffusion => RefinerInput::Diffusion,
         TrainInputArg::Anchored => RefinerInput::Anchored {
             fill_distance: a.fill_distance,
             fill_max_distance: None,
-            agreement: None,
+            agreement,
         },
         TrainInputArg::Scan => RefinerInput::Scan,
     };
@@ -86,6 +109,10 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
             Some(topic) => topic.clone(),
             None => coarse_topic_of(path),
         };
+        let samples = match agreement {
+            Some(_) => samples_of(path)?,
+            None => 1,
+        };
         let left = load_refiner_examples(
             path,
             &coarse_topic,
@@ -93,6 +120,7 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
             &a.run.topics.ground_truth_topic,
             &config,
             input,
+            samples,
             &mut examples,
         )
         .with_context(|| format!("reading refiner examples from {}", path.display()))?;
@@ -139,6 +167,33 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
         options.artifacts.output.display()
     );
     Ok(())
+}
+
+/// How many diffusion samples the coarse completions of a `complete` output pool, from its
+/// completion record: `--agreement` splits them by sample.
+fn samples_of(path: &std::path::Path) -> anyhow::Result<usize> {
+    let metadata = lidar_mcap::mcap_io::summary::read_metadata(path)
+        .with_context(|| format!("reading {}", path.display()))?;
+    let record = metadata
+        .iter()
+        .find(|m| m.name == COMPLETION_METADATA)
+        .with_context(|| {
+            format!(
+                "{}: --agreement needs the {COMPLETION_METADATA} record of a `complete` output \
+                 (it says how many samples each completion pools)",
+                path.display()
+            )
+        })?;
+    let record = CompletionRecord::from_metadata(&record.metadata).map_err(|e| {
+        anyhow::anyhow!("{}: its {COMPLETION_METADATA} record: {e}", path.display())
+    })?;
+    record.samples.with_context(|| {
+        format!(
+            "{}: its completions were not made by the diffusion (no samples in its \
+             {COMPLETION_METADATA} record)",
+            path.display()
+        )
+    })
 }
 
 /// The coarse completions of a `complete` output: /completion/coarse when it was refined.

@@ -37,8 +37,10 @@ pub fn load_training_pairs(
 /// with the scan (`scan_topic`) and ground truth (`ground_truth_topic`) of the same timestamp,
 /// the scan and ground truth cropped to the refiner's range. One streaming pass: completions are
 /// paired with their ground truth as [`for_each_pair`] does, and scans wait by timestamp for
-/// their pair (or a pair for its scan). Returns the number of completions left without a scan or
-/// ground truth.
+/// their pair (or a pair for its scan). `samples` is how many diffusion samples each coarse
+/// completion pools (the file's completion record says), which `--agreement` splits them by.
+/// Returns the number of completions left without a scan or ground truth.
+#[allow(clippy::too_many_arguments)]
 pub fn load_refiner_examples(
     input: &Path,
     coarse_topic: &str,
@@ -46,6 +48,7 @@ pub fn load_refiner_examples(
     ground_truth_topic: &str,
     config: &RefinerConfig,
     refiner_input: RefinerInput,
+    samples: usize,
     examples: &mut Vec<RefinerExample>,
 ) -> Result<usize> {
     let before = examples.len();
@@ -62,14 +65,14 @@ pub fn load_refiner_examples(
             seen_scans += 1;
             let cropped = config.crop_scan(&scan.cloud.points);
             if let Some((scan, pair)) = scans.first(scan.timestamp_nanos, cropped) {
-                examples.push(refiner_example(pair, scan, config, refiner_input)?);
+                examples.push(refiner_example(pair, scan, config, refiner_input, samples)?);
             }
             return Ok(());
         }
         if let Some(pair) = pairer.offer(&event)?
             && let Some((scan, pair)) = scans.second(pair.timestamp_nanos, pair)
         {
-            examples.push(refiner_example(pair, scan, config, refiner_input)?);
+            examples.push(refiner_example(pair, scan, config, refiner_input, samples)?);
         }
         Ok(())
     })?;
@@ -92,6 +95,7 @@ fn refiner_example(
     scan: Vec<Point>,
     config: &RefinerConfig,
     input: RefinerInput,
+    samples: usize,
 ) -> Result<RefinerExample> {
     // As `complete` composes it; the scan's sample is seeded by the scan's stamp.
     let coarse = match input {
@@ -99,7 +103,7 @@ fn refiner_example(
         _ => refiner_input(
             input,
             &pair.first.points,
-            1,
+            samples,
             &scan,
             config.coarse_points,
             pair.timestamp_nanos,

@@ -41,6 +41,8 @@ RUN = {
     "docs/commands.md: lidar-mcap map 00.mcap 00-map.mcap --radius 50": {"00.mcap": "00.mcap", "drive.mcap": "drive-2.mcap"},
     "docs/commands.md: lidar-mcap plot-log refiner.loss.csv -o refiner.loss.png": ["refiner.loss.csv"],
     "docs/commands.md: lidar-mcap simulate rsim --frames 40 --seed 21 --randomize": [],
+    "docs/agreement.md: lidar-mcap complete 00-map.mcap 00-a2r.mcap --agreement 2 --refiner models/lite-refiner-agreement.safetensors":
+        {"00-map.mcap": "00-map-2.mcap"},
 }
 
 TRAINS = "trains a model (an hour or more on 2 cores)"
@@ -103,6 +105,7 @@ SKIP = {
     "docs/coverage-and-samples.md: lidar-mcap distill sim-{1..12}-map.mcap --teacher models/lite-teacher.safetensors \\": TRAINS,
     'docs/coverage-and-samples.md: for n in 2 4 8 16; do bash both.sh "1x$n" --steps 1 --samples $n; done':
         BENCH + " (the seven validation drives of surface-projection.md, completed seven ways)",
+    "docs/agreement.md: for s in 1 2 3 4 5; do": TRAINS,
     "docs/agreement.md: bash both.sh a1 --agreement 1":
         BENCH + " (the seven validation drives of surface-projection.md, completed five ways)",
     "docs/model.md: for r in 1 2 3; do": BENCH + " (needs the held-out drive)",

@@ -236,9 +236,36 @@ pub fn weights_to_bytes<M: Module>(module: &M) -> Result<Vec<u8>> {
     module
         .save_into(&mut store)
         .map_err(|e| Error::Model(format!("serialising weights: {e}")))?;
-    store
+    let bytes = store
         .get_bytes()
-        .map_err(|e| Error::Model(format!("serialising weights: {e}")))
+        .map_err(|e| Error::Model(format!("serialising weights: {e}")))?;
+    canonical_header(bytes)
+}
+
+/// The safetensors file with its JSON header's keys in sorted order. burn writes the
+/// `__metadata__` map in hash order, which changes from one process to the next, so the same
+/// weights gave different bytes; the tensors, their offsets and the data are untouched.
+fn canonical_header(bytes: Vec<u8>) -> Result<Vec<u8>> {
+    let malformed = || Error::Model("serialising weights: malformed safetensors header".into());
+    let length = bytes
+        .get(..8)
+        .and_then(|b| b.try_into().ok())
+        .map(u64::from_le_bytes)
+        .ok_or_else(malformed)? as usize;
+    let header = bytes.get(8..8 + length).ok_or_else(malformed)?;
+    // serde_json's map is ordered by key (no preserve_order feature), so this sorts every
+    // object, the metadata's included.
+    let header: serde_json::Value = serde_json::from_slice(header).map_err(|_| malformed())?;
+    let mut json = serde_json::to_vec(&header).map_err(|_| malformed())?;
+    // The data starts 8-byte aligned, as the format recommends.
+    while (8 + json.len()) % 8 != 0 {
+        json.push(b' ');
+    }
+    let mut out = Vec::with_capacity(8 + json.len() + bytes.len() - 8 - length);
+    out.extend_from_slice(&(json.len() as u64).to_le_bytes());
+    out.extend_from_slice(&json);
+    out.extend_from_slice(&bytes[8 + length..]);
+    Ok(out)
 }
 
 /// Loads the weights of `bytes` into `module`, which must have exactly their shape.
@@ -373,6 +400,30 @@ mod tests {
             serde_json::from_str(include_str!("../../models/lite-student.json")).unwrap();
         edit(&mut json);
         Sidecar::parse(&json.to_string(), Path::new("student.json"))
+    }
+
+    /// burn writes the header's metadata in hash order, which differs between maps: the same
+    /// weights serialised again must give the same bytes, and load back.
+    #[test]
+    fn the_same_weights_give_the_same_bytes() {
+        use crate::model::Preset;
+        use crate::model::refine::{RefinerConfig, RefinerNetwork};
+        let config = RefinerConfig::preset(Preset::Tiny);
+        let device = Device::default();
+        let network = RefinerNetwork::new(&config, 3, &device).unwrap();
+        let first = weights_to_bytes(&network).unwrap();
+        for _ in 0..8 {
+            assert_eq!(weights_to_bytes(&network).unwrap(), first);
+        }
+        let length = u64::from_le_bytes(first[..8].try_into().unwrap()) as usize;
+        let header = std::str::from_utf8(&first[8..8 + length]).unwrap();
+        assert!(
+            header.starts_with(r#"{"__metadata__":{"format":"#),
+            "{header}"
+        );
+        let mut loaded = RefinerNetwork::new(&config, 4, &device).unwrap();
+        load_weights(&mut loaded, &first, "tiny").unwrap();
+        assert_eq!(weights_to_bytes(&loaded).unwrap(), first);
     }
 
     #[test]

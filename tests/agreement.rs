@@ -89,7 +89,9 @@ fn agreement_keeps_the_fill_the_samples_share_and_refuses_what_cannot_be_meant()
 
 /// `train-refiner --agreement N` trains on the fill `complete --agreement N` would give the
 /// refiner: the samples are split as the completion record says, the weights differ from a run
-/// on the pooled fill, the same seed gives the same bytes, and what cannot be meant is refused.
+/// on the pooled fill, the same seed gives the same bytes, the sidecar records the input (which
+/// `complete` compares with its own, and `--resume` must match), and what cannot be meant is
+/// refused.
 #[test]
 fn a_refiner_trains_on_the_agreed_fill() {
     let (dir, _, map) = ingested_and_mapped();
@@ -132,6 +134,65 @@ fn a_refiner_trains_on_the_agreed_fill() {
         "--agreement changes what the refiner is given"
     );
     assert_eq!(agreed, again, "the same seed gives the same bytes");
+
+    // The sidecar records the input; `complete` notes a run that gives the refiner another,
+    // and a resumed run must compose the same.
+    let trained_on = |name: &str| {
+        let json = std::fs::read_to_string(path(name)).unwrap();
+        serde_json::from_str::<serde_json::Value>(&json).unwrap()["trained_on"].clone()
+    };
+    assert_eq!(trained_on("pooled.json"), "--fill-distance 0.1");
+    assert_eq!(
+        trained_on("agreed.json"),
+        "--fill-distance 0.1 --agreement 2 --agreement-voxel 0.1"
+    );
+    let refiner = path("agreed.safetensors");
+    let complete = |out: &str, flags: &[&str]| {
+        let out = path(out);
+        let mut args = vec![
+            "complete",
+            s(&map),
+            s(&out),
+            "--limit",
+            "1",
+            "--steps",
+            "1",
+            "--samples",
+            "3",
+            "--refiner",
+            s(&refiner),
+        ];
+        args.extend_from_slice(flags);
+        let result = run(&args);
+        assert!(result.status.success(), "{args:?}");
+        String::from_utf8_lossy(&result.stderr).into_owned()
+    };
+    let err = complete("pooled-input.mcap", &[]);
+    assert!(
+        err.contains(
+            "was trained on the input of `--fill-distance 0.1 --agreement 2 --agreement-voxel \
+             0.1`; this run gives it that of `--fill-distance 0.1`"
+        ),
+        "{err}"
+    );
+    let err = complete("agreed-input.mcap", &["--agreement", "2"]);
+    assert!(!err.contains("was trained on"), "{err}");
+    let err = run_err(&[
+        "train-refiner",
+        s(&coarse),
+        "--preset",
+        "tiny",
+        "--steps",
+        "2",
+        "--resume",
+        s(&refiner),
+        "-o",
+        s(&refiner),
+    ]);
+    assert!(
+        err.contains("this run composes that of `--fill-distance 0.1`"),
+        "{err}"
+    );
 
     let out = path("refused.safetensors");
     let refuse = |flags: &[&str]| {

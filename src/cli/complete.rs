@@ -314,6 +314,7 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         surface_cell: (!a.no_surface_projection).then_some(a.surface_cell),
         ..Default::default()
     };
+    note_if_trained_on_another_input(refiner.as_ref(), options.refiner_input);
     let pb = super::progress::bar(0, "complete", "scans");
     let summary = run_complete(
         &a.input,
@@ -369,6 +370,22 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// A refiner refines best what it was trained on; its sidecar says what that was (refiners
+/// that predate the record say nothing).
+fn note_if_trained_on_another_input(refiner: Option<&NamedRefiner>, input: RefinerInput) {
+    let Some(refiner) = refiner else { return };
+    let Some(trained) = refiner.model.sidecar().trained_on.as_deref() else {
+        return;
+    };
+    let given = input.flags();
+    if trained != given {
+        eprintln!(
+            "note: refiner {} was trained on the input of `{trained}`; this run gives it that of `{given}`",
+            refiner.name
+        );
+    }
 }
 
 /// A `--cfg` the guidance interval leaves no step for would be silently ignored: say so.

@@ -147,6 +147,7 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
         &examples,
         &options,
         a.init.as_deref(),
+        Some(&input.flags()),
         &mut |row| {
             let detail = format!(
                 "(→gt {:.4}, gt→ {:.4}) lr {:.1e} {:.2} s/step",

@@ -180,6 +180,33 @@ impl RefinerInput {
     pub fn uses_diffusion(self) -> bool {
         !matches!(self, RefinerInput::Scan)
     }
+
+    /// The `complete` flags that compose this input, in one canonical spelling: what a
+    /// refiner's sidecar records it was trained on (`trained_on`), so that `complete` can say
+    /// when a run gives a refiner something else.
+    pub fn flags(self) -> String {
+        match self {
+            RefinerInput::Diffusion => "--refiner-input diffusion".to_string(),
+            RefinerInput::Scan => "--no-diffusion".to_string(),
+            RefinerInput::Anchored {
+                fill_distance,
+                fill_max_distance,
+                agreement,
+            } => {
+                let mut flags = format!("--fill-distance {fill_distance}");
+                if let Some(limit) = fill_max_distance {
+                    flags += &format!(" --fill-max-distance {limit}");
+                }
+                if let Some(a) = agreement {
+                    flags += &format!(
+                        " --agreement {} --agreement-voxel {}",
+                        a.min_samples, a.voxel
+                    );
+                }
+                flags
+            }
+        }
+    }
 }
 
 /// One completed scan.
@@ -390,6 +417,26 @@ mod tests {
         };
         let network = DiffusionNetwork::new(&config, 0, &Device::flex()).unwrap();
         CompletionModel::from_parts(network, Sidecar::teacher(config, None), Device::flex())
+    }
+
+    #[test]
+    fn each_input_names_the_flags_that_compose_it() {
+        assert_eq!(RefinerInput::Diffusion.flags(), "--refiner-input diffusion");
+        assert_eq!(RefinerInput::Scan.flags(), "--no-diffusion");
+        let anchored = |fill_max_distance, agreement| RefinerInput::Anchored {
+            fill_distance: 0.1,
+            fill_max_distance,
+            agreement,
+        };
+        assert_eq!(anchored(None, None).flags(), "--fill-distance 0.1");
+        let agreement = Some(Agreement {
+            min_samples: 2,
+            voxel: 0.15,
+        });
+        assert_eq!(
+            anchored(Some(0.5), agreement).flags(),
+            "--fill-distance 0.1 --fill-max-distance 0.5 --agreement 2 --agreement-voxel 0.15"
+        );
     }
 
     #[test]

@@ -189,6 +189,11 @@ pub struct RefinerSidecar {
     pub config: RefinerConfig,
     #[serde(default)]
     pub training: Option<TrainingState>,
+    /// The `complete` flags whose input the refiner was trained on
+    /// ([`crate::model::pipeline::RefinerInput::flags`]): a refiner fine-tuned on one input
+    /// refines another worse, and `complete` says so. Absent in sidecars that predate it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trained_on: Option<String>,
 }
 
 impl RefinerSidecar {
@@ -197,6 +202,7 @@ impl RefinerSidecar {
             format: REFINER_FORMAT.to_string(),
             config,
             training,
+            trained_on: None,
         }
     }
 

@@ -184,16 +184,19 @@ pub fn train_refiner(
     opts: &RefinerTrainOptions,
     on_step: &mut dyn FnMut(&RefinerLoss),
 ) -> Result<RefinerSummary> {
-    train_refiner_from(config, examples, opts, None, on_step)
+    train_refiner_from(config, examples, opts, None, None, on_step)
 }
 
 /// [`train_refiner`] starting from the weights of the refiner at `init` (fine-tuning: same
 /// configuration, fresh optimiser and schedule) instead of a seeded initialisation.
+/// `trained_on` (the `complete` flags whose input the examples were composed as) goes into
+/// every checkpoint's sidecar; a resumed run must have been trained on the same.
 pub fn train_refiner_from(
     config: &RefinerConfig,
     examples: &[RefinerExample],
     opts: &RefinerTrainOptions,
     init: Option<&std::path::Path>,
+    trained_on: Option<&str>,
     on_step: &mut dyn FnMut(&RefinerLoss),
 ) -> Result<RefinerSummary> {
     config.validate()?;
@@ -241,6 +244,15 @@ pub fn train_refiner_from(
                     sidecar.config.preset
                 )));
             }
+            if let (Some(before), Some(now)) = (sidecar.trained_on.as_deref(), trained_on)
+                && before != now
+            {
+                return Err(Error::invalid(format!(
+                    "{}: refiner was trained on the input of `{before}`, and this run composes \
+                     that of `{now}`",
+                    path.display()
+                )));
+            }
             let state = sidecar
                 .training
                 .ok_or_else(|| Error::format(path, "checkpoint has no training state to resume"))?;
@@ -285,10 +297,11 @@ pub fn train_refiner_from(
         if due {
             let output = &opts.artifacts.output;
             let optimizer_file = save_adam(&optimizer, output)?;
-            let sidecar = RefinerSidecar::new(
+            let mut sidecar = RefinerSidecar::new(
                 config.clone(),
                 Some(log.training_state(optimizer_file, checkpoint::param_ids(&network))),
             );
+            sidecar.trained_on = trained_on.map(str::to_string);
             checkpoint::save_module(&network.valid(), &sidecar, output)?;
             log.checkpointed()?;
         }

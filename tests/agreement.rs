@@ -111,19 +111,25 @@ fn a_refiner_trains_on_the_agreed_fill() {
         "--seed",
         "1",
     ]);
-    let train = |out: &str, flags: &[&str]| {
-        let out = path(out);
+    // One tiny train-refiner run of one step on `input`, writing `out`.
+    let train_refiner = |input: &std::path::Path, out: &std::path::Path, flags: &[&str]| {
         let mut args = vec![
             "train-refiner",
-            s(&coarse),
+            s(input),
             "--preset",
             "tiny",
             "--steps",
             "1",
         ];
         args.extend_from_slice(flags);
-        args.extend(["-o", s(&out)]);
-        run_ok(&args);
+        args.extend(["-o", s(out)]);
+        run(&args)
+    };
+    let train = |out: &str, flags: &[&str]| {
+        let out = path(out);
+        let result = train_refiner(&coarse, &out, flags);
+        let err = String::from_utf8_lossy(&result.stderr);
+        assert!(result.status.success(), "{flags:?}: {err}");
         std::fs::read(out).unwrap()
     };
     let pooled = train("pooled.safetensors", &[]);
@@ -195,19 +201,7 @@ fn a_refiner_trains_on_the_agreed_fill() {
     );
 
     let out = path("refused.safetensors");
-    let refuse = |flags: &[&str]| {
-        let mut args = vec![
-            "train-refiner",
-            s(&coarse),
-            "--preset",
-            "tiny",
-            "--steps",
-            "1",
-        ];
-        args.extend_from_slice(flags);
-        args.extend(["-o", s(&out)]);
-        run(&args)
-    };
+    let refuse = |flags: &[&str]| train_refiner(&coarse, &out, flags);
     for (flags, says) in [
         (
             &["--agreement", "1", "--refiner-input", "diffusion"][..],
@@ -230,18 +224,9 @@ fn a_refiner_trains_on_the_agreed_fill() {
     let err = String::from_utf8_lossy(&result.stderr);
     assert!(err.contains("agreement of 4 samples needs 1 to 3"), "{err}");
     // A file without a completion record cannot say how its samples are pooled.
-    let err = run_err(&[
-        "train-refiner",
-        s(&map),
-        "--preset",
-        "tiny",
-        "--steps",
-        "1",
-        "--agreement",
-        "1",
-        "-o",
-        s(&out),
-    ]);
+    let result = train_refiner(&map, &out, &["--agreement", "1"]);
+    assert_eq!(result.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&result.stderr);
     assert!(err.contains("lidar-mcap.completion"), "{err}");
     assert!(!out.exists(), "a refused run writes nothing");
 }

@@ -97,6 +97,7 @@ SKIP = {
     "docs/model.md: INPUT=sim-1003-map.mcap N=3 bash benches/real_frames.sh": BENCH + " (needs the held-out drive)",
     "docs/randomized-training.md: for s in $(seq 21 32); do": TRAINS,
     "docs/randomized-training.md: bash benches/short_drives.sh sd": BENCH,
+    "docs/true-scene.md: PYTHON=.venv/bin/python bash benches/true_scene.sh ts    # both tables and the goals (about 8 minutes)": BENCH,
     'docs/model.md: bash benches/short_drives.sh sd near-0.3="--fill-max-distance 0.3" near-0.5="--fill-max-distance 0.5" \\': BENCH,
     "docs/dense-condition.md: lidar-mcap train sim-{1..6}-map.mcap rsim-{21..32}-map.mcap \\": TRAINS,
     "docs/dense-condition.md: lidar-mcap distill --teacher teacher-c25k.safetensors sim-{1..6}-map.mcap rsim-{21..32}-map.mcap \\": TRAINS,

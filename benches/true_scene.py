@@ -1,26 +1,35 @@
-"""Builds the file that `benches/true_scene.sh` scores: one 6-scan drive's scans and their
-leave-one-out ground truth (the real frames' protocol), with the same scans' ground truth from
-the 40-scan drive they were cut from (the held-out protocol, `map`: the scene as 40 scans saw
-it) added twice, as a second ground truth and as a prediction, beside the runs of `complete`.
+"""Builds the file that `benches/true_scene.sh` scores: one simulated drive's first 6 scans and
+their leave-one-out ground truth (the real frames' protocol), with the same scans' ground truth
+from `map` of all 40 scans of the drive (the held-out protocol: the scene as 40 scans saw it)
+added twice, as a second ground truth and as a prediction, beside the runs of `complete`.
 
     python benches/true_scene.py SHORT-LOO.mcap LONG-MAP.mcap OUT.mcap TOPIC=RUN.mcap ...
 
-SHORT-LOO is `map --leave-one-out` of the drive's first 6 scans; LONG-MAP is `map` of all 40.
-Each RUN.mcap is a `complete` output of SHORT-LOO, whose /completion/points is written to
-TOPIC. OUT gets /velodyne/points, /tf, /ground_truth/points (the 5 neighbours' map),
-/ground_truth/dense and /true_scene/points (both LONG-MAP's /ground_truth/points of the same
-6 scans) and the runs' topics. Messages are copied byte for byte; only their channel changes.
+SHORT-LOO is `map --leave-one-out` of the drive's first scans; LONG-MAP is `map` of all of them
+(the same simulation, ingested twice). Each RUN.mcap is a `complete` output of SHORT-LOO, whose
+/completion/points is written to TOPIC. OUT gets /velodyne/points, /tf, /ground_truth/points
+(the neighbours' map), /ground_truth/dense and /true_scene/points (both LONG-MAP's
+/ground_truth/points of the same scans), the runs' topics, and the inputs' metadata records
+(SHORT-LOO's as they are; LONG-MAP's and each run's named with their topic first, e.g.
+"/completion/points lidar-mcap.completion"). Messages are copied byte for byte; only their channel
+changes. Every source must hold one message per scan, stamped as the scan; OUT is written to a
+temporary file beside it and renamed, so a refused or failed run leaves nothing.
 """
+import os
 import sys
 
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
 
-def messages(path, topic):
+def read(path, topic):
     with open(path, "rb") as f:
-        for schema, channel, message in make_reader(f).iter_messages(topics=[topic]):
-            yield schema, channel, message
+        return [(schema, channel, message) for schema, channel, message in make_reader(f).iter_messages(topics=[topic])]
+
+
+def metadata(path):
+    with open(path, "rb") as f:
+        return [(m.name, dict(m.metadata)) for m in make_reader(f).iter_metadata()]
 
 
 def main():
@@ -30,29 +39,40 @@ def main():
                (long_map, "/ground_truth/points", "/ground_truth/dense"),
                (long_map, "/ground_truth/points", "/true_scene/points")]
     sources += [(run.split("=", 1)[1], "/completion/points", run.split("=", 1)[0]) for run in runs]
-    scans = [m for _, _, m in messages(short, "/velodyne/points")]
+    scans = [m for _, _, m in read(short, "/velodyne/points")]
     stamps = [m.log_time for m in scans]
-    long_scans = [m.data for _, _, m in messages(long_map, "/velodyne/points")][:len(scans)]
-    if long_scans != [m.data for m in scans]:
+    if [m.data for _, _, m in read(long_map, "/velodyne/points")][:len(scans)] != [m.data for m in scans]:
         sys.exit(f"{long_map}: its first {len(scans)} scans are not {short}'s: not the same drive")
-    with open(out, "wb") as f:
-        writer = Writer(f)
-        writer.start()
-        schemas = {}
-        for path, topic, renamed in sources:
-            channel_id = None
-            for i, (schema, channel, message) in enumerate(messages(path, topic)):
-                if i >= len(stamps):
-                    break
-                if schema.name not in schemas:
-                    schemas[schema.name] = writer.register_schema(schema.name, schema.encoding, schema.data)
-                if channel_id is None:
-                    channel_id = writer.register_channel(renamed, channel.message_encoding, schemas[schema.name])
-                if message.log_time != stamps[i]:
-                    sys.exit(f"{path} {topic}: message {i} is stamped {message.log_time}, "
-                             f"the short drive's scan {i} {stamps[i]}: not the same drive")
-                writer.add_message(channel_id, message.log_time, message.data, message.publish_time)
-        writer.finish()
+    copies = []
+    for path, topic, renamed in sources:
+        found = read(path, topic)[:len(stamps)]
+        if [m.log_time for _, _, m in found] != stamps:
+            sys.exit(f"{path} {topic}: {len(found)} messages whose stamps are not the {len(stamps)} scans' "
+                     f"of {short}")
+        copies.append((renamed, found))
+    records = metadata(short) + [(f"/ground_truth/dense {name}", data) for name, data in metadata(long_map)]
+    records += [(f"{run.split('=', 1)[0]} {name}", data) for run in runs for name, data in metadata(run.split("=", 1)[1])]
+    temporary = f"{out}.partial"
+    try:
+        with open(temporary, "wb") as f:
+            writer = Writer(f)
+            writer.start()
+            schemas = {}
+            for renamed, found in copies:
+                schema, channel, _ = found[0]
+                key = (schema.name, schema.encoding, schema.data)
+                if key not in schemas:
+                    schemas[key] = writer.register_schema(schema.name, schema.encoding, schema.data)
+                channel_id = writer.register_channel(renamed, channel.message_encoding, schemas[key])
+                for _, _, message in found:
+                    writer.add_message(channel_id, message.log_time, message.data, message.publish_time)
+            for name, data in records:
+                writer.add_metadata(name, data)
+            writer.finish()
+        os.replace(temporary, out)
+    finally:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use clap::Args;
-use lidar_mcap::mcap_io::records::{CompletionRecord, MetadataRecord};
+use lidar_mcap::mcap_io::records::{CompletionRecord, find_record};
 
 use lidar_mcap::mcap_io::topics::{COMPLETION_POINTS, GROUND_TRUTH_POINTS, SCAN_POINTS};
 use lidar_mcap::metrics::{
@@ -108,11 +108,8 @@ pub struct EvalArgs {
 
 /// The run label and median seconds per scan that `complete --record-timing` recorded.
 fn seconds_per_scan(path: &Path) -> Option<(String, f64)> {
-    let meta = lidar_mcap::mcap_io::summary::read_metadata(path).ok()?;
-    let m = meta
-        .into_iter()
-        .find(|m| m.name == CompletionRecord::NAME)?;
-    let record = CompletionRecord::from_metadata(&m.metadata).ok()?;
+    let metadata = lidar_mcap::mcap_io::summary::read_metadata(path).ok()?;
+    let record: CompletionRecord = find_record(&metadata, path).ok()??;
     let label = match (record.role, record.steps) {
         (Some(role), Some(steps)) => format!("{role} {steps} steps"),
         _ => format!(

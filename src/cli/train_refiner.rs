@@ -1,7 +1,7 @@
 use anyhow::Context;
 use clap::Args;
 
-use lidar_mcap::mcap_io::records::{CompletionRecord, MetadataRecord};
+use lidar_mcap::mcap_io::records::{CompletionRecord, find_record};
 use lidar_mcap::mcap_io::topics::COMPLETION_METADATA;
 use lidar_mcap::mcap_io::topics::COMPLETION_POINTS;
 use lidar_mcap::model::pipeline::Agreement;
@@ -175,18 +175,12 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
 fn samples_of(path: &std::path::Path) -> anyhow::Result<usize> {
     let metadata = lidar_mcap::mcap_io::summary::read_metadata(path)
         .with_context(|| format!("reading {}", path.display()))?;
-    let record = metadata
-        .iter()
-        .find(|m| m.name == COMPLETION_METADATA)
-        .with_context(|| {
-            format!(
-                "{}: --agreement needs the {COMPLETION_METADATA} record of a `complete` output \
-                 (it says how many samples each completion pools)",
-                path.display()
-            )
-        })?;
-    let record = CompletionRecord::from_metadata(&record.metadata).map_err(|e| {
-        anyhow::anyhow!("{}: its {COMPLETION_METADATA} record: {e}", path.display())
+    let record: CompletionRecord = find_record(&metadata, path)?.with_context(|| {
+        format!(
+            "{}: --agreement needs the {COMPLETION_METADATA} record of a `complete` output \
+             (it says how many samples each completion pools)",
+            path.display()
+        )
     })?;
     record.samples.with_context(|| {
         format!(

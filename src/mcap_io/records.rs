@@ -37,6 +37,24 @@ pub trait MetadataRecord: Sized {
     fn keys() -> &'static [&'static str];
 }
 
+/// Record `R` among a file's metadata records (of the file at `path`), parsed: `None` where
+/// the file has none, an error naming the file and the entry where it is malformed. The one
+/// lookup that `merge`, `eval` and `train-refiner` share.
+pub fn find_record<R: MetadataRecord>(
+    metadata: &[mcap::records::Metadata],
+    path: &std::path::Path,
+) -> crate::error::Result<Option<R>> {
+    metadata
+        .iter()
+        .find(|m| m.name == R::NAME)
+        .map(|m| {
+            R::from_metadata(&m.metadata).map_err(|e| {
+                crate::error::Error::format(path, format!("its {} record: {e}", R::NAME))
+            })
+        })
+        .transpose()
+}
+
 /// How one field is written as a metadata value and parsed back.
 pub trait MetadataValue: Sized {
     /// `None` leaves the entry out.

@@ -17,7 +17,9 @@ use std::sync::Arc;
 use mcap::records::{MessageHeader, Metadata};
 
 use crate::error::{Error, Result};
-use crate::mcap_io::records::{CompletionRecord, Decimals, MetadataRecord, ShardRecord};
+use crate::mcap_io::records::{
+    CompletionRecord, Decimals, MetadataRecord, ShardRecord, find_record,
+};
 use crate::mcap_io::summary::{read_summary_and_metadata, summary_sha256};
 use crate::mcap_io::topics::{COMPLETION_METADATA, SHARD_METADATA};
 use crate::mcap_io::{InputEvent, McapInput, McapOptions};
@@ -75,12 +77,8 @@ impl Shard {
         let Some((summary, metadata)) = read_summary_and_metadata(path)? else {
             return Err(not_shard("has no summary section (an unfinished file?)"));
         };
-        let record = metadata
-            .iter()
-            .find(|m| m.name == SHARD_METADATA)
+        let record: ShardRecord = find_record(&metadata, path)?
             .ok_or_else(|| not_shard(&format!("has no {SHARD_METADATA} record")))?;
-        let record = ShardRecord::from_metadata(&record.metadata)
-            .map_err(|e| Error::format(path, format!("its {SHARD_METADATA} record: {e}")))?;
         if record.input_summary_sha256 != input_sha256 {
             return Err(Error::format(
                 path,
@@ -384,16 +382,10 @@ fn same_channel(a: &mcap::Channel, b: &mcap::Channel) -> bool {
 fn merged_completion(shards: &[Shard], input_scans: usize) -> Result<CompletionRecord> {
     let mut records = Vec::new();
     for s in shards {
-        if let Some(m) = s.metadata.iter().find(|m| m.name == COMPLETION_METADATA) {
-            let record = CompletionRecord::from_metadata(&m.metadata)
-                .map_err(|e| Error::format(&s.path, format!("its {COMPLETION_METADATA}: {e}")))?;
-            records.push((s, record));
-        } else {
-            return Err(Error::format(
-                &s.path,
-                format!("has no {COMPLETION_METADATA} record"),
-            ));
-        }
+        let record = find_record::<CompletionRecord>(&s.metadata, &s.path)?.ok_or_else(|| {
+            Error::format(&s.path, format!("has no {COMPLETION_METADATA} record"))
+        })?;
+        records.push((s, record));
     }
     let settings = |r: &CompletionRecord| CompletionRecord {
         scans: 0,

@@ -79,6 +79,7 @@ def main():
     args = parser.parse_args()
     scans = list(lidar_mcap.read_scans(args.input))
     images = [RangeImage(s.points.astype(np.float64)) for s in scans]
+    local_from_world = [np.linalg.inv(s.pose) for s in scans]
     truth = {s.timestamp_ns: s.points.astype(np.float64)
              for s in lidar_mcap.read_scans(args.input, topic="/ground_truth/points")}
     print("| prediction | known share | cd | known cd | precision | known precision |")
@@ -95,10 +96,9 @@ def main():
             points, gt = predicted[scan.timestamp_ns], truth[scan.timestamp_ns]
             world = points @ scan.pose[:3, :3].T + scan.pose[:3, 3]
             known = np.zeros(len(points), bool)
-            for j, other in enumerate(scans):
+            for j, (image, local) in enumerate(zip(images, local_from_world)):
                 if j != k or args.own_scan:
-                    local = np.linalg.inv(other.pose)
-                    known |= images[j].observes(world @ local[:3, :3].T + local[:3, 3], args.margin)
+                    known |= image.observes(world @ local[:3, :3].T + local[:3, 3], args.margin)
             to_truth = cKDTree(gt).query(points, workers=-1)[0]
             to_points = cKDTree(points).query(gt, workers=-1)[0].mean()
             rows.append([known.mean(), (to_truth.mean() + to_points) / 2,

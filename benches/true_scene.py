@@ -15,6 +15,7 @@ SHORT-LOO is `map --leave-one-out` of the drive's first scans; LONG-MAP is `map`
 changes. Every source must hold one message per scan, stamped as the scan; OUT is written to a
 temporary file beside it and renamed, so a refused or failed run leaves nothing.
 """
+import functools
 import os
 import sys
 
@@ -22,6 +23,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 
+@functools.cache
 def read(path, topic):
     with open(path, "rb") as f:
         return [(schema, channel, message) for schema, channel, message in make_reader(f).iter_messages(topics=[topic])]
@@ -33,12 +35,13 @@ def metadata(path):
 
 
 def main():
-    short, long_map, out, *runs = sys.argv[1:]
+    short, long_map, out, *specs = sys.argv[1:]
+    runs = [spec.split("=", 1) for spec in specs]  # (topic, file)
     sources = [(short, "/velodyne/points", "/velodyne/points"), (short, "/tf", "/tf"),
                (short, "/ground_truth/points", "/ground_truth/points"),
                (long_map, "/ground_truth/points", "/ground_truth/dense"),
                (long_map, "/ground_truth/points", "/true_scene/points")]
-    sources += [(run.split("=", 1)[1], "/completion/points", run.split("=", 1)[0]) for run in runs]
+    sources += [(path, "/completion/points", topic) for topic, path in runs]
     scans = [m for _, _, m in read(short, "/velodyne/points")]
     stamps = [m.log_time for m in scans]
     if [m.data for _, _, m in read(long_map, "/velodyne/points")][:len(scans)] != [m.data for m in scans]:
@@ -51,7 +54,7 @@ def main():
                      f"of {short}")
         copies.append((renamed, found))
     records = metadata(short) + [(f"/ground_truth/dense {name}", data) for name, data in metadata(long_map)]
-    records += [(f"{run.split('=', 1)[0]} {name}", data) for run in runs for name, data in metadata(run.split("=", 1)[1])]
+    records += [(f"{topic} {name}", data) for topic, path in runs for name, data in metadata(path)]
     temporary = f"{out}.partial"
     try:
         with open(temporary, "wb") as f:

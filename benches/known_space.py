@@ -1,4 +1,6 @@
-"""A prototype of CD and precision in *known space*, the way SemanticKITTI's scene-completion
+"""The prototype of `eval --known-space` (its rule, in the binary since issue 26's eleventh round;
+kept as the independent check that `tests/python/test_true_scene.py` holds `eval` to): CD and
+precision in *known space*, the way SemanticKITTI's scene-completion
 benchmark scores only the voxels its accumulated scans observed: a predicted point counts
 against the ground truth only where one of the scans that built that ground truth saw it, i.e.
 a beam of that scan reached it (passed through, or stopped on a surface there). Elsewhere the

@@ -181,3 +181,48 @@ fn several_predictions_each_give_the_numbers_of_a_single_run_and_the_unseen_metr
     let err = run_err(&["eval", s(&completed), "--scan-topic", "/lidar_top"]);
     assert!(err.contains("--scan-topic /lidar_top"), "{err}");
 }
+
+#[test]
+fn known_space_scores_what_the_ground_truths_scans_saw_and_needs_their_map_record() {
+    let (dir, ingest, map) = real_map();
+    let loo = dir.path().join("loo.mcap");
+    run_ok(&["map", s(&ingest), s(&loo), "--leave-one-out"]);
+    let eval = |file: &std::path::Path, extra: &[&str]| -> serde_json::Value {
+        let mut args = vec![
+            "eval",
+            s(file),
+            "--prediction",
+            "/velodyne/points",
+            "--json",
+        ];
+        args.extend(extra);
+        serde_json::from_str(&run_ok(&args)).unwrap()
+    };
+    // With `map`'s ground truth the scan's own beams count, and every return lies where its
+    // beam stopped: all of the raw scan is known, and the known metrics are the plain ones.
+    let own = eval(&map, &["--known-space"]);
+    let summary = &own["summary"];
+    assert_eq!(summary["known_share"], 1.0, "{summary}");
+    assert_eq!(summary["known_cd"], summary["cd"]);
+    assert_eq!(summary["known_precision"], summary["precision"]);
+    assert_eq!(summary["known_fscore"], summary["fscore"]);
+    // Leave-one-out: only the other five scans' beams, which miss part of this one's returns.
+    let others = eval(&loo, &["--known-space"]);
+    let frames = others["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 6);
+    for f in frames {
+        let share = f["known_share"].as_f64().unwrap();
+        assert!(share > 0.5 && share < 1.0, "{f}");
+        assert!(f["known_precision"].as_f64().unwrap() >= f["precision"].as_f64().unwrap());
+    }
+    // A wider margin counts more as reached.
+    let wide = eval(&loo, &["--known-space", "--known-margin", "2"]);
+    assert!(wide["summary"]["known_share"].as_f64() > others["summary"]["known_share"].as_f64());
+    // Off by default; the margin alone is a usage error; a file without the map's record is
+    // refused, naming why.
+    assert!(eval(&loo, &[])["summary"].get("known_share").is_none());
+    let usage = run(&["eval", s(&loo), "--known-margin", "1"]);
+    assert_eq!(usage.status.code(), Some(2));
+    let err = run_err(&["eval", s(&ingest), "--known-space"]);
+    assert!(err.contains("no lidar-mcap.map record"), "{err}");
+}

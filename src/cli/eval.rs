@@ -7,9 +7,12 @@ use lidar_mcap::mcap_io::records::{CompletionRecord, find_record};
 
 use lidar_mcap::mcap_io::topics::{COMPLETION_POINTS, GROUND_TRUTH_POINTS, SCAN_POINTS};
 use lidar_mcap::metrics::{
-    DEFAULT_UNSEEN_DISTANCE, MetricsConfig, RunPoint, SequenceMetrics, evaluate_scan, plot_runs,
+    DEFAULT_KNOWN_MARGIN, DEFAULT_UNSEEN_DISTANCE, MetricsConfig, RunPoint, SequenceMetrics,
+    evaluate_scan, plot_runs,
 };
-use lidar_mcap::stages::eval::{EvalOptions, ScanTopicUse, cloud_stamps, run_eval_with_scans};
+use lidar_mcap::stages::eval::{
+    EvalOptions, ScanTopicUse, cloud_stamps, read_known_space, run_eval_with_scans,
+};
 use lidar_mcap::stages::shard::ScanRange;
 use std::collections::BTreeSet;
 
@@ -54,6 +57,13 @@ impl MetricArgs {
 /// unseen_precision_0.2) score only the ground truth farther than --unseen-distance from every
 /// point of the scan on --scan-topic (paired by timestamp): the part completion exists for.
 /// Summary values are means over the scans that have them (null where none does).
+///
+/// Known-space metrics (--known-space: known_share, known_cd, known_precision, known_fscore)
+/// score only the predicted points that a beam of the scans which built the ground truth
+/// reached (passed through, or stopped within --known-margin of): elsewhere that ground truth
+/// cannot say whether a surface is there. They need a file written by `map` (or completed from
+/// one): its scans and /tf poses, and its lidar-mcap.map record (with leave_one_out, scan k's
+/// own beams are not counted). Each scan's range image takes 0.7 MB.
 ///
 /// Several --prediction topics are scored on the scans that all of them have, as one table (a
 /// row per prediction); --json adds "summaries" and "frames_by_prediction" keyed by topic.
@@ -102,6 +112,13 @@ pub struct EvalArgs {
     /// Range: > 0 and ≤ 50.
     #[arg(long, default_value_t = DEFAULT_UNSEEN_DISTANCE, value_parser = super::numbers::unseen_distance)]
     pub unseen_distance: f64,
+    /// Add the known-space metrics (see above).
+    #[arg(long)]
+    pub known_space: bool,
+    /// A beam that stopped this much short of a predicted point still reached it, metres.
+    /// Range: > 0 and ≤ 5.
+    #[arg(long, default_value_t = DEFAULT_KNOWN_MARGIN, requires = "known_space", value_parser = super::numbers::positive_up_to(5.0))]
+    pub known_margin: f32,
     #[command(flatten)]
     pub metric: MetricArgs,
 }
@@ -231,10 +248,24 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         scan_topic: Some(a.scan_topic.clone().unwrap_or_else(|| SCAN_POINTS.into())),
         require_scan_topic: a.scan_topic.is_some(),
         only_stamps: None,
+        known_space: None,
     };
     let mut json_out = Vec::new();
     let mut runs = Vec::new();
     for input in &a.inputs {
+        let known_space = if a.known_space {
+            let topic = options.scan_topic.as_deref().unwrap_or(SCAN_POINTS);
+            let space = read_known_space(input, topic, a.known_margin).with_context(|| {
+                format!("--known-space: reading the scans of {}", input.display())
+            })?;
+            Some(std::sync::Arc::new(space))
+        } else {
+            None
+        };
+        let options = EvalOptions {
+            known_space,
+            ..options.clone()
+        };
         let scored = score_input(&a, input, &options)?;
         let mut summaries = Vec::new();
         for s in &scored {
@@ -291,7 +322,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                 outln!("| {k} | {v} |");
             }
         } else {
-            // Metric order (CD first), then the unseen metrics, as the per-scan columns.
+            // Metric order (CD first), then the unseen and known-space metrics, as the per-scan
+            // columns.
             let mut keys: Vec<String> = summaries[0]
                 .scores
                 .columns()
@@ -303,6 +335,13 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                     .unseen
                     .iter()
                     .flat_map(|u| u.columns())
+                    .map(|(k, _)| k),
+            );
+            keys.extend(
+                summaries[0]
+                    .known
+                    .iter()
+                    .flat_map(|k| k.columns())
                     .map(|(k, _)| k),
             );
             outln!(

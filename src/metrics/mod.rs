@@ -26,6 +26,7 @@ pub mod emd;
 pub mod fscore;
 pub mod histogram;
 pub mod iou;
+pub mod known_space;
 pub mod plot;
 pub mod sequence;
 pub mod unseen;
@@ -42,6 +43,7 @@ pub use emd::{DEFAULT_EMD_POINTS, emd, emd_approximate};
 pub use fscore::{PrecisionRecall, precision_recall_from_distances, precision_recall_fscore};
 pub use histogram::{VoxelHistogram, jsd_3d, jsd_bev};
 pub use iou::{VoxelCounts, iou_counts};
+pub use known_space::{DEFAULT_KNOWN_MARGIN, KnownSpace, KnownSpaceMetrics, Observer};
 pub use plot::{DistanceHistogram, RunPoint, plot_runs, plot_scans};
 pub use sequence::{SequenceMetrics, SequenceSummary, SkippedScan};
 pub use unseen::{DEFAULT_UNSEEN_DISTANCE, UnseenMetrics};
@@ -51,6 +53,16 @@ pub use unseen::{DEFAULT_UNSEEN_DISTANCE, UnseenMetrics};
 /// not squared. Symmetric in its arguments.
 pub fn chamfer(a: &[Point], b: &[Point]) -> Result<f64> {
     Ok(chamfer_distances(a, b)?.chamfer())
+}
+
+/// The mean of `values`; `None` for none (a scan-level metric undefined on every scan).
+pub(crate) fn mean_of_defined(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for v in values {
+        sum += v;
+        n += 1;
+    }
+    (n > 0).then(|| sum / n as f64)
 }
 
 /// Settings of an evaluation. `Default` gives the reference's choices.
@@ -151,6 +163,9 @@ pub struct ScanMetrics {
     /// The unseen-region metrics, where the scan was given.
     #[serde(skip)]
     pub unseen: Option<UnseenMetrics>,
+    /// The known-space metrics, where the ground truth's scans were given.
+    #[serde(skip)]
+    pub known: Option<KnownSpaceMetrics>,
     /// NN distances of predicted points, binned for plots.
     #[serde(skip)]
     pub pred_to_gt_histogram: DistanceHistogram,
@@ -169,7 +184,8 @@ impl std::ops::Deref for ScanMetrics {
 
 impl ScanMetrics {
     /// The scan's values in output order: the [`Scores::columns`], then `pred_points`,
-    /// `gt_points`, then the [`UnseenMetrics::columns`] where the scan was given.
+    /// `gt_points`, then the [`UnseenMetrics::columns`] where the scan was given and the
+    /// [`KnownSpaceMetrics::columns`] where the ground truth's scans were.
     pub fn columns(&self) -> Vec<(String, Value)> {
         let mut c = self.scores.columns();
         c.extend([
@@ -177,6 +193,7 @@ impl ScanMetrics {
             ("gt_points".into(), json!(self.gt_points)),
         ]);
         c.extend(self.unseen.iter().flat_map(UnseenMetrics::columns));
+        c.extend(self.known.iter().flat_map(KnownSpaceMetrics::columns));
         c
     }
 
@@ -229,6 +246,18 @@ pub fn evaluate_scan_seen_by(
     scan: Option<&[Point]>,
     config: &MetricsConfig,
 ) -> Result<ScanMetrics> {
+    evaluate_scan_known(pred, gt, scan, None, config)
+}
+
+/// [`evaluate_scan_seen_by`], and with `known` (for each predicted point, whether the ground
+/// truth's scans observed it) also the known-space metrics.
+pub fn evaluate_scan_known(
+    pred: &[Point],
+    gt: &[Point],
+    scan: Option<&[Point]>,
+    known: Option<&[bool]>,
+    config: &MetricsConfig,
+) -> Result<ScanMetrics> {
     validate_cloud(pred, "prediction")?;
     validate_cloud(gt, "ground truth")?;
     // EMD is one long single-threaded solve: run it beside the parallel rest.
@@ -270,6 +299,9 @@ pub fn evaluate_scan_seen_by(
         )?),
         None => None,
     };
+    let known = known
+        .map(|k| KnownSpaceMetrics::new(k, &distances.a_to_b, &distances.b_to_a))
+        .transpose()?;
     Ok(ScanMetrics {
         scores: Scores {
             cd: distances.chamfer(),
@@ -288,6 +320,7 @@ pub fn evaluate_scan_seen_by(
         pred_points: pred.len(),
         gt_points: gt.len(),
         unseen,
+        known,
         pred_to_gt_histogram: DistanceHistogram::from_distances(&distances.a_to_b),
         gt_to_pred_histogram: DistanceHistogram::from_distances(&distances.b_to_a),
     })

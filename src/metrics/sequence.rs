@@ -6,7 +6,10 @@ use std::path::Path;
 
 use serde_json::{Map, Value, json};
 
-use super::{DistanceHistogram, ScanMetrics, Scores, UnseenMetrics, VoxelCounts, plot_scans};
+use super::{
+    DistanceHistogram, KnownSpaceMetrics, ScanMetrics, Scores, UnseenMetrics, VoxelCounts,
+    plot_scans,
+};
 use crate::error::{Error, Result};
 
 /// A scan that was not evaluated, and why ("no ground truth within 50 ms").
@@ -42,6 +45,9 @@ pub struct SequenceSummary {
     /// Means of the unseen-region metrics over the scans that have them.
     #[serde(skip)]
     pub unseen: Option<UnseenMetrics>,
+    /// Means of the known-space metrics over the scans that have them.
+    #[serde(skip)]
+    pub known: Option<KnownSpaceMetrics>,
 }
 
 impl std::ops::Deref for SequenceSummary {
@@ -61,6 +67,7 @@ impl SequenceSummary {
         m.insert("skipped".into(), json!(self.skipped));
         m.insert("no_prediction".into(), json!(self.no_prediction));
         m.extend(self.unseen.iter().flat_map(UnseenMetrics::columns));
+        m.extend(self.known.iter().flat_map(KnownSpaceMetrics::columns));
         m
     }
 }
@@ -147,6 +154,7 @@ impl SequenceMetrics {
             skipped: self.skipped.len(),
             no_prediction: self.no_prediction,
             unseen: UnseenMetrics::mean(self.scans.iter().filter_map(|(_, f)| f.unseen.as_ref())),
+            known: KnownSpaceMetrics::mean(self.scans.iter().filter_map(|(_, f)| f.known.as_ref())),
         })
     }
 

@@ -97,14 +97,7 @@ impl UnseenMetrics {
     /// The sequence values: each the mean over the scans where it is defined (`None` where no
     /// scan has it); `None` when no scan has unseen metrics at all.
     pub fn mean<'a>(scans: impl Iterator<Item = &'a UnseenMetrics> + Clone) -> Option<Self> {
-        fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
-            let (mut sum, mut n) = (0.0, 0usize);
-            for v in values {
-                sum += v;
-                n += 1;
-            }
-            (n > 0).then(|| sum / n as f64)
-        }
+        use super::mean_of_defined as mean;
         Some(Self {
             unseen_share: mean(scans.clone().map(|u| u.unseen_share))?,
             recall_0_2: mean(scans.clone().filter_map(|u| u.recall_0_2)),

@@ -4,14 +4,15 @@
 
 use std::collections::BTreeSet;
 use std::path::Path;
+use std::sync::Arc;
 
 use crate::cloud::Cloud;
 use crate::error::{Error, Result};
 use crate::mcap_io::pairing::{CloudPair, StampJoin, TopicPairer};
-use crate::mcap_io::records::EvalRecord;
+use crate::mcap_io::records::{EvalRecord, MapRecord, find_record};
 use crate::mcap_io::topics::EVAL_METRICS;
 use crate::mcap_io::{InputEvent, McapOptions, McapOutput, decode_message};
-use crate::metrics::{MetricsConfig, SequenceMetrics, evaluate_scan_seen_by};
+use crate::metrics::{KnownSpace, MetricsConfig, Observer, SequenceMetrics, evaluate_scan_known};
 use crate::stages::StageInput;
 use crate::stages::shard::ScanRange;
 
@@ -38,6 +39,9 @@ pub struct EvalOptions {
     /// Evaluate only the pairs at these stamps (the scans every prediction of a comparison
     /// has); others are neither evaluated nor reported.
     pub only_stamps: Option<BTreeSet<u64>>,
+    /// The scans that built the ground truth, for the known-space metrics
+    /// ([`read_known_space`]); `None` leaves them out.
+    pub known_space: Option<Arc<KnownSpace>>,
 }
 
 impl EvalOptions {
@@ -59,6 +63,7 @@ impl Default for EvalOptions {
             scan_topic: Some(crate::mcap_io::topics::SCAN_POINTS.to_string()),
             require_scan_topic: false,
             only_stamps: None,
+            known_space: None,
         }
     }
 }
@@ -80,6 +85,7 @@ struct Sink<'o, 'f> {
     metrics: SequenceMetrics,
     out: Option<(McapOutput, u16)>,
     config: &'o MetricsConfig,
+    known_space: Option<&'o KnownSpace>,
     done: usize,
     on_scan: &'f mut dyn FnMut(usize),
 }
@@ -87,13 +93,20 @@ struct Sink<'o, 'f> {
 impl Sink<'_, '_> {
     fn evaluate(&mut self, pair: &CloudPair, scan: Option<&Cloud>) -> Result<()> {
         let stamp = pair.timestamp_nanos;
-        let frame = evaluate_scan_seen_by(
+        let at = |e: Error| Error::invalid(format!("frame at {stamp} ns: {e}"));
+        let known = self
+            .known_space
+            .map(|k| k.known(stamp, &pair.first.points))
+            .transpose()
+            .map_err(at)?;
+        let frame = evaluate_scan_known(
             &pair.first.points,
             &pair.second.points,
             scan.map(|s| s.points.as_slice()),
+            known.as_deref(),
             self.config,
         )
-        .map_err(|e| Error::invalid(format!("frame at {stamp} ns: {e}")))?;
+        .map_err(at)?;
         if let Some((o, ch)) = self.out.as_mut() {
             let mut json = frame.to_json();
             json.insert("timestamp_ns".into(), serde_json::json!(stamp));
@@ -135,6 +148,47 @@ pub fn cloud_stamps(input: &Path, topics: &[&str]) -> Result<Vec<BTreeSet<u64>>>
         Ok(())
     })?;
     Ok(stamps)
+}
+
+/// The scans of `input` on `scan_topic`, with their poses, as the observers of its ground truth
+/// for the known-space metrics: all of them, less the scan evaluated when its
+/// `lidar-mcap.map` record says `leave_one_out`. Refused for a file without that record (what
+/// built the ground truth is then unknown) and for one whose scans are not the map's.
+pub fn read_known_space(input: &Path, scan_topic: &str, margin: f32) -> Result<KnownSpace> {
+    let metadata = crate::mcap_io::summary::read_metadata(input)?;
+    let record: MapRecord = find_record(&metadata, input)?.ok_or_else(|| {
+        Error::invalid(format!(
+            "{}: no lidar-mcap.map record, so which scans built its ground truth is unknown (the known-space metrics need a file written by `lidar-mcap map`, or completed from one)",
+            input.display()
+        ))
+    })?;
+    let stage_input = StageInput::open(input)?;
+    let mut pairer = stage_input.scan_pairer(scan_topic, None)?;
+    let mut observers = Vec::new();
+    stage_input.stream(|event| {
+        if let Some(scan) = pairer.offer(&event)? {
+            observers.push(Observer::new(
+                scan.timestamp_nanos,
+                scan.world_from_lidar,
+                &scan.cloud.points,
+            )?);
+        }
+        Ok(())
+    })?;
+    pairer.finish()?;
+    if observers.len() != record.scans {
+        return Err(Error::invalid(format!(
+            "{}: its map was built from {} scans, and {scan_topic} holds {} with poses: the known-space metrics need the scans that built the ground truth",
+            input.display(),
+            record.scans,
+            observers.len()
+        )));
+    }
+    Ok(KnownSpace {
+        observers,
+        leave_one_out: record.leave_one_out.unwrap_or(false),
+        margin,
+    })
 }
 
 /// Evaluates `input`; with `write`, also writes a copy with `/eval/metrics` added.
@@ -200,6 +254,7 @@ pub fn run_eval_with_scans(
         metrics: SequenceMetrics::new(),
         out,
         config: &options.metrics,
+        known_space: options.known_space.as_deref(),
         done: 0,
         on_scan,
     };

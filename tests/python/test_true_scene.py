@@ -112,6 +112,14 @@ def test_true_scene_copies_the_drives_and_the_runs_and_refuses_what_does_not_pai
         assert abs(cd - scored[topic]["cd"]) < 1e-4 and abs(precision - scored[topic]["precision"]) < 1e-4
         assert 0 < share <= 1 and known_cd <= cd + 1e-4
     assert table["truth"][0] < table["nd"][0]  # the true scene reaches where the neighbours did not look
+    # `eval --known-space` is the prototype's rule in the binary: the same numbers.
+    known = json.loads(run("eval", out, "--prediction", "/no_diffusion/points,/true_scene/points",
+                           "--known-space", "--json").stdout)["summaries"]
+    for name, topic in [("nd", "/no_diffusion/points"), ("truth", "/true_scene/points")]:
+        share, _, known_cd, _, known_precision = table[name]
+        got = known[topic]
+        assert abs(got["known_share"] - share) < 1e-4 and abs(got["known_cd"] - known_cd) < 1e-4
+        assert abs(got["known_precision"] - known_precision) < 1e-4
     # With the scan's own beams (`map`'s ground truth, not this one) more of the truth is known.
     own = bench(BENCHES / "known_space.py", out, f"truth={out}:/true_scene/points", "--own-scan")
     assert own.returncode == 0, own.stderr

@@ -14,9 +14,11 @@ ground truth's side; the ground truth's side summed over its points at 0.5-1, 1-
 2 m from the prediction (each over all ground-truth points, so the parts add up to the side) and
 the share of ground-truth points at 0.5 m or more; of that part, what lies under and over 15 m of
 horizontal range from the sensor and what is also 0.5 m or more from every scan point (unseen);
-and the CD that would remain if every ground-truth point 0.5 m or more from the prediction were
-reached exactly, with nothing else changed (a bound no completion that adds points can beat).
-`--plot` draws, for scan K (0-based, default 0) and the first prediction, a bird's-eye view of
+and the CD with the distances of the ground-truth points 0.5 m or more from the prediction set
+to zero, nothing else changed: what that part costs (points added to reach them would change the
+prediction's side too, so it is not a bound).
+`--plot` draws, for the first prediction's scan K (0-based among its scans with ground truth,
+default 0), a bird's-eye view of
 the scan, the prediction and the ground truth 0.5 m or more from it, coloured by that distance
 (needs matplotlib).
 """
@@ -50,7 +52,7 @@ def budget(prediction, truth, scan):
 
 HEADER = ["prediction", "cd", "prediction→gt", "gt→prediction", "gt part 0.5-1 m", "1-2 m", "≥ 2 m",
           "gt share ≥ 0.5 m", "≥ 0.5 m, range < 15 m", "range ≥ 15 m", "≥ 0.5 m and unseen",
-          "cd with the ≥ 0.5 m part reached"]
+          "cd with the ≥ 0.5 m part at zero"]
 
 
 def plot(out, scan, prediction, truth, title):
@@ -82,6 +84,8 @@ def main():
     parser.add_argument("--plot", metavar="OUT.png")
     parser.add_argument("--scan", type=int, default=0)
     args = parser.parse_args()
+    if args.max_scans is not None and args.max_scans < 1:
+        parser.error("--max-scans must be at least 1")
     scans = clouds(args.input, "/velodyne/points")
     truth = clouds(args.input, "/ground_truth/points")
     stamps = sorted(set(scans) & set(truth))[:args.max_scans]
@@ -94,13 +98,16 @@ def main():
             predicted = clouds(path, topic or "/completion/points")
         except lidar_mcap.LidarMcapError as e:
             sys.exit(f"{path}: {e}")
-        rows = [budget(predicted[t], truth[t], scans[t]) for t in stamps if t in predicted]
-        if not rows:
+        paired = [t for t in stamps if t in predicted]
+        if not paired:
             sys.exit(f"{path} {topic or '/completion/points'}: no scan of {args.input} has a prediction")
+        rows = [budget(predicted[t], truth[t], scans[t]) for t in paired]
         mean = np.mean(np.array(rows), axis=0)
         print(f"| {name} ({len(rows)} scans) | " + " | ".join(f"{v:.4f}" for v in mean) + " |")
         if args.plot and spec == args.predictions[0]:
-            t = stamps[args.scan]
+            if not 0 <= args.scan < len(paired):
+                sys.exit(f"--scan {args.scan}: {name} has {len(paired)} scans with ground truth (0..{len(paired) - 1})")
+            t = paired[args.scan]
             plot(args.plot, scans[t], predicted[t], truth[t], f"{name}, scan {args.scan}: CD {rows[args.scan][0]:.4f}")
 
 

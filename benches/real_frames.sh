@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Issue 26's table: the real KITTI frames 0-5 scored against leave-one-out ground truth (each
-# scan against the map of the other five), every metric `eval` prints, and seconds per scan.
+# scan against the map of the other five), every metric `eval` prints (with --known-space: the
+# known_* columns score only what the other scans observed), and seconds per scan.
 #
 #   [SEED=0] [OLD_REFINER=R] [INPUT=MAPPED.mcap N=K] benches/real_frames.sh [WORK]
 #
@@ -54,7 +55,7 @@ row() {
   shift 2
   local out="$work/$name.mcap"
   "$B" complete "$loo" "$out" --limit "$N" --record-timing --seed "$SEED" "$@" 2> "$work/$name.log"
-  "$B" eval "$out" --prediction "$topics" --json --max-scans "$N" > "$work/$name.eval.json"
+  "$B" eval "$out" --prediction "$topics" --json --max-scans "$N" --known-space > "$work/$name.eval.json"
   "$B" info "$out" --json > "$work/$name.info.json"
   rm -f "$out"
   rows+=("$name")
@@ -105,7 +106,8 @@ rows.append(("default without surface projection (--no-surface-projection)", ev[
 ev, secs, _ = load("no-diffusion-unprojected")
 rows.append(("--no-diffusion without surface projection", ev["summary"], ev["frames"], secs))
 keys = ["cd", "jsd_bev", "jsd_3d", "emd", "iou_0.5", "iou_0.2", "iou_0.1", "precision", "recall", "fscore",
-        "unseen_share", "unseen_recall_0.2", "unseen_recall_0.5", "unseen_precision_0.2"]
+        "unseen_share", "unseen_recall_0.2", "unseen_recall_0.5", "unseen_precision_0.2",
+        "known_share", "known_cd", "known_precision", "known_fscore"]
 print(f"seed {seed}, {rows[0][1]['frames']} scans")
 print("| row | " + " | ".join(keys) + " | points/scan | s/scan |")
 print("| --- |" + " ---: |" * (len(keys) + 2))

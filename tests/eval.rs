@@ -225,4 +225,18 @@ fn known_space_scores_what_the_ground_truths_scans_saw_and_needs_their_map_recor
     assert_eq!(usage.status.code(), Some(2));
     let err = run_err(&["eval", s(&ingest), "--known-space"]);
     assert!(err.contains("no lidar-mcap.map record"), "{err}");
+    // Another topic stamped like the scans (the completion) pairs with the same poses; the
+    // record's counts of scans and points tell it from the map's scans.
+    let completed = dir.path().join("c.mcap");
+    run_ok(&["complete", s(&loo), s(&completed), "--no-diffusion"]);
+    let err = run_err(&[
+        "eval",
+        s(&completed),
+        "--known-space",
+        "--scan-topic",
+        "/completion/points",
+    ]);
+    assert!(err.contains("its map was built from 6 scans of"), "{err}");
+    let completed = eval(&completed, &["--known-space"]);
+    assert_eq!(completed["summary"]["frames"], 6);
 }

@@ -6,8 +6,10 @@ use clap::{Args, Subcommand};
 use lidar_mcap::bench::BenchRow;
 use lidar_mcap::dataset::{ReadOptions, SemanticKittiSequence, Sequence};
 
-/// Benchmarks that print a table: medians of several runs, each next to a baseline measured in the
-/// same run (the machines are noisy; compare ratios, not absolute times).
+/// Benchmarks with same-run baselines (ingest, map, eval, simulate, model).
+///
+/// Each prints a table: medians of several runs, each next to a baseline measured in the same run
+/// (the machines are noisy; compare ratios, not absolute times).
 #[derive(Debug, Args)]
 pub struct BenchArgs {
     #[command(subcommand)]

@@ -112,7 +112,11 @@ pub struct EvalArgs {
     /// Range: > 0 and ≤ 50.
     #[arg(long, default_value_t = DEFAULT_UNSEEN_DISTANCE, value_parser = super::numbers::unseen_distance)]
     pub unseen_distance: f64,
-    /// Add the known-space metrics (see above).
+    /// Add the known-space metrics (known_share, known_cd, known_precision, known_fscore): CD,
+    /// precision and F-score over only the predicted points that a beam of the scans which built
+    /// the ground truth reached. Needs a file written by `map` or completed from one (its scans,
+    /// /tf poses and lidar-mcap.map record; with leave_one_out, a scan's own beams do not
+    /// count). Takes 0.7 MB per scan of the file.
     #[arg(long)]
     pub known_space: bool,
     /// A beam that stopped this much short of a predicted point still reached it, metres.

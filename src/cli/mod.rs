@@ -42,6 +42,9 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    // The commands whose arguments are a struct take their help from its doc comment (a line
+    // for the command list, then the long help and an example for `COMMAND --help`): a doc
+    // comment on the variant would replace both with its one line.
     /// Convert a dataset sequence (SemanticKITTI or KITTI-360 layout) to MCAP.
     #[command(subcommand)]
     Ingest(ingest::IngestCommand),
@@ -49,30 +52,17 @@ pub enum Command {
     ///
     /// Example: lidar-mcap info 00.mcap --json
     Info(info::InfoArgs),
-    /// Build the static ground-truth map and per-scan ground truth from an ingested MCAP.
     Map(map::MapArgs),
-    /// Simulate a LiDAR drive in the SemanticKITTI or KITTI-360 layout (parry3d ray casting).
     Simulate(simulate::SimulateArgs),
-    /// Benchmarks with same-run baselines (ingest, map, eval, simulate, model).
     Bench(bench::BenchArgs),
-    /// Train the diffusion teacher on scans + ground truth from `map` outputs.
     Train(train::TrainArgs),
-    /// Train the refiner (6× upsampling) on coarse completions + ground truth from `complete` outputs.
     TrainRefiner(train_refiner::TrainRefinerArgs),
-    /// Complete every scan of an MCAP into a dense scene (/completion/points).
     Complete(complete::CompleteArgs),
-    /// Merge an input and the shards `complete --scans A..B --new-channels-only` made of it
-    /// into the file the unsharded run writes.
     Merge(merge::MergeArgs),
-    /// Distil a teacher into a few-step student (ScoreLiDAR), with an optional MCAP trace.
     Distill(distill::DistillArgs),
-    /// Redraw the loss plot of a training log (train, distill, train-refiner).
     PlotLog(plot_log::PlotLogArgs),
-    /// Evaluate completions against ground truth: CD, JSD, EMD, IoU, precision/recall/F-score.
     Eval(eval::EvalArgs),
-    /// Metrics between two KITTI .bin clouds (prediction, ground truth).
     Metrics(eval::MetricsArgs),
-    /// Open an MCAP in rerun with the lidar-mcap blueprint (target frame `world`).
     View(view::ViewArgs),
 }
 

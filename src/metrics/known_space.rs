@@ -35,7 +35,8 @@ const ROWS: usize = 200;
 const CELL_RADIANS: f64 = 0.4 * std::f64::consts::PI / 180.0;
 
 /// Column, row and distance of a sensor-frame point; `None` outside the image's elevations or
-/// at the sensor itself.
+/// at the sensor itself (a "no return" point at the origin is no return, and no beam reaches
+/// the sensor's own position).
 fn cell_of(p: Point) -> Option<(usize, usize, f64)> {
     let [x, y, z] = p.map(f64::from);
     let horizontal = x.hypot(y);
@@ -97,6 +98,8 @@ impl ObservedSpace {
 #[derive(Debug, Clone)]
 pub struct Observer {
     pub timestamp_nanos: u64,
+    /// Points of its scan (what `map` counted in).
+    pub points: usize,
     pub world_from_lidar: Pose,
     lidar_from_world: Pose,
     space: ObservedSpace,
@@ -112,6 +115,7 @@ impl Observer {
         })?;
         Ok(Self {
             timestamp_nanos,
+            points: scan.len(),
             world_from_lidar,
             lidar_from_world,
             space: ObservedSpace::from_scan(scan),
@@ -152,8 +156,9 @@ impl KnownSpace {
             .iter()
             .map(|p| f64::from(crate::geometry::norm(*p)))
             .fold(0.0, f64::max);
-        // Only the scans whose beams can reach the prediction are asked, each with the
-        // transform from the evaluated scan's frame to its own.
+        // Only the scans whose beams can reach the prediction are asked (by the triangle
+        // inequality; a centimetre of slack for f32 rounding), each with the transform from the
+        // evaluated scan's frame to its own.
         let asked: Vec<(&ObservedSpace, Pose)> = self
             .observers
             .iter()
@@ -161,7 +166,7 @@ impl KnownSpace {
             .filter(|(j, o)| {
                 (*j != k || !self.leave_one_out)
                     && (o.origin() - this.origin()).norm()
-                        <= extent + f64::from(o.space.max_reach + self.margin)
+                        <= extent + f64::from(o.space.max_reach + self.margin) + 0.01
             })
             .map(|(_, o)| (&o.space, o.lidar_from_world.compose(&this.world_from_lidar)))
             .collect();

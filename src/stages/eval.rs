@@ -176,11 +176,15 @@ pub fn read_known_space(input: &Path, scan_topic: &str, margin: f32) -> Result<K
         Ok(())
     })?;
     pairer.finish()?;
-    if observers.len() != record.scans {
+    // The record's counts tell the map's scans from another topic stamped like them (the
+    // completion, the ground truth), which pairs with the same poses.
+    let points: u64 = observers.iter().map(|o| o.points as u64).sum();
+    if observers.len() != record.scans || points != record.points_in {
         return Err(Error::invalid(format!(
-            "{}: its map was built from {} scans, and {scan_topic} holds {} with poses: the known-space metrics need the scans that built the ground truth",
+            "{}: its map was built from {} scans of {} points, and {scan_topic} holds {} with poses, of {points} points: the known-space metrics need the scans that built the ground truth (name their topic with --scan-topic)",
             input.display(),
             record.scans,
+            record.points_in,
             observers.len()
         )));
     }

@@ -63,3 +63,7 @@ def test_the_budget_of_a_run_adds_up_to_evals_cd_and_refuses_a_file_without_pred
                          capture_output=True, text=True)
     assert res.returncode != 0 and "no messages on /no/such/topic" in res.stderr
     assert "Traceback" not in res.stderr
+    for bad, says in [(["--max-scans", "0"], "at least 1"), (["--plot", tmp_path / "p.png", "--scan", "3"], "has 3 scans")]:
+        res = subprocess.run([sys.executable, SCRIPT, scored, f"nd={nodiff}", *map(str, bad)],
+                             capture_output=True, text=True)
+        assert res.returncode != 0 and says in res.stderr and "Traceback" not in res.stderr, res.stderr

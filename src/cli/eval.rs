@@ -328,26 +328,15 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         } else {
             // Metric order (CD first), then the unseen and known-space metrics, as the per-scan
             // columns.
-            let mut keys: Vec<String> = summaries[0]
+            let first = &summaries[0];
+            let keys: Vec<String> = first
                 .scores
                 .columns()
                 .into_iter()
+                .chain(first.unseen.iter().flat_map(|u| u.columns()))
+                .chain(first.known.iter().flat_map(|k| k.columns()))
                 .map(|(k, _)| k)
                 .collect();
-            keys.extend(
-                summaries[0]
-                    .unseen
-                    .iter()
-                    .flat_map(|u| u.columns())
-                    .map(|(k, _)| k),
-            );
-            keys.extend(
-                summaries[0]
-                    .known
-                    .iter()
-                    .flat_map(|k| k.columns())
-                    .map(|(k, _)| k),
-            );
             outln!(
                 "{} (vs {}, on the {} scans every prediction has):",
                 input.display(),

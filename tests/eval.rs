@@ -215,6 +215,35 @@ fn known_space_scores_what_the_ground_truths_scans_saw_and_needs_their_map_recor
         assert!(share > 0.5 && share < 1.0, "{f}");
         assert!(f["known_precision"].as_f64().unwrap() >= f["precision"].as_f64().unwrap());
     }
+    // --csv and --write carry the keys, and every key of /eval/metrics is in its schema.
+    let (csv, written) = (dir.path().join("k.csv"), dir.path().join("k.mcap"));
+    eval(
+        &loo,
+        &["--known-space", "--csv", s(&csv), "--write", s(&written)],
+    );
+    let header = std::fs::read_to_string(&csv).unwrap();
+    let header = header.lines().next().unwrap();
+    assert!(
+        header.ends_with("known_share,known_cd,known_precision,known_fscore"),
+        "{header}"
+    );
+    let schema: serde_json::Value =
+        serde_json::from_str(lidar_mcap::stages::eval::METRICS_JSON_SCHEMA).unwrap();
+    let eval_messages: Vec<_> = messages(&written)
+        .into_iter()
+        .filter(|m| m.0 == "/eval/metrics")
+        .collect();
+    assert_eq!(eval_messages.len(), 6);
+    for m in &eval_messages {
+        let frame: serde_json::Value = serde_json::from_slice(&m.5).unwrap();
+        assert!(frame["known_cd"].is_number(), "{frame}");
+        for key in frame.as_object().unwrap().keys() {
+            assert!(
+                schema["properties"].get(key).is_some(),
+                "{key} is not in the schema"
+            );
+        }
+    }
     // A wider margin counts more as reached.
     let wide = eval(&loo, &["--known-space", "--known-margin", "2"]);
     assert!(wide["summary"]["known_share"].as_f64() > others["summary"]["known_share"].as_f64());

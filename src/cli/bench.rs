@@ -61,8 +61,9 @@ pub enum BenchCommand {
         #[arg(long, default_value = "models/lite-teacher.safetensors")]
         teacher: PathBuf,
         /// Only these groups of rows, comma-separated (default all): outside (FPS, condition
-        /// encoder), forward (lite 25k/100k), lidiff (minutes), refiner, training, conv,
-        /// per-scan. E.g. `--only conv,forward`.
+        /// encoder), forward (lite 25k/100k), step (one sampler step's hierarchy, condition
+        /// lookup and forwards), lidiff (minutes), refiner, training, conv, per-scan. E.g.
+        /// `--only conv,forward`.
         #[arg(long, value_delimiter = ',', value_parser = lidar_mcap::model::benchmark::Section::parse)]
         only: Vec<lidar_mcap::model::benchmark::Section>,
     },

@@ -23,6 +23,8 @@ use super::network::cpu::{Rows, TapPairs, sgemm_seconds};
 use super::network::{
     DiffusionNetwork, KernelMap, SparseConv, VoxelSet, with_reference_convolution,
 };
+
+mod step;
 use super::preprocess::{crop_scan, farthest_point_sample, resample_to_count};
 use super::refine::{RefinerConfig, RefinerModel, RefinerNetwork, RefinerSidecar};
 use super::synthetic::synthetic_pair;
@@ -76,6 +78,8 @@ pub enum Section {
     Outside,
     /// Lite denoiser forwards at 25,000 and 100,000 points, beside burn's path.
     Forward,
+    /// One sampler step's parts: hierarchy, condition lookup, first and second forward.
+    Step,
     /// Lidiff denoiser forwards at 25,000 and 180,000 points.
     Lidiff,
     /// The refiner.
@@ -94,6 +98,7 @@ impl Section {
         match self {
             Section::Outside => "outside",
             Section::Forward => "forward",
+            Section::Step => "step",
             Section::Lidiff => "lidiff",
             Section::Refiner => "refiner",
             Section::Training => "training",
@@ -113,9 +118,10 @@ impl Section {
             })
     }
 
-    pub const ALL: [Section; 7] = [
+    pub const ALL: [Section; 8] = [
         Section::Outside,
         Section::Forward,
+        Section::Step,
         Section::Lidiff,
         Section::Refiner,
         Section::Training,
@@ -181,6 +187,7 @@ pub fn benchmark(
         rows.extend(match section {
             Section::Outside => outside(&bench, &mut rng)?,
             Section::Forward => forward(&bench, &mut rng)?,
+            Section::Step => step::step_parts(&bench, &mut rng)?,
             Section::Lidiff => lidiff(&bench, &mut rng)?,
             Section::Refiner => refiner(&bench, &mut rng)?,
             Section::Training => training(&bench, &mut rng)?,
@@ -545,6 +552,7 @@ fn per_scan(b: &Bench, models: &PerScanModels) -> Result<Vec<BenchRow>> {
         let Some(model) = model else { continue };
         let options = model.sample_options(Some(steps), None, None, 0, Solver::default())?;
         let cfg = options.cfg_weight;
+        let guided = options.guided_steps();
         let seconds = time_fallible(if steps > 8 { runs.min(3) } else { runs }, || {
             model.complete(&pair.scan, &options)
         })?;
@@ -553,8 +561,8 @@ fn per_scan(b: &Bench, models: &PerScanModels) -> Result<Vec<BenchRow>> {
             "s",
             seconds,
             format!(
-                "{} network forwards of {} points; crop, FPS and encoder included",
-                steps * if cfg == 1.0 { 1 } else { 2 },
+                "{} network forwards of {} points ({guided} of {steps} steps guided); crop, FPS and encoder included",
+                steps + guided,
                 model.config().scene_points
             ),
         ));

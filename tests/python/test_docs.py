@@ -122,6 +122,8 @@ SKIP = {
     "docs/ray.md: pip install dist/lidar_mcap-0.1.0-cp39-abi3-linux_x86_64.whl 'ray>=2.9'   # module and command":
         "needs a Ray cluster (tests/python/test_ray.py runs the driver on a local Ray)",
     "docs/viewers.md: lidar-mcap view 00-completed.mcap": "opens a viewer window",
+    "docs/step-time.md: OLD=../old306/target/release/lidar-mcap":
+        BENCH + " (needs the 306886d binary built beside this one, and the held-out drive)",
     "docs/ros2.md: .venv/bin/python tests/python/ros2_fixture.py bag        # → bag/bag.mcap":
         "tests/python/test_ros2.py runs this pipeline on the same fixture and checks its numbers",
 }

@@ -1,0 +1,107 @@
+//! `bench model --only step`: one sampler step of the denoiser split into the parts that a
+//! schedule repeats at different rates.
+
+use rand_chacha::ChaCha8Rng;
+
+use super::{Bench, noisy, tensor_values, time_fallible};
+use crate::bench::{BenchRow, time_runs};
+use crate::error::Result;
+use crate::model::network::{Condition, SparseHierarchy};
+use crate::model::preprocess::resample_to_count;
+
+/// One sampler step at the scene size, in the parts that recur at different rates: the noisy
+/// cloud's hierarchy once per step, the condition lookup once per conditioned forward, and
+/// the layers once per forward (a guided step's second forward reuses the first's hierarchy
+/// and tap pairs). Which parts a schedule repeats sets how far few steps can beat many: a
+/// student's guided step costs what a teacher's does.
+pub(super) fn step_parts(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
+    let (runs, config, device, network, condition) =
+        (b.runs, &b.config, &b.device, &b.network, &b.condition);
+    let n = config.scene_points;
+    let x_t = noisy(
+        &resample_to_count(&b.pair.ground_truth, n, rng),
+        b.schedule.sigma(500) as f32,
+        rng,
+    );
+    let hierarchy = time_fallible(runs, || SparseHierarchy::new(&x_t, config, device))?;
+    let h = SparseHierarchy::new(&x_t, config, device)?;
+    let (lookup, _) = time_runs(runs, || {
+        let levels: Vec<_> = h.centers.iter().map(|c| condition.nearest(c)).collect();
+        (levels, condition.scan_offset_values(&h.cloud))
+    });
+    // Clones taken before any forward: each holds no tap pairs yet.
+    let mut fresh = vec![h.clone(); runs].into_iter();
+    let first = time_fallible(runs, || {
+        let h = fresh.next().expect("one hierarchy per run");
+        tensor_values(
+            network
+                .denoiser
+                .forward_hierarchy(&h, 500, condition, config),
+        )
+    })?;
+    let unconditional = Condition::unconditional(config, device);
+    tensor_values(
+        network
+            .denoiser
+            .forward_hierarchy(&h, 500, &unconditional, config),
+    )?;
+    let layers = time_fallible(runs, || {
+        tensor_values(
+            network
+                .denoiser
+                .forward_hierarchy(&h, 500, &unconditional, config),
+        )
+    })?;
+    Ok(vec![
+        BenchRow::new(
+            format!("denoiser step: hierarchy of {n} noisy points (lite)"),
+            "s",
+            hierarchy,
+            format!("voxels {:?}; once per sampler step", h.voxels),
+        ),
+        BenchRow::new(
+            format!("denoiser step: condition lookup, {n} points (lite)"),
+            "s",
+            lookup,
+            "each level's nearest condition voxel and each point's nearest scan point; once per conditioned forward",
+        ),
+        BenchRow::new(
+            format!("denoiser step: conditioned forward on a new hierarchy, {n} points (lite)"),
+            "s",
+            first,
+            "the lookup, the tap pairs and the layers: a step's first forward",
+        ),
+        BenchRow::new(
+            format!("denoiser step: unconditioned forward on a ready hierarchy, {n} points (lite)"),
+            "s",
+            layers,
+            "the layers alone: what guidance adds to a step",
+        ),
+    ])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{PerScanModels, Section, benchmark};
+
+    #[test]
+    fn step_rows_split_one_step_and_name_the_hierarchy_they_timed() {
+        let rows = benchmark(1, &PerScanModels::default(), &[Section::Step]).unwrap();
+        let names: Vec<_> = rows.iter().map(|r| r.name.as_str()).collect();
+        let parts = [
+            "hierarchy",
+            "condition lookup",
+            "conditioned forward on a new hierarchy",
+            "unconditioned forward on a ready hierarchy",
+        ];
+        assert_eq!(names.len(), parts.len() + 1, "{names:?}");
+        for (name, part) in names.iter().zip(parts) {
+            assert!(
+                name.starts_with(&format!("denoiser step: {part}")),
+                "{names:?}"
+            );
+        }
+        assert!(rows[0].note.starts_with("voxels ["), "{}", rows[0].note);
+        assert!(rows.iter().all(|r| r.runs.len() == 1 && r.runs[0] > 0.0));
+    }
+}

@@ -70,15 +70,30 @@ pub fn farthest_point_sample(points: &[Point], count: usize, rng: &mut ChaCha8Rn
     let mut blocks: Vec<Block> = (0..n.div_ceil(BLOCK))
         .map(|b| Block::new(b * BLOCK, ((b + 1) * BLOCK).min(n), &xs, &ys, &zs))
         .collect();
+    let mut groups: Vec<Block> = (0..blocks.len().div_ceil(GROUP))
+        .map(|g| Block::group(g * GROUP..((g + 1) * GROUP).min(blocks.len()), &blocks))
+        .collect();
     let mut chosen = Vec::with_capacity(count);
     let mut lowers = vec![false; blocks.len()];
+    let mut touched = Vec::with_capacity(groups.len());
     for _ in 0..count {
         chosen.push(points[current]);
         let c = points[current];
         let mut work = 0;
-        for (block, lower) in blocks.iter().zip(&mut lowers) {
-            *lower = box_distance_bits(block, c) < block.farthest;
-            work += if *lower { block.end - block.start } else { 0 };
+        lowers.fill(false);
+        touched.clear();
+        for (g, group) in groups.iter().enumerate() {
+            // No block of a group nearer than its farthest point can be lowered: each block's
+            // box is at least as far, and its farthest point no farther.
+            if box_distance_bits(group, c) >= group.farthest {
+                continue;
+            }
+            let range = group.start..group.end;
+            for (block, lower) in blocks[range.clone()].iter().zip(&mut lowers[range]) {
+                *lower = box_distance_bits(block, c) < block.farthest;
+                work += if *lower { block.end - block.start } else { 0 };
+            }
+            touched.push(g);
         }
         let lower = |block: &mut Block, near: &mut [u32]| {
             let r = block.start..block.end;
@@ -93,28 +108,28 @@ pub fn farthest_point_sample(points: &[Point], count: usize, rng: &mut ChaCha8Rn
         };
         // Early samples lower most blocks: split those over the threads; later ones lower a
         // few, where handing work to another thread costs more than doing it.
-        let to_lower = blocks
-            .iter_mut()
-            .zip(nearest.chunks_mut(BLOCK))
-            .zip(&lowers)
-            .filter(|(_, lower)| **lower)
-            .map(|(pair, _)| pair);
         if work >= PARALLEL_POINTS {
-            to_lower
+            blocks
+                .iter_mut()
+                .zip(nearest.chunks_mut(BLOCK))
+                .zip(&lowers)
+                .filter(|(_, lower)| **lower)
+                .map(|(pair, _)| pair)
                 .collect::<Vec<_>>()
                 .into_par_iter()
                 .for_each(|(block, near)| lower(block, near));
         } else {
-            to_lower.for_each(|(block, near)| lower(block, near));
+            for &g in &touched {
+                for b in (groups[g].start..groups[g].end).filter(|&b| lowers[b]) {
+                    let near = &mut nearest[b * BLOCK..((b + 1) * BLOCK).min(n)];
+                    lower(&mut blocks[b], near);
+                }
+            }
         }
-        let best = blocks
-            .iter()
-            .max_by(|a, b| {
-                a.farthest
-                    .cmp(&b.farthest)
-                    .then(b.farthest_index.cmp(&a.farthest_index))
-            })
-            .map(|b| b.farthest_index);
+        for &g in &touched {
+            groups[g] = Block::group(groups[g].start..groups[g].end, &blocks);
+        }
+        let best = groups.iter().max_by(farther).map(|g| g.farthest_index);
         match best {
             Some(i) if (i as usize) < n => current = i as usize,
             _ => break,
@@ -126,6 +141,16 @@ pub fn farthest_point_sample(points: &[Point], count: usize, rng: &mut ChaCha8Rn
 /// Points per block of [`farthest_point_sample`]: small enough that a sample skips most of a
 /// scene, large enough that the box tests stay a small part of the work.
 const BLOCK: usize = 512;
+
+/// Blocks per group: a sample far from a group's box skips its blocks with one test.
+const GROUP: usize = 16;
+
+/// The order of blocks by their farthest point: the larger distance, then the lower index.
+fn farther(a: &&Block, b: &&Block) -> std::cmp::Ordering {
+    a.farthest
+        .cmp(&b.farthest)
+        .then(b.farthest_index.cmp(&a.farthest_index))
+}
 
 /// Points to lower in one sample above which the blocks are split over the threads.
 const PARALLEL_POINTS: usize = 32_768;
@@ -159,6 +184,33 @@ impl Block {
             max,
             farthest: f32::INFINITY.to_bits(),
             farthest_index: 0,
+        }
+    }
+
+    /// The group of `blocks[range]`: their bounding box, and the farthest point among them
+    /// (`start..end` is then the range of blocks).
+    fn group(range: std::ops::Range<usize>, blocks: &[Block]) -> Self {
+        let members = &blocks[range.clone()];
+        let mut min = [f32::INFINITY; 3];
+        let mut max = [f32::NEG_INFINITY; 3];
+        for b in members {
+            for a in 0..3 {
+                min[a] = min[a].min(b.min[a]);
+                max[a] = max[a].max(b.max[a]);
+            }
+        }
+        let far = members
+            .iter()
+            .max_by(farther)
+            .copied()
+            .unwrap_or(members[0]);
+        Self {
+            start: range.start,
+            end: range.end,
+            min,
+            max,
+            farthest: far.farthest,
+            farthest_index: far.farthest_index,
         }
     }
 

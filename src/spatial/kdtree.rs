@@ -16,7 +16,7 @@ use crate::geometry::Point;
 
 /// A neighbour found by a query: index into the cloud the tree was built from, and squared
 /// distance in metres².
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Neighbour {
     pub index: usize,
     pub distance_squared: f32,

@@ -3,12 +3,14 @@
 //! | query | index | used by |
 //! | --- | --- | --- |
 //! | exact nearest distance, whole cloud against whole cloud | [`NeighbourIndex`] (Morton radix tree, [`morton`]) | CD, precision/recall, F-score, EMD's inputs |
-//! | nearest with index, k nearest with indices | [`KdTree`] (kiddo, [`kdtree`]) | the UNet's condition lookup, the structural loss, the refiner's Chamfer loss and scan context |
+//! | nearest with index, a batch of queries | [`NeighbourIndex::nearest_of_sequence`], [`NeighbourIndex::nearest_all`] | the UNet's condition lookup (every forward) |
+//! | nearest with index one at a time, k nearest with indices | [`KdTree`] (kiddo, [`kdtree`]) | the structural loss, the refiner's Chamfer loss and scan context |
 //!
-//! Two backends because the two query shapes differ: the metrics always query one whole cloud
-//! against another and want distances only, which the Morton index answers about twice as fast
-//! as a k-d tree (`lidar-mcap bench eval`); the model needs neighbour indices and k-NN, which
-//! kiddo's `ImmutableKdTree` gives. [`validate_cloud`] is the one input check both share.
+//! Two backends because the query shapes differ: the metrics and the condition lookup query a
+//! whole batch at once, which the Morton index answers two to four times as fast as a k-d tree
+//! (`lidar-mcap bench eval`, `bench model --only step`) because near queries share one
+//! traversal; k-NN and single queries need kiddo's `ImmutableKdTree`. [`validate_cloud`] is the
+//! one input check both share.
 
 pub mod kdtree;
 pub mod morton;

@@ -30,7 +30,7 @@
 
 use rayon::prelude::*;
 
-use super::{bounds, radix};
+use super::{Neighbour, bounds, radix};
 use crate::geometry::Point;
 
 /// Points per leaf at most, and lanes of a query block. On the real 124k-point scans 16 was
@@ -286,27 +286,38 @@ impl NeighbourIndex {
         }
     }
 
-    /// [`Self::search_leaves`] compiled for AVX2: the 16-lane kernels become two 8-lane
-    /// vectors instead of four 4-lane ones. Same results bit for bit (no fused multiply-add).
+    /// [`Self::search_runs`] compiled for AVX2: the 16-lane kernels become two 8-lane vectors
+    /// instead of four 4-lane ones. Same results bit for bit (no fused multiply-add).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn search_leaves_avx2(&self, queries: &NeighbourIndex, leaves: &[u32], slots: &mut [f64]) {
-        self.search_leaves(queries, leaves, slots);
+    fn search_runs_avx2<O, F: Fn(&Self, Point, u32) -> O>(
+        &self,
+        queries: &Queries,
+        runs: &[Node],
+        slots: &mut [O],
+        answer: &F,
+    ) {
+        self.search_runs(queries, runs, slots, answer);
     }
 
-    /// Searches the query leaves `leaves` of `queries` (consecutive in Morton order) and writes
-    /// their distances to `slots`, which covers exactly their points. Each block starts from the
-    /// leaf that held the previous block's last answer.
+    /// Searches the query runs `runs` (consecutive, close together) and writes `answer(query,
+    /// leaf of its nearest point)` for each of their queries to `slots`, which covers exactly
+    /// their queries. Each block starts from the leaf that held the previous block's last answer.
     #[inline(always)]
-    fn search_leaves(&self, queries: &NeighbourIndex, leaves: &[u32], slots: &mut [f64]) {
+    fn search_runs<O, F: Fn(&Self, Point, u32) -> O>(
+        &self,
+        queries: &Queries,
+        runs: &[Node],
+        slots: &mut [O],
+        answer: &F,
+    ) {
         let mut block = QueryBlock::default();
         let mut stack = Vec::with_capacity(128);
         let mut warm = u32::MAX;
         let mut offset = 0;
-        for &leaf_id in leaves {
-            let leaf = &queries.nodes[leaf_id as usize];
-            let first = leaf.first as usize;
-            let count = leaf.count as usize;
+        for run in runs {
+            let first = run.first as usize;
+            let count = run.count as usize;
             for i in 0..LEAF_SIZE {
                 // Padding lanes repeat the first query so that they never loosen the bound.
                 let k = first + if i < count { i } else { 0 };
@@ -314,49 +325,58 @@ impl NeighbourIndex {
                 block.y[i] = queries.ys[k];
                 block.z[i] = queries.zs[k];
             }
-            // Half-empty leaves take the 8-lane kernel: half the work for a third of them.
+            // Half-empty runs take the 8-lane kernel: half the work for a third of them.
             if count <= LEAF_SIZE / 2 {
                 self.search_block::<{ LEAF_SIZE / 2 }>(
-                    &mut block, leaf.lo, leaf.hi, warm, &mut stack,
+                    &mut block, run.lo, run.hi, warm, &mut stack,
                 );
             } else {
-                self.search_block::<LEAF_SIZE>(&mut block, leaf.lo, leaf.hi, warm, &mut stack);
+                self.search_block::<LEAF_SIZE>(&mut block, run.lo, run.hi, warm, &mut stack);
             }
             for i in 0..count {
                 let q = [block.x[i], block.y[i], block.z[i]];
-                slots[offset + i] = self.leaf_min_f64(q, block.best_leaf[i]);
+                slots[offset + i] = answer(self, q, block.best_leaf[i]);
             }
             warm = block.best_leaf[count - 1];
             offset += count;
         }
     }
 
-    /// Nearest-neighbour distances in `self` of the points of `queries`, in the sorted order of
-    /// `queries`: one block search per leaf of `queries`, in parallel over runs of leaves.
-    pub(crate) fn distances_in_query_order(&self, queries: &NeighbourIndex) -> Vec<f64> {
-        let mut out = vec![0.0f64; queries.len()];
-        // Split the output into the contiguous runs of points each task's leaves cover.
+    /// `answer(query, leaf of its nearest point)` for every query, in the order of the runs:
+    /// one block search per run, in parallel over tasks of consecutive runs.
+    fn search_all<O, F>(&self, queries: &Queries, answer: F) -> Vec<O>
+    where
+        O: Copy + Default + Send,
+        F: Fn(&Self, Point, u32) -> O + Sync,
+    {
+        let mut out = vec![O::default(); queries.xs.len()];
+        // Split the output into the contiguous runs of queries each task covers.
         let mut tasks = Vec::new();
-        let mut rest: &mut [f64] = &mut out;
-        for leaves in queries.leaves.chunks(LEAVES_PER_TASK) {
-            let points: usize = leaves
-                .iter()
-                .map(|&l| queries.nodes[l as usize].count as usize)
-                .sum();
-            let (head, tail) = rest.split_at_mut(points);
-            tasks.push((leaves, head));
+        let mut rest: &mut [O] = &mut out;
+        for runs in queries.runs.chunks(LEAVES_PER_TASK) {
+            let count: usize = runs.iter().map(|r| r.count as usize).sum();
+            let (head, tail) = rest.split_at_mut(count);
+            tasks.push((runs, head));
             rest = tail;
         }
-        tasks.into_par_iter().for_each(|(leaves, slots)| {
+        tasks.into_par_iter().for_each(|(runs, slots)| {
             #[cfg(target_arch = "x86_64")]
             if std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: the CPU supports AVX2, checked just above.
-                unsafe { self.search_leaves_avx2(queries, leaves, slots) };
+                unsafe { self.search_runs_avx2(queries, runs, slots, &answer) };
                 return;
             }
-            self.search_leaves(queries, leaves, slots);
+            self.search_runs(queries, runs, slots, &answer);
         });
         out
+    }
+
+    /// Nearest-neighbour distances in `self` of the points of `queries`, in the sorted order of
+    /// `queries`: one block search per leaf of `queries`.
+    pub(crate) fn distances_in_query_order(&self, queries: &NeighbourIndex) -> Vec<f64> {
+        self.search_all(&Queries::of_index(queries), |index, q, leaf| {
+            index.leaf_min_f64(q, leaf)
+        })
     }
 
     /// Nearest-neighbour distance in `self` of every point of `queries`, in the input order of
@@ -369,9 +389,110 @@ impl NeighbourIndex {
         }
         out
     }
+
+    /// The nearest point of `self` to each query (its index in the cloud `self` was built
+    /// from, and the squared distance), in the order of `queries`.
+    ///
+    /// The queries are searched in blocks of consecutive ones, so an order that keeps near
+    /// queries together (voxels in Morton order) makes this fast; the answers do not depend on
+    /// it. Among points at exactly the same computed distance, the one returned depends only on
+    /// the two clouds and the order of `queries`.
+    pub fn nearest_of_sequence(&self, queries: &[Point]) -> Vec<Neighbour> {
+        self.search_all(&Queries::of_sequence(queries), |index, q, leaf| {
+            index.leaf_nearest(q, leaf)
+        })
+    }
+
+    /// [`Self::nearest_of_sequence`] for queries in any order: they are sorted into Morton
+    /// order (an index of their own) first, and the answers put back in their order.
+    pub fn nearest_all(&self, queries: &[Point]) -> Vec<Neighbour> {
+        if queries.is_empty() {
+            return Vec::new();
+        }
+        let sorted = NeighbourIndex::build(queries);
+        let found = self.search_all(&Queries::of_index(&sorted), |index, q, leaf| {
+            index.leaf_nearest(q, leaf)
+        });
+        let mut out = vec![Neighbour::default(); queries.len()];
+        for (n, &i) in found.iter().zip(&sorted.order) {
+            out[i as usize] = *n;
+        }
+        out
+    }
+
+    /// The point of leaf `leaf_id` with the smallest computed `f32` distance to `q` (the first
+    /// such in the leaf).
+    #[inline(always)]
+    fn leaf_nearest(&self, q: Point, leaf_id: u32) -> Neighbour {
+        let leaf = &self.nodes[leaf_id as usize];
+        let (xs, ys, zs) = self.leaf_coordinates(leaf_id);
+        let mut best = f32::INFINITY;
+        let mut best_k = 0;
+        for (k, ((&x, &y), &z)) in xs.iter().zip(ys).zip(zs).enumerate() {
+            let (dx, dy, dz) = (q[0] - x, q[1] - y, q[2] - z);
+            let d = dx * dx + dy * dy + dz * dz;
+            if d < best {
+                best = d;
+                best_k = k;
+            }
+        }
+        Neighbour {
+            index: self.order[leaf.first as usize + best_k] as usize,
+            distance_squared: best,
+        }
+    }
 }
 
-/// The queries of one leaf of the query index, padded to [`LEAF_SIZE`] lanes, with the best
+/// The queries of one search, structure of arrays, in runs of at most [`LEAF_SIZE`] near
+/// each other (as [`Node`]s: their box and their range of the arrays).
+struct Queries<'a> {
+    xs: std::borrow::Cow<'a, [f32]>,
+    ys: std::borrow::Cow<'a, [f32]>,
+    zs: std::borrow::Cow<'a, [f32]>,
+    runs: Vec<Node>,
+}
+
+impl<'a> Queries<'a> {
+    /// The points of an index, in its sorted order, one run per leaf.
+    fn of_index(index: &'a NeighbourIndex) -> Self {
+        Self {
+            xs: (&index.xs[..]).into(),
+            ys: (&index.ys[..]).into(),
+            zs: (&index.zs[..]).into(),
+            runs: index
+                .leaves
+                .iter()
+                .map(|&l| index.nodes[l as usize])
+                .collect(),
+        }
+    }
+
+    /// `points` in their own order, runs of [`LEAF_SIZE`] consecutive points.
+    fn of_sequence(points: &[Point]) -> Self {
+        let runs = points
+            .chunks(LEAF_SIZE)
+            .enumerate()
+            .map(|(c, chunk)| {
+                let (lo, hi) = bounds(chunk);
+                Node {
+                    lo,
+                    hi,
+                    first: (c * LEAF_SIZE) as u32,
+                    count: chunk.len() as u32,
+                }
+            })
+            .collect();
+        let axis = |a: usize| points.iter().map(|p| p[a]).collect::<Vec<f32>>().into();
+        Self {
+            xs: axis(0),
+            ys: axis(1),
+            zs: axis(2),
+            runs,
+        }
+    }
+}
+
+/// The queries of one run, padded to [`LEAF_SIZE`] lanes, with the best
 /// squared distance found so far and the leaf it came from.
 #[derive(Debug, Clone, Copy)]
 struct QueryBlock {
@@ -467,43 +588,4 @@ pub(crate) fn morton_code(x: u32, y: u32, z: u32) -> u64 {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use rand::{Rng, SeedableRng};
-    use rand_chacha::ChaCha8Rng;
-
-    #[test]
-    fn results_do_not_depend_on_threads_or_instruction_set() {
-        let mut rng = ChaCha8Rng::seed_from_u64(23);
-        let a = (0..20000)
-            .map(|_| [0, 1, 2].map(|_| rng.random_range(-30.0..30.0)))
-            .collect::<Vec<Point>>();
-        let b = (0..7000)
-            .map(|_| [0, 1, 2].map(|_| rng.random_range(-30.0..30.0)))
-            .collect::<Vec<Point>>();
-        let (ia, ib) = (
-            NeighbourIndex::new(&a).unwrap(),
-            NeighbourIndex::new(&b).unwrap(),
-        );
-        let parallel = ib.distances_in_query_order(&ia);
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap();
-        let serial = pool.install(|| ib.distances_in_query_order(&ia));
-        assert_eq!(parallel, serial);
-        // The portable kernel, called directly, against whatever the dispatch picked.
-        let mut portable = vec![0.0; ia.len()];
-        ib.search_leaves(&ia, &ia.leaves, &mut portable);
-        assert_eq!(parallel, portable);
-    }
-
-    #[test]
-    fn morton_code_interleaves_bits() {
-        assert_eq!(morton_code(1, 0, 0), 0b001);
-        assert_eq!(morton_code(0, 1, 0), 0b010);
-        assert_eq!(morton_code(0, 0, 1), 0b100);
-        assert_eq!(morton_code(3, 0, 0), 0b001_001);
-        assert_eq!(morton_code(0xffff, 0xffff, 0xffff), (1u64 << 48) - 1);
-    }
-}
+mod tests;

@@ -6,11 +6,10 @@ use std::sync::Arc;
 use burn::module::Module;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
 
 use crate::error::Result;
 use crate::geometry::Point;
-use crate::spatial::KdTree;
+use crate::spatial::NeighbourIndex;
 
 use super::cpu::Rows;
 use super::hierarchy::SparseHierarchy;
@@ -25,11 +24,62 @@ pub struct Condition {
     /// `[voxels, condition_channels]`.
     pub features: Tensor<2>,
     /// The condition voxels' mean positions; `None` for the dropped condition.
-    pub centers: Option<Arc<KdTree>>,
+    pub centers: Option<Arc<Lookup>>,
     /// The scan points themselves; `None` for the dropped condition.
-    pub points: Option<Arc<KdTree>>,
+    pub points: Option<Arc<Lookup>>,
     /// Edge of the condition voxels, metres: the unit of the offsets handed to the network.
     pub cell: f32,
+}
+
+/// A cloud the condition looks up nearest points in, and its index.
+#[derive(Debug)]
+pub struct Lookup {
+    cloud: Vec<Point>,
+    index: NeighbourIndex,
+}
+
+impl Lookup {
+    /// Over a non-empty cloud of finite points, which the encoder's hierarchy has checked.
+    fn new(cloud: &[Point]) -> Self {
+        Self {
+            cloud: cloud.to_vec(),
+            index: NeighbourIndex::build(cloud),
+        }
+    }
+
+    /// For each query, the index of its nearest point and the offset from that point to the
+    /// query (in condition voxels, clipped). The Morton index answers the ~117,000 queries of
+    /// a conditioned forward in a quarter of a k-d tree's time (`bench model --only step`),
+    /// because near queries share one traversal; the answers are the same exact nearest points.
+    fn nearest_with_offsets(
+        &self,
+        queries: &[Point],
+        order: QueryOrder,
+        cell: f32,
+    ) -> (Vec<usize>, Vec<f32>) {
+        let found = match order {
+            QueryOrder::Coherent => self.index.nearest_of_sequence(queries),
+            QueryOrder::Any => self.index.nearest_all(queries),
+        };
+        let rows: Vec<usize> = found.iter().map(|n| n.index).collect();
+        let offsets = queries
+            .iter()
+            .zip(&rows)
+            .flat_map(|(q, &row)| {
+                let c = self.cloud[row];
+                [0, 1, 2].map(|a| ((q[a] - c[a]) / cell).clamp(-OFFSET_CLIP, OFFSET_CLIP))
+            })
+            .collect();
+        (rows, offsets)
+    }
+}
+
+/// Whether a batch of queries keeps near queries together (a level's voxels, in Morton order)
+/// or must be sorted first (the noisy points, in farthest-point order).
+#[derive(Debug, Clone, Copy)]
+enum QueryOrder {
+    Coherent,
+    Any,
 }
 
 /// Offsets to the condition are divided by the condition voxel edge and clipped to this.
@@ -56,14 +106,14 @@ impl Condition {
                 Tensor::zeros([queries.len(), 3], device),
             );
         };
-        let (rows, offsets) = nearest_with_offsets(index, queries, self.cell);
+        let (rows, offsets) = index.nearest_with_offsets(queries, QueryOrder::Coherent, self.cell);
         (index_tensor(&rows, device), offsets_tensor(offsets, device))
     }
 
     /// [`nearest_rows`](Self::nearest_rows) on the CPU: rows and `[n, 3]` offsets.
     pub fn nearest(&self, queries: &[Point]) -> (Vec<usize>, Vec<f32>) {
         match &self.centers {
-            Some(index) => nearest_with_offsets(index, queries, self.cell),
+            Some(index) => index.nearest_with_offsets(queries, QueryOrder::Coherent, self.cell),
             None => (vec![0; queries.len()], vec![0.0; queries.len() * 3]),
         }
     }
@@ -71,7 +121,11 @@ impl Condition {
     /// [`scan_offsets`](Self::scan_offsets) on the CPU, `[n, 3]` row-major.
     pub fn scan_offset_values(&self, queries: &[Point]) -> Vec<f32> {
         match &self.points {
-            Some(index) => nearest_with_offsets(index, queries, self.cell).1,
+            Some(index) => {
+                index
+                    .nearest_with_offsets(queries, QueryOrder::Any, self.cell)
+                    .1
+            }
             None => vec![0.0; queries.len() * 3],
         }
     }
@@ -80,9 +134,12 @@ impl Condition {
     /// condition). At high noise it points away from the nearest observed surface.
     pub fn scan_offsets(&self, queries: &[Point], device: &Device) -> Tensor<2> {
         match &self.points {
-            Some(index) => {
-                offsets_tensor(nearest_with_offsets(index, queries, self.cell).1, device)
-            }
+            Some(index) => offsets_tensor(
+                index
+                    .nearest_with_offsets(queries, QueryOrder::Any, self.cell)
+                    .1,
+                device,
+            ),
             None => Tensor::zeros([queries.len(), 3], device),
         }
     }
@@ -91,21 +148,6 @@ impl Condition {
 /// Edge of the coarsest voxels (the condition encoder's output), metres.
 pub fn condition_cell(config: &ModelConfig) -> f32 {
     config.voxel_size * (1u32 << config.stages()) as f32
-}
-
-fn nearest_with_offsets(index: &KdTree, queries: &[Point], cell: f32) -> (Vec<usize>, Vec<f32>) {
-    let found: Vec<(usize, [f32; 3])> = queries
-        .par_iter()
-        .map(|&q| {
-            let row = index.nearest(q).map_or(0, |n| n.index);
-            let c = index.points().get(row).copied().unwrap_or([0.0; 3]);
-            let offset = [0, 1, 2].map(|a| ((q[a] - c[a]) / cell).clamp(-OFFSET_CLIP, OFFSET_CLIP));
-            (row, offset)
-        })
-        .collect();
-    let rows = found.iter().map(|f| f.0).collect();
-    let offsets = found.iter().flat_map(|f| f.1).collect();
-    (rows, offsets)
 }
 
 fn offsets_tensor(offsets: Vec<f32>, device: &Device) -> Tensor<2> {
@@ -152,8 +194,8 @@ impl ConditionEncoder {
         };
         Ok(Condition {
             features,
-            centers: Some(Arc::new(KdTree::new(&h.centers[config.stages()]))),
-            points: Some(Arc::new(KdTree::new(scan))),
+            centers: Some(Arc::new(Lookup::new(&h.centers[config.stages()]))),
+            points: Some(Arc::new(Lookup::new(scan))),
             cell: condition_cell(config),
         })
     }

@@ -46,10 +46,12 @@ impl VoxelSet {
     /// Unique keys of `keys`, indexed in order of first appearance, plus, for each input, the
     /// index of its voxel.
     pub fn from_keys(keys: impl IntoIterator<Item = VoxelKey>) -> (Self, Vec<usize>) {
+        let keys = keys.into_iter();
         let mut set = VoxelSet::default();
-        let mut lookup = VoxelLookup::default();
+        // Sized for all-distinct keys up front: growing the table rehashes every key so far.
+        let mut lookup =
+            VoxelLookup::with_capacity_and_hasher(keys.size_hint().0, Default::default());
         let members = keys
-            .into_iter()
             .map(|key| {
                 let next = set.keys.len();
                 *lookup.entry(key).or_insert_with(|| {
@@ -143,50 +145,105 @@ pub const CENTER_OFFSET: usize = 13;
 /// voxel at `key[j] + offset[k]`, or `voxels.len()` (a zero row) where there is none. `u32`:
 /// half the memory of `usize` to fill and read, and a level never holds 2³² voxels.
 ///
-/// The voxels are sorted into columns (same x and y, ascending z), so a voxel's 27
-/// neighbours take 9 column lookups and a short scan each, instead of 27 hash lookups that
-/// mostly miss: this table was the largest part of building a hierarchy.
+/// A merge, not a search: with the voxels sorted by (x, y, z), the keys `key + (dx, dy, -1)`
+/// of one column offset come in the same order, so one cursor per offset walks the sorted
+/// voxels once and finds each voxel's three neighbours of that column where it stops. Nine
+/// linear passes over the level replaced nine hash lookups and a binary search per voxel, which
+/// made this table most of a hierarchy's cost.
 pub fn submanifold_table(voxels: &VoxelSet) -> Vec<u32> {
-    let n = voxels.len();
     let keys = &voxels.keys;
-    let mut order: Vec<usize> = (0..n).collect();
-    order.par_sort_unstable_by_key(|&i| keys[i]);
-    let mut columns: HashMap<[i32; 2], (usize, usize), BuildHasherDefault<VoxelKeyHasher>> =
-        HashMap::with_capacity_and_hasher(n, Default::default());
-    let mut start = 0;
-    while start < n {
-        let k = keys[order[start]];
-        let mut end = start + 1;
-        while end < n && keys[order[end]][..2] == k[..2] {
-            end += 1;
-        }
-        columns.insert([k[0], k[1]], (start, end));
-        start = end;
+    // Packed keys compare as one integer and sort by radix; a level with a key too far out
+    // for 21 bits per axis merges on the keys themselves.
+    if let Some(packed) = keys.iter().map(packed_key).collect::<Option<Vec<u64>>>() {
+        let mut sorted: Vec<(u64, u32)> = packed.into_iter().zip(0..).collect();
+        crate::spatial::radix::sort_by_key(&mut sorted, 3 * PACKED_BITS, |&(k, _)| k);
+        let column = |k: u64, dx: i32, dy: i32| {
+            k.wrapping_add_signed(
+                ((dx as i64) << (2 * PACKED_BITS)) + ((dy as i64) << PACKED_BITS) - 1,
+            )
+        };
+        let dz = |found: u64, target: u64| {
+            (found >> PACKED_BITS == target >> PACKED_BITS && found - target <= 2)
+                .then(|| (found - target) as usize)
+        };
+        return merge_neighbours(&sorted, column, dz);
     }
-    let mut table = vec![n as u32; n * 27];
-    table
-        .par_chunks_mut(27)
-        .zip(keys.par_iter())
-        .for_each(|(row, key)| {
+    let mut sorted: Vec<(VoxelKey, u32)> = keys.iter().copied().zip(0..).collect();
+    sorted.par_sort_unstable();
+    let column = |k: VoxelKey, dx: i32, dy: i32| [k[0] + dx, k[1] + dy, k[2] - 1];
+    let dz = |found: VoxelKey, target: VoxelKey| {
+        (found[..2] == target[..2] && found[2] - target[2] <= 2)
+            .then(|| (found[2] - target[2]) as usize)
+    };
+    merge_neighbours(&sorted, column, dz)
+}
+
+/// Bits per axis of a packed key.
+const PACKED_BITS: u32 = 21;
+
+/// `key` as one integer that orders like the key (x, then y, then z), each axis offset by
+/// 2²⁰ so that the key and its ±1 neighbours stay within their 21 bits; `None` beyond that.
+fn packed_key(key: &VoxelKey) -> Option<u64> {
+    let half = 1i64 << (PACKED_BITS - 1);
+    let axis = |v: i32| {
+        let v = v as i64 + half;
+        (1..(1 << PACKED_BITS) - 1).contains(&v).then_some(v as u64)
+    };
+    Some((axis(key[0])? << (2 * PACKED_BITS)) | (axis(key[1])? << PACKED_BITS) | axis(key[2])?)
+}
+
+/// The neighbour table from the voxels sorted by key, `(key, voxel)`: `column(key, dx, dy)` is
+/// the key at offset (dx, dy, -1), and `dz(found, target)` the z step 0..=2 from `target` to
+/// `found` when `found` is in its column and at most 2 above it.
+fn merge_neighbours<K: Ord + Copy + Send + Sync>(
+    sorted: &[(K, u32)],
+    column: impl Fn(K, i32, i32) -> K + Sync,
+    dz: impl Fn(K, K) -> Option<usize> + Sync,
+) -> Vec<u32> {
+    let n = sorted.len();
+    // Rows in sorted order, each chunk of voxels merged against the whole level.
+    let mut rows = vec![n as u32; n * 27];
+    rows.par_chunks_mut(MERGE_CHUNK * 27)
+        .enumerate()
+        .for_each(|(c, rows)| {
+            let sources = &sorted[c * MERGE_CHUNK..(c * MERGE_CHUNK + MERGE_CHUNK).min(n)];
             for dx in -1..=1 {
                 for dy in -1..=1 {
-                    let Some(&(start, end)) = columns.get(&[key[0] + dx, key[1] + dy]) else {
-                        continue;
-                    };
-                    let column = &order[start..end];
-                    let first = column.partition_point(|&i| keys[i][2] < key[2] - 1);
-                    for &i in &column[first..] {
-                        let dz = keys[i][2] - key[2];
-                        if dz > 1 {
-                            break;
+                    let first = column(sources[0].0, dx, dy);
+                    let mut cursor = sorted.partition_point(|&(k, _)| k < first);
+                    let base = ((dx + 1) * 9 + (dy + 1) * 3) as usize;
+                    for (row, &(key, _)) in rows.chunks_exact_mut(27).zip(sources) {
+                        let target = column(key, dx, dy);
+                        while cursor < n && sorted[cursor].0 < target {
+                            cursor += 1;
                         }
-                        row[((dx + 1) * 9 + (dy + 1) * 3 + (dz + 1)) as usize] = i as u32;
+                        for &(k, i) in &sorted[cursor..(cursor + 3).min(n)] {
+                            let Some(step) = dz(k, target) else { break };
+                            row[base + step] = i;
+                        }
                     }
                 }
             }
         });
+    // Back to the voxels' own order.
+    let mut rank = vec![0u32; n];
+    for (s, &(_, i)) in sorted.iter().enumerate() {
+        rank[i as usize] = s as u32;
+    }
+    let mut table = vec![0u32; n * 27];
+    table
+        .par_chunks_mut(27)
+        .zip(rank.par_iter())
+        .for_each(|(row, &s)| {
+            let s = s as usize;
+            row.copy_from_slice(&rows[s * 27..s * 27 + 27]);
+        });
     table
 }
+
+/// Voxels per parallel task of [`submanifold_table`]; each task starts its cursors with a
+/// binary search.
+const MERGE_CHUNK: usize = 2048;
 
 /// Stride-2, k=2 table from a fine level to its coarse level, `[coarse * 8]`: entry
 /// `p * 8 + slot` is the fine voxel in that child slot of parent `p`, or `fine` (a zero row).
@@ -426,6 +483,60 @@ pub(crate) mod tests {
         // Some voxels have neighbours besides themselves, some taps are missing.
         assert!(KernelMap::taps(&table, n) > n);
         assert!(KernelMap::taps(&table, n) < n * 27);
+    }
+
+    #[test]
+    fn submanifold_table_over_many_merge_chunks_matches_a_hash_lookup() {
+        // Several chunks, each starting its cursors mid-level, and negative keys; then the same
+        // with keys too far out to pack, which merge on the keys themselves.
+        let mut voxels = random_voxels(5 * MERGE_CHUNK, 14, 4);
+        assert!(voxels.len() > 3 * MERGE_CHUNK, "{} voxels", voxels.len());
+        assert!(voxels.keys.iter().all(|k| packed_key(k).is_some()));
+        for far in [None, Some([1 << 21, 0, 0]), Some([3, -(1 << 20), 1 << 25])] {
+            if let Some(key) = far {
+                voxels.keys.push(key);
+                voxels.keys.push([key[0], key[1], key[2] + 1]);
+                assert!(packed_key(&key).is_none());
+            }
+            let n = voxels.len();
+            let lookup: HashMap<VoxelKey, usize> = voxels
+                .keys
+                .iter()
+                .enumerate()
+                .map(|(i, &k)| (k, i))
+                .collect();
+            let mut expected = vec![n as u32; n * 27];
+            for (j, key) in voxels.keys.iter().enumerate() {
+                for (k, o) in kernel_offsets().iter().enumerate() {
+                    let at = [key[0] + o[0], key[1] + o[1], key[2] + o[2]];
+                    if let Some(&i) = lookup.get(&at) {
+                        expected[j * 27 + k] = i as u32;
+                    }
+                }
+            }
+            assert_eq!(submanifold_table(&voxels), expected, "far key {far:?}");
+        }
+    }
+
+    #[test]
+    fn packed_keys_order_like_keys() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let limit = (1 << 20) - 2;
+        let mut keys: Vec<VoxelKey> = (0..2000)
+            .map(|_| {
+                [0; 3].map(|_| rng.random_range(-3..3) * (limit / 3) + rng.random_range(-2..2))
+            })
+            .collect();
+        keys.extend([[limit; 3], [-limit; 3], [0, -limit, limit]]);
+        for a in &keys {
+            for b in keys.iter().take(200) {
+                assert_eq!(packed_key(a).cmp(&packed_key(b)), a.cmp(b), "{a:?} {b:?}");
+            }
+        }
+        assert!(
+            packed_key(&[limit + 1, 0, 0]).is_none() && packed_key(&[0, 0, -(1 << 20)]).is_none()
+        );
+        assert!(packed_key(&[0, 0, -(1 << 20) + 1]).is_some());
     }
 
     #[test]

@@ -97,14 +97,7 @@ pub fn farthest_point_sample(points: &[Point], count: usize, rng: &mut ChaCha8Rn
         }
         let lower = |block: &mut Block, near: &mut [u32]| {
             let r = block.start..block.end;
-            block.lower(
-                near,
-                &xs[r.clone()],
-                &ys[r.clone()],
-                &zs[r.clone()],
-                &order[r],
-                c,
-            );
+            block.lower(near, &xs[r.clone()], &ys[r.clone()], &zs[r], c);
         };
         // Early samples lower most blocks: split those over the threads; later ones lower a
         // few, where handing work to another thread costs more than doing it.
@@ -129,8 +122,7 @@ pub fn farthest_point_sample(points: &[Point], count: usize, rng: &mut ChaCha8Rn
         for &g in &touched {
             groups[g] = Block::group(groups[g].start..groups[g].end, &blocks);
         }
-        let best = groups.iter().max_by(farther).map(|g| g.farthest_index);
-        match best {
+        match farthest_point(&groups, &blocks, &nearest, &order) {
             Some(i) if (i as usize) < n => current = i as usize,
             _ => break,
         }
@@ -145,18 +137,38 @@ const BLOCK: usize = 512;
 /// Blocks per group: a sample far from a group's box skips its blocks with one test.
 const GROUP: usize = 16;
 
-/// The order of blocks by their farthest point: the larger distance, then the lower index.
-fn farther(a: &&Block, b: &&Block) -> std::cmp::Ordering {
-    a.farthest
-        .cmp(&b.farthest)
-        .then(b.farthest_index.cmp(&a.farthest_index))
+/// The next sample: the lowest original index among the points at the largest nearest
+/// distance. Only the blocks holding that distance are scanned for the index, once per sample,
+/// rather than every block each time it is lowered.
+fn farthest_point(
+    groups: &[Block],
+    blocks: &[Block],
+    nearest: &[u32],
+    order: &[u32],
+) -> Option<u32> {
+    let far = groups.iter().map(|g| g.farthest).max()?;
+    groups
+        .iter()
+        .filter(|g| g.farthest == far)
+        .flat_map(|g| &blocks[g.start..g.end])
+        .filter(|b| b.farthest == far)
+        .filter_map(|b| {
+            let r = b.start..b.end;
+            nearest[r.clone()]
+                .iter()
+                .zip(&order[r])
+                .filter(|(d, _)| **d == far)
+                .map(|(_, &i)| i)
+                .min()
+        })
+        .min()
 }
 
 /// Points to lower in one sample above which the blocks are split over the threads.
 const PARALLEL_POINTS: usize = 32_768;
 
 /// A run of Morton-ordered points: their bounding box, and the largest nearest distance
-/// among them (bits) with the lowest original index that has it.
+/// among them (bits).
 #[derive(Debug, Clone, Copy)]
 struct Block {
     start: usize,
@@ -164,7 +176,6 @@ struct Block {
     min: Point,
     max: Point,
     farthest: u32,
-    farthest_index: u32,
 }
 
 impl Block {
@@ -183,7 +194,6 @@ impl Block {
             min,
             max,
             farthest: f32::INFINITY.to_bits(),
-            farthest_index: 0,
         }
     }
 
@@ -199,41 +209,19 @@ impl Block {
                 max[a] = max[a].max(b.max[a]);
             }
         }
-        let far = members
-            .iter()
-            .max_by(farther)
-            .copied()
-            .unwrap_or(members[0]);
         Self {
             start: range.start,
             end: range.end,
             min,
             max,
-            farthest: far.farthest,
-            farthest_index: far.farthest_index,
+            farthest: members.iter().map(|b| b.farthest).max().unwrap_or(0),
         }
     }
 
     /// Lowers the block's nearest distances (`near`, its slice) to the sample `c` and
-    /// refreshes its farthest point.
-    fn lower(
-        &mut self,
-        near: &mut [u32],
-        xs: &[f32],
-        ys: &[f32],
-        zs: &[f32],
-        order: &[u32],
-        c: Point,
-    ) {
-        let farthest = update(near, xs, ys, zs, c);
-        self.farthest = farthest;
-        self.farthest_index = near
-            .iter()
-            .zip(order)
-            .filter(|(d, _)| **d == farthest)
-            .map(|(_, &i)| i)
-            .min()
-            .unwrap_or(u32::MAX);
+    /// refreshes its farthest distance.
+    fn lower(&mut self, near: &mut [u32], xs: &[f32], ys: &[f32], zs: &[f32], c: Point) {
+        self.farthest = update(near, xs, ys, zs, c);
     }
 }
 

@@ -23,8 +23,6 @@ use super::network::cpu::{Rows, TapPairs, sgemm_seconds};
 use super::network::{
     DiffusionNetwork, KernelMap, SparseConv, VoxelSet, with_reference_convolution,
 };
-
-mod step;
 use super::preprocess::{crop_scan, farthest_point_sample, resample_to_count};
 use super::refine::{RefinerConfig, RefinerModel, RefinerNetwork, RefinerSidecar};
 use super::synthetic::synthetic_pair;
@@ -32,6 +30,8 @@ use super::tensor_values;
 use super::train::{TrainingExample, example_loss};
 use super::training::training_device;
 use super::{CompletionModel, Solver};
+
+mod step;
 
 fn noisy(points: &[Point], sigma: f32, rng: &mut ChaCha8Rng) -> Vec<Point> {
     points

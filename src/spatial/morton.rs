@@ -206,25 +206,35 @@ impl NeighbourIndex {
         }
     }
 
-    /// The `f64` distance from `q` to the point of leaf `leaf_id` with the smallest computed
-    /// `f32` distance: the search's answer, measured again in `f64`.
+    /// The position in the sorted arrays of the point of leaf `leaf_id` with the smallest
+    /// computed `f32` squared distance to `q` (the first such in the leaf), and that distance:
+    /// the search's answer, which the distance and the nearest-point queries both read.
     #[inline(always)]
-    fn leaf_min_f64(&self, q: Point, leaf_id: u32) -> f64 {
+    fn leaf_best(&self, q: Point, leaf_id: u32) -> (usize, f32) {
+        let first = self.nodes[leaf_id as usize].first as usize;
         let (xs, ys, zs) = self.leaf_coordinates(leaf_id);
         let mut best = f32::INFINITY;
         let mut best_k = 0;
         for (k, ((&x, &y), &z)) in xs.iter().zip(ys).zip(zs).enumerate() {
-            let (dx, dy, dz) = (x - q[0], y - q[1], z - q[2]);
+            let (dx, dy, dz) = (q[0] - x, q[1] - y, q[2] - z);
             let d = dx * dx + dy * dy + dz * dz;
             if d < best {
                 best = d;
                 best_k = k;
             }
         }
+        (first + best_k, best)
+    }
+
+    /// The `f64` distance from `q` to the search's answer in leaf `leaf_id`, measured again in
+    /// `f64`.
+    #[inline(always)]
+    fn leaf_min_f64(&self, q: Point, leaf_id: u32) -> f64 {
+        let (k, _) = self.leaf_best(q, leaf_id);
         let (dx, dy, dz) = (
-            xs[best_k] as f64 - q[0] as f64,
-            ys[best_k] as f64 - q[1] as f64,
-            zs[best_k] as f64 - q[2] as f64,
+            self.xs[k] as f64 - q[0] as f64,
+            self.ys[k] as f64 - q[1] as f64,
+            self.zs[k] as f64 - q[2] as f64,
         );
         (dx * dx + dy * dy + dz * dz).sqrt()
     }
@@ -420,25 +430,14 @@ impl NeighbourIndex {
         out
     }
 
-    /// The point of leaf `leaf_id` with the smallest computed `f32` distance to `q` (the first
-    /// such in the leaf).
+    /// The search's answer in leaf `leaf_id` as a neighbour: its index in the input cloud and
+    /// its squared distance.
     #[inline(always)]
     fn leaf_nearest(&self, q: Point, leaf_id: u32) -> Neighbour {
-        let leaf = &self.nodes[leaf_id as usize];
-        let (xs, ys, zs) = self.leaf_coordinates(leaf_id);
-        let mut best = f32::INFINITY;
-        let mut best_k = 0;
-        for (k, ((&x, &y), &z)) in xs.iter().zip(ys).zip(zs).enumerate() {
-            let (dx, dy, dz) = (q[0] - x, q[1] - y, q[2] - z);
-            let d = dx * dx + dy * dy + dz * dz;
-            if d < best {
-                best = d;
-                best_k = k;
-            }
-        }
+        let (k, distance_squared) = self.leaf_best(q, leaf_id);
         Neighbour {
-            index: self.order[leaf.first as usize + best_k] as usize,
-            distance_squared: best,
+            index: self.order[k] as usize,
+            distance_squared,
         }
     }
 }

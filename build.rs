@@ -43,5 +43,19 @@ fn main() {
         })
     });
     code.push_str(&embed("DEFAULT_REFINER", refiner));
+    // The occupancy stage's network, when shipped.
+    let occupancy = "lite-occupancy";
+    for ext in ["safetensors", "json"] {
+        println!("cargo:rerun-if-changed=models/{occupancy}.{ext}");
+    }
+    let has_occupancy = ["safetensors", "json"].iter().all(|ext| {
+        Path::new(&root)
+            .join(format!("models/{occupancy}.{ext}"))
+            .is_file()
+    });
+    code.push_str(&embed(
+        "DEFAULT_OCCUPANCY",
+        has_occupancy.then_some(occupancy),
+    ));
     std::fs::write(Path::new(&out).join("default_model.rs"), code).expect("write default_model.rs");
 }

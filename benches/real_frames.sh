@@ -15,7 +15,8 @@
 #                                         "refiner alone": its 150,000 points only, not carved
 #                                         or projected)
 #   default                               this binary's default (the embedded student at its
-#                                         sidecar's 4 steps and 2 samples, and the refiner)
+#                                         sidecar's 4 steps and 2 samples, the refiner and the
+#                                         occupancy stage)
 #   default's coarse                      /completion/coarse of the same run (the diffusion output)
 #   --no-diffusion, new refiner           the embedded refiner on the scan's own points, plus the
 #                                         scan's points (the default output's make-up)
@@ -25,6 +26,8 @@
 #   default without surface projection    the default with --no-surface-projection (the default
 #                                         before issue 26's sixth round)
 #   --no-diffusion without projection     --no-diffusion --no-surface-projection
+#   default without the occupancy stage   the default with --no-occupancy (the default before
+#                                         issue 26's fourteenth round)
 # INPUT (an output of `map`) with N scans replaces the real frames, e.g. a held-out simulated
 # drive: `INPUT=held-map.mcap N=3 benches/real_frames.sh`.
 set -euo pipefail
@@ -63,7 +66,7 @@ row() {
 }
 row old-default /velodyne/points,/completion/points --refiner-input diffusion \
   --refiner "$OLD_REFINER" --no-scan-points --keep-free-space --guidance-interval all \
-  --steps 8 --samples 1 --no-surface-projection
+  --steps 8 --samples 1 --no-surface-projection --no-occupancy
 row old-no-diffusion /completion/points --no-diffusion --refiner "$OLD_REFINER" --no-scan-points \
   --keep-free-space --no-surface-projection
 row default /completion/points,/completion/coarse
@@ -72,6 +75,7 @@ row teacher50 /completion/points --model "$TEACHER" --steps 50
 row default-uncarved /completion/points --keep-free-space
 row one-sample /completion/points --steps 8 --samples 1
 row default-unprojected /completion/points --no-surface-projection
+row default-no-occupancy /completion/points --no-occupancy
 row no-diffusion-unprojected /completion/points --no-diffusion --no-surface-projection
 
 python3 - "$work" "$N" "$SEED" <<'PY'
@@ -105,6 +109,8 @@ ev, secs, _ = load("default-unprojected")
 rows.append(("default without surface projection (--no-surface-projection)", ev["summary"], ev["frames"], secs))
 ev, secs, _ = load("no-diffusion-unprojected")
 rows.append(("--no-diffusion without surface projection", ev["summary"], ev["frames"], secs))
+ev, secs, _ = load("default-no-occupancy")
+rows.append(("default without the occupancy stage (--no-occupancy; the default before issue 26's fourteenth round)", ev["summary"], ev["frames"], secs))
 keys = ["cd", "jsd_bev", "jsd_3d", "emd", "iou_0.5", "iou_0.2", "iou_0.1", "precision", "recall", "fscore",
         "unseen_share", "unseen_recall_0.2", "unseen_recall_0.5", "unseen_precision_0.2",
         "known_share", "known_cd", "known_precision", "known_fscore"]

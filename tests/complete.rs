@@ -153,7 +153,7 @@ fn a_refiner_trained_on_complete_outputs_refines_into_points_and_keeps_the_coars
     let refined = dir.path().join("refined.mcap");
     let again = dir.path().join("again.mcap");
     // LiDiff's input (the coarse completion alone) and output (the refined points alone, none
-    // carved), so that each coarse point has its 6 children.
+    // carved, no occupancy fill), so that each coarse point has its 6 children.
     for out in [&refined, &again] {
         let mut args = vec!["complete", s(&map), s(out), "--refiner", s(&refiner)];
         args.extend([
@@ -161,6 +161,7 @@ fn a_refiner_trained_on_complete_outputs_refines_into_points_and_keeps_the_coars
             "diffusion",
             "--no-scan-points",
             "--keep-free-space",
+            "--no-occupancy",
         ]);
         args.extend(common);
         run_ok(&args);
@@ -546,13 +547,15 @@ fn the_guidance_interval_is_applied_and_recorded() {
 fn free_space_carving_removes_and_counts_refined_points() {
     let (dir, _, map) = ingested_and_mapped();
     let (carved, kept) = (dir.path().join("carved.mcap"), dir.path().join("kept.mcap"));
-    let meta = complete_first_scan(&map, &carved, &["--free-space-margin", "0.1"]);
+    // The occupancy stage's fill depends on the points kept: left out of both runs.
+    let flags = ["--free-space-margin", "0.1", "--no-occupancy"];
+    let meta = complete_first_scan(&map, &carved, &flags);
     let removed: usize = meta["carved_points"].as_str().unwrap().parse().unwrap();
     assert!(
         removed > 0,
         "the simulated scan's completion has points in free space: {meta}"
     );
-    let meta = complete_first_scan(&map, &kept, &["--keep-free-space"]);
+    let meta = complete_first_scan(&map, &kept, &["--keep-free-space", "--no-occupancy"]);
     assert!(meta.get("free_space_margin").is_none() && meta.get("carved_points").is_none());
     let points = |out: &Path| {
         let cloud = first_cloud(out, "/completion/points");

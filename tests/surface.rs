@@ -14,8 +14,11 @@ use crate::util::*;
 fn surface_projection_moves_refined_points_toward_the_ground_truth_and_keeps_the_scan() {
     let (dir, _, map) = ingested_and_mapped();
     let (on, off) = (dir.path().join("on.mcap"), dir.path().join("off.mcap"));
-    assert_eq!(complete_first_scan(&map, &on, &[])["surface_cell"], "0.2");
-    let meta = complete_first_scan(&map, &off, &["--no-surface-projection"]);
+    // The occupancy stage, which adds points where the completion has none, is left out: its
+    // fill depends on where the refined points are.
+    let on_meta = complete_first_scan(&map, &on, &["--no-occupancy"]);
+    assert_eq!(on_meta["surface_cell"], "0.2");
+    let meta = complete_first_scan(&map, &off, &["--no-surface-projection", "--no-occupancy"]);
     assert!(meta.get("surface_cell").is_none(), "{meta}");
 
     let (projected, refined) = (

@@ -11,6 +11,7 @@ mod ingest;
 mod map;
 mod merge;
 mod model;
+mod occupancy;
 mod pinned;
 mod simulate;
 mod surface;

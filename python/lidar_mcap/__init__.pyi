@@ -49,7 +49,8 @@ def complete(points: _Cloud, steps: Optional[int] = None, seed: int = 0, model: 
              fill_max_distance: Optional[float] = None,
              surface_cell: Optional[float] = 0.2,
              agreement: Optional[int] = None,
-             agreement_voxel: Optional[float] = None) -> npt.NDArray[np.float32]:
+             agreement_voxel: Optional[float] = None,
+             occupancy: bool = True) -> npt.NDArray[np.float32]:
     """Completes one sensor-frame scan ((N, 3) or (N, 4)) into a dense (M, 3) scene. Defaults: the
     model's sidecar's (teacher 50 steps, w = 4, one sample; the embedded student 2 samples of 4
     steps, w = 2 at t <= 375). model=None uses the embedded model. With refine=True (default)
@@ -65,7 +66,9 @@ def complete(points: _Cloud, steps: Optional[int] = None, seed: int = 0, model: 
     moved onto the local planes of the completion, with cells of this many metres (None:
     `--no-surface-projection`). agreement is `--agreement`: keep the fill voxels (of
     agreement_voxel metres, None: 0.1, which needs agreement) whose 3x3x3 block holds points of
-    at least this many samples, one point per voxel (None: every fill point). The refined scene also holds the scan's own (cropped)
+    at least this many samples, one point per voxel (None: every fill point). occupancy=False is
+    `--no-occupancy`: by default, after the refiner, the embedded occupancy network's points are
+    appended where the scene holds surfaces the completion has no point within 0.5 m of. The refined scene also holds the scan's own (cropped)
     points, as `complete` writes it; scan_points=False leaves them out. Ranges: steps 1..=100000
     (a student: 1, 2, 4 or 8), cfg 0..=20, samples 1..=16, free_space_margin 0..=50,
     fill_max_distance above 0.1 and at most 50, surface_cell above 0 and at most 1, agreement

@@ -6,12 +6,13 @@ use clap::{Args, ValueEnum};
 use lidar_mcap::map::MapConfig;
 use lidar_mcap::mcap_io::CloudEncoding;
 use lidar_mcap::mcap_io::topics::SCAN_POINTS;
+use lidar_mcap::model::occupancy::FillSettings;
 use lidar_mcap::model::{
     Agreement, DEFAULT_AGREEMENT_VOXEL, DEFAULT_FILL_DISTANCE, DEFAULT_FREE_SPACE_MARGIN,
     DEFAULT_SURFACE_CELL, RefinerInput, Solver,
 };
 use lidar_mcap::stages::complete::{
-    AccumulateOptions, CompleteOptions, NamedModel, NamedRefiner, run_complete,
+    AccumulateOptions, CompleteOptions, NamedModel, NamedOccupancy, NamedRefiner, run_complete,
 };
 use lidar_mcap::stages::shard::ScanRange;
 
@@ -62,7 +63,7 @@ pub struct CompleteArgs {
     pub model: Option<PathBuf>,
     /// The baseline without diffusion: the refiner runs on the scan's own points (the crop,
     /// farthest-point sampled to the refiner's coarse_points). No /completion/coarse.
-    #[arg(long, conflicts_with_all = ["no_refine", "model", "steps", "cfg", "guidance_interval", "samples", "solver", "refiner_input", "fill_distance", "fill_max_distance", "agreement"])]
+    #[arg(long, conflicts_with_all = ["no_refine", "model", "steps", "cfg", "guidance_interval", "samples", "solver", "refiner_input", "fill_distance", "fill_max_distance", "agreement", "occupancy", "no_occupancy", "occupancy_threshold", "occupancy_clearance"])]
     pub no_diffusion: bool,
     /// What the refiner is given: the scan's points plus the diffusion's where the scan has
     /// none (anchored), or the diffusion's scene alone (diffusion, as LiDiff).
@@ -120,6 +121,25 @@ pub struct CompleteArgs {
     /// Leave the refined points where the refiner put them (no surface projection).
     #[arg(long, conflicts_with_all = ["no_refine", "surface_cell"])]
     pub no_surface_projection: bool,
+    /// An occupancy network (from `train-occupancy`). Default: the embedded one
+    /// (models/lite-occupancy.safetensors). After the refiner, it adds points where the scene
+    /// holds surfaces beyond the diffusion's reach: four per 0.4 m cell and 0.4 m slice whose
+    /// probability passes --occupancy-threshold, where the completion has no point within
+    /// --occupancy-clearance (docs/occupancy.md).
+    #[arg(long, conflicts_with = "no_refine")]
+    pub occupancy: Option<PathBuf>,
+    /// Leave the occupancy stage out: the refined scene as the refiner, carving and projection
+    /// leave it.
+    #[arg(long, conflicts_with_all = ["no_refine", "occupancy", "occupancy_threshold", "occupancy_clearance"])]
+    pub no_occupancy: bool,
+    /// Fill a slice of a cell whose probability is above this. Default: the network's sidecar
+    /// (0.6 for the embedded one, chosen on the validation drives). Range: (0, 1).
+    #[arg(long, value_parser = super::numbers::open_unit, conflicts_with = "no_refine")]
+    pub occupancy_threshold: Option<f32>,
+    /// Drop an occupancy point when the completion has a point within this many metres.
+    /// Default: the network's sidecar (0.5 m for the embedded one). Range: 0..=10.
+    #[arg(long, value_parser = super::numbers::non_negative_up_to(10.0), conflicts_with = "no_refine")]
+    pub occupancy_clearance: Option<f32>,
     /// A refiner checkpoint (from `train-refiner`). Default: the embedded refiner.
     #[arg(long, conflicts_with = "no_refine")]
     pub refiner: Option<PathBuf>,
@@ -268,6 +288,24 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
             embedded
         }
     };
+    let occupancy = match (
+        &a.occupancy,
+        a.no_occupancy || a.no_diffusion || refiner.is_none(),
+    ) {
+        (_, true) => None,
+        (Some(path), false) => Some(
+            NamedOccupancy::load(path)
+                .with_context(|| format!("loading occupancy network {}", path.display()))?,
+        ),
+        (None, false) => NamedOccupancy::embedded()?,
+    };
+    let fill = occupancy.as_ref().map(|o| {
+        let default = o.model.sidecar().fill;
+        FillSettings {
+            threshold: a.occupancy_threshold.unwrap_or(default.threshold),
+            clearance: a.occupancy_clearance.unwrap_or(default.clearance),
+        }
+    });
     warn_if_unguided(model.as_ref(), &a);
     let options = CompleteOptions {
         topic: a.topic,
@@ -321,6 +359,7 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         &a.output,
         model.as_ref(),
         refiner.as_ref(),
+        occupancy.as_ref().zip(fill),
         &options,
         &mut |p| {
             pb.set_length(p.total.max(p.done) as u64);

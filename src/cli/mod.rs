@@ -18,6 +18,7 @@ mod progress;
 mod run_args;
 mod simulate;
 mod train;
+mod train_occupancy;
 mod train_refiner;
 mod view;
 
@@ -57,6 +58,7 @@ pub enum Command {
     Bench(bench::BenchArgs),
     Train(train::TrainArgs),
     TrainRefiner(train_refiner::TrainRefinerArgs),
+    TrainOccupancy(train_occupancy::TrainOccupancyArgs),
     Complete(complete::CompleteArgs),
     Merge(merge::MergeArgs),
     Distill(distill::DistillArgs),
@@ -76,6 +78,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(args) => bench::run(args),
         Command::Train(args) => train::run(args),
         Command::TrainRefiner(args) => train_refiner::run(args),
+        Command::TrainOccupancy(args) => train_occupancy::run(args),
         Command::Complete(args) => complete::run(args),
         Command::Merge(args) => merge::run(args),
         Command::Distill(args) => distill::run(args),

@@ -76,6 +76,11 @@ pub fn fraction(s: &str) -> Result<f32, String> {
     checked(s, |v: f32| v > 0.0 && v <= 1.0, "above 0 and at most 1")
 }
 
+/// A probability strictly between 0 and 1 (`--occupancy-threshold`).
+pub fn open_unit(s: &str) -> Result<f32, String> {
+    checked(s, |v: f32| v > 0.0 && v < 1.0, "above 0 and below 1")
+}
+
 /// A share in [0, 1].
 pub fn share(s: &str) -> Result<f32, String> {
     checked(s, |v: f32| (0.0..=1.0).contains(&v), "between 0 and 1")

@@ -113,3 +113,14 @@ pub struct TopicArgs {
     #[arg(long, default_value = GROUND_TRUTH_POINTS)]
     pub ground_truth_topic: String,
 }
+
+/// Says how many of a file's scans had no ground truth to pair with (they are not used).
+pub fn note_unpaired(path: &std::path::Path, unpaired: &lidar_mcap::mcap_io::pairing::Unpaired) {
+    if !unpaired.first_only.is_empty() {
+        eprintln!(
+            "{}: {} scans have no ground truth and are not used",
+            path.display(),
+            unpaired.first_only.len()
+        );
+    }
+}

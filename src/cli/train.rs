@@ -48,13 +48,7 @@ pub fn load_pairs(
         let unpaired =
             load_training_pairs(path, scan_topic, ground_truth_topic, config, &mut pairs)
                 .with_context(|| format!("reading training pairs from {}", path.display()))?;
-        if !unpaired.first_only.is_empty() {
-            eprintln!(
-                "{}: {} scans have no ground truth and are not used",
-                path.display(),
-                unpaired.first_only.len()
-            );
-        }
+        super::run_args::note_unpaired(path, &unpaired);
         load.inc(1);
     }
     load.finish_and_clear();

@@ -318,6 +318,14 @@ metadata_record! {
         /// The cell of surface projection, metres (the refined points moved onto the local
         /// planes of the completion); absent when they were left as refined.
         pub surface_cell: Option<f32>,
+        /// The occupancy stage (`complete`'s default after the refiner): its network by name
+        /// and hash, the probability above which a slice is filled, the clearance from the
+        /// completion, and the points it added over all scans; absent without it.
+        pub occupancy: Option<String>,
+        pub occupancy_sha256: Option<String>,
+        pub occupancy_threshold: Option<f32>,
+        pub occupancy_clearance: Option<f32>,
+        pub occupancy_points: Option<u64>,
         pub seconds_per_scan_median: Option<Decimals<3>>,
         pub refine_seconds_per_scan_median: Option<Decimals<3>>,
         pub seconds_total: Option<Decimals<3>>,
@@ -428,6 +436,11 @@ mod tests {
             free_space_margin: Some(0.3),
             carved_points: Some(1234),
             surface_cell: Some(0.2),
+            occupancy: Some("lite-occupancy (embedded)".into()),
+            occupancy_sha256: Some("cd".into()),
+            occupancy_threshold: Some(0.6),
+            occupancy_clearance: Some(0.5),
+            occupancy_points: Some(42),
             seconds_per_scan_median: Some(Decimals(1.25)),
             refine_seconds_per_scan_median: None,
             seconds_total: None,

@@ -14,6 +14,7 @@ pub mod config;
 pub mod diffusion;
 pub mod free_space;
 pub mod network;
+pub mod occupancy;
 pub mod pipeline;
 pub mod preprocess;
 pub mod refine;

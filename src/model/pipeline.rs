@@ -15,6 +15,7 @@ use std::time::Instant;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use super::occupancy::{FillSettings, OccupancyModel};
 use super::preprocess::farthest_point_sample;
 use super::{CompletionModel, RefinerModel, SampleOptions};
 use crate::error::{Error, Result};
@@ -222,6 +223,15 @@ pub struct Completion {
     pub refine_seconds: f64,
     /// Refined points removed for lying in the scan's free space.
     pub carved_points: usize,
+    /// Points the occupancy stage added.
+    pub occupancy_points: usize,
+}
+
+/// The occupancy stage of a completion ([`super::occupancy`]): its network and fill.
+#[derive(Debug, Clone, Copy)]
+pub struct OccupancyStage<'a> {
+    pub model: &'a OccupancyModel,
+    pub fill: FillSettings,
 }
 
 /// What the refiner is given for `input`: the diffusion's `coarse` scene (`samples` samples of
@@ -327,10 +337,12 @@ fn unseen_mask(
 /// (the refiner's crop), as measured: the refiner moves every point it is given, and a
 /// measured point is better where it stands. With `free_space_margin` the refined points in the
 /// scan's free space are removed first ([`super::free_space`]); with `surface_cell` the rest are
-/// then moved onto the local planes of the completion ([`super::surface`]).
+/// then moved onto the local planes of the completion ([`super::surface`]). With `occupancy`
+/// the refined scene finally gets the occupancy stage's points where it has none.
 pub fn complete_scan(
     model: Option<&CompletionModel>,
     refiner: Option<&RefinerModel>,
+    occupancy: Option<OccupancyStage>,
     scan: &[Point],
     sample: &SampleOptions,
     pipeline: &PipelineOptions,
@@ -358,6 +370,7 @@ pub fn complete_scan(
             refiner_input_points: 0,
             refine_seconds: 0.0,
             carved_points: 0,
+            occupancy_points: 0,
         });
     };
     let start = Instant::now();
@@ -391,12 +404,22 @@ pub fn complete_scan(
     if keep_scan {
         points.extend(cropped);
     }
+    let refine_seconds = start.elapsed().as_secs_f64();
+    let occupancy_points = match occupancy {
+        Some(stage) => {
+            let fill = stage.model.fill(scan, &points, stage.fill)?;
+            points.extend_from_slice(&fill);
+            fill.len()
+        }
+        None => 0,
+    };
     Ok(Completion {
         coarse,
         points,
         refiner_input_points: given.len(),
-        refine_seconds: start.elapsed().as_secs_f64(),
+        refine_seconds,
         carved_points,
+        occupancy_points,
     })
 }
 

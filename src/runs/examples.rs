@@ -11,8 +11,10 @@ use crate::mcap_io::InputEvent;
 use crate::mcap_io::pairing::{CloudPair, StampJoin, TopicPairer, Unpaired, for_each_pair};
 use crate::mcap_io::pointcloud::decode_message;
 use crate::mcap_io::read::for_each_event;
+use crate::model::occupancy::OccupancyConfig;
 use crate::model::pipeline::refiner_input;
 use crate::model::preprocess::{crop_ground_truth, crop_scan};
+use crate::model::training::occupancy::OccupancyExamples;
 use crate::model::{ModelConfig, RefinerConfig, RefinerExample, RefinerInput, TrainingPair};
 
 /// Scan / ground-truth pairs of a file, cropped to what `config`'s model uses (so hundreds of
@@ -29,6 +31,35 @@ pub fn load_training_pairs(
             scan: crop_scan(&pair.first.points, config),
             ground_truth: crop_ground_truth(&pair.second.points, config),
         });
+        Ok(())
+    })
+}
+
+/// Occupancy training cells of a `map` output: for each scan / ground-truth pair, up to
+/// `cells` cells of the scan's crop, drawn by a generator seeded with `seed` and the scan's
+/// place among `examples.scans` (so the same files in the same order give the same cells).
+/// Returns the timestamps left without a partner.
+pub fn load_occupancy_examples(
+    input: &Path,
+    scan_topic: &str,
+    ground_truth_topic: &str,
+    config: &OccupancyConfig,
+    cells: usize,
+    seed: u64,
+    examples: &mut OccupancyExamples,
+) -> Result<Unpaired> {
+    use rand::SeedableRng;
+    for_each_pair(input, scan_topic, ground_truth_topic, |pair| {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+            seed ^ (examples.scans as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        );
+        examples.add_scan(
+            &pair.first.points,
+            &pair.second.points,
+            config,
+            cells,
+            &mut rng,
+        );
         Ok(())
     })
 }

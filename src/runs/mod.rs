@@ -7,4 +7,4 @@ pub mod distill;
 pub mod examples;
 
 pub use distill::{TraceOptions, run_distill};
-pub use examples::{load_refiner_examples, load_training_pairs};
+pub use examples::{load_occupancy_examples, load_refiner_examples, load_training_pairs};

@@ -9,7 +9,6 @@ use std::time::Instant;
 
 use mcap::records::MessageHeader;
 
-use crate::cloud::Cloud;
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
 use crate::mcap_io::pairing::{RepeatedStamps, ScanPairer};
@@ -20,9 +19,10 @@ use crate::mcap_io::write::CloudChannel;
 use crate::mcap_io::{
     CloudEncoding, Coloring, DecodedCloud, InputEvent, McapOptions, McapOutput, decode_message,
 };
+use crate::model::occupancy::FillSettings;
 use crate::model::{
-    Completion, DEFAULT_FILL_DISTANCE, DEFAULT_FREE_SPACE_MARGIN, DEFAULT_SURFACE_CELL,
-    GuidanceInterval, PipelineOptions, RefinerInput, SampleOptions, Solver, complete_scan,
+    DEFAULT_FILL_DISTANCE, DEFAULT_FREE_SPACE_MARGIN, DEFAULT_SURFACE_CELL, GuidanceInterval,
+    PipelineOptions, RefinerInput, SampleOptions, Solver, complete_scan,
 };
 use crate::stages::StageInput;
 pub use crate::stages::accumulate::AccumulateOptions;
@@ -31,10 +31,10 @@ use crate::stages::shard::{ScanRange, shard_record};
 
 mod networks;
 mod record;
+mod write;
 
 use networks::Networks;
-pub use networks::{Loadable, Named, NamedModel, NamedRefiner};
-use record::MapWritten;
+pub use networks::{Loadable, Named, NamedModel, NamedOccupancy, NamedRefiner};
 
 /// How completions are coloured: by height, so that rerun shows them (it colours points only
 /// from red/green/blue fields).
@@ -169,18 +169,20 @@ pub struct CompleteSummary {
 
 /// Completes every scan of `input` with `model` and, when given, refines each completion with
 /// `refiner`. Without diffusion (`options.refiner_input` is [`RefinerInput::Scan`]) `model` is
-/// not used and may be `None`; the refiner is then required.
+/// not used and may be `None`; the refiner is then required. `occupancy` (with its fill) adds
+/// the occupancy stage's points to each refined diffusion completion.
 pub fn run_complete(
     input: &Path,
     output: &Path,
     model: Option<&NamedModel>,
     refiner: Option<&NamedRefiner>,
+    occupancy: Option<(&NamedOccupancy, FillSettings)>,
     options: &CompleteOptions,
     on_scan: &mut dyn FnMut(ScanProgress),
 ) -> Result<CompleteSummary> {
     check_options(options)?;
     let start = Instant::now();
-    let networks = Networks::choose(model, refiner, options)?;
+    let networks = Networks::choose(model, refiner, occupancy, options)?;
     // The input is opened twice: once here for its summary (new ids above the input's, the scan
     // count, the scans' encoding), once for the streaming pass; a third time for the tf2 tree
     // of a ROS 2 log when accumulating.
@@ -258,6 +260,7 @@ struct Tally {
     per_scan: Vec<f64>,
     refine_seconds: Vec<f64>,
     carved_points: u64,
+    occupancy_points: u64,
     /// The scans a completion is paired with by stamp later (`eval`, `merge`) must be unique.
     repeats: RepeatedStamps,
 }
@@ -440,6 +443,7 @@ impl<'a> Run<'a> {
         let completion = complete_scan(
             networks.model.map(|m| &m.model),
             networks.refiner.map(|r| &r.model),
+            networks.occupancy_stage(),
             &scan.cloud.points,
             &sample,
             &PipelineOptions {
@@ -455,6 +459,7 @@ impl<'a> Run<'a> {
             self.tally.refine_seconds.push(completion.refine_seconds);
         }
         self.tally.carved_points += completion.carved_points as u64;
+        self.tally.occupancy_points += completion.occupancy_points as u64;
         let completed = self.write_scenes(this, &header, &scan, completion)?;
         if let (Some(acc), Some((world_from_lidar, world)), Some(settings)) =
             (self.accumulating.as_mut(), pose, &options.accumulate)
@@ -476,45 +481,6 @@ impl<'a> Run<'a> {
             seconds: secs,
         });
         Ok(())
-    }
-
-    /// Writes a scan's coarse scene (when refined) and its completed scene in the scan's frame
-    /// and stamp, sequence numbered by the scan's index so that shards merge into the messages
-    /// of one run. Returns the completed scene, which the map takes.
-    fn write_scenes(
-        &mut self,
-        this: usize,
-        header: &MessageHeader,
-        scan: &DecodedCloud,
-        completion: Completion,
-    ) -> Result<Cloud> {
-        let frame = if scan.frame_id.is_empty() {
-            LIDAR_FRAME
-        } else {
-            &scan.frame_id
-        };
-        if let (Some(channel), Some(coarse)) = (self.coarse_channel, completion.coarse) {
-            self.out.write_cloud(
-                channel,
-                this as u32,
-                header.log_time,
-                &Cloud::from_points(coarse),
-                frame,
-                scan.timestamp_nanos,
-                HEIGHT,
-            )?;
-        }
-        let completed = Cloud::from_points(completion.points);
-        self.out.write_cloud(
-            self.channel,
-            this as u32,
-            header.log_time,
-            &completed,
-            frame,
-            scan.timestamp_nanos,
-            HEIGHT,
-        )?;
-        Ok(completed)
     }
 
     /// After the pass: the map, the completion record (and a shard's record), then the file.
@@ -567,32 +533,5 @@ impl<'a> Run<'a> {
             map_points: map.map(|m| m.points),
             dropped_non_finite_points: self.tally.dropped,
         })
-    }
-
-    /// Writes `/completion/map` when accumulating. The pairer is finished first: a scan still
-    /// waiting for its pose is an error, and its count of dropped points is only final then.
-    fn write_map(&mut self) -> Result<Option<MapWritten>> {
-        let (Some(acc), Some(options)) = (self.accumulating.take(), &self.options.accumulate)
-        else {
-            return Ok(None);
-        };
-        acc.pairer.finish()?;
-        self.tally.dropped += acc.pairer.dropped_non_finite();
-        let (map, stamp, world) = acc
-            .drive
-            .finish(options)
-            .ok_or_else(|| Error::invalid("--accumulate: no scan was completed"))?;
-        for (i, cloud) in map
-            .clouds(options.max_points_per_message, false)
-            .enumerate()
-        {
-            self.out
-                .write_cloud(acc.channel, i as u32, stamp, &cloud, &world, stamp, HEIGHT)?;
-        }
-        Ok(Some(MapWritten {
-            world_frame: world,
-            voxel_size: options.config.voxel_size,
-            points: map.len(),
-        }))
     }
 }

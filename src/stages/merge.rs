@@ -392,6 +392,7 @@ fn merged_completion(shards: &[Shard], input_scans: usize) -> Result<CompletionR
         dropped_non_finite_points: None,
         // A count over the shard's scans, summed below (its presence still has to agree).
         carved_points: r.carved_points.map(|_| 0),
+        occupancy_points: r.occupancy_points.map(|_| 0),
         scan_range: None,
         seconds_per_scan_median: None,
         refine_seconds_per_scan_median: None,
@@ -441,6 +442,9 @@ fn merged_completion(shards: &[Shard], input_scans: usize) -> Result<CompletionR
         carved_points: first
             .carved_points
             .map(|_| sum(|r| r.carved_points.unwrap_or(0))),
+        occupancy_points: first
+            .occupancy_points
+            .map(|_| sum(|r| r.occupancy_points.unwrap_or(0))),
         scan_range: covered_ranges(shards, input_scans),
         seconds_per_scan_median: timing(|r| r.seconds_per_scan_median.map(|d| d.0))
             .map(|v| Decimals(crate::bench::median(&v))),

@@ -82,7 +82,9 @@ def test_complete_with_the_embedded_model(real_root):
     # scan's own points (its crop) follow them.
     # Surface projection (on by default) moves the refined points; the comparisons of point
     # sets below turn it off, and its own checks follow them.
-    plain = dict(steps=1, seed=3, cfg=1.0, surface_cell=None)
+    # The occupancy stage (on by default) appends its points last; these comparisons leave it
+    # out, and its own check follows them.
+    plain = dict(steps=1, seed=3, cfg=1.0, surface_cell=None, occupancy=False)
     refined = lidar_mcap.complete(raw, scan_points=False, free_space_margin=None, **plain)
     assert refined.dtype == np.float32 and refined.shape[0] % 6 == 0
     assert refined.shape[0] > 150000
@@ -101,12 +103,23 @@ def test_complete_with_the_embedded_model(real_root):
     np.testing.assert_array_equal(full, lidar_mcap.complete(raw, **plain))
     # Projected (the default): the same points, most of the refined ones moved, less than the
     # 0.3 m limit each, the scan's own points not at all; deterministic.
-    projected = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0)
+    projected = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, occupancy=False)
     assert projected.shape == full.shape
     np.testing.assert_array_equal(projected[len(refined):], crop)
     shift = np.linalg.norm(projected[: len(refined)] - refined, axis=1)
     assert (shift > 0).mean() > 0.5 and shift.max() < 0.3
-    np.testing.assert_array_equal(projected, lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0))
+    np.testing.assert_array_equal(
+        projected, lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, occupancy=False)
+    )
+    # The default adds the occupancy stage's points after all of those, each more than the
+    # embedded network's 0.5 m clearance from every one of them; deterministic.
+    default = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0)
+    np.testing.assert_array_equal(default[: len(projected)], projected)
+    added = default[len(projected):]
+    assert len(added) > 0
+    nearest, _ = cKDTree(projected.astype(np.float64)).query(added.astype(np.float64))
+    assert (nearest > 0.5).all()
+    np.testing.assert_array_equal(default, lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0))
     for bad in (0.0, -1.0, 1.5, float("nan")):
         with pytest.raises(ValueError, match="surface_cell"):
             lidar_mcap.complete(raw, steps=1, surface_cell=bad)

@@ -55,6 +55,13 @@ SKIP = {
     "README.md: lidar-mcap train sim-1-map.mcap sim-2-map.mcap -o teacher.safetensors --preset lite --steps 8000": TRAINS,
     "README.md: lidar-mcap distill sim-1-map.mcap sim-2-map.mcap --teacher models/lite-teacher.safetensors \\": TRAINS,
     "README.md: lidar-mcap complete sim-1-map.mcap sim-1-c8.mcap --steps 8 --seed 1 --no-refine": TRAINS,
+    "README.md: lidar-mcap train-occupancy sim-1-map.mcap sim-2-map.mcap -o occupancy.safetensors --steps 16000":
+        "trains a model (minutes; needs mapped drives)",
+    "docs/commands.md: lidar-mcap train-occupancy d{1..8}-map.mcap d{21..24}-map.mcap -o lite-occupancy.safetensors --steps 16000 --seed 0":
+        "trains a model (minutes; needs mapped drives)",
+    "docs/occupancy.md: for s in 1 2 3 4 5 6 7 8; do": "simulates 12 drives and trains the shipped occupancy network",
+    "docs/occupancy.md: # the validation drives of the sixth round (surface-projection.md#reproduction), and both.sh":
+        "a table run: the validation drives, the held-out drive and the real frames",
     "README.md: lidar-mcap view 00-completed.mcap": "opens a viewer window",
     "README.md: lidar-mcap bench ingest ../shared/data/semantickitti-real        # beside zstd -1 -T<cores> on the same .bin bytes": BENCH,
     "README.md: python -m lidar_mcap.ray complete 00-map.mcap 00-completed.mcap --shards 8 --steps 8 --seed 0":

@@ -12,6 +12,7 @@
 
 pub mod distill;
 pub mod keypoints;
+pub mod occupancy;
 pub mod plot;
 pub mod refiner;
 pub mod structural;
@@ -99,6 +100,15 @@ impl RunConfig {
         Self {
             checkpoint_every: 100,
             ..Self::new(steps, 1e-3).warmup_cosine(50)
+        }
+    }
+
+    /// The occupancy network's: Adam peak 2e-3, 200 warm-up steps and cosine decay, a
+    /// checkpoint every 1000 steps (a step is a minibatch of cells, a few milliseconds).
+    pub fn occupancy(steps: usize) -> Self {
+        Self {
+            checkpoint_every: 1000,
+            ..Self::new(steps, 2e-3).warmup_cosine(200)
         }
     }
 

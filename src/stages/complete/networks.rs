@@ -5,6 +5,8 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 use crate::input::hex_sha256;
+use crate::model::occupancy::{FillSettings, OccupancyModel};
+use crate::model::pipeline::OccupancyStage;
 use crate::model::{CompletionModel, RefinerInput, RefinerModel, SampleOptions, sample_count};
 
 use super::CompleteOptions;
@@ -37,6 +39,15 @@ impl Loadable for RefinerModel {
     }
 }
 
+impl Loadable for OccupancyModel {
+    fn load_path(path: &Path) -> Result<Self> {
+        OccupancyModel::load(path)
+    }
+    fn load_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
+        OccupancyModel::from_bytes(weights, sidecar_json)
+    }
+}
+
 /// A network with the name and hash recorded in the output.
 pub struct Named<M> {
     pub name: String,
@@ -49,6 +60,8 @@ pub struct Named<M> {
 pub type NamedModel = Named<CompletionModel>;
 /// The refiner of a completion.
 pub type NamedRefiner = Named<RefinerModel>;
+/// The occupancy network of a completion.
+pub type NamedOccupancy = Named<OccupancyModel>;
 
 /// (name, weights, sidecar JSON) of a network compiled into this binary.
 type Embedded = Option<(&'static str, &'static [u8], &'static str)>;
@@ -98,12 +111,31 @@ impl Named<RefinerModel> {
     }
 }
 
+impl Named<OccupancyModel> {
+    /// The occupancy network compiled into this binary, if any.
+    pub fn embedded() -> Result<Option<Self>> {
+        Self::from_embedded(default_model::DEFAULT_OCCUPANCY)
+    }
+}
+
+impl Networks<'_> {
+    /// The occupancy stage as the pipeline takes it.
+    pub(super) fn occupancy_stage(&self) -> Option<OccupancyStage<'_>> {
+        self.occupancy.map(|(named, fill)| OccupancyStage {
+            model: &named.model,
+            fill,
+        })
+    }
+}
+
 /// The networks a run uses and how the diffusion samples: settled once, since every scan
 /// samples the same way (only the seed follows the scan's index).
 pub(super) struct Networks<'a> {
     /// `None` without diffusion: the refiner alone runs, on the scan's points.
     pub(super) model: Option<&'a NamedModel>,
     pub(super) refiner: Option<&'a NamedRefiner>,
+    /// The occupancy stage and its fill: only after the refiner, on a diffusion completion.
+    pub(super) occupancy: Option<(&'a NamedOccupancy, FillSettings)>,
     pub(super) sampling: SampleOptions,
     /// Diffusion samples pooled per scan (`--samples`, or the model's default).
     pub(super) samples: usize,
@@ -117,6 +149,7 @@ impl<'a> Networks<'a> {
     pub(super) fn choose(
         model: Option<&'a NamedModel>,
         refiner: Option<&'a NamedRefiner>,
+        occupancy: Option<(&'a NamedOccupancy, FillSettings)>,
         options: &CompleteOptions,
     ) -> Result<Self> {
         if !options.refiner_input.uses_diffusion() && refiner.is_none() {
@@ -155,9 +188,13 @@ impl<'a> Networks<'a> {
         {
             agreement.check(samples)?;
         }
+        if let Some((_, fill)) = occupancy {
+            fill.validate()?;
+        }
         Ok(Self {
             model,
             refiner,
+            occupancy: occupancy.filter(|_| model.is_some() && refiner.is_some()),
             sampling,
             samples,
             max_range,

@@ -74,6 +74,11 @@ impl Run<'_> {
                 .and(options.free_space_margin)
                 .map(|_| self.tally.carved_points),
             surface_cell: refiner.and(options.surface_cell),
+            occupancy: self.networks.occupancy.map(|(o, _)| o.name.clone()),
+            occupancy_sha256: self.networks.occupancy.map(|(o, _)| o.sha256.clone()),
+            occupancy_threshold: self.networks.occupancy.map(|(_, f)| f.threshold),
+            occupancy_clearance: self.networks.occupancy.map(|(_, f)| f.clearance),
+            occupancy_points: self.networks.occupancy.map(|_| self.tally.occupancy_points),
             refiner_scan_points: match refiner_input {
                 Some(RefinerInput::Diffusion) | None => None,
                 Some(_) => refiner_config.map(|c| c.coarse_points),

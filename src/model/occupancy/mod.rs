@@ -36,6 +36,14 @@ use crate::spatial::nearest_distances;
 use features::Grid;
 pub use features::{CellFeatures, cell_features, cell_targets, crop_cells};
 
+/// The most hidden units and azimuth bins a sidecar may ask for.
+const MAX_HIDDEN: usize = 4096;
+const MAX_AZIMUTH_BINS: usize = 1 << 16;
+
+/// The most per-slice grid values a scan's features may take (2^27 f32: 512 MiB; the default
+/// grid takes 8.75 million), so that a wrong sidecar is an error, not an allocation failure.
+const MAX_GRID_VALUES: usize = 1 << 27;
+
 /// Tag of every occupancy sidecar.
 pub const OCCUPANCY_FORMAT: &str = "lidar-mcap-occupancy/1";
 
@@ -47,7 +55,8 @@ pub struct OccupancyConfig {
     /// Cell side, metres.
     pub cell: f32,
     /// The crop's tiles, metres: only cells in a tile holding a scan point are predicted, as
-    /// `map` keeps only those of its ground truth.
+    /// `map` keeps only those of its ground truth (`map` counts only the points within its
+    /// radius and above its `min_z`; here every finite point counts).
     pub tile: f32,
     /// Side of each pooling window, cells (odd).
     pub windows: Vec<usize>,
@@ -127,12 +136,24 @@ impl OccupancyConfig {
             .windows
             .iter()
             .any(|&w| w == 0 || w % 2 == 0 || w > self.side())
-            || self.azimuth_bins == 0
-            || self.hidden == 0
+            || !(1..=MAX_AZIMUTH_BINS).contains(&self.azimuth_bins)
+            || !(1..=MAX_HIDDEN).contains(&self.hidden)
         {
-            return Err(Error::invalid(
-                "occupancy windows must be odd and within the grid, bins and width positive",
-            ));
+            return Err(Error::invalid(format!(
+                "occupancy windows must be odd and within the grid, azimuth bins 1..={MAX_AZIMUTH_BINS} \
+                 and the width 1..={MAX_HIDDEN}"
+            )));
+        }
+        // The per-slice grids a scan's features hold at once (counts, occupancy, one per window).
+        let grid_values = self.side() * self.side() * self.slices * (self.windows.len() + 2);
+        if grid_values > MAX_GRID_VALUES {
+            return Err(Error::invalid(format!(
+                "occupancy grid of {} cells per side, {} slices and {} windows needs {grid_values} \
+                 values per scan, more than {MAX_GRID_VALUES}",
+                self.side(),
+                self.slices,
+                self.windows.len()
+            )));
         }
         Ok(())
     }
@@ -410,10 +431,11 @@ pub fn candidate_points(
         let (x, y) = grid.centre(cell as usize);
         for k in 0..slices {
             let at = row * slices + k;
-            if prediction.probability[at] <= threshold {
+            let z = prediction.height[at];
+            // Written so that a NaN probability or height (a broken network) fills nothing.
+            if !(prediction.probability[at] > threshold && z.is_finite()) {
                 continue;
             }
-            let z = prediction.height[at];
             for (dx, dy) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
                 points.push([x + dx * quarter, y + dy * quarter, z]);
             }
@@ -441,6 +463,12 @@ mod tests {
         };
         let points = candidate_points(&prediction, &config, 0.5);
         assert_eq!(points.len(), 4);
+        // A NaN probability or height fills nothing.
+        let mut broken = prediction.clone();
+        broken.probability[slices + 2] = f32::NAN;
+        broken.probability[slices + 3] = 0.9;
+        broken.height[slices + 3] = f32::NAN;
+        assert_eq!(candidate_points(&broken, &config, 0.5), points);
         let grid = Grid::new(&config);
         let (x, y) = grid.centre(0);
         for p in &points {
@@ -448,6 +476,27 @@ mod tests {
             assert!(((p[1] - y).abs() - config.cell / 4.0).abs() < 1e-6);
             assert_eq!(p[2], -1.25);
         }
+    }
+
+    #[test]
+    fn configurations_too_large_to_hold_are_refused() {
+        assert!(OccupancyConfig::default().validate().is_ok());
+        let huge_grid = OccupancyConfig {
+            cell: 0.01,
+            slices: 256,
+            ..OccupancyConfig::default()
+        };
+        assert!(huge_grid.validate().is_err());
+        let wide = OccupancyConfig {
+            hidden: MAX_HIDDEN + 1,
+            ..OccupancyConfig::default()
+        };
+        assert!(wide.validate().is_err());
+        let bins = OccupancyConfig {
+            azimuth_bins: MAX_AZIMUTH_BINS + 1,
+            ..OccupancyConfig::default()
+        };
+        assert!(bins.validate().is_err());
     }
 
     #[test]

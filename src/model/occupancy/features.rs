@@ -54,12 +54,18 @@ impl Grid {
     pub fn locate(&self, p: Point) -> Option<(usize, usize)> {
         let i = ((p[0] + self.radius) / self.cell).floor();
         let j = ((p[1] + self.radius) / self.cell).floor();
-        let k = ((p[2] - self.z0) / self.slice).floor();
         let side = self.side as f32;
-        if !(i >= 0.0 && i < side && j >= 0.0 && j < side && k >= 0.0 && k < self.slices as f32) {
+        if !(i >= 0.0 && i < side && j >= 0.0 && j < side) {
             return None;
         }
-        Some((i as usize * self.side + j as usize, k as usize))
+        let k = self.slice_of(p[2])?;
+        Some((i as usize * self.side + j as usize, k))
+    }
+
+    /// The slice of a height, if inside the grid's slices (a NaN is in none).
+    pub fn slice_of(&self, z: f32) -> Option<usize> {
+        let k = ((z - self.z0) / self.slice).floor();
+        (k >= 0.0 && k < self.slices as f32).then_some(k as usize)
     }
 
     /// The centre (x, y) of a cell.
@@ -147,14 +153,15 @@ fn azimuth_bin(x: f32, y: f32, bins: usize) -> usize {
 fn first_returns(scan: &[Point], grid: &Grid, bins: usize) -> Vec<Vec<f32>> {
     let mut near = vec![vec![NO_RETURN; bins]; grid.slices];
     for &p in scan {
-        let k = ((p[2] - grid.z0) / grid.slice).floor();
-        let inside = k >= 0.0 && k < grid.slices as f32 && p[0].is_finite() && p[1].is_finite();
-        if !inside {
+        let Some(k) = grid
+            .slice_of(p[2])
+            .filter(|_| p[0].is_finite() && p[1].is_finite())
+        else {
             continue;
-        }
+        };
         let b = azimuth_bin(p[0], p[1], bins);
         let r = p[0].hypot(p[1]);
-        let slot = &mut near[k as usize][b];
+        let slot = &mut near[k][b];
         *slot = slot.min(r);
     }
     near

@@ -206,8 +206,6 @@ pub fn train_occupancy(
                 (network, optimizer, state.step, state.seconds, mean, std)
             }
         };
-    let mut standardised = examples.features.clone();
-    standardise(&mut standardised, &mean, &std);
     let mut log =
         RunLog::<OccupancyLoss>::open(&opts.run, &opts.artifacts, first_step, seconds_before)?;
     while !log.is_finished() {
@@ -224,7 +222,11 @@ pub fn train_occupancy(
         let tensor = |values: Vec<f32>, w: usize| {
             Tensor::<2>::from_data(TensorData::new(values, [batch, w]), &device)
         };
-        let x = tensor(gather(&standardised, width), width);
+        // Standardised per batch: a standardised copy of every cell would double the
+        // examples' memory.
+        let mut features = gather(&examples.features, width);
+        standardise(&mut features, &mean, &std);
+        let x = tensor(features, width);
         let y = tensor(gather(&examples.occupied, slices), slices);
         let z = tensor(gather(&examples.height, slices), slices);
         let out = network.forward(x);
@@ -244,19 +246,19 @@ pub fn train_occupancy(
                 step + 1
             )));
         }
-        let row = OccupancyLoss {
-            step: step + 1,
-            loss: value,
-            cross_entropy: cross_entropy.into_scalar::<f32>() as f64,
-            height: height.into_scalar::<f32>() as f64,
-            learning_rate: lr,
-            seconds: 0.0,
-        };
+        let (cross_entropy, height) = (
+            cross_entropy.into_scalar::<f32>() as f64,
+            height.into_scalar::<f32>() as f64,
+        );
         let grads = GradientsParams::from_grads(loss.backward(), &network);
         network = optimizer.step(lr, network, grads);
         let row = OccupancyLoss {
+            step: step + 1,
+            loss: value,
+            cross_entropy,
+            height,
+            learning_rate: lr,
             seconds: start.elapsed().as_secs_f64(),
-            ..row
         };
         let due = log.record(row.clone())?;
         on_step(&row);

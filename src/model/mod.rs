@@ -57,6 +57,13 @@ pub use training::refiner::{
 };
 pub use training::{Artifacts, RunConfig, RunOptions};
 
+/// The seed of item `index` (a scan, a diffusion sample) of a run seeded with `seed`: the
+/// golden-ratio multiple spreads neighbouring indices over all 64 bits, so that they draw
+/// unrelated streams; item 0 keeps `seed` itself.
+pub fn item_seed(seed: u64, index: u64) -> u64 {
+    seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
 /// How to sample a completion.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SampleOptions {

@@ -67,11 +67,7 @@ impl Default for PipelineOptions {
 /// The seed of diffusion sample `k` of a scan sampled with `seed`: the scan's own seed for the
 /// first (so one sample is the model's plain output), well-mixed others for the rest.
 pub fn sample_seed(seed: u64, k: usize) -> u64 {
-    if k == 0 {
-        seed
-    } else {
-        seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-    }
+    super::item_seed(seed, k as u64)
 }
 
 /// The diffusion samples pooled per scan: `requested` (`--samples`), else the model's sidecar

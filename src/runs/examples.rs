@@ -50,9 +50,10 @@ pub fn load_occupancy_examples(
 ) -> Result<Unpaired> {
     use rand::SeedableRng;
     for_each_pair(input, scan_topic, ground_truth_topic, |pair| {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
-            seed ^ (examples.scans as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
-        );
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(crate::model::item_seed(
+            seed,
+            examples.scans as u64,
+        ));
         examples.add_scan(
             &pair.first.points,
             &pair.second.points,

@@ -60,6 +60,8 @@ SKIP = {
     "docs/commands.md: lidar-mcap train-occupancy d{1..8}-map.mcap d{21..24}-map.mcap -o lite-occupancy.safetensors --steps 16000 --seed 0":
         "trains a model (minutes; needs mapped drives)",
     "docs/occupancy.md: for s in 1 2 3 4 5 6 7 8; do": "simulates 12 drives and trains the shipped occupancy network",
+    "docs/occupancy.md: lidar-mcap complete v101-loo.mcap n-v101.mcap --limit 5 --no-occupancy":
+        "needs the validation drives (surface-projection.md#reproduction); tests/python/test_occupancy_oracle.py runs the bench",
     "docs/occupancy.md: # the validation drives of the sixth round (surface-projection.md#reproduction), and both.sh":
         "a table run: the validation drives, the held-out drive and the real frames",
     "README.md: lidar-mcap view 00-completed.mcap": "opens a viewer window",

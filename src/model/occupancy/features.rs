@@ -6,7 +6,7 @@
 //! its direction. The last is what tells an occluded cell (a road behind a parked car, which
 //! the ground truth fills) from free space the beams crossed (which it leaves empty).
 
-use crate::geometry::Point;
+use crate::geometry::{Point, norm};
 
 use super::OccupancyConfig;
 
@@ -90,7 +90,7 @@ pub fn crop_cells(scan: &[Point], config: &OccupancyConfig) -> Vec<u32> {
     let tile = |v: f32| (v / config.tile).floor() as i64;
     let mut tiles: Vec<(i64, i64)> = scan
         .iter()
-        .filter(|p| p[0].is_finite() && p[1].is_finite())
+        .filter(|p| in_map_crop(**p, config))
         .map(|p| (tile(p[0]), tile(p[1])))
         .collect();
     tiles.sort_unstable();
@@ -102,6 +102,12 @@ pub fn crop_cells(scan: &[Point], config: &OccupancyConfig) -> Vec<u32> {
         })
         .map(|c| c as u32)
         .collect()
+}
+
+/// Whether `map` counts the scan point `p` to mark its tile: within the radius (in 3-D, as
+/// `map` measures it) and above `min_z`. A NaN fails both tests.
+fn in_map_crop(p: Point, config: &OccupancyConfig) -> bool {
+    norm(p) < config.radius && p[2] > config.min_z
 }
 
 /// Point counts per (slice, cell), `[slices][side * side]`.
@@ -308,6 +314,13 @@ mod tests {
             let (x, y) = grid.centre(c as usize);
             assert!((0.0..2.0).contains(&x) && (0.0..2.0).contains(&y));
         }
+        // As `map` counts them: a point at or below min_z, or at the radius in 3-D (here its
+        // x-y distance is inside), marks no tile.
+        let r = config.radius;
+        let low = [1.0, 1.0, config.min_z];
+        let far = [r * 0.8, 0.0, r * 0.7];
+        assert!(crop_cells(&[low, far], &config).is_empty());
+        assert!(!crop_cells(&[[r * 0.8, 0.0, r * 0.5]], &config).is_empty());
     }
 
     #[test]

@@ -55,8 +55,8 @@ pub struct OccupancyConfig {
     /// Cell side, metres.
     pub cell: f32,
     /// The crop's tiles, metres: only cells in a tile holding a scan point are predicted, as
-    /// `map` keeps only those of its ground truth (`map` counts only the points within its
-    /// radius and above its `min_z`; here every finite point counts).
+    /// `map` keeps only those of its ground truth, and by `map`'s rule: the points within the
+    /// radius (3-D) and above `min_z` mark the tiles.
     pub tile: f32,
     /// Side of each pooling window, cells (odd).
     pub windows: Vec<usize>,

@@ -123,8 +123,7 @@ fn draw_example(
     let prepared = &mut pairs[index];
     if prepared.scan.is_none() {
         let cropped = crop_scan(&prepared.pair.scan, config);
-        let mut fps_rng =
-            ChaCha8Rng::seed_from_u64(seed ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut fps_rng = ChaCha8Rng::seed_from_u64(crate::model::item_seed(seed, index as u64));
         prepared.scan = Some(farthest_point_sample(
             &cropped,
             config.condition_count(),

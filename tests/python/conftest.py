@@ -17,6 +17,17 @@ def binary():
     return os.environ.get("LIDAR_MCAP_BIN", str(ROOT / "target" / "release" / "lidar-mcap"))
 
 
+def load_bench(name):
+    """`benches/NAME.py` as a module, to test its functions (the benches are scripts, not a
+    package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benches" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def run(*args, check=True):
     res = subprocess.run([binary(), *map(str, args)], capture_output=True, text=True)
     if check and res.returncode != 0:

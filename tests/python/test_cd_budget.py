@@ -3,7 +3,6 @@ of CD into its sides and of the ground truth's side by distance to the predictio
 by whether the scan saw the point, on clouds whose every distance is known; and on a real run,
 the CD `eval` prints, the parts adding up to the side, and the refusal of a file whose scans
 have no prediction."""
-import importlib.util
 import json
 import subprocess
 import sys
@@ -11,16 +10,13 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT, run
+from conftest import ROOT, load_bench, run
 
 SCRIPT = ROOT / "benches" / "cd_budget.py"
 
 
 def load():
-    spec = importlib.util.spec_from_file_location("cd_budget", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("cd_budget")
 
 
 def test_the_budget_splits_cd_as_computed_by_hand():

@@ -1,7 +1,6 @@
 """`benches/occupancy_oracle.py` (docs/occupancy.md#how-far-a-perfect-classifier-would-go): the
 oracle fill on clouds whose every cell is known, and on a real run, the base row equal to
 `eval`'s and the oracle reaching more of the unseen ground truth."""
-import importlib.util
 import json
 import subprocess
 import sys
@@ -9,16 +8,13 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT, run
+from conftest import ROOT, load_bench, run
 
 SCRIPT = ROOT / "benches" / "occupancy_oracle.py"
 
 
 def load():
-    spec = importlib.util.spec_from_file_location("occupancy_oracle", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("occupancy_oracle")
 
 
 def test_the_oracle_fills_the_truths_slices_in_the_scans_tiles_beyond_the_clearance():

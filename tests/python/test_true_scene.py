@@ -4,7 +4,6 @@ prediction; refused, leaving nothing, for another drive or a run missing scans),
 `benches/known_space.py` tells observed space (free, or a surface) from what lies behind a
 return, outside the beams' elevations or where no beam returned, and scores CD and precision
 as `eval` does."""
-import importlib.util
 import json
 import subprocess
 import sys
@@ -12,16 +11,13 @@ import sys
 import numpy as np
 from mcap.reader import make_reader
 
-from conftest import ROOT, run
+from conftest import ROOT, load_bench, run
 
 BENCHES = ROOT / "benches"
 
 
 def load_known_space():
-    spec = importlib.util.spec_from_file_location("known_space", BENCHES / "known_space.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench("known_space")
 
 
 def spherical(azimuth_deg, elevation_deg, distance):

@@ -16,11 +16,12 @@ values (means over scans, then over files). It reads the ground truth, so it is 
 stage, not a stage.
 
 With `--default` (one per COMPLETED: the default `complete` of the same scans, whose stage appends
-its points after the rest) it also splits the slices the oracle fills, those whose ground truth
-lies 0.5 m or more from the completion, by range (under or over 15 m), by occlusion (more than
+its points after the rest) it also splits the slices the oracle fills, those whose cell centre at
+the ground truth's mean height lies 0.5 m or more from the completion, by range (under or over 15 m), by occlusion (more than
 1 m behind the nearest return above z = -1.3 m in the same 0.5 degree of azimuth) and by height
 (ground: slices below z = -0.8 m), and gives the share of each that the shipped network's fill
-reaches (a point of the stage in the same slice).
+reaches (a point of the stage in the same cell and slice; a point on a slice boundary, where the
+stage's height offset is clamped, counts for both slices).
 """
 import argparse
 
@@ -84,8 +85,10 @@ def oracle_fill(scan, truth, completion, clearance, max_range):
         np.stack([cx[ii, jj] + dx * quarter, cy[ii, jj] + dy * quarter, zs], 1)
         for dx in (-1, 1) for dy in (-1, 1)
     ])
-    distance, _ = cKDTree(completion).query(points, distance_upper_bound=clearance)
-    return points[~np.isfinite(distance)]
+    # The stage keeps a point whose nearest completed point is farther than the clearance; scipy's
+    # bound excludes points at exactly it, so search a hair beyond it and compare as the stage does.
+    distance, _ = cKDTree(completion).query(points, distance_upper_bound=np.nextafter(clearance, np.inf))
+    return points[distance > clearance]
 
 
 REGIONS = [(far, occluded, ground) for far in (False, True) for occluded in (False, True) for ground in (False, True)]
@@ -96,8 +99,8 @@ def region_counts(scan, truth, completion, stage_points):
     them hold a point of the stage."""
     kk, ii, jj, zs, cx, cy = truth_slices(scan, truth)
     x, y = cx[ii, jj], cy[ii, jj]
-    distance, _ = cKDTree(completion).query(np.stack([x, y, zs], 1), distance_upper_bound=0.5)
-    missing = ~np.isfinite(distance)
+    distance, _ = cKDTree(completion).query(np.stack([x, y, zs], 1), distance_upper_bound=np.nextafter(0.5, np.inf))
+    missing = distance > 0.5
     above = scan[scan[:, 2] > -1.3]
     bins = 720
     azimuth = lambda px, py: (((np.arctan2(py, px) + np.pi) / (2 * np.pi)) * bins).astype(np.int64) % bins
@@ -107,8 +110,9 @@ def region_counts(scan, truth, completion, stage_points):
     occluded = reach > first[azimuth(x, y)] + 1.0
     ground = MIN_Z + (kk + 1) * SLICE <= -0.8 + 1e-6
     filled = np.zeros((SLICES, SIDE, SIDE), bool)
-    sk, si, sj, _ = slices_of(stage_points)
-    filled[sk, si, sj] = True
+    for nudge in (-1e-3 * SLICE, 1e-3 * SLICE):
+        sk, si, sj, _ = slices_of(stage_points + [0.0, 0.0, nudge])
+        filled[sk, si, sj] = True
     hit = filled[kk, ii, jj]
     out = {}
     for region in REGIONS:
@@ -141,6 +145,8 @@ def main():
         for stamp in stamps:
             scan, gt, base = scans[stamp], truth[stamp], completed[stamp]
             if defaults:
+                if stamp not in defaults:
+                    raise SystemExit(f"{args.default[index]}: no completion of scan {stamp}")
                 full = defaults[stamp]
                 if len(full) < len(base) or not np.array_equal(full[: len(base)], base):
                     raise SystemExit(f"{path}: the default's scan {stamp} does not extend the completion")

@@ -35,6 +35,18 @@ def test_the_oracle_fills_the_truths_slices_in_the_scans_tiles_beyond_the_cleara
     near = np.array([[0.5, 0.5, -0.95]])
     got = fill(scan, truth, near, 0.1, 5.0)
     assert len(got) == 3 and not any(np.allclose(p, near[0]) for p in got)
+    # A completion point at exactly the clearance removes the candidate, as the stage's
+    # `d > clearance` does: one 0.5 m straight above a candidate at z = -1 (exact in binary).
+    level = np.array([[0.5, 0.5, -1.0], [0.55, 0.52, -1.0]])
+    candidate = fill(scan, level, far, 0.5, 5.0)[0]
+    above = (candidate + [0.0, 0.0, 0.5])[None]
+    assert len(fill(scan, level, above, 0.5, 5.0)) == 3
+    # As `map` marks tiles: a scan point at or below -4 m, or 50 m away in 3-D though nearer in
+    # x-y, marks none, so the truth in their tiles is not filled.
+    low_or_far = np.array([[15.0, 15.0, -4.0], [-25.0, 35.0, 30.0]])
+    truth_there = np.array([[15.1, 15.1, -1.0], [-25.1, 35.1, 0.0]])
+    assert len(fill(low_or_far, truth_there, far, 0.5, np.inf)) == 0
+    assert len(fill(low_or_far + [0.0, 0.0, 0.5], truth_there[:1], far, 0.5, np.inf)) == 4
 
 
 def test_the_regions_split_the_missing_slices_by_range_occlusion_and_height_and_count_the_stages():

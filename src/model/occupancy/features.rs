@@ -84,7 +84,8 @@ impl Grid {
 }
 
 /// The cells the ground truth can hold: within `radius` of the sensor, in the `tile` × `tile`
-/// (x, y) squares of the sensor frame that hold a scan point, as `map` crops its ground truth.
+/// (x, y) squares of the sensor frame that hold a scan point within `map`'s crop (3-D radius,
+/// above `min_z`), as `map` crops its ground truth.
 pub fn crop_cells(scan: &[Point], config: &OccupancyConfig) -> Vec<u32> {
     let grid = Grid::new(config);
     let tile = |v: f32| (v / config.tile).floor() as i64;

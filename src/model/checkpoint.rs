@@ -285,6 +285,13 @@ pub fn load_weights<M: Module>(module: &mut M, bytes: &[u8], what: &str) -> Resu
     Ok(())
 }
 
+/// [`load_weights`] from the weights file `path` (a checkpoint to resume or start from); the
+/// errors name the file.
+pub fn load_weights_file<M: Module>(module: &mut M, path: &Path, what: &str) -> Result<()> {
+    let bytes = crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
+    load_weights(module, &bytes, what).map_err(|e| Error::format(path, e.to_string()))
+}
+
 /// A network of `config`'s shape on `device` with the weights of `bytes`.
 pub fn network_from_bytes(
     bytes: &[u8],

@@ -196,11 +196,8 @@ pub fn train_occupancy(
                 let state = sidecar.training.clone().ok_or_else(|| {
                     Error::format(path, "checkpoint has no training state to resume")
                 })?;
-                let bytes =
-                    crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
                 let mut network = OccupancyNetwork::new(config, 0, &device)?;
-                checkpoint::load_weights(&mut network, &bytes, "occupancy")
-                    .map_err(|e| Error::format(path, e.to_string()))?;
+                checkpoint::load_weights_file(&mut network, path, "occupancy")?;
                 let (network, optimizer) = resume_adam(network, &state, path, optimizer)?;
                 let (mean, std) = (sidecar.feature_mean, sidecar.feature_std);
                 (network, optimizer, state.step, state.seconds, mean, std)

@@ -228,10 +228,7 @@ pub fn train_refiner_from(
                         sidecar.config.preset
                     )));
                 }
-                let bytes =
-                    crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
-                checkpoint::load_weights(&mut network, &bytes, config.preset.name())
-                    .map_err(|e| Error::format(path, e.to_string()))?;
+                checkpoint::load_weights_file(&mut network, path, config.preset.name())?;
             }
             (network, optimizer, 0, 0.0)
         }
@@ -256,10 +253,8 @@ pub fn train_refiner_from(
             let state = sidecar
                 .training
                 .ok_or_else(|| Error::format(path, "checkpoint has no training state to resume"))?;
-            let bytes = crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
             let mut network = RefinerNetwork::new(config, 0, &device)?;
-            checkpoint::load_weights(&mut network, &bytes, config.preset.name())
-                .map_err(|e| Error::format(path, e.to_string()))?;
+            checkpoint::load_weights_file(&mut network, path, config.preset.name())?;
             let (network, optimizer) = resume_adam(network, &state, path, optimizer)?;
             (network, optimizer, state.step, state.seconds)
         }

@@ -76,31 +76,45 @@ def truth_slices(scan, truth):
     return kk, ii, jj, height[kk, ii, jj] / count[kk, ii, jj], cx, cy
 
 
-def oracle_fill(scan, truth, completion, clearance, max_range):
-    kk, ii, jj, zs, cx, cy = truth_slices(scan, truth)
-    near = np.hypot(cx[ii, jj], cy[ii, jj]) < max_range
-    kk, ii, jj, zs = kk[near], ii[near], jj[near], zs[near]
+def oracle_candidates(scan, truth):
+    """The oracle's points, four per ground-truth slice of the crop as the stage places them, and
+    the range of each one's cell."""
+    _, ii, jj, zs, cx, cy = truth_slices(scan, truth)
+    x, y = cx[ii, jj], cy[ii, jj]
     quarter = CELL / 4
     points = np.concatenate([
-        np.stack([cx[ii, jj] + dx * quarter, cy[ii, jj] + dy * quarter, zs], 1)
-        for dx in (-1, 1) for dy in (-1, 1)
+        np.stack([x + dx * quarter, y + dy * quarter, zs], 1) for dx in (-1, 1) for dy in (-1, 1)
     ])
-    # The stage keeps a point whose nearest completed point is farther than the clearance; scipy's
-    # bound excludes points at exactly it, so search a hair beyond it and compare as the stage does.
-    distance, _ = cKDTree(completion).query(points, distance_upper_bound=np.nextafter(clearance, np.inf))
-    return points[distance > clearance]
+    return points, np.tile(np.hypot(x, y), 4)
+
+
+def distances_within(tree, points, largest):
+    """Each point's distance to the tree's cloud, exact up to and including `largest` (inf beyond).
+    The stage keeps a point whose nearest completed point is farther than the clearance; scipy's
+    bound excludes points at exactly it, so the search reaches a hair beyond."""
+    distance, _ = tree.query(points, distance_upper_bound=np.nextafter(largest, np.inf))
+    return distance
+
+
+def kept(points, reach, distance, clearance, max_range):
+    """The oracle's points the stage would keep: in cells within `max_range`, beyond the clearance."""
+    return points[(reach < max_range) & (distance > clearance)]
+
+
+def oracle_fill(scan, truth, completion, clearance, max_range):
+    points, reach = oracle_candidates(scan, truth)
+    return kept(points, reach, distances_within(cKDTree(completion), points, clearance), clearance, max_range)
 
 
 REGIONS = [(far, occluded, ground) for far in (False, True) for occluded in (False, True) for ground in (False, True)]
 
 
-def region_counts(scan, truth, completion, stage_points):
+def region_counts(scan, truth, completion_tree, stage_points):
     """Per region (beyond 15 m, occluded, ground): the slices the oracle fills, and how many of
-    them hold a point of the stage."""
+    them hold a point of the stage. `completion_tree` is a cKDTree of the completion."""
     kk, ii, jj, zs, cx, cy = truth_slices(scan, truth)
     x, y = cx[ii, jj], cy[ii, jj]
-    distance, _ = cKDTree(completion).query(np.stack([x, y, zs], 1), distance_upper_bound=np.nextafter(0.5, np.inf))
-    missing = distance > 0.5
+    missing = distances_within(completion_tree, np.stack([x, y, zs], 1), 0.5) > 0.5
     above = scan[scan[:, 2] > -1.3]
     bins = 720
     azimuth = lambda px, py: (((np.arctan2(py, px) + np.pi) / (2 * np.pi)) * bins).astype(np.int64) % bins
@@ -144,17 +158,22 @@ def main():
         defaults = clouds(args.default[index], "/completion/points") if args.default else {}
         for stamp in stamps:
             scan, gt, base = scans[stamp], truth[stamp], completed[stamp]
+            # One search of the completion per scan serves every row: exact up to the largest
+            # clearance, so each row's own test is exact too.
+            tree = cKDTree(base)
+            candidates, reach = oracle_candidates(scan, gt)
+            distance = distances_within(tree, candidates, max(c for _, c, _ in rows if c is not None))
             if defaults:
                 if stamp not in defaults:
                     raise SystemExit(f"{args.default[index]}: no completion of scan {stamp}")
                 full = defaults[stamp]
                 if len(full) < len(base) or not np.array_equal(full[: len(base)], base):
                     raise SystemExit(f"{path}: the default's scan {stamp} does not extend the completion")
-                for region, (n, hit) in region_counts(scan, gt, base, full[len(base):]).items():
+                for region, (n, hit) in region_counts(scan, gt, tree, full[len(base):]).items():
                     regions[region][0] += n
                     regions[region][1] += hit
             for name, clearance, max_range in rows:
-                fill = np.empty((0, 3)) if clearance is None else oracle_fill(scan, gt, base, clearance, max_range)
+                fill = np.empty((0, 3)) if clearance is None else kept(candidates, reach, distance, clearance, max_range)
                 frames[name].append(evaluate(np.concatenate([base, fill]), gt, scan=scan))
                 added[name].append(len(fill))
         for name in frames:

@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from conftest import ROOT, load_bench, run
 
@@ -60,7 +61,7 @@ def test_the_regions_split_the_missing_slices_by_range_occlusion_and_height_and_
     ])
     completion = np.array([[1.0, 1.0, -1.7]])
     stage = np.array([[8.15, 0.2, 0.1]])  # a point of the stage in the first slice
-    got = regions(scan, truth, completion, stage)
+    got = regions(scan, truth, cKDTree(completion), stage)
     assert got[(False, True, False)] == (1, 1)
     assert got[(False, False, True)] == (1, 0)
     assert sum(n for n, _ in got.values()) == 2

@@ -114,13 +114,28 @@ pub struct TopicArgs {
     pub ground_truth_topic: String,
 }
 
-/// Says how many of a file's scans had no ground truth to pair with (they are not used).
-pub fn note_unpaired(path: &std::path::Path, unpaired: &lidar_mcap::mcap_io::pairing::Unpaired) {
-    if !unpaired.first_only.is_empty() {
-        eprintln!(
-            "{}: {} scans have no ground truth and are not used",
-            path.display(),
-            unpaired.first_only.len()
-        );
+/// Reads the scan / ground-truth pairs of every file with `read`, under a progress bar; an
+/// error names the file and what was read (`what`: "training pairs"), and a file whose scans had
+/// no ground truth to pair with says how many (they are not used).
+pub fn read_pairs_of(
+    files: &[PathBuf],
+    what: &str,
+    mut read: impl FnMut(&std::path::Path) -> lidar_mcap::Result<lidar_mcap::mcap_io::pairing::Unpaired>,
+) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let load = super::progress::bar(files.len(), "loading", "files");
+    for path in files {
+        let unpaired =
+            read(path).with_context(|| format!("reading {what} from {}", path.display()))?;
+        if !unpaired.first_only.is_empty() {
+            eprintln!(
+                "{}: {} scans have no ground truth and are not used",
+                path.display(),
+                unpaired.first_only.len()
+            );
+        }
+        load.inc(1);
     }
+    load.finish_and_clear();
+    Ok(())
 }

@@ -1,4 +1,3 @@
-use anyhow::Context;
 use clap::Args;
 
 use lidar_mcap::model::{ModelConfig, Preset, RunConfig, TrainOptions, TrainingPair, train_from};
@@ -43,15 +42,9 @@ pub fn load_pairs(
     config: &ModelConfig,
 ) -> anyhow::Result<Vec<TrainingPair>> {
     let mut pairs = Vec::new();
-    let load = super::progress::bar(files.len(), "loading", "files");
-    for path in files {
-        let unpaired =
-            load_training_pairs(path, scan_topic, ground_truth_topic, config, &mut pairs)
-                .with_context(|| format!("reading training pairs from {}", path.display()))?;
-        super::run_args::note_unpaired(path, &unpaired);
-        load.inc(1);
-    }
-    load.finish_and_clear();
+    super::run_args::read_pairs_of(files, "training pairs", |path| {
+        load_training_pairs(path, scan_topic, ground_truth_topic, config, &mut pairs)
+    })?;
     anyhow::ensure!(
         !pairs.is_empty(),
         "no {scan_topic} / {ground_truth_topic} pairs in the inputs"

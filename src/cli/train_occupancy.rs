@@ -1,4 +1,3 @@
-use anyhow::Context;
 use clap::Args;
 
 use lidar_mcap::model::RunConfig;
@@ -56,9 +55,8 @@ pub fn run(a: TrainOccupancyArgs) -> anyhow::Result<()> {
     let (scan_topic, ground_truth_topic) =
         (&a.run.topics.scan_topic, &a.run.topics.ground_truth_topic);
     let mut examples = OccupancyExamples::default();
-    let load = super::progress::bar(files.len(), "loading", "files");
-    for path in &files {
-        let unpaired = load_occupancy_examples(
+    super::run_args::read_pairs_of(&files, "occupancy examples", |path| {
+        load_occupancy_examples(
             path,
             scan_topic,
             ground_truth_topic,
@@ -67,11 +65,7 @@ pub fn run(a: TrainOccupancyArgs) -> anyhow::Result<()> {
             a.run.seed,
             &mut examples,
         )
-        .with_context(|| format!("reading occupancy examples from {}", path.display()))?;
-        super::run_args::note_unpaired(path, &unpaired);
-        load.inc(1);
-    }
-    load.finish_and_clear();
+    })?;
     let scans = examples.scans;
     anyhow::ensure!(
         scans > 0,

@@ -87,29 +87,31 @@ def load(name):
     rec = info["metadata"]["lidar-mcap.completion"]
     secs = float(rec["seconds_per_scan_median"])
     refine = float(rec.get("refine_seconds_per_scan_median", "nan"))
-    return ev, secs, refine
+    # The occupancy stage runs after the refiner and is timed apart from it.
+    occupancy = float(rec.get("occupancy_seconds_per_scan_median", 0))
+    return ev, secs, refine, occupancy
 rows = []
-ev, secs, _ = load("old-default")
+ev, secs, _, _ = load("old-default")
 rows.append(("raw scan", ev["summaries"]["/velodyne/points"], ev["frames_by_prediction"]["/velodyne/points"], None))
 rows.append(("306886d default: student@8, coarse alone refined (old refiner)", ev["summaries"]["/completion/points"], ev["frames_by_prediction"]["/completion/points"], secs))
-ev, secs, _ = load("old-no-diffusion")
+ev, secs, _, _ = load("old-no-diffusion")
 rows.append(("--no-diffusion, old refiner", ev["summary"], ev["frames"], secs))
-ev, secs, refine = load("default")
+ev, secs, refine, occupancy = load("default")
 rows.append(("**default: student@4, 2 samples, guided at t ≤ 375, scan + unseen diffusion, refined, carved, projected**", ev["summaries"]["/completion/points"], ev["frames_by_prediction"]["/completion/points"], secs))
-rows.append(("default's coarse (diffusion output)", ev["summaries"]["/completion/coarse"], ev["frames_by_prediction"]["/completion/coarse"], secs - refine))
-ev, secs, _ = load("no-diffusion")
+rows.append(("default's coarse (diffusion output)", ev["summaries"]["/completion/coarse"], ev["frames_by_prediction"]["/completion/coarse"], secs - refine - occupancy))
+ev, secs, _, _ = load("no-diffusion")
 rows.append(("--no-diffusion, new refiner, carved, projected", ev["summary"], ev["frames"], secs))
-ev, secs, _ = load("teacher50")
+ev, secs, _, _ = load("teacher50")
 rows.append(("teacher@50 w=4, scan + unseen diffusion, refined, carved, projected", ev["summary"], ev["frames"], secs))
-ev, secs, _ = load("default-uncarved")
+ev, secs, _, _ = load("default-uncarved")
 rows.append(("default without free-space carving (--keep-free-space)", ev["summary"], ev["frames"], secs))
-ev, secs, _ = load("one-sample")
+ev, secs, _, _ = load("one-sample")
 rows.append(("default with one sample at 8 steps (--steps 8 --samples 1)", ev["summary"], ev["frames"], secs))
-ev, secs, _ = load("default-unprojected")
+ev, secs, _, _ = load("default-unprojected")
 rows.append(("default without surface projection (--no-surface-projection)", ev["summary"], ev["frames"], secs))
-ev, secs, _ = load("no-diffusion-unprojected")
+ev, secs, _, _ = load("no-diffusion-unprojected")
 rows.append(("--no-diffusion without surface projection", ev["summary"], ev["frames"], secs))
-ev, secs, _ = load("default-no-occupancy")
+ev, secs, _, _ = load("default-no-occupancy")
 rows.append(("default without the occupancy stage (--no-occupancy; the default before issue 26's fourteenth round)", ev["summary"], ev["frames"], secs))
 keys = ["cd", "jsd_bev", "jsd_3d", "emd", "iou_0.5", "iou_0.2", "iou_0.1", "precision", "recall", "fscore",
         "unseen_share", "unseen_recall_0.2", "unseen_recall_0.5", "unseen_precision_0.2",

@@ -182,7 +182,7 @@ fn bad_shard_sets_are_refused_with_no_output() {
         (&["a.mcap", "corrupt.mcap"], "b.mcap"),
         (
             &["a.mcap", "unrefined.mcap"],
-            "different settings (carved_points, coarse_topic, fill_distance, free_space_margin, includes_scan, occupancy, occupancy_clearance, occupancy_points, occupancy_sha256, occupancy_threshold, refiner",
+            "different settings (carved_points, coarse_topic, fill_distance, free_space_margin, includes_scan, occupancy, occupancy_clearance, occupancy_points, occupancy_prune_distance, occupancy_prune_threshold, occupancy_pruned_points, occupancy_sha256, occupancy_threshold, refiner",
         ),
     ];
     for (names, why) in cases {

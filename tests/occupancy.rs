@@ -5,7 +5,7 @@ use crate::complete::{complete_first_scan, first_cloud};
 use crate::map::xyz;
 use crate::util::*;
 
-/// The stage only adds points: the completion without it is the prefix of the one with it,
+/// With the prune off, the stage only adds points: the completion without it is the prefix of the one with it,
 /// every added point is farther than the clearance from all of it, the record counts them and
 /// names the network and fill, and the same seed gives the same bytes.
 #[test]
@@ -23,6 +23,8 @@ fn the_occupancy_stage_adds_points_only_where_the_completion_has_none() {
         "0.05",
         "--occupancy-clearance",
         "0.3",
+        "--occupancy-prune-threshold",
+        "0",
     ];
     let meta = complete_first_scan(&map, &on, &flags);
     complete_first_scan(&map, &again, &flags);
@@ -34,12 +36,18 @@ fn the_occupancy_stage_adds_points_only_where_the_completion_has_none() {
     assert_eq!(meta["occupancy_threshold"], "0.05");
     assert_eq!(meta["occupancy_clearance"], "0.3");
     assert_eq!(meta["occupancy"], "lite-occupancy (embedded)", "{meta}");
-    let meta_off = complete_first_scan(&map, &off, &["--steps", "1", "--no-occupancy"]);
+    let meta_off = complete_first_scan(
+        &map,
+        &off,
+        &["--steps", "1", "--no-occupancy", "--record-timing"],
+    );
+    assert!(meta_off.get("refine_seconds_per_scan_median").is_some());
     for key in [
         "occupancy",
         "occupancy_sha256",
         "occupancy_threshold",
         "occupancy_points",
+        "occupancy_seconds_per_scan_median",
     ] {
         assert!(meta_off.get(key).is_none(), "{key}: {meta_off}");
     }
@@ -61,10 +69,23 @@ fn the_occupancy_stage_adds_points_only_where_the_completion_has_none() {
             nearest.sqrt()
         );
     }
-    // The sidecar's fill is the default.
+    // The sidecar's fill is the default, and the stage's time is recorded apart from the
+    // refiner's, within the run's.
     let default = dir.path().join("default.mcap");
-    let meta = complete_first_scan(&map, &default, &["--steps", "1"]);
+    let meta = complete_first_scan(&map, &default, &["--steps", "1", "--record-timing"]);
     assert_eq!(meta["occupancy_threshold"], "0.6", "{meta}");
+    let seconds = |key: &str| -> f64 {
+        meta[key]
+            .as_str()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{key}: {meta}"))
+    };
+    let (total, refine, stage) = (
+        seconds("seconds_per_scan_median"),
+        seconds("refine_seconds_per_scan_median"),
+        seconds("occupancy_seconds_per_scan_median"),
+    );
+    assert!(stage > 0.0 && refine + stage <= total, "{meta}");
 }
 
 /// The stage belongs to the refined diffusion completion: with --no-diffusion (the named
@@ -80,6 +101,9 @@ fn occupancy_flags_are_refused_without_the_diffusion_or_the_refiner() {
         ("--no-diffusion", &["--no-occupancy"]),
         ("--no-refine", &["--occupancy-clearance", "0.2"]),
         ("--no-occupancy", &["--occupancy-threshold", "0.5"]),
+        ("--no-occupancy", &["--occupancy-prune-threshold", "0.01"]),
+        ("--no-diffusion", &["--occupancy-prune-distance", "0.3"]),
+        ("--no-refine", &["--occupancy-prune-threshold", "0.01"]),
     ] {
         let mut args = vec!["complete", s(&map), s(&out), base];
         args.extend_from_slice(flags);
@@ -94,8 +118,91 @@ fn occupancy_flags_are_refused_without_the_diffusion_or_the_refiner() {
         let result = run(&["complete", s(&map), s(&out), "--occupancy-threshold", bad]);
         assert_eq!(result.status.code(), Some(2), "threshold {bad}");
     }
+    for bad in ["-0.1", "1", "nan"] {
+        let result = run(&[
+            "complete",
+            s(&map),
+            s(&out),
+            "--occupancy-prune-threshold",
+            bad,
+        ]);
+        assert_eq!(result.status.code(), Some(2), "prune threshold {bad}");
+    }
+    // A slice cannot be both emptied and filled.
+    let result = run(&[
+        "complete",
+        s(&map),
+        s(&out),
+        "--occupancy-threshold",
+        "0.3",
+        "--occupancy-prune-threshold",
+        "0.3",
+    ]);
+    assert!(!result.status.success());
+    assert!(
+        String::from_utf8_lossy(&result.stderr).contains("prune threshold"),
+        "{}",
+        String::from_utf8_lossy(&result.stderr)
+    );
     assert_only(&out_dir, &[]);
     let coarse = dir.path().join("coarse.mcap");
     let meta = complete_first_scan(&map, &coarse, &["--steps", "1", "--no-refine"]);
     assert!(meta.get("occupancy").is_none(), "{meta}");
+}
+
+/// The prune removes only completed points farther than its distance from the scan, keeps the
+/// order of the rest, comes before the fill (which the record counts apart) and is recorded.
+#[test]
+fn the_prune_removes_completed_points_far_from_the_scan_only() {
+    let (dir, _, map) = ingested_and_mapped();
+    let (pruned, off) = (dir.path().join("pruned.mcap"), dir.path().join("off.mcap"));
+    let meta = complete_first_scan(
+        &map,
+        &pruned,
+        &[
+            "--steps",
+            "1",
+            "--occupancy-threshold",
+            "0.9",
+            "--occupancy-prune-threshold",
+            "0.5",
+            "--occupancy-prune-distance",
+            "0.3",
+        ],
+    );
+    assert_eq!(meta["occupancy_prune_threshold"], "0.5", "{meta}");
+    assert_eq!(meta["occupancy_prune_distance"], "0.3", "{meta}");
+    complete_first_scan(&map, &off, &["--steps", "1", "--no-occupancy"]);
+    let with = xyz(&first_cloud(&pruned, "/completion/points"));
+    let without = xyz(&first_cloud(&off, "/completion/points"));
+    let scan = xyz(&first_cloud(&map, "/velodyne/points"));
+    let count = |key: &str| -> usize { meta[key].as_str().unwrap().parse().unwrap() };
+    let kept = &with[..with.len() - count("occupancy_points")];
+    // `kept` is `without` less some points, in order; those are the removed ones.
+    let mut removed = Vec::new();
+    let mut next = kept.iter().peekable();
+    for p in &without {
+        if next.peek() == Some(&p) {
+            next.next();
+        } else {
+            removed.push(*p);
+        }
+    }
+    assert!(
+        next.next().is_none(),
+        "the kept points are the completion's, in order"
+    );
+    assert!(!removed.is_empty(), "a prune at 0.5 removes something");
+    assert_eq!(removed.len(), count("occupancy_pruned_points"), "{meta}");
+    for p in &removed {
+        let nearest = scan
+            .iter()
+            .map(|q| (0..3).map(|i| (p[i] - q[i]).powi(2)).sum::<f32>())
+            .fold(f32::INFINITY, f32::min);
+        assert!(
+            nearest > 0.3f32.powi(2),
+            "{p:?} is {} m from the scan",
+            nearest.sqrt()
+        );
+    }
 }

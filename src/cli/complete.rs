@@ -63,7 +63,7 @@ pub struct CompleteArgs {
     pub model: Option<PathBuf>,
     /// The baseline without diffusion: the refiner runs on the scan's own points (the crop,
     /// farthest-point sampled to the refiner's coarse_points). No /completion/coarse.
-    #[arg(long, conflicts_with_all = ["no_refine", "model", "steps", "cfg", "guidance_interval", "samples", "solver", "refiner_input", "fill_distance", "fill_max_distance", "agreement", "occupancy", "no_occupancy", "occupancy_threshold", "occupancy_clearance"])]
+    #[arg(long, conflicts_with_all = ["no_refine", "model", "steps", "cfg", "guidance_interval", "samples", "solver", "refiner_input", "fill_distance", "fill_max_distance", "agreement", "occupancy", "no_occupancy", "occupancy_threshold", "occupancy_clearance", "occupancy_prune_threshold", "occupancy_prune_distance"])]
     pub no_diffusion: bool,
     /// What the refiner is given: the scan's points plus the diffusion's where the scan has
     /// none (anchored), or the diffusion's scene alone (diffusion, as LiDiff).
@@ -125,12 +125,13 @@ pub struct CompleteArgs {
     /// (models/lite-occupancy.safetensors). After the refiner, it adds points where the scene
     /// holds surfaces beyond the diffusion's reach: four per 0.4 m cell and 0.4 m slice whose
     /// probability passes --occupancy-threshold, where the completion has no point within
-    /// --occupancy-clearance (docs/occupancy.md).
+    /// --occupancy-clearance, after removing the completed points it is sure are in empty
+    /// space (--occupancy-prune-threshold; docs/occupancy.md).
     #[arg(long, conflicts_with = "no_refine")]
     pub occupancy: Option<PathBuf>,
     /// Leave the occupancy stage out: the refined scene as the refiner, carving and projection
     /// leave it.
-    #[arg(long, conflicts_with_all = ["no_refine", "occupancy", "occupancy_threshold", "occupancy_clearance"])]
+    #[arg(long, conflicts_with_all = ["no_refine", "occupancy", "occupancy_threshold", "occupancy_clearance", "occupancy_prune_threshold", "occupancy_prune_distance"])]
     pub no_occupancy: bool,
     /// Fill a slice of a cell whose probability is above this. Default: the network's sidecar
     /// (0.6 for the embedded one, chosen on the validation drives). Range: (0, 1).
@@ -140,6 +141,16 @@ pub struct CompleteArgs {
     /// Default: the network's sidecar (0.5 m for the embedded one). Range: 0..=10.
     #[arg(long, value_parser = super::numbers::non_negative_up_to(10.0), conflicts_with = "no_refine")]
     pub occupancy_clearance: Option<f32>,
+    /// Before the fill, remove a completed point in a crop slice whose probability is below
+    /// this and that lies farther than --occupancy-prune-distance from the scan: where the
+    /// network is sure the scene is empty. 0 removes none. Default: the network's sidecar
+    /// (0.005 for the embedded one, chosen on the validation drives). Range: [0, 1).
+    #[arg(long, value_parser = super::numbers::unit_below_one, conflicts_with = "no_refine")]
+    pub occupancy_prune_threshold: Option<f32>,
+    /// The distance from the scan within which --occupancy-prune-threshold removes nothing.
+    /// Default: the network's sidecar (0.2 m for the embedded one). Range: 0..=10.
+    #[arg(long, value_parser = super::numbers::non_negative_up_to(10.0), conflicts_with = "no_refine")]
+    pub occupancy_prune_distance: Option<f32>,
     /// A refiner checkpoint (from `train-refiner`). Default: the embedded refiner.
     #[arg(long, conflicts_with = "no_refine")]
     pub refiner: Option<PathBuf>,
@@ -304,6 +315,10 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
         FillSettings {
             threshold: a.occupancy_threshold.unwrap_or(default.threshold),
             clearance: a.occupancy_clearance.unwrap_or(default.clearance),
+            prune_threshold: a
+                .occupancy_prune_threshold
+                .unwrap_or(default.prune_threshold),
+            prune_distance: a.occupancy_prune_distance.unwrap_or(default.prune_distance),
         }
     });
     warn_if_unguided(model.as_ref(), &a);

@@ -81,6 +81,15 @@ pub fn open_unit(s: &str) -> Result<f32, String> {
     checked(s, |v: f32| v > 0.0 && v < 1.0, "above 0 and below 1")
 }
 
+/// A probability in [0, 1) (`--occupancy-prune-threshold`: 0 turns it off).
+pub fn unit_below_one(s: &str) -> Result<f32, String> {
+    checked(
+        s,
+        |v: f32| (0.0..1.0).contains(&v),
+        "at least 0 and below 1",
+    )
+}
+
 /// A share in [0, 1].
 pub fn share(s: &str) -> Result<f32, String> {
     checked(s, |v: f32| (0.0..=1.0).contains(&v), "between 0 and 1")

@@ -40,6 +40,14 @@ pub struct TrainOccupancyArgs {
     /// completion has a point within this many metres. Range: 0..=10.
     #[arg(long, default_value_t = 0.5, value_parser = super::numbers::non_negative_up_to(10.0))]
     pub clearance: f32,
+    /// The prune written into the sidecar: `complete` removes a completed point in a crop
+    /// slice whose probability is below this, farther than --prune-distance from the scan.
+    /// 0 removes none. Range: [0, --threshold).
+    #[arg(long, default_value_t = 0.005, value_parser = super::numbers::unit_below_one)]
+    pub prune_threshold: f32,
+    /// The prune's distance from the scan, metres. Range: 0..=10.
+    #[arg(long, default_value_t = 0.2, value_parser = super::numbers::non_negative_up_to(10.0))]
+    pub prune_distance: f32,
 }
 
 pub fn run(a: TrainOccupancyArgs) -> anyhow::Result<()> {
@@ -50,7 +58,10 @@ pub fn run(a: TrainOccupancyArgs) -> anyhow::Result<()> {
     let fill = FillSettings {
         threshold: a.threshold,
         clearance: a.clearance,
+        prune_threshold: a.prune_threshold,
+        prune_distance: a.prune_distance,
     };
+    fill.validate()?;
     let files = a.run.inputs.files()?;
     let (scan_topic, ground_truth_topic) =
         (&a.run.topics.scan_topic, &a.run.topics.ground_truth_topic);

@@ -326,8 +326,16 @@ metadata_record! {
         pub occupancy_threshold: Option<f32>,
         pub occupancy_clearance: Option<f32>,
         pub occupancy_points: Option<u64>,
+        /// The probability below which, and the distance from the scan beyond which, the stage
+        /// removed completed points, and how many it removed over all scans.
+        pub occupancy_prune_threshold: Option<f32>,
+        pub occupancy_prune_distance: Option<f32>,
+        pub occupancy_pruned_points: Option<u64>,
         pub seconds_per_scan_median: Option<Decimals<3>>,
         pub refine_seconds_per_scan_median: Option<Decimals<3>>,
+        /// The occupancy stage's share, apart from the refiner's: a run's median less both is
+        /// what the diffusion took.
+        pub occupancy_seconds_per_scan_median: Option<Decimals<3>>,
         pub seconds_total: Option<Decimals<3>>,
         /// `complete --accumulate`: the topic, frame, voxel size and size of the drive's map.
         pub map_topic: Option<String>,
@@ -441,8 +449,12 @@ mod tests {
             occupancy_threshold: Some(0.6),
             occupancy_clearance: Some(0.5),
             occupancy_points: Some(42),
+            occupancy_prune_threshold: Some(0.005),
+            occupancy_prune_distance: Some(0.2),
+            occupancy_pruned_points: Some(7),
             seconds_per_scan_median: Some(Decimals(1.25)),
             refine_seconds_per_scan_median: None,
+            occupancy_seconds_per_scan_median: None,
             seconds_total: None,
             map_topic: None,
             world_frame: None,

@@ -132,8 +132,17 @@ pub struct CompletionModel {
 impl CompletionModel {
     /// Reads `X.safetensors` and its `X.json` sidecar.
     pub fn load(path: &Path) -> Result<Self> {
+        let bytes = crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
+        Self::from_file_bytes(path, &bytes)
+    }
+
+    /// `weights`, already read from `path`, with the sidecar beside `path` (so that the bytes
+    /// a caller hashes are the bytes loaded).
+    pub fn from_file_bytes(path: &Path, weights: &[u8]) -> Result<Self> {
         let device = Device::flex();
-        let (network, sidecar) = checkpoint::load(path, &device)?;
+        let sidecar = checkpoint::read_sidecar(path)?;
+        let network = checkpoint::network_from_bytes(weights, &sidecar.config, &device)
+            .map_err(|e| Error::format(path, e.to_string()))?;
         Ok(Self::from_parts(network, sidecar, device))
     }
 

@@ -221,6 +221,11 @@ pub struct Completion {
     pub carved_points: usize,
     /// Points the occupancy stage added.
     pub occupancy_points: usize,
+    /// Completed points the occupancy stage removed ([`super::occupancy::prune`]).
+    pub occupancy_pruned_points: usize,
+    /// Seconds the occupancy stage took (0 without it), apart from `refine_seconds`, so that
+    /// a run's total less both is the diffusion's share.
+    pub occupancy_seconds: f64,
 }
 
 /// The occupancy stage of a completion ([`super::occupancy`]): its network and fill.
@@ -367,6 +372,8 @@ pub fn complete_scan(
             refine_seconds: 0.0,
             carved_points: 0,
             occupancy_points: 0,
+            occupancy_pruned_points: 0,
+            occupancy_seconds: 0.0,
         });
     };
     let start = Instant::now();
@@ -401,13 +408,10 @@ pub fn complete_scan(
         points.extend(cropped);
     }
     let refine_seconds = start.elapsed().as_secs_f64();
-    let occupancy_points = match occupancy {
-        Some(stage) => {
-            let fill = stage.model.fill(scan, &points, stage.fill)?;
-            points.extend_from_slice(&fill);
-            fill.len()
-        }
-        None => 0,
+    let start = Instant::now();
+    let (occupancy_points, occupancy_pruned_points) = match occupancy {
+        Some(stage) => stage.model.apply(scan, &mut points, stage.fill)?,
+        None => (0, 0),
     };
     Ok(Completion {
         coarse,
@@ -416,6 +420,8 @@ pub fn complete_scan(
         refine_seconds,
         carved_points,
         occupancy_points,
+        occupancy_pruned_points,
+        occupancy_seconds: start.elapsed().as_secs_f64(),
     })
 }
 

@@ -416,9 +416,15 @@ pub struct RefinerModel {
 impl RefinerModel {
     /// Reads `X.safetensors` and its `X.json` sidecar.
     pub fn load(path: &Path) -> Result<Self> {
-        let sidecar = RefinerSidecar::read(path)?;
         let bytes = crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
-        Self::from_sidecar(&bytes, sidecar).map_err(|e| Error::format(path, e.to_string()))
+        Self::from_file_bytes(path, &bytes)
+    }
+
+    /// `weights`, already read from `path`, with the sidecar beside `path` (so that the bytes
+    /// a caller hashes are the bytes loaded).
+    pub fn from_file_bytes(path: &Path, weights: &[u8]) -> Result<Self> {
+        let sidecar = RefinerSidecar::read(path)?;
+        Self::from_sidecar(weights, sidecar).map_err(|e| Error::format(path, e.to_string()))
     }
 
     /// From bytes (for a refiner embedded with `include_bytes!`).

@@ -259,8 +259,10 @@ struct Tally {
     dropped: u64,
     per_scan: Vec<f64>,
     refine_seconds: Vec<f64>,
+    occupancy_seconds: Vec<f64>,
     carved_points: u64,
     occupancy_points: u64,
+    occupancy_pruned_points: u64,
     /// The scans a completion is paired with by stamp later (`eval`, `merge`) must be unique.
     repeats: RepeatedStamps,
 }
@@ -458,8 +460,14 @@ impl<'a> Run<'a> {
         if networks.refiner.is_some() {
             self.tally.refine_seconds.push(completion.refine_seconds);
         }
+        if networks.occupancy.is_some() {
+            self.tally
+                .occupancy_seconds
+                .push(completion.occupancy_seconds);
+        }
         self.tally.carved_points += completion.carved_points as u64;
         self.tally.occupancy_points += completion.occupancy_points as u64;
+        self.tally.occupancy_pruned_points += completion.occupancy_pruned_points as u64;
         let completed = self.write_scenes(this, &header, &scan, completion)?;
         if let (Some(acc), Some((world_from_lidar, world)), Some(settings)) =
             (self.accumulating.as_mut(), pose, &options.accumulate)

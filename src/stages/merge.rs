@@ -393,9 +393,11 @@ fn merged_completion(shards: &[Shard], input_scans: usize) -> Result<CompletionR
         // A count over the shard's scans, summed below (its presence still has to agree).
         carved_points: r.carved_points.map(|_| 0),
         occupancy_points: r.occupancy_points.map(|_| 0),
+        occupancy_pruned_points: r.occupancy_pruned_points.map(|_| 0),
         scan_range: None,
         seconds_per_scan_median: None,
         refine_seconds_per_scan_median: None,
+        occupancy_seconds_per_scan_median: None,
         seconds_total: None,
         ..r.clone()
     };
@@ -404,6 +406,7 @@ fn merged_completion(shards: &[Shard], input_scans: usize) -> Result<CompletionR
         [
             r.seconds_per_scan_median.is_some(),
             r.refine_seconds_per_scan_median.is_some(),
+            r.occupancy_seconds_per_scan_median.is_some(),
             r.seconds_total.is_some(),
         ]
     };
@@ -445,11 +448,18 @@ fn merged_completion(shards: &[Shard], input_scans: usize) -> Result<CompletionR
         occupancy_points: first
             .occupancy_points
             .map(|_| sum(|r| r.occupancy_points.unwrap_or(0))),
+        occupancy_pruned_points: first
+            .occupancy_pruned_points
+            .map(|_| sum(|r| r.occupancy_pruned_points.unwrap_or(0))),
         scan_range: covered_ranges(shards, input_scans),
         seconds_per_scan_median: timing(|r| r.seconds_per_scan_median.map(|d| d.0))
             .map(|v| Decimals(crate::bench::median(&v))),
         refine_seconds_per_scan_median: timing(|r| r.refine_seconds_per_scan_median.map(|d| d.0))
             .map(|v| Decimals(crate::bench::median(&v))),
+        occupancy_seconds_per_scan_median: timing(|r| {
+            r.occupancy_seconds_per_scan_median.map(|d| d.0)
+        })
+        .map(|v| Decimals(crate::bench::median(&v))),
         seconds_total: timing(|r| r.seconds_total.map(|d| d.0)).map(|v| Decimals(v.iter().sum())),
         ..first.clone()
     })

@@ -16,6 +16,7 @@
 //! baseline, the refiner on the scan alone) never runs it.
 
 pub mod features;
+mod fill;
 
 use std::path::Path;
 
@@ -31,10 +32,11 @@ use crate::geometry::Point;
 use crate::model::checkpoint::{TrainingState, load_weights, sidecar_path, weights_to_bytes};
 use crate::model::network::sparse_conv::Dense;
 use crate::model::tensor_values;
-use crate::spatial::nearest_distances;
 
 use features::Grid;
 pub use features::{CellFeatures, cell_features, cell_targets, crop_cells};
+use fill::fill_points;
+pub use fill::{FillSettings, candidate_points, prune};
 
 /// The most hidden units and azimuth bins a sidecar may ask for.
 const MAX_HIDDEN: usize = 4096;
@@ -153,33 +155,6 @@ impl OccupancyConfig {
                 self.side(),
                 self.slices,
                 self.windows.len()
-            )));
-        }
-        Ok(())
-    }
-}
-
-/// How the probabilities become points.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct FillSettings {
-    /// A (cell, slice) is filled when its probability is above this.
-    pub threshold: f32,
-    /// A filled point is kept only when the completion has no point within this many metres.
-    pub clearance: f32,
-}
-
-impl FillSettings {
-    pub fn validate(&self) -> Result<()> {
-        if !(self.threshold > 0.0 && self.threshold < 1.0) {
-            return Err(Error::invalid(format!(
-                "occupancy threshold must be in (0, 1), got {}",
-                self.threshold
-            )));
-        }
-        if !(self.clearance.is_finite() && self.clearance >= 0.0 && self.clearance <= 10.0) {
-            return Err(Error::invalid(format!(
-                "occupancy clearance must be in [0, 10] m, got {}",
-                self.clearance
             )));
         }
         Ok(())
@@ -307,9 +282,15 @@ pub struct Prediction {
 impl OccupancyModel {
     /// Reads `X.safetensors` and its `X.json` sidecar.
     pub fn load(path: &Path) -> Result<Self> {
-        let sidecar = OccupancySidecar::read(path)?;
         let bytes = crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
-        Self::from_sidecar(&bytes, sidecar).map_err(|e| Error::format(path, e.to_string()))
+        Self::from_file_bytes(path, &bytes)
+    }
+
+    /// `weights`, already read from `path`, with the sidecar beside `path` (so that the bytes
+    /// a caller hashes are the bytes loaded).
+    pub fn from_file_bytes(path: &Path, weights: &[u8]) -> Result<Self> {
+        let sidecar = OccupancySidecar::read(path)?;
+        Self::from_sidecar(weights, sidecar).map_err(|e| Error::format(path, e.to_string()))
     }
 
     /// From bytes (for the network embedded with `include_bytes!`).
@@ -402,81 +383,31 @@ impl OccupancyModel {
     ) -> Result<Vec<Point>> {
         fill.validate()?;
         let prediction = self.predict(scan)?;
-        let candidates = candidate_points(&prediction, self.config(), fill.threshold);
-        if candidates.is_empty() || completion.is_empty() {
-            return Ok(candidates);
-        }
-        let distances = nearest_distances(&candidates, completion)?;
-        Ok(candidates
-            .into_iter()
-            .zip(distances)
-            .filter(|(_, d)| *d > fill.clearance as f64)
-            .map(|(p, _)| p)
-            .collect())
+        fill_points(&prediction, self.config(), completion, fill)
     }
-}
 
-/// Four points per (cell, slice) whose probability is above `threshold`: a 2 × 2 grid a
-/// quarter cell from the centre, at the predicted height; in cell, then slice order.
-pub fn candidate_points(
-    prediction: &Prediction,
-    config: &OccupancyConfig,
-    threshold: f32,
-) -> Vec<Point> {
-    let grid = Grid::new(config);
-    let quarter = config.cell / 4.0;
-    let slices = config.slices;
-    let mut points = Vec::new();
-    for (row, &cell) in prediction.cells.iter().enumerate() {
-        let (x, y) = grid.centre(cell as usize);
-        for k in 0..slices {
-            let at = row * slices + k;
-            let z = prediction.height[at];
-            // Written so that a NaN probability or height (a broken network) fills nothing.
-            if !(prediction.probability[at] > threshold && z.is_finite()) {
-                continue;
-            }
-            for (dx, dy) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
-                points.push([x + dx * quarter, y + dy * quarter, z]);
-            }
-        }
+    /// The whole stage on `completion`: removes the points [`prune`] finds, then appends the
+    /// fill; returns (points added, points removed).
+    pub fn apply(
+        &self,
+        scan: &[Point],
+        completion: &mut Vec<Point>,
+        fill: FillSettings,
+    ) -> Result<(usize, usize)> {
+        fill.validate()?;
+        let prediction = self.predict(scan)?;
+        let before = completion.len();
+        prune(&prediction, self.config(), scan, completion, fill)?;
+        let pruned = before - completion.len();
+        let added = fill_points(&prediction, self.config(), completion, fill)?;
+        completion.extend_from_slice(&added);
+        Ok((added.len(), pruned))
     }
-    points
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn candidates_are_four_per_slice_above_the_threshold_at_its_height() {
-        let config = OccupancyConfig::tiny();
-        let slices = config.slices;
-        let mut probability = vec![0.1; 2 * slices];
-        probability[3] = 0.9;
-        probability[slices + 1] = 0.5; // at the threshold: not above it
-        let height = vec![-1.25; 2 * slices];
-        let prediction = Prediction {
-            cells: vec![0, 5],
-            probability,
-            height,
-        };
-        let points = candidate_points(&prediction, &config, 0.5);
-        assert_eq!(points.len(), 4);
-        // A NaN probability or height fills nothing.
-        let mut broken = prediction.clone();
-        broken.probability[slices + 2] = f32::NAN;
-        broken.probability[slices + 3] = 0.9;
-        broken.height[slices + 3] = f32::NAN;
-        assert_eq!(candidate_points(&broken, &config, 0.5), points);
-        let grid = Grid::new(&config);
-        let (x, y) = grid.centre(0);
-        for p in &points {
-            assert!(((p[0] - x).abs() - config.cell / 4.0).abs() < 1e-6);
-            assert!(((p[1] - y).abs() - config.cell / 4.0).abs() < 1e-6);
-            assert_eq!(p[2], -1.25);
-        }
-    }
 
     #[test]
     fn configurations_too_large_to_hold_are_refused() {
@@ -508,10 +439,7 @@ mod tests {
             config,
             feature_mean: vec![0.0; width],
             feature_std: vec![1.0; width],
-            fill: FillSettings {
-                threshold: 0.5,
-                clearance: 0.5,
-            },
+            fill: FillSettings::fill_only(0.5, 0.5),
             training: None,
         };
         let json = |s: &OccupancySidecar| serde_json::to_string(s).unwrap();
@@ -527,10 +455,7 @@ mod tests {
         };
         assert!(OccupancySidecar::parse(&json(&other), Path::new("x.json")).is_err());
         let bad_fill = OccupancySidecar {
-            fill: FillSettings {
-                threshold: 1.0,
-                clearance: 0.5,
-            },
+            fill: FillSettings::fill_only(1.0, 0.5),
             ..good
         };
         assert!(OccupancySidecar::parse(&json(&bad_fill), Path::new("x.json")).is_err());

@@ -311,10 +311,7 @@ mod tests {
         assert!(examples.occupied.iter().any(|&o| o > 0.0));
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("occupancy.safetensors");
-        let fill = FillSettings {
-            threshold: 0.5,
-            clearance: 0.3,
-        };
+        let fill = FillSettings::fill_only(0.5, 0.3);
         let run = RunConfig::new(300, 3e-3).warmup_cosine(10);
         let summary = train_occupancy(
             &config,

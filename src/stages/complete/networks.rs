@@ -17,13 +17,14 @@ mod default_model {
 
 /// A network that can be loaded from a file or from embedded bytes.
 pub trait Loadable: Sized {
-    fn load_path(path: &Path) -> Result<Self>;
+    /// `weights`, read from `path`, with the sidecar beside it.
+    fn load_file(path: &Path, weights: &[u8]) -> Result<Self>;
     fn load_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self>;
 }
 
 impl Loadable for CompletionModel {
-    fn load_path(path: &Path) -> Result<Self> {
-        CompletionModel::load(path)
+    fn load_file(path: &Path, weights: &[u8]) -> Result<Self> {
+        CompletionModel::from_file_bytes(path, weights)
     }
     fn load_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
         CompletionModel::from_bytes(weights, sidecar_json)
@@ -31,8 +32,8 @@ impl Loadable for CompletionModel {
 }
 
 impl Loadable for RefinerModel {
-    fn load_path(path: &Path) -> Result<Self> {
-        RefinerModel::load(path)
+    fn load_file(path: &Path, weights: &[u8]) -> Result<Self> {
+        RefinerModel::from_file_bytes(path, weights)
     }
     fn load_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
         RefinerModel::from_bytes(weights, sidecar_json)
@@ -40,8 +41,8 @@ impl Loadable for RefinerModel {
 }
 
 impl Loadable for OccupancyModel {
-    fn load_path(path: &Path) -> Result<Self> {
-        OccupancyModel::load(path)
+    fn load_file(path: &Path, weights: &[u8]) -> Result<Self> {
+        OccupancyModel::from_file_bytes(path, weights)
     }
     fn load_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
         OccupancyModel::from_bytes(weights, sidecar_json)
@@ -87,7 +88,7 @@ impl<M: Loadable> Named<M> {
                 .unwrap_or("model")
                 .to_string(),
             sha256: hex_sha256(&bytes),
-            model: M::load_path(path)?,
+            model: M::load_file(path, &bytes)?,
         })
     }
 }

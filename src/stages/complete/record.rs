@@ -79,6 +79,12 @@ impl Run<'_> {
             occupancy_threshold: self.networks.occupancy.map(|(_, f)| f.threshold),
             occupancy_clearance: self.networks.occupancy.map(|(_, f)| f.clearance),
             occupancy_points: self.networks.occupancy.map(|_| self.tally.occupancy_points),
+            occupancy_prune_threshold: self.networks.occupancy.map(|(_, f)| f.prune_threshold),
+            occupancy_prune_distance: self.networks.occupancy.map(|(_, f)| f.prune_distance),
+            occupancy_pruned_points: self
+                .networks
+                .occupancy
+                .map(|_| self.tally.occupancy_pruned_points),
             refiner_scan_points: match refiner_input {
                 Some(RefinerInput::Diffusion) | None => None,
                 Some(_) => refiner_config.map(|c| c.coarse_points),
@@ -86,6 +92,10 @@ impl Run<'_> {
             seconds_per_scan_median: timing(median),
             refine_seconds_per_scan_median: refiner
                 .and_then(|_| timing(crate::bench::median(&self.tally.refine_seconds))),
+            occupancy_seconds_per_scan_median: self
+                .networks
+                .occupancy
+                .and_then(|_| timing(crate::bench::median(&self.tally.occupancy_seconds))),
             seconds_total: timing(start.elapsed().as_secs_f64()),
             map_topic: map.map(|_| COMPLETION_MAP_POINTS.into()),
             world_frame: map.map(|m| m.world_frame.clone()),

@@ -114,19 +114,14 @@ fn occupancy_flags_are_refused_without_the_diffusion_or_the_refiner() {
             "{base} {flags:?} is a usage error"
         );
     }
-    for bad in ["0", "1", "nan"] {
-        let result = run(&["complete", s(&map), s(&out), "--occupancy-threshold", bad]);
-        assert_eq!(result.status.code(), Some(2), "threshold {bad}");
-    }
-    for bad in ["-0.1", "1", "nan"] {
-        let result = run(&[
-            "complete",
-            s(&map),
-            s(&out),
-            "--occupancy-prune-threshold",
-            bad,
-        ]);
-        assert_eq!(result.status.code(), Some(2), "prune threshold {bad}");
+    for (flag, bad) in [
+        ("--occupancy-threshold", ["0", "1", "nan"]),
+        ("--occupancy-prune-threshold", ["-0.1", "1", "nan"]),
+    ] {
+        for value in bad {
+            let result = run(&["complete", s(&map), s(&out), flag, value]);
+            assert_eq!(result.status.code(), Some(2), "{flag} {value}");
+        }
     }
     // A slice cannot be both emptied and filled.
     let result = run(&[

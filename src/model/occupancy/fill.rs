@@ -164,14 +164,29 @@ pub fn prune(
         })
         .map(|(i, _)| i)
         .collect();
-    if doubtful.is_empty() || scan.is_empty() {
+    if doubtful.is_empty() {
         return Ok(());
     }
-    let points: Vec<Point> = doubtful.iter().map(|&i| completion[i]).collect();
-    let distances = nearest_distances(&points, scan)?;
+    // Only scan points within the distance of the grid's box can be near a doubtful point;
+    // the rest (a far or absurd return) are left out of the search.
+    let margin = fill.prune_distance;
+    let top = grid.z0 + grid.slices as f32 * grid.slice;
+    let near_grid = |p: &Point| {
+        p[0].abs() <= grid.radius + margin
+            && p[1].abs() <= grid.radius + margin
+            && p[2] >= grid.z0 - margin
+            && p[2] <= top + margin
+    };
+    let scan: Vec<Point> = scan.iter().filter(|p| near_grid(p)).copied().collect();
     let mut remove = vec![false; completion.len()];
-    for (&i, d) in doubtful.iter().zip(distances) {
-        remove[i] = d > fill.prune_distance as f64;
+    if scan.is_empty() {
+        doubtful.iter().for_each(|&i| remove[i] = true);
+    } else {
+        let points: Vec<Point> = doubtful.iter().map(|&i| completion[i]).collect();
+        let distances = nearest_distances(&points, &scan)?;
+        for (&i, d) in doubtful.iter().zip(distances) {
+            remove[i] = d > margin as f64;
+        }
     }
     let mut flags = remove.into_iter();
     completion.retain(|_| !flags.next().unwrap_or(false));
@@ -273,6 +288,35 @@ mod tests {
                     .all(|(x, y)| x == y || (x.is_nan() && y.is_nan()))
             );
         }
+    }
+
+    #[test]
+    fn returns_far_outside_the_grid_are_not_searched() {
+        let (config, prediction) = one_cell(|_| 0.001);
+        let z = Grid::new(&config).slice_centre(1);
+        let mut completion = vec![[0.05, 0.05, z], [0.7, 0.7, z]];
+        // A return beyond any coordinate the search accepts, and one next to the second point.
+        let scan = vec![[1e30, 0.0, 0.0], [0.7, 0.7, z + 0.05]];
+        prune(
+            &prediction,
+            &config,
+            &scan,
+            &mut completion,
+            settings(0.005, 0.2),
+        )
+        .unwrap();
+        assert_eq!(completion, vec![[0.7, 0.7, z]]);
+        // With no return near the grid, every doubtful point is farther than the distance.
+        let mut alone = vec![[0.05, 0.05, z]];
+        prune(
+            &prediction,
+            &config,
+            &scan[..1],
+            &mut alone,
+            settings(0.005, 0.2),
+        )
+        .unwrap();
+        assert!(alone.is_empty());
     }
 
     #[test]

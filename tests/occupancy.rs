@@ -47,6 +47,9 @@ fn the_occupancy_stage_adds_points_only_where_the_completion_has_none() {
         "occupancy_sha256",
         "occupancy_threshold",
         "occupancy_points",
+        "occupancy_prune_threshold",
+        "occupancy_prune_distance",
+        "occupancy_pruned_points",
         "occupancy_seconds_per_scan_median",
     ] {
         assert!(meta_off.get(key).is_none(), "{key}: {meta_off}");
@@ -119,7 +122,9 @@ fn occupancy_flags_are_refused_without_the_diffusion_or_the_refiner() {
         ("--occupancy-prune-threshold", ["-0.1", "1", "nan"]),
     ] {
         for value in bad {
-            let result = run(&["complete", s(&map), s(&out), flag, value]);
+            // `flag=value`, so that a negative value reaches the parser as a value.
+            let arg = format!("{flag}={value}");
+            let result = run(&["complete", s(&map), s(&out), &arg]);
             assert_eq!(result.status.code(), Some(2), "{flag} {value}");
         }
     }

@@ -144,7 +144,8 @@ pub struct CompleteArgs {
     /// Before the fill, remove a completed point in a crop slice whose probability is below
     /// this and that lies farther than --occupancy-prune-distance from the scan: where the
     /// network is sure the scene is empty. 0 removes none. Default: the network's sidecar
-    /// (0.005 for the embedded one, chosen on the validation drives). Range: [0, 1).
+    /// (0.005 for the embedded one, chosen on the validation drives). Range: [0, 1), and
+    /// below the fill's threshold.
     #[arg(long, value_parser = super::numbers::unit_below_one, conflicts_with = "no_refine")]
     pub occupancy_prune_threshold: Option<f32>,
     /// The distance from the scan within which --occupancy-prune-threshold removes nothing.

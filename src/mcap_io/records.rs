@@ -334,7 +334,7 @@ metadata_record! {
         pub seconds_per_scan_median: Option<Decimals<3>>,
         pub refine_seconds_per_scan_median: Option<Decimals<3>>,
         /// The occupancy stage's share, apart from the refiner's: a run's median less both is
-        /// what the diffusion took.
+        /// roughly what the diffusion took (the total also counts writing the scan's outputs).
         pub occupancy_seconds_per_scan_median: Option<Decimals<3>>,
         pub seconds_total: Option<Decimals<3>>,
         /// `complete --accumulate`: the topic, frame, voxel size and size of the drive's map.

@@ -224,7 +224,7 @@ pub struct Completion {
     /// Completed points the occupancy stage removed ([`super::occupancy::prune`]).
     pub occupancy_pruned_points: usize,
     /// Seconds the occupancy stage took (0 without it), apart from `refine_seconds`, so that
-    /// a run's total less both is the diffusion's share.
+    /// a run's total less both is roughly the diffusion's share.
     pub occupancy_seconds: f64,
 }
 

@@ -5,7 +5,7 @@
 //! The diffusion and the refiner put some points where no surface is: off the scan, in slices
 //! the scan shows empty. Scored against a ground truth from a few neighbouring scans (the real
 //! frames' protocol) every such point costs accuracy; on the validation drives of that protocol
-//! removing the points in slices below a probability of 0.005 lowered the CD by 1.5%
+//! removing the points in slices below a probability of 0.005 lowered the CD by 1.4%
 //! (docs/occupancy.md, the sixteenth round). The distance from the scan keeps what the scan
 //! itself supports: a point near a return is never removed, nor is any point outside the
 //! crop's cells or slices, which the network does not judge.
@@ -66,7 +66,7 @@ impl FillSettings {
         // A slice both emptied and filled would be a contradiction.
         if !(self.prune_threshold >= 0.0 && self.prune_threshold < self.threshold) {
             return Err(Error::invalid(format!(
-                "occupancy prune threshold must be in [0, the fill threshold {}), got {}",
+                "occupancy prune threshold must be in [0, the fill threshold {}), got {} (from --occupancy-threshold and --occupancy-prune-threshold, or the network's sidecar; --occupancy-prune-threshold 0 turns the prune off)",
                 self.threshold, self.prune_threshold
             )));
         }
@@ -167,17 +167,18 @@ pub fn prune(
     if doubtful.is_empty() {
         return Ok(());
     }
-    // Only scan points within the distance of the grid's box can be near a doubtful point;
-    // the rest (a far or absurd return) are left out of the search.
+    // Only scan points within the distance of the doubtful points' box can be near one of
+    // them; the rest (a far or absurd return) are left out of the search.
     let margin = fill.prune_distance;
-    let top = grid.z0 + grid.slices as f32 * grid.slice;
-    let near_grid = |p: &Point| {
-        p[0].abs() <= grid.radius + margin
-            && p[1].abs() <= grid.radius + margin
-            && p[2] >= grid.z0 - margin
-            && p[2] <= top + margin
-    };
-    let scan: Vec<Point> = scan.iter().filter(|p| near_grid(p)).copied().collect();
+    let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    for &i in &doubtful {
+        for a in 0..3 {
+            lo[a] = lo[a].min(completion[i][a] - margin);
+            hi[a] = hi[a].max(completion[i][a] + margin);
+        }
+    }
+    let near = |p: &Point| (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a]);
+    let scan: Vec<Point> = scan.iter().filter(|p| near(p)).copied().collect();
     let mut remove = vec![false; completion.len()];
     if scan.is_empty() {
         doubtful.iter().for_each(|&i| remove[i] = true);
@@ -236,6 +237,18 @@ mod tests {
         }
     }
 
+    /// `completion` after the prune.
+    fn pruned(
+        (config, prediction): &(OccupancyConfig, Prediction),
+        scan: &[Point],
+        completion: &[Point],
+        fill: FillSettings,
+    ) -> Vec<Point> {
+        let mut kept = completion.to_vec();
+        prune(prediction, config, scan, &mut kept, fill).unwrap();
+        kept
+    }
+
     /// Tiny grid, one crop cell holding the origin's column with its slices' probabilities.
     fn one_cell(probability_of_slice: impl Fn(usize) -> f32) -> (OccupancyConfig, Prediction) {
         let config = OccupancyConfig::tiny();
@@ -251,13 +264,12 @@ mod tests {
 
     #[test]
     fn only_points_in_doubtful_crop_slices_far_from_the_scan_are_removed() {
-        let (config, prediction) = one_cell(|k| if k == 1 { 0.001 } else { 0.9 });
-        let grid = Grid::new(&config);
-        let z1 = grid.slice_centre(1);
-        let z2 = grid.slice_centre(2);
+        let cell = one_cell(|k| if k == 1 { 0.001 } else { 0.9 });
+        let grid = Grid::new(&cell.0);
+        let (z1, z2) = (grid.slice_centre(1), grid.slice_centre(2));
         let scan = vec![[0.05, 0.05, z1 + 0.05]];
-        let outside = [config.radius * 0.9, config.radius * 0.9, z1];
-        let mut completion = vec![
+        let outside = [cell.0.radius * 0.9, cell.0.radius * 0.9, z1];
+        let completion = vec![
             [0.1, 0.1, z1],         // slice 1, 0.08 m from the scan: kept
             [0.05, 0.05, z1 - 0.1], // slice 1, 0.15 m from the scan: kept
             [0.05, 0.05, z1 - 0.3], // slice 1, 0.35 m from the scan: removed
@@ -265,74 +277,42 @@ mod tests {
             outside,                // not a crop cell: kept
             [0.05, 0.05, f32::NAN], // in no slice: kept
         ];
-        let before = completion.clone();
-        prune(
-            &prediction,
-            &config,
-            &scan,
-            &mut completion,
-            settings(0.005, 0.2),
-        )
-        .unwrap();
-        let expected: Vec<Point> = before
-            .iter()
-            .enumerate()
-            .filter(|(i, _)| *i != 2)
-            .map(|(_, p)| *p)
-            .collect();
-        assert_eq!(completion.len(), expected.len());
-        for (a, b) in completion.iter().zip(&expected) {
-            assert!(
-                a.iter()
-                    .zip(b)
-                    .all(|(x, y)| x == y || (x.is_nan() && y.is_nan()))
-            );
+        let kept = pruned(&cell, &scan, &completion, settings(0.005, 0.2));
+        let expected: Vec<&Point> = [0, 1, 3, 4, 5].iter().map(|&i| &completion[i]).collect();
+        assert_eq!(kept.len(), expected.len());
+        for (a, b) in kept.iter().zip(expected) {
+            let same = |(x, y): (&f32, &f32)| x == y || (x.is_nan() && y.is_nan());
+            assert!(a.iter().zip(b).all(same), "{a:?} against {b:?}");
         }
     }
 
     #[test]
     fn returns_far_outside_the_grid_are_not_searched() {
-        let (config, prediction) = one_cell(|_| 0.001);
-        let z = Grid::new(&config).slice_centre(1);
-        let mut completion = vec![[0.05, 0.05, z], [0.7, 0.7, z]];
+        let cell = one_cell(|_| 0.001);
+        let z = Grid::new(&cell.0).slice_centre(1);
+        let completion = [[0.05, 0.05, z], [0.7, 0.7, z]];
         // A return beyond any coordinate the search accepts, and one next to the second point.
-        let scan = vec![[1e30, 0.0, 0.0], [0.7, 0.7, z + 0.05]];
-        prune(
-            &prediction,
-            &config,
-            &scan,
-            &mut completion,
-            settings(0.005, 0.2),
-        )
-        .unwrap();
-        assert_eq!(completion, vec![[0.7, 0.7, z]]);
+        let scan = [[1e30, 0.0, 0.0], [0.7, 0.7, z + 0.05]];
+        let fill = settings(0.005, 0.2);
+        assert_eq!(pruned(&cell, &scan, &completion, fill), vec![[0.7, 0.7, z]]);
         // With no return near the grid, every doubtful point is farther than the distance.
-        let mut alone = vec![[0.05, 0.05, z]];
-        prune(
-            &prediction,
-            &config,
-            &scan[..1],
-            &mut alone,
-            settings(0.005, 0.2),
-        )
-        .unwrap();
-        assert!(alone.is_empty());
+        assert!(pruned(&cell, &scan[..1], &completion[..1], fill).is_empty());
     }
 
     #[test]
     fn a_zero_threshold_or_a_probability_at_it_removes_nothing() {
-        let (config, prediction) = one_cell(|_| 0.005);
-        let z = Grid::new(&config).slice_centre(1);
-        let scan = vec![[5.0, 5.0, z]];
-        let completion = vec![[0.05, 0.05, z]];
+        let cell = one_cell(|_| 0.005);
+        let z = Grid::new(&cell.0).slice_centre(1);
+        let scan = [[5.0, 5.0, z]];
+        let completion = [[0.05, 0.05, z]];
         for fill in [settings(0.0, 0.2), settings(0.005, 0.2)] {
-            let mut kept = completion.clone();
-            prune(&prediction, &config, &scan, &mut kept, fill).unwrap();
-            assert_eq!(kept, completion, "{fill:?}");
+            assert_eq!(
+                pruned(&cell, &scan, &completion, fill),
+                completion,
+                "{fill:?}"
+            );
         }
-        let mut kept = completion.clone();
-        prune(&prediction, &config, &scan, &mut kept, settings(0.006, 0.2)).unwrap();
-        assert!(kept.is_empty());
+        assert!(pruned(&cell, &scan, &completion, settings(0.006, 0.2)).is_empty());
     }
 
     #[test]

@@ -11,6 +11,9 @@
 //! threshold and the completion has no point within the clearance, four points (a 2 × 2 grid
 //! over the cell) are added at that height.
 //!
+//! The same probabilities also remove completed points where the network is sure the scene is
+//! empty and the scan has no return nearby (the prune, in `fill.rs`, before the fill).
+//!
 //! It runs after the refiner, on the refined scene, so nothing it adds is moved or thinned by
 //! the stages before; `complete --no-occupancy` leaves it out, and `--no-diffusion` (the named
 //! baseline, the refiner on the scan alone) never runs it.

@@ -111,13 +111,25 @@ def test_complete_with_the_embedded_model(real_root):
     np.testing.assert_array_equal(
         projected, lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0, occupancy=False)
     )
-    # The default adds the occupancy stage's points after all of those, each more than the
-    # embedded network's 0.5 m clearance from every one of them; deterministic.
+    # The default's occupancy stage first removes (the prune) some of those points, keeping
+    # the order of the rest, each removed one more than the embedded network's 0.2 m from the
+    # scan; then it appends its fill, each point more than the 0.5 m clearance from every kept
+    # one; deterministic.
     default = lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0)
-    np.testing.assert_array_equal(default[: len(projected)], projected)
-    added = default[len(projected):]
-    assert len(added) > 0
-    nearest, _ = cKDTree(projected.astype(np.float64)).query(added.astype(np.float64))
+    kept, removed, j = [], [], 0
+    for p in projected:
+        if j < len(default) and np.array_equal(default[j], p):
+            kept.append(p)
+            j += 1
+        else:
+            removed.append(p)
+    kept, added = np.array(kept), default[j:]
+    assert len(added) > 0 and len(kept) > len(projected) // 2
+    scan_tree = cKDTree(raw[:, :3].astype(np.float64))
+    assert len(removed) > 0, "the prune removes points off a real scan"
+    far, _ = scan_tree.query(np.array(removed, dtype=np.float64))
+    assert (far > 0.2 - 1e-6).all()
+    nearest, _ = cKDTree(kept.astype(np.float64)).query(added.astype(np.float64))
     assert (nearest > 0.5).all()
     np.testing.assert_array_equal(default, lidar_mcap.complete(raw, steps=1, seed=3, cfg=1.0))
     for bad in (0.0, -1.0, 1.5, float("nan")):

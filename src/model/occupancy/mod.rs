@@ -375,22 +375,10 @@ impl OccupancyModel {
         })
     }
 
-    /// The points this stage adds to `completion` (the scene completed so far) for `scan`:
-    /// four per (cell, slice) above the threshold, at the predicted height, each kept only
-    /// when `completion` has no point within the clearance.
-    pub fn fill(
-        &self,
-        scan: &[Point],
-        completion: &[Point],
-        fill: FillSettings,
-    ) -> Result<Vec<Point>> {
-        fill.validate()?;
-        let prediction = self.predict(scan)?;
-        fill_points(&prediction, self.config(), completion, fill)
-    }
-
-    /// The whole stage on `completion`: removes the points [`prune`] finds, then appends the
-    /// fill; returns (points added, points removed).
+    /// The whole stage on `completion` (the scene completed so far) for `scan`: removes the
+    /// points [`prune`] finds, then appends the fill (four points per (cell, slice) above the
+    /// threshold, at the predicted height, each kept only when the completion has no point
+    /// within the clearance); returns (points added, points removed).
     pub fn apply(
         &self,
         scan: &[Point],

@@ -334,9 +334,12 @@ mod tests {
         let p = model.predict(&pair.scan).unwrap();
         assert!(p.probability.iter().all(|v| (0.0..=1.0).contains(v)));
         // Deterministic: the same scan gives the same fill.
-        let a = model.fill(&pair.scan, &pair.scan, fill).unwrap();
-        let b = model.fill(&pair.scan, &pair.scan, fill).unwrap();
-        assert_eq!(a, b);
+        let stage = || {
+            let mut completion = pair.scan.clone();
+            model.apply(&pair.scan, &mut completion, fill).unwrap();
+            completion
+        };
+        assert_eq!(stage(), stage());
     }
 
     #[test]

@@ -36,6 +36,9 @@ fn the_occupancy_stage_adds_points_only_where_the_completion_has_none() {
     assert_eq!(meta["occupancy_threshold"], "0.05");
     assert_eq!(meta["occupancy_clearance"], "0.3");
     assert_eq!(meta["occupancy"], "lite-occupancy (embedded)", "{meta}");
+    // The prune is off: its threshold says so, and it has no distance to report.
+    assert_eq!(meta["occupancy_prune_threshold"], "0", "{meta}");
+    assert!(meta.get("occupancy_prune_distance").is_none(), "{meta}");
     let meta_off = complete_first_scan(
         &map,
         &off,

@@ -42,6 +42,11 @@ pub struct DistillArgs {
     /// guided student becomes a guidance-free one); no auxiliary model, no structural loss.
     #[arg(long)]
     pub guided_regression: bool,
+    /// With --guided-regression, the timesteps W applies at, LO..=HI or `all` (as `complete
+    /// --guidance-interval`); at the others the student keeps the frozen model's conditional
+    /// prediction, so it learns the frozen model sampled with that interval. Default: all.
+    #[arg(long, value_name = "LO..=HI", requires = "guided_regression")]
+    pub guidance_interval: Option<lidar_mcap::model::GuidanceInterval>,
     /// Start the student from this checkpoint (same configuration as the teacher) instead of
     /// the teacher, e.g. a guidance-free student from the unguided one.
     #[arg(long)]
@@ -116,6 +121,7 @@ pub fn run(a: DistillArgs) -> anyhow::Result<()> {
     config.teacher_cfg = a.teacher_cfg;
     config.student_init = a.student_init;
     config.guided_regression = a.guided_regression;
+    config.guidance_interval = a.guidance_interval;
     config.scene_weight = a.scene_weight;
     config.point_weight = a.point_weight;
     config.coverage_weight = a.coverage_weight;

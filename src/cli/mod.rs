@@ -221,6 +221,10 @@ mod tests {
                 "--teacher-cfg",
             ),
             ("distill i --teacher t -o s --steps 0", "--steps"),
+            (
+                "distill i --teacher t -o s --guided-regression --guidance-interval 375..=0",
+                "--guidance-interval",
+            ),
             ("eval i --max-scans 0", "--max-scans"),
             ("eval i --emd-points 0", "--emd-points"),
             ("eval i --emd-points 16385", "--emd-points"),
@@ -252,6 +256,7 @@ mod tests {
             "complete i o --samples 16 --free-space-margin 0 --guidance-interval 0..=0",
             "complete i o --samples 1 --free-space-margin 50 --guidance-interval all",
             "distill i --teacher t -o s --curvature-k 3 --max-keypoints 100000 --trace-every 1",
+            "distill i --teacher t -o s --guided-regression --guidance-interval 0..=375",
             "eval i --max-scans 1 --emd-points 16384 --unseen-distance 50",
         ];
         for line in taken {
@@ -260,5 +265,14 @@ mod tests {
                 panic!("`{line}` was refused: {e}");
             }
         }
+        // distill's guidance interval is a setting of guided regression only.
+        let argv = "lidar-mcap distill i --teacher t -o s --guidance-interval 0..=375".split(' ');
+        let e = Cli::try_parse_from(argv).unwrap_err();
+        assert_eq!(
+            e.kind(),
+            clap::error::ErrorKind::MissingRequiredArgument,
+            "{e}"
+        );
+        assert!(e.to_string().contains("--guided-regression"), "{e}");
     }
 }

@@ -57,6 +57,8 @@ SKIP = {
     "README.md: lidar-mcap complete sim-1-map.mcap sim-1-c8.mcap --steps 8 --seed 1 --no-refine": TRAINS,
     "README.md: lidar-mcap train-occupancy sim-1-map.mcap sim-2-map.mcap -o occupancy.safetensors --steps 16000":
         "trains a model (minutes; needs mapped drives)",
+    "docs/guidance-free.md: # the training drives, as for the occupancy stage (occupancy.md#reproduction): d{1..8}, d{21..24}":
+        TRAINS,
     "docs/commands.md: lidar-mcap train-occupancy d{1..8}-map.mcap d{21..24}-map.mcap -o lite-occupancy.safetensors --steps 16000 --seed 0":
         "trains a model (minutes; needs mapped drives)",
     "docs/occupancy.md: for s in 1 2 3 4 5 6 7 8; do": "simulates 12 drives and trains the shipped occupancy network",

@@ -80,7 +80,12 @@ impl Run<'_> {
             occupancy_clearance: self.networks.occupancy.map(|(_, f)| f.clearance),
             occupancy_points: self.networks.occupancy.map(|_| self.tally.occupancy_points),
             occupancy_prune_threshold: self.networks.occupancy.map(|(_, f)| f.prune_threshold),
-            occupancy_prune_distance: self.networks.occupancy.map(|(_, f)| f.prune_distance),
+            // A distance is a setting of the prune only when the prune runs.
+            occupancy_prune_distance: self
+                .networks
+                .occupancy
+                .filter(|(_, f)| f.prune_threshold > 0.0)
+                .map(|(_, f)| f.prune_distance),
             occupancy_pruned_points: self
                 .networks
                 .occupancy

@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::model::config::ModelConfig;
+use crate::model::sampler::GuidanceInterval;
 
 use crate::model::training::structural::{KeypointMode, KeypointSelection};
 use crate::model::training::{Artifacts, LossRow, RunConfig, csv_field};
@@ -35,6 +36,11 @@ pub struct DistillConfig {
     /// frozen model may be a student: a guided few-step student becomes a guidance-free one.
     #[serde(default)]
     pub guided_regression: bool,
+    /// With `guided_regression`, the timesteps W applies at (`--guidance-interval`); the target
+    /// at the others is the frozen model's conditional prediction, as a student sampled with
+    /// that interval runs them. `None`: every timestep.
+    #[serde(default)]
+    pub guidance_interval: Option<GuidanceInterval>,
     /// A student checkpoint to start from instead of the teacher (`--student-init`): a
     /// guidance-free student can start from an unguided one. The auxiliary model still
     /// starts as the teacher.
@@ -83,6 +89,7 @@ impl DistillConfig {
             run: RunConfig::distill(steps),
             teacher_cfg: 1.0,
             guided_regression: false,
+            guidance_interval: None,
             student_init: None,
             scene_weight: 0.5,
             point_weight: 0.01,
@@ -132,6 +139,11 @@ impl DistillConfig {
             return Err(Error::invalid("distillation needs at least one iteration"));
         }
         self.run.validate()?;
+        if self.guidance_interval.is_some() && !self.guided_regression {
+            return Err(Error::invalid(
+                "a guidance interval applies to guided regression only",
+            ));
+        }
         for (name, weight) in [
             ("teacher guidance", self.teacher_cfg),
             ("scene-wise", self.scene_weight),

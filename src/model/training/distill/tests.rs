@@ -394,3 +394,61 @@ fn loss_rows_round_trip_with_and_without_coverage() {
     );
     assert!(DistillLosses::from_csv("3,0.5", path, 2).is_err());
 }
+
+/// `--guidance-interval`: outside the interval the target is the frozen model's conditional
+/// prediction, so a student that starts as the frozen model has nothing to learn where no
+/// sampling timestep is guided (loss 0, weights unchanged); inside it, it learns.
+#[test]
+fn guided_regression_learns_only_inside_its_interval() {
+    let dir = tempfile::tempdir().unwrap();
+    let teacher = tiny_teacher(dir.path());
+    let pair = &pairs()[0];
+    let regression = |interval: &str, steps: usize, name: &str| {
+        let mut config = DistillConfig::new(steps, dir.path().join(name));
+        config.guided_regression = true;
+        config.teacher_cfg = 3.0;
+        config.guidance_interval = Some(interval.parse().unwrap());
+        config.run.learning_rate = 3e-2;
+        config.run.checkpoint_every = 0;
+        Distiller::new(&teacher, config).unwrap()
+    };
+    // The 8 sampling timesteps are 999 down to 125: 0..=124 guides none of them.
+    let mut idle = regression("0..=124", 4, "idle.safetensors");
+    let before = parameter_values(&idle.student);
+    for _ in 0..4 {
+        let row = idle.step(&pair.scan, &pair.ground_truth).unwrap();
+        assert!(row.total_student < 1e-8, "{}", row.total_student);
+    }
+    let after = parameter_values(&idle.student);
+    let moved = before
+        .iter()
+        .zip(&after)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(moved < 1e-6, "an idle regression moved a weight by {moved}");
+
+    let mut guided = regression("0..=999", 12, "guided.safetensors");
+    let losses: Vec<f64> = (0..12)
+        .map(|_| {
+            guided
+                .step(&pair.scan, &pair.ground_truth)
+                .unwrap()
+                .total_student
+        })
+        .collect();
+    assert!(losses.iter().all(|&l| l > 1e-6), "{losses:?}");
+    let start: f64 = losses[..4].iter().sum();
+    let end: f64 = losses[8..].iter().sum();
+    assert!(end < start, "guidance loss did not fall: {losses:?}");
+}
+
+/// A guidance interval is a setting of guided regression only.
+#[test]
+fn a_guidance_interval_needs_guided_regression() {
+    let mut config = DistillConfig::new(1, PathBuf::from("s.safetensors"));
+    config.guidance_interval = Some("0..=375".parse().unwrap());
+    let err = config.validate().unwrap_err().to_string();
+    assert!(err.contains("guided regression"), "{err}");
+    config.guided_regression = true;
+    assert!(config.validate().is_ok());
+}

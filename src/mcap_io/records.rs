@@ -327,7 +327,8 @@ metadata_record! {
         pub occupancy_clearance: Option<f32>,
         pub occupancy_points: Option<u64>,
         /// The probability below which, and the distance from the scan beyond which, the stage
-        /// removed completed points, and how many it removed over all scans.
+        /// removed completed points, and how many it removed over all scans. With the prune off
+        /// (threshold 0) the distance is absent.
         pub occupancy_prune_threshold: Option<f32>,
         pub occupancy_prune_distance: Option<f32>,
         pub occupancy_pruned_points: Option<u64>,

@@ -396,8 +396,8 @@ fn loss_rows_round_trip_with_and_without_coverage() {
 }
 
 /// `--guidance-interval`: outside the interval the target is the frozen model's conditional
-/// prediction, so a student that starts as the frozen model has nothing to learn where no
-/// sampling timestep is guided (loss 0, weights unchanged); inside it, it learns.
+/// prediction, so a student that starts as the frozen model has nothing to learn at a
+/// timestep outside it (loss 0, weights unchanged) and something at one inside it.
 #[test]
 fn guided_regression_learns_only_inside_its_interval() {
     let dir = tempfile::tempdir().unwrap();
@@ -426,6 +426,40 @@ fn guided_regression_learns_only_inside_its_interval() {
         .map(|(a, b)| (a - b).abs())
         .fold(0.0f32, f32::max);
     assert!(moved < 1e-6, "an idle regression moved a weight by {moved}");
+
+    // 0..=500 guides 500, 375, 250 and 125 and not 999, 874, 749, 624: a fresh student's first
+    // iteration learns nothing at the latter, something at the former.
+    let mut seen = (false, false);
+    for seed in 0..12 {
+        let mut config = DistillConfig::new(1, dir.path().join(format!("part{seed}.safetensors")));
+        config.guided_regression = true;
+        config.teacher_cfg = 3.0;
+        config.guidance_interval = Some("0..=500".parse().unwrap());
+        config.run.seed = seed;
+        config.run.checkpoint_every = 0;
+        let row = Distiller::new(&teacher, config)
+            .unwrap()
+            .step(&pair.scan, &pair.ground_truth)
+            .unwrap();
+        if row.student_timestep > 500 {
+            assert!(
+                row.total_student < 1e-8,
+                "t = {}: {}",
+                row.student_timestep,
+                row.total_student
+            );
+            seen.0 = true;
+        } else {
+            assert!(
+                row.total_student > 1e-6,
+                "t = {}: {}",
+                row.student_timestep,
+                row.total_student
+            );
+            seen.1 = true;
+        }
+    }
+    assert_eq!(seen, (true, true), "12 seeds drew timesteps on both sides");
 
     let mut guided = regression("0..=999", 12, "guided.safetensors");
     let losses: Vec<f64> = (0..12)

@@ -50,6 +50,11 @@ impl FillSettings {
         }
     }
 
+    /// Whether the stage prunes at all: a zero threshold removes nothing.
+    pub fn prunes(&self) -> bool {
+        self.prune_threshold > 0.0
+    }
+
     pub fn validate(&self) -> Result<()> {
         if !(self.threshold > 0.0 && self.threshold < 1.0) {
             return Err(Error::invalid(format!(
@@ -142,7 +147,7 @@ pub fn prune(
     completion: &mut Vec<Point>,
     fill: FillSettings,
 ) -> Result<()> {
-    if fill.prune_threshold <= 0.0 || completion.is_empty() || prediction.cells.is_empty() {
+    if !fill.prunes() || completion.is_empty() || prediction.cells.is_empty() {
         return Ok(());
     }
     let grid = Grid::new(config);

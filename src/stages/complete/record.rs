@@ -84,7 +84,7 @@ impl Run<'_> {
             occupancy_prune_distance: self
                 .networks
                 .occupancy
-                .filter(|(_, f)| f.prune_threshold > 0.0)
+                .filter(|(_, f)| f.prunes())
                 .map(|(_, f)| f.prune_distance),
             occupancy_pruned_points: self
                 .networks

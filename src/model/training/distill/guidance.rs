@@ -38,9 +38,22 @@ impl Distiller {
         let noise = standard_normal(x0.len() * 3, rng);
         let x_t = add_noise(&x0, &noise, self.schedule.sigma(timestep) as f32);
         let target = self.frozen_target(&x_t, timestep, &example.condition)?;
-        let loss = self.student_loss(&x_t, timestep, target, example)?;
-        self.regression_update(loss, lr, iteration)
-            .map(|value| (value, timestep))
+        let predicted =
+            self.student
+                .denoiser
+                .forward(&x_t, timestep, &example.training_condition, model)?;
+        let target =
+            Tensor::<2>::from_data(TensorData::new(target, [x_t.len(), 3]), &predicted.device());
+        let loss = (predicted - target).square().mean();
+        let value = loss.clone().into_scalar::<f32>() as f64;
+        if !value.is_finite() {
+            return Err(Error::Model(format!(
+                "guidance regression loss became {value} at iteration {iteration}"
+            )));
+        }
+        let grads = GradientsParams::from_grads(loss.backward(), &self.student);
+        self.student = self.student_optimizer.step(lr, self.student.clone(), grads);
+        Ok((value, timestep))
     }
 
     /// The frozen model's noise prediction at `x_t`: guided with W inside the interval, the
@@ -66,36 +79,5 @@ impl Distiller {
                 tensor_values(unguided.clone() + (conditional - unguided) * w)
             }
         }
-    }
-
-    /// The squared error of the student's conditional prediction at `x_t` against `target`.
-    fn student_loss(
-        &self,
-        x_t: &[Point],
-        timestep: usize,
-        target: Vec<f32>,
-        example: &Example,
-    ) -> Result<Tensor<1>> {
-        let predicted = self.student.denoiser.forward(
-            x_t,
-            timestep,
-            &example.training_condition,
-            &self.model,
-        )?;
-        let target =
-            Tensor::<2>::from_data(TensorData::new(target, [x_t.len(), 3]), &predicted.device());
-        Ok((predicted - target).square().mean())
-    }
-
-    fn regression_update(&mut self, loss: Tensor<1>, lr: f64, iteration: usize) -> Result<f64> {
-        let value = loss.clone().into_scalar::<f32>() as f64;
-        if !value.is_finite() {
-            return Err(Error::Model(format!(
-                "guidance regression loss became {value} at iteration {iteration}"
-            )));
-        }
-        let grads = GradientsParams::from_grads(loss.backward(), &self.student);
-        self.student = self.student_optimizer.step(lr, self.student.clone(), grads);
-        Ok(value)
     }
 }

@@ -403,17 +403,19 @@ fn guided_regression_learns_only_inside_its_interval() {
     let dir = tempfile::tempdir().unwrap();
     let teacher = tiny_teacher(dir.path());
     let pair = &pairs()[0];
-    let regression = |interval: &str, steps: usize, name: &str| {
+    let regression = |interval: &str, steps: usize, seed: u64| {
+        let name = format!("{interval}-{seed}.safetensors");
         let mut config = DistillConfig::new(steps, dir.path().join(name));
         config.guided_regression = true;
         config.teacher_cfg = 3.0;
         config.guidance_interval = Some(interval.parse().unwrap());
         config.run.learning_rate = 3e-2;
+        config.run.seed = seed;
         config.run.checkpoint_every = 0;
         Distiller::new(&teacher, config).unwrap()
     };
     // The 8 sampling timesteps are 999 down to 125: 0..=124 guides none of them.
-    let mut idle = regression("0..=124", 4, "idle.safetensors");
+    let mut idle = regression("0..=124", 4, 0);
     let before = parameter_values(&idle.student);
     for _ in 0..4 {
         let row = idle.step(&pair.scan, &pair.ground_truth).unwrap();
@@ -431,14 +433,7 @@ fn guided_regression_learns_only_inside_its_interval() {
     // iteration learns nothing at the latter, something at the former.
     let mut seen = (false, false);
     for seed in 0..12 {
-        let mut config = DistillConfig::new(1, dir.path().join(format!("part{seed}.safetensors")));
-        config.guided_regression = true;
-        config.teacher_cfg = 3.0;
-        config.guidance_interval = Some("0..=500".parse().unwrap());
-        config.run.seed = seed;
-        config.run.checkpoint_every = 0;
-        let row = Distiller::new(&teacher, config)
-            .unwrap()
+        let row = regression("0..=500", 1, seed)
             .step(&pair.scan, &pair.ground_truth)
             .unwrap();
         if row.student_timestep > 500 {
@@ -461,7 +456,7 @@ fn guided_regression_learns_only_inside_its_interval() {
     }
     assert_eq!(seen, (true, true), "12 seeds drew timesteps on both sides");
 
-    let mut guided = regression("0..=999", 12, "guided.safetensors");
+    let mut guided = regression("0..=999", 12, 0);
     let losses: Vec<f64> = (0..12)
         .map(|_| {
             guided

@@ -40,6 +40,10 @@ pub type VoxelLookup = HashMap<VoxelKey, usize, BuildHasherDefault<VoxelKeyHashe
 #[derive(Debug, Clone, Default)]
 pub struct VoxelSet {
     pub keys: Vec<VoxelKey>,
+    /// `Some(l)` when this is level `l` of a finest level in exact Morton order (every key
+    /// inside the code's 16 bits, [`from_keys_spatial`](Self::from_keys_spatial)): then the
+    /// voxels that share a parent are adjacent, and [`coarsen`](Self::coarsen) needs no hash.
+    morton_level: Option<u32>,
 }
 
 impl VoxelSet {
@@ -69,27 +73,41 @@ impl VoxelSet {
     /// come from farthest point sampling and so are spread on purpose, and every tap but the
     /// centre read a row from anywhere in a table larger than the L2 cache.
     pub fn from_keys_spatial(keys: &[VoxelKey]) -> (Self, Vec<usize>) {
-        // Bits 0..16 of each offset coordinate (the scene spans far fewer voxels); the full
-        // key breaks ties, so equal keys are adjacent whatever their size.
-        let code = |k: &VoxelKey| {
-            let u = |v: i32| (v as u32).wrapping_add(1 << 15);
-            (
-                crate::spatial::morton::morton_code(u(k[0]), u(k[1]), u(k[2])),
-                *k,
-            )
+        let u = |v: i32| (v as u32).wrapping_add(1 << 15);
+        let code = |k: &VoxelKey| crate::spatial::morton::morton_code(u(k[0]), u(k[1]), u(k[2]));
+        let in_code = |v: i32| (-(1 << 15)..1 << 15).contains(&v);
+        let exact = keys.iter().all(|k| k.iter().all(|&v| in_code(v)));
+        // (code, key, input) in the order of the sort by all three.
+        let order: Vec<(VoxelKey, u32)> = if exact {
+            // Every coordinate fits the code's 16 bits, so equal codes are equal keys, and a
+            // stable radix sort on the 48-bit codes alone keeps the inputs of one key in order.
+            let mut coded: Vec<(u64, u32)> = keys
+                .par_iter()
+                .map(code)
+                .zip(0..keys.len() as u32)
+                .collect();
+            crate::spatial::radix::sort_by_key(&mut coded, 48, |&(m, _)| m);
+            coded
+                .into_iter()
+                .map(|(_, i)| (keys[i as usize], i))
+                .collect()
+        } else {
+            // Bits 0..16 of each offset coordinate; the full key breaks ties, so equal keys
+            // are adjacent whatever their size.
+            let mut coded: Vec<(u64, VoxelKey, u32)> = keys
+                .par_iter()
+                .enumerate()
+                .map(|(i, k)| (code(k), *k, i as u32))
+                .collect();
+            coded.par_sort_unstable();
+            coded.into_iter().map(|(_, k, i)| (k, i)).collect()
         };
-        let mut order: Vec<(u64, VoxelKey, u32)> = keys
-            .par_iter()
-            .enumerate()
-            .map(|(i, k)| {
-                let (m, key) = code(k);
-                (m, key, i as u32)
-            })
-            .collect();
-        order.par_sort_unstable();
-        let mut set = VoxelSet::default();
+        let mut set = VoxelSet {
+            keys: Vec::new(),
+            morton_level: exact.then_some(0),
+        };
         let mut members = vec![0usize; keys.len()];
-        for &(_, key, i) in &order {
+        for (key, i) in order {
             if set.keys.last() != Some(&key) {
                 set.keys.push(key);
             }
@@ -108,12 +126,34 @@ impl VoxelSet {
 
     /// The next coarser level (voxels of twice the edge): `floor(key / 2)` per axis, and for
     /// each voxel of `self` its parent index and its child slot `0..8` inside the parent.
+    ///
+    /// The parents are numbered in order of first appearance either way. In Morton order a
+    /// level-`l` ancestor is a function of the top bits of the finest voxels' codes, since
+    /// `(k + 2¹⁵) >> l = floor(k / 2ˡ) + 2¹⁵⁻ˡ` on each axis; so the voxels under one parent
+    /// are a run, and a run-length pass numbers them as the hash did, at a tenth of its time.
     pub fn coarsen(&self) -> (VoxelSet, Vec<usize>, Vec<usize>) {
-        let parents = self
-            .keys
-            .iter()
-            .map(|k| [k[0].div_euclid(2), k[1].div_euclid(2), k[2].div_euclid(2)]);
-        let (coarse, parent_of) = VoxelSet::from_keys(parents);
+        let parent = |k: &VoxelKey| [k[0].div_euclid(2), k[1].div_euclid(2), k[2].div_euclid(2)];
+        let (coarse, parent_of) = match self.morton_level {
+            Some(l) if l < 15 => {
+                let mut coarse = VoxelSet {
+                    keys: Vec::with_capacity(self.len()),
+                    morton_level: Some(l + 1),
+                };
+                let parent_of = self
+                    .keys
+                    .iter()
+                    .map(|k| {
+                        let p = parent(k);
+                        if coarse.keys.last() != Some(&p) {
+                            coarse.keys.push(p);
+                        }
+                        coarse.keys.len() - 1
+                    })
+                    .collect();
+                (coarse, parent_of)
+            }
+            _ => VoxelSet::from_keys(self.keys.iter().map(parent)),
+        };
         let slots = self
             .keys
             .iter()
@@ -195,51 +235,52 @@ fn packed_key(key: &VoxelKey) -> Option<u64> {
 /// The neighbour table from the voxels sorted by key, `(key, voxel)`: `column(key, dx, dy)` is
 /// the key at offset (dx, dy, -1), and `dz(found, target)` the z step 0..=2 from `target` to
 /// `found` when `found` is in its column and at most 2 above it.
+///
+/// Each task walks a run of the sorted voxels with one cursor per column offset and writes
+/// each voxel's whole row where the table keeps it, so the rows are neither built in sorted
+/// order and copied back nor filled in nine passes.
 fn merge_neighbours<K: Ord + Copy + Send + Sync>(
     sorted: &[(K, u32)],
     column: impl Fn(K, i32, i32) -> K + Sync,
     dz: impl Fn(K, K) -> Option<usize> + Sync,
 ) -> Vec<u32> {
     let n = sorted.len();
-    // Rows in sorted order, each chunk of voxels merged against the whole level.
-    let mut rows = vec![n as u32; n * 27];
-    rows.par_chunks_mut(MERGE_CHUNK * 27)
-        .enumerate()
-        .for_each(|(c, rows)| {
-            let sources = &sorted[c * MERGE_CHUNK..(c * MERGE_CHUNK + MERGE_CHUNK).min(n)];
-            for dx in -1..=1 {
-                for dy in -1..=1 {
-                    let first = column(sources[0].0, dx, dy);
-                    let mut cursor = sorted.partition_point(|&(k, _)| k < first);
-                    let base = ((dx + 1) * 9 + (dy + 1) * 3) as usize;
-                    for (row, &(key, _)) in rows.chunks_exact_mut(27).zip(sources) {
-                        let target = column(key, dx, dy);
-                        while cursor < n && sorted[cursor].0 < target {
-                            cursor += 1;
-                        }
-                        for &(k, i) in &sorted[cursor..(cursor + 3).min(n)] {
-                            let Some(step) = dz(k, target) else { break };
-                            row[base + step] = i;
-                        }
-                    }
+    let mut table = vec![n as u32; n * 27];
+    let rows = SharedRows(table.as_mut_ptr());
+    let rows = &rows;
+    sorted.par_chunks(MERGE_CHUNK).for_each(|sources| {
+        let columns: [(i32, i32); 9] =
+            std::array::from_fn(|c| (c as i32 / 3 - 1, c as i32 % 3 - 1));
+        let mut cursors = columns.map(|(dx, dy)| {
+            let first = column(sources[0].0, dx, dy);
+            sorted.partition_point(|&(k, _)| k < first)
+        });
+        for &(key, voxel) in sources {
+            // SAFETY: `table` holds `n * 27` entries and outlives the tasks; `voxel < n`, and
+            // each voxel is in `sorted` once, so this row is written by this task alone.
+            let row =
+                unsafe { std::slice::from_raw_parts_mut(rows.0.add(voxel as usize * 27), 27) };
+            for (c, &(dx, dy)) in columns.iter().enumerate() {
+                let target = column(key, dx, dy);
+                let cursor = &mut cursors[c];
+                while *cursor < n && sorted[*cursor].0 < target {
+                    *cursor += 1;
+                }
+                for &(k, i) in &sorted[*cursor..(*cursor + 3).min(n)] {
+                    let Some(step) = dz(k, target) else { break };
+                    row[c * 3 + step] = i;
                 }
             }
-        });
-    // Back to the voxels' own order.
-    let mut rank = vec![0u32; n];
-    for (s, &(_, i)) in sorted.iter().enumerate() {
-        rank[i as usize] = s as u32;
-    }
-    let mut table = vec![0u32; n * 27];
-    table
-        .par_chunks_mut(27)
-        .zip(rank.par_iter())
-        .for_each(|(row, &s)| {
-            let s = s as usize;
-            row.copy_from_slice(&rows[s * 27..s * 27 + 27]);
-        });
+        }
+    });
     table
 }
+
+/// The neighbour table's base pointer, shared by the tasks that fill its disjoint rows.
+struct SharedRows(*mut u32);
+
+// SAFETY: the tasks write disjoint rows through it (see `merge_neighbours`).
+unsafe impl Sync for SharedRows {}
 
 /// Voxels per parallel task of [`submanifold_table`]; each task starts its cursors with a
 /// binary search.
@@ -445,151 +486,4 @@ impl KernelMap {
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
-    use super::*;
-    use rand::{Rng, SeedableRng};
-    use rand_chacha::ChaCha8Rng;
-
-    fn random_voxels(n: usize, extent: i32, seed: u64) -> VoxelSet {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let keys: Vec<VoxelKey> = (0..n)
-            .map(|_| {
-                [
-                    rng.random_range(-extent..extent),
-                    rng.random_range(-extent..extent),
-                    rng.random_range(-extent..extent),
-                ]
-            })
-            .collect();
-        VoxelSet::from_keys(keys).0
-    }
-
-    #[test]
-    fn submanifold_table_matches_brute_force_neighbour_search() {
-        let voxels = random_voxels(400, 6, 1);
-        let table = submanifold_table(&voxels);
-        let offsets = kernel_offsets();
-        let n = voxels.len();
-        let mut expected = vec![n as u32; n * 27];
-        for (j, kj) in voxels.keys.iter().enumerate() {
-            for (i, ki) in voxels.keys.iter().enumerate() {
-                let d = [ki[0] - kj[0], ki[1] - kj[1], ki[2] - kj[2]];
-                if let Some(k) = offsets.iter().position(|o| *o == d) {
-                    expected[j * 27 + k] = i as u32;
-                }
-            }
-        }
-        assert_eq!(table, expected);
-        // Some voxels have neighbours besides themselves, some taps are missing.
-        assert!(KernelMap::taps(&table, n) > n);
-        assert!(KernelMap::taps(&table, n) < n * 27);
-    }
-
-    #[test]
-    fn submanifold_table_over_many_merge_chunks_matches_a_hash_lookup() {
-        // Several chunks, each starting its cursors mid-level, and negative keys; then the same
-        // with keys too far out to pack, which merge on the keys themselves.
-        let mut voxels = random_voxels(5 * MERGE_CHUNK, 14, 4);
-        assert!(voxels.len() > 3 * MERGE_CHUNK, "{} voxels", voxels.len());
-        assert!(voxels.keys.iter().all(|k| packed_key(k).is_some()));
-        for far in [None, Some([1 << 21, 0, 0]), Some([3, -(1 << 20), 1 << 25])] {
-            if let Some(key) = far {
-                voxels.keys.push(key);
-                voxels.keys.push([key[0], key[1], key[2] + 1]);
-                assert!(packed_key(&key).is_none());
-            }
-            let n = voxels.len();
-            let lookup: HashMap<VoxelKey, usize> = voxels
-                .keys
-                .iter()
-                .enumerate()
-                .map(|(i, &k)| (k, i))
-                .collect();
-            let mut expected = vec![n as u32; n * 27];
-            for (j, key) in voxels.keys.iter().enumerate() {
-                for (k, o) in kernel_offsets().iter().enumerate() {
-                    let at = [key[0] + o[0], key[1] + o[1], key[2] + o[2]];
-                    if let Some(&i) = lookup.get(&at) {
-                        expected[j * 27 + k] = i as u32;
-                    }
-                }
-            }
-            assert_eq!(submanifold_table(&voxels), expected, "far key {far:?}");
-        }
-    }
-
-    #[test]
-    fn packed_keys_order_like_keys() {
-        let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let limit = (1 << 20) - 2;
-        let mut keys: Vec<VoxelKey> = (0..2000)
-            .map(|_| {
-                [0; 3].map(|_| rng.random_range(-3..3) * (limit / 3) + rng.random_range(-2..2))
-            })
-            .collect();
-        keys.extend([[limit; 3], [-limit; 3], [0, -limit, limit]]);
-        for a in &keys {
-            for b in keys.iter().take(200) {
-                assert_eq!(packed_key(a).cmp(&packed_key(b)), a.cmp(b), "{a:?} {b:?}");
-            }
-        }
-        assert!(
-            packed_key(&[limit + 1, 0, 0]).is_none() && packed_key(&[0, 0, -(1 << 20)]).is_none()
-        );
-        assert!(packed_key(&[0, 0, -(1 << 20) + 1]).is_some());
-    }
-
-    #[test]
-    fn spatial_voxel_set_holds_the_same_voxels_in_morton_order() {
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        // Negative and positive keys, repeats, and a few far outside the 16 Morton bits.
-        let mut keys: Vec<VoxelKey> = (0..3000)
-            .map(|_| {
-                [
-                    rng.random_range(-40..40),
-                    rng.random_range(-40..40),
-                    rng.random_range(-5..5),
-                ]
-            })
-            .collect();
-        keys.extend([[1 << 20, 0, 0], [-(1 << 20), 3, 3], [1 << 20, 0, 0]]);
-        let (spatial, members) = VoxelSet::from_keys_spatial(&keys);
-        let (plain, _) = VoxelSet::from_keys(keys.iter().copied());
-        for (key, &m) in keys.iter().zip(&members) {
-            assert_eq!(spatial.keys[m], *key);
-        }
-        let mut a = spatial.keys.clone();
-        let mut b = plain.keys.clone();
-        a.sort_unstable();
-        b.sort_unstable();
-        assert_eq!(a, b, "the same voxels, each once");
-        let code = |k: &VoxelKey| {
-            let u = |v: i32| (v as u32).wrapping_add(1 << 15);
-            crate::spatial::morton::morton_code(u(k[0]), u(k[1]), u(k[2]))
-        };
-        assert!(spatial.keys.windows(2).all(|w| code(&w[0]) <= code(&w[1])));
-    }
-
-    #[test]
-    fn downsample_table_puts_children_under_floor_halved_parents() {
-        let voxels = random_voxels(300, 5, 2);
-        let (coarse, parent_of, slots) = voxels.coarsen();
-        let table = downsample_table(&parent_of, &slots, coarse.len());
-        let mut seen = vec![false; voxels.len()];
-        for (entry, &fine) in table.iter().enumerate() {
-            let fine = fine as usize;
-            if fine == voxels.len() {
-                continue;
-            }
-            let (parent, slot) = (entry / 8, entry % 8);
-            let k = voxels.keys[fine];
-            let c = coarse.keys[parent];
-            let child = [k[0] - 2 * c[0], k[1] - 2 * c[1], k[2] - 2 * c[2]];
-            assert!(child.iter().all(|v| (0..2).contains(v)));
-            assert_eq!((child[0] * 4 + child[1] * 2 + child[2]) as usize, slot);
-            assert!(!seen[fine]);
-            seen[fine] = true;
-        }
-        assert!(seen.iter().all(|&s| s));
-    }
-}
+mod tests;

@@ -143,17 +143,8 @@ fn downsample_table_puts_children_under_floor_halved_parents() {
 
 #[test]
 fn coarsening_a_morton_level_by_runs_numbers_parents_as_the_hash_does() {
-    let mut rng = ChaCha8Rng::seed_from_u64(4);
     // Clusters (shared parents at every level) and keys at both ends of the Morton bits.
-    let mut keys: Vec<VoxelKey> = (0..4000)
-        .map(|_| {
-            [
-                rng.random_range(-60..60),
-                rng.random_range(-60..60),
-                rng.random_range(-9..9),
-            ]
-        })
-        .collect();
+    let mut keys = random_keys(4000, 60, 9, 4);
     keys.extend([
         [-(1 << 15), 0, 5],
         [(1 << 15) - 1, -(1 << 15), 0],
@@ -194,17 +185,8 @@ fn coarsening_a_morton_level_by_runs_numbers_parents_as_the_hash_does() {
 
 #[test]
 fn spatial_voxel_set_sorted_by_codes_alone_is_the_sort_by_code_key_and_input() {
-    let mut rng = ChaCha8Rng::seed_from_u64(6);
     // Repeats, and both ends of the 16 bits.
-    let mut keys: Vec<VoxelKey> = (0..5000)
-        .map(|_| {
-            [
-                rng.random_range(-30..30),
-                rng.random_range(-30..30),
-                rng.random_range(-4..4),
-            ]
-        })
-        .collect();
+    let mut keys = random_keys(5000, 30, 4, 6);
     keys.extend([
         [-(1 << 15), (1 << 15) - 1, 0],
         [-(1 << 15), (1 << 15) - 1, 0],
@@ -233,4 +215,18 @@ fn spatial_voxel_set_sorted_by_codes_alone_is_the_sort_by_code_key_and_input() {
     let (set, members) = VoxelSet::from_keys_spatial(&keys);
     assert_eq!(set.morton_level, Some(0), "every key is inside the code");
     assert_eq!((set.keys, members), (want, want_members));
+}
+
+/// `n` keys uniform in `[-xy, xy)²  × [-z, z)`, with repeats where the box is small.
+fn random_keys(n: usize, xy: i32, z: i32, seed: u64) -> Vec<VoxelKey> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            [
+                rng.random_range(-xy..xy),
+                rng.random_range(-xy..xy),
+                rng.random_range(-z..z),
+            ]
+        })
+        .collect()
 }

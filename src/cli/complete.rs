@@ -7,6 +7,7 @@ use lidar_mcap::map::MapConfig;
 use lidar_mcap::mcap_io::CloudEncoding;
 use lidar_mcap::mcap_io::topics::SCAN_POINTS;
 use lidar_mcap::model::occupancy::FillSettings;
+use lidar_mcap::model::pipeline::OccupancyStage;
 use lidar_mcap::model::{
     Agreement, DEFAULT_AGREEMENT_VOXEL, DEFAULT_FILL_DISTANCE, DEFAULT_FREE_SPACE_MARGIN,
     DEFAULT_SURFACE_CELL, RefinerInput, Solver,
@@ -302,7 +303,7 @@ pub fn run(a: CompleteArgs) -> anyhow::Result<()> {
     };
     let occupancy = match (
         &a.occupancy,
-        a.no_occupancy || a.no_diffusion || refiner.is_none(),
+        a.no_occupancy || !OccupancyStage::runs_with(!a.no_diffusion, refiner.is_some()),
     ) {
         (_, true) => None,
         (Some(path), false) => Some(

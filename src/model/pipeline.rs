@@ -235,6 +235,15 @@ pub struct OccupancyStage<'a> {
     pub fill: FillSettings,
 }
 
+impl OccupancyStage<'_> {
+    /// Whether the stage runs: it was chosen on refined diffusion completions, so the refiner
+    /// alone (`--no-diffusion`) and the coarse scene go without it. Callers that decide whether
+    /// to load the network ask here too.
+    pub fn runs_with(diffusion: bool, refined: bool) -> bool {
+        diffusion && refined
+    }
+}
+
 /// What the refiner is given for `input`: the diffusion's `coarse` scene (`samples` samples of
 /// equal size, pooled in order), and the refiner's crop of the scan (`cropped_scan`)
 /// farthest-point sampled to `coarse_points` with `seed` (a smaller crop is used whole). The
@@ -339,7 +348,7 @@ fn unseen_mask(
 /// measured point is better where it stands. With `free_space_margin` the refined points in the
 /// scan's free space are removed first ([`super::free_space`]); with `surface_cell` the rest are
 /// then moved onto the local planes of the completion ([`super::surface`]). With `occupancy`
-/// the refined scene finally gets the occupancy stage's points where it has none.
+/// the refined scene finally gets the occupancy stage's points where it has none (if it runs).
 pub fn complete_scan(
     model: Option<&CompletionModel>,
     refiner: Option<&RefinerModel>,
@@ -409,7 +418,8 @@ pub fn complete_scan(
     }
     let refine_seconds = start.elapsed().as_secs_f64();
     let start = Instant::now();
-    let (occupancy_points, occupancy_pruned_points) = match occupancy {
+    let stage = occupancy.filter(|_| OccupancyStage::runs_with(input.uses_diffusion(), true));
+    let (occupancy_points, occupancy_pruned_points) = match stage {
         Some(stage) => stage.model.apply(scan, &mut points, stage.fill)?,
         None => (0, 0),
     };
@@ -426,168 +436,4 @@ pub fn complete_scan(
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::model::checkpoint::Sidecar;
-    use crate::model::preprocess::crop_scan;
-    use crate::model::synthetic::synthetic_pair;
-    use crate::model::{DiffusionNetwork, ModelConfig, Preset};
-    use burn::tensor::Device;
-
-    /// A tiny teacher with seeded weights, conditioned on `condition_points`.
-    fn tiny_model(condition_points: Option<usize>) -> CompletionModel {
-        let config = ModelConfig {
-            condition_points,
-            ..ModelConfig::preset(Preset::Tiny)
-        };
-        let network = DiffusionNetwork::new(&config, 0, &Device::flex()).unwrap();
-        CompletionModel::from_parts(network, Sidecar::teacher(config, None), Device::flex())
-    }
-
-    #[test]
-    fn each_input_names_the_flags_that_compose_it() {
-        assert_eq!(RefinerInput::Diffusion.flags(), "--refiner-input diffusion");
-        assert_eq!(RefinerInput::Scan.flags(), "--no-diffusion");
-        let anchored = |fill_max_distance, agreement| RefinerInput::Anchored {
-            fill_distance: 0.1,
-            fill_max_distance,
-            agreement,
-        };
-        assert_eq!(anchored(None, None).flags(), "--fill-distance 0.1");
-        let agreement = Some(Agreement {
-            min_samples: 2,
-            voxel: 0.15,
-        });
-        assert_eq!(
-            anchored(Some(0.5), agreement).flags(),
-            "--fill-distance 0.1 --fill-max-distance 0.5 --agreement 2 --agreement-voxel 0.15"
-        );
-    }
-
-    #[test]
-    fn pooled_samples_see_the_scan_through_their_own_sample_unless_the_condition_is_dense() {
-        let scan = synthetic_pair(0, 10.0, 0.25, 16).scan;
-        let mut options = SampleOptions::new(2);
-        options.seed = 5;
-        let second = SampleOptions {
-            seed: sample_seed(5, 1),
-            ..options.clone()
-        };
-        let n = ModelConfig::preset(Preset::Tiny).scene_points;
-        // Without a dense condition, the second sample is the plain completion at its seed.
-        let plain = tiny_model(None);
-        let pooled = diffusion_samples(&plain, &scan, &options, 2).unwrap();
-        assert_eq!(pooled[..n], plain.complete(&scan, &options).unwrap()[..]);
-        assert_eq!(pooled[n..], plain.complete(&scan, &second).unwrap()[..]);
-        // With one, both samples read the first sample's condition: the second is not the
-        // plain completion at its seed, which would encode its own.
-        let crop = crop_scan(&scan, plain.config()).len();
-        let dense = tiny_model(Some(4 * 256));
-        assert!(crop > 4 * 256, "the crop has {crop} points");
-        let pooled = diffusion_samples(&dense, &scan, &options, 2).unwrap();
-        assert_eq!(pooled[..n], dense.complete(&scan, &options).unwrap()[..]);
-        assert_ne!(pooled[n..], dense.complete(&scan, &second).unwrap()[..]);
-        // A crop smaller than the condition is the condition whole; the scene still starts
-        // from the farthest-point sample, not from the crop's first points.
-        let whole = tiny_model(Some(crop + 1));
-        let sampled = whole.prepare_scan(&scan, 5).unwrap();
-        assert_eq!(sampled.condition.len(), crop);
-        let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let cropped = crop_scan(&scan, whole.config());
-        assert_eq!(
-            sampled.anchor,
-            farthest_point_sample(&cropped, 256, &mut rng)
-        );
-        assert_ne!(sampled.anchor[..], cropped[..256]);
-    }
-
-    #[test]
-    fn unseen_points_keep_only_what_is_far_from_the_scan() {
-        let scan = vec![[10.0f32, 0.0, 0.0], [11.0, 0.0, 0.0]];
-        let coarse = vec![
-            [10.1f32, 0.0, 0.0],
-            [10.5, 0.6, 0.0],
-            [13.0, 0.0, 0.0],
-            [10.0, 0.0, 0.5],
-        ];
-        let far = unseen_points(&coarse, &scan, 0.5, None).unwrap();
-        // 0.5 exactly counts as unseen (the `<` of the metrics: within means closer than).
-        assert_eq!(
-            far,
-            vec![[10.5, 0.6, 0.0], [13.0, 0.0, 0.0], [10.0, 0.0, 0.5]]
-        );
-        assert_eq!(
-            RefinerInput::Anchored {
-                fill_distance: 0.5,
-                fill_max_distance: None,
-                agreement: None,
-            }
-            .name(),
-            "scan+diffusion"
-        );
-        assert!(!RefinerInput::Scan.uses_diffusion());
-        // With a limit, only the unseen points near the scan fill it (strict `<` again).
-        assert_eq!(
-            unseen_points(&coarse, &scan, 0.5, Some(0.6)).unwrap(),
-            vec![[10.0, 0.0, 0.5]],
-            "0.6 away is not within 0.6"
-        );
-        let given = refiner_input(
-            RefinerInput::Anchored {
-                fill_distance: 0.5,
-                fill_max_distance: Some(1.0),
-                agreement: None,
-            },
-            &coarse,
-            1,
-            &scan,
-            2,
-            0,
-        )
-        .unwrap();
-        assert_eq!(given[2..], [[10.5, 0.6, 0.0], [10.0, 0.0, 0.5]]);
-    }
-
-    #[test]
-    fn agreement_keeps_the_fill_of_enough_samples_once_per_voxel() {
-        let scan = vec![[10.0f32, 0.0, 0.0]];
-        // Two samples of three points: both put a point near (12, 0, 0); each has a stray of
-        // its own; the first has one point on the scan, which is not fill.
-        let coarse = vec![
-            [12.01f32, 0.01, 0.01],
-            [15.05, 0.05, 0.05],
-            [10.01, 0.0, 0.0],
-            [12.05, 0.05, 0.05],
-            [12.03, 0.03, 0.03],
-            [8.05, 3.05, 0.05],
-        ];
-        let anchored = |min_samples| RefinerInput::Anchored {
-            fill_distance: 0.1,
-            fill_max_distance: None,
-            agreement: Some(Agreement {
-                min_samples,
-                voxel: DEFAULT_AGREEMENT_VOXEL,
-            }),
-        };
-        let given = refiner_input(anchored(2), &coarse, 2, &scan, 1, 0).unwrap();
-        // The scan's point, then the agreed voxel once, at the centroid of its three points.
-        assert_eq!(given.len(), 2);
-        assert_eq!(given[0], scan[0]);
-        assert!((given[1][0] - 12.03).abs() < 1e-5 && (given[1][1] - 0.03).abs() < 1e-5);
-        // One sample's agreement is every fill voxel once: three of them.
-        let every = refiner_input(anchored(1), &coarse, 2, &scan, 1, 0).unwrap();
-        assert_eq!(every.len(), 1 + 3);
-        // More agreeing samples than pooled is an error, not an empty fill.
-        let err = refiner_input(anchored(3), &coarse, 2, &scan, 1, 0).unwrap_err();
-        assert!(err.to_string().contains("1 to 2"), "{err}");
-        // Samples of unequal size cannot be told apart.
-        assert!(refiner_input(anchored(1), &coarse[..5], 2, &scan, 1, 0).is_err());
-        // An empty scene fills nothing.
-        assert_eq!(
-            refiner_input(anchored(2), &[], 2, &scan, 1, 0)
-                .unwrap()
-                .len(),
-            1
-        );
-    }
-}
+mod tests;

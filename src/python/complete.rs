@@ -8,6 +8,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
 use super::{in_range, points_from, py_err};
+use crate::model::pipeline::OccupancyStage;
 
 /// Completes one scan (sensor frame) into a dense scene: float32 (M, 3), as `complete` writes
 /// it. `model` is a checkpoint path (X.safetensors with X.json); None uses the model compiled
@@ -181,14 +182,15 @@ pub(super) fn complete(
                 pooled_too_few = Some(pooled);
                 return Ok(Vec::new());
             }
-            let occupancy = match occupancy && diffusion && refiner.is_some() {
+            let runs = OccupancyStage::runs_with(diffusion, refiner.is_some());
+            let occupancy = match occupancy && runs {
                 true => NamedOccupancy::embedded()?,
                 false => None,
             };
             let completion = complete_scan(
                 named.as_ref().map(|n| &n.model),
                 refiner.as_ref().map(|r| &r.model),
-                occupancy.as_ref().map(|o| crate::model::pipeline::OccupancyStage {
+                occupancy.as_ref().map(|o| OccupancyStage {
                     model: &o.model,
                     fill: o.model.sidecar().fill,
                 }),

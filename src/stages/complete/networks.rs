@@ -135,7 +135,7 @@ pub(super) struct Networks<'a> {
     /// `None` without diffusion: the refiner alone runs, on the scan's points.
     pub(super) model: Option<&'a NamedModel>,
     pub(super) refiner: Option<&'a NamedRefiner>,
-    /// The occupancy stage and its fill: only after the refiner, on a diffusion completion.
+    /// The occupancy stage and its fill, where it runs ([`OccupancyStage::runs_with`]).
     pub(super) occupancy: Option<(&'a NamedOccupancy, FillSettings)>,
     pub(super) sampling: SampleOptions,
     /// Diffusion samples pooled per scan (`--samples`, or the model's default).
@@ -195,7 +195,8 @@ impl<'a> Networks<'a> {
         Ok(Self {
             model,
             refiner,
-            occupancy: occupancy.filter(|_| model.is_some() && refiner.is_some()),
+            occupancy: occupancy
+                .filter(|_| OccupancyStage::runs_with(model.is_some(), refiner.is_some())),
             sampling,
             samples,
             max_range,

@@ -3,6 +3,7 @@
 //! libFuzzer targets in `fuzz/` call these, and `tests/fuzz_smoke.rs` runs them on stable over
 //! the seeds and their mutations, so CI exercises the same code without a sanitizer build.
 
+use crate::model::Loadable;
 use std::io::Cursor;
 use std::path::Path;
 

@@ -1,4 +1,5 @@
 use super::output::outln;
+use lidar_mcap::model::Loadable;
 use std::path::PathBuf;
 
 use clap::{Args, Subcommand};

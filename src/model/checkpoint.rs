@@ -16,6 +16,24 @@ use super::config::ModelConfig;
 use super::network::DiffusionNetwork;
 use super::sampler::GuidanceInterval;
 
+/// A model read from its weights file and the sidecar beside it (`X.safetensors`, `X.json`),
+/// or from bytes compiled into the binary. The teacher or student, the refiner and the
+/// occupancy network load the same way.
+pub trait Loadable: Sized {
+    /// `weights`, already read from `path`, with the sidecar beside `path` (so that the bytes
+    /// a caller hashes are the bytes loaded).
+    fn from_file_bytes(path: &Path, weights: &[u8]) -> Result<Self>;
+
+    /// From bytes (a model embedded with `include_bytes!`).
+    fn from_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self>;
+
+    /// Reads `X.safetensors` and its `X.json` sidecar.
+    fn load(path: &Path) -> Result<Self> {
+        let bytes = crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
+        Self::from_file_bytes(path, &bytes)
+    }
+}
+
 /// Tag written into every sidecar, so a wrong JSON file fails with a clear message.
 pub const SIDECAR_FORMAT: &str = "lidar-mcap-diffusion/1";
 

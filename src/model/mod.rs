@@ -37,7 +37,7 @@ use crate::error::{Error, Result};
 use crate::geometry::Point;
 
 pub use benchmark::benchmark;
-pub use checkpoint::{ModelRole, Sidecar, TrainingState};
+pub use checkpoint::{Loadable, ModelRole, Sidecar, TrainingState};
 pub use config::{ModelConfig, Preset};
 pub use diffusion::NoiseSchedule;
 pub use distill::{DistillConfig, DistillLosses, Distiller};
@@ -129,16 +129,8 @@ pub struct CompletionModel {
     schedule: NoiseSchedule,
 }
 
-impl CompletionModel {
-    /// Reads `X.safetensors` and its `X.json` sidecar.
-    pub fn load(path: &Path) -> Result<Self> {
-        let bytes = crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
-        Self::from_file_bytes(path, &bytes)
-    }
-
-    /// `weights`, already read from `path`, with the sidecar beside `path` (so that the bytes
-    /// a caller hashes are the bytes loaded).
-    pub fn from_file_bytes(path: &Path, weights: &[u8]) -> Result<Self> {
+impl Loadable for CompletionModel {
+    fn from_file_bytes(path: &Path, weights: &[u8]) -> Result<Self> {
         let device = Device::flex();
         let sidecar = checkpoint::read_sidecar(path)?;
         let network = checkpoint::network_from_bytes(weights, &sidecar.config, &device)
@@ -146,14 +138,15 @@ impl CompletionModel {
         Ok(Self::from_parts(network, sidecar, device))
     }
 
-    /// From bytes (for a model embedded with `include_bytes!`).
-    pub fn from_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
+    fn from_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
         let device = Device::flex();
         let sidecar = Sidecar::parse(sidecar_json, Path::new("<embedded sidecar>"))?;
         let network = checkpoint::network_from_bytes(weights, &sidecar.config, &device)?;
         Ok(Self::from_parts(network, sidecar, device))
     }
+}
 
+impl CompletionModel {
     /// Wraps a network (moved off autodiff if it was on it).
     pub fn from_parts(network: DiffusionNetwork, sidecar: Sidecar, device: Device) -> Self {
         let device = device.without_autodiff();

@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::geometry::Point;
+use crate::model::Loadable;
 use crate::model::config::Preset;
 
 use super::checkpoint::{TrainingState, load_weights, sidecar_path, weights_to_bytes};
@@ -413,26 +414,19 @@ pub struct RefinerModel {
     device: Device,
 }
 
-impl RefinerModel {
-    /// Reads `X.safetensors` and its `X.json` sidecar.
-    pub fn load(path: &Path) -> Result<Self> {
-        let bytes = crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
-        Self::from_file_bytes(path, &bytes)
-    }
-
-    /// `weights`, already read from `path`, with the sidecar beside `path` (so that the bytes
-    /// a caller hashes are the bytes loaded).
-    pub fn from_file_bytes(path: &Path, weights: &[u8]) -> Result<Self> {
+impl Loadable for RefinerModel {
+    fn from_file_bytes(path: &Path, weights: &[u8]) -> Result<Self> {
         let sidecar = RefinerSidecar::read(path)?;
         Self::from_sidecar(weights, sidecar).map_err(|e| Error::format(path, e.to_string()))
     }
 
-    /// From bytes (for a refiner embedded with `include_bytes!`).
-    pub fn from_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
+    fn from_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
         let sidecar = RefinerSidecar::parse(sidecar_json, Path::new("<embedded refiner sidecar>"))?;
         Self::from_sidecar(weights, sidecar)
     }
+}
 
+impl RefinerModel {
     fn from_sidecar(weights: &[u8], sidecar: RefinerSidecar) -> Result<Self> {
         let device = Device::flex();
         let mut network = RefinerNetwork::new(&sidecar.config, 0, &device)?;

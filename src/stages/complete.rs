@@ -33,8 +33,9 @@ mod networks;
 mod record;
 mod write;
 
+pub use crate::model::Loadable;
 use networks::Networks;
-pub use networks::{Loadable, Named, NamedModel, NamedOccupancy, NamedRefiner};
+pub use networks::{Named, NamedModel, NamedOccupancy, NamedRefiner};
 
 /// How completions are coloured: by height, so that rerun shows them (it colours points only
 /// from red/green/blue fields).

@@ -32,6 +32,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::geometry::Point;
+use crate::model::Loadable;
 use crate::model::checkpoint::{TrainingState, load_weights, sidecar_path, weights_to_bytes};
 use crate::model::network::sparse_conv::Dense;
 use crate::model::tensor_values;
@@ -282,27 +283,20 @@ pub struct Prediction {
     pub height: Vec<f32>,
 }
 
-impl OccupancyModel {
-    /// Reads `X.safetensors` and its `X.json` sidecar.
-    pub fn load(path: &Path) -> Result<Self> {
-        let bytes = crate::input::read(path, crate::input::MAX_MODEL_BYTES, "weights file")?;
-        Self::from_file_bytes(path, &bytes)
-    }
-
-    /// `weights`, already read from `path`, with the sidecar beside `path` (so that the bytes
-    /// a caller hashes are the bytes loaded).
-    pub fn from_file_bytes(path: &Path, weights: &[u8]) -> Result<Self> {
+impl Loadable for OccupancyModel {
+    fn from_file_bytes(path: &Path, weights: &[u8]) -> Result<Self> {
         let sidecar = OccupancySidecar::read(path)?;
         Self::from_sidecar(weights, sidecar).map_err(|e| Error::format(path, e.to_string()))
     }
 
-    /// From bytes (for the network embedded with `include_bytes!`).
-    pub fn from_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
+    fn from_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
         let sidecar =
             OccupancySidecar::parse(sidecar_json, Path::new("<embedded occupancy sidecar>"))?;
         Self::from_sidecar(weights, sidecar)
     }
+}
 
+impl OccupancyModel {
     fn from_sidecar(weights: &[u8], sidecar: OccupancySidecar) -> Result<Self> {
         let device = Device::flex();
         let mut network = OccupancyNetwork::new(&sidecar.config, 0, &device)?;

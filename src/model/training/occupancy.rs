@@ -288,6 +288,7 @@ pub fn train_occupancy(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::Loadable;
     use crate::model::occupancy::OccupancyModel;
     use crate::model::synthetic::synthetic_pair;
     use crate::model::training::RunConfig;

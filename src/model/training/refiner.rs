@@ -324,6 +324,7 @@ fn same_network(a: &RefinerConfig, b: &RefinerConfig) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::Loadable;
     use crate::model::checkpoint::parameter_values;
     use crate::model::config::Preset;
     use crate::model::refine::RefinerModel;

@@ -5,6 +5,7 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 use crate::input::hex_sha256;
+use crate::model::Loadable;
 use crate::model::occupancy::{FillSettings, OccupancyModel};
 use crate::model::pipeline::OccupancyStage;
 use crate::model::{CompletionModel, RefinerInput, RefinerModel, SampleOptions, sample_count};
@@ -13,40 +14,6 @@ use super::CompleteOptions;
 
 mod default_model {
     include!(concat!(env!("OUT_DIR"), "/default_model.rs"));
-}
-
-/// A network that can be loaded from a file or from embedded bytes.
-pub trait Loadable: Sized {
-    /// `weights`, read from `path`, with the sidecar beside it.
-    fn load_file(path: &Path, weights: &[u8]) -> Result<Self>;
-    fn load_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self>;
-}
-
-impl Loadable for CompletionModel {
-    fn load_file(path: &Path, weights: &[u8]) -> Result<Self> {
-        CompletionModel::from_file_bytes(path, weights)
-    }
-    fn load_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
-        CompletionModel::from_bytes(weights, sidecar_json)
-    }
-}
-
-impl Loadable for RefinerModel {
-    fn load_file(path: &Path, weights: &[u8]) -> Result<Self> {
-        RefinerModel::from_file_bytes(path, weights)
-    }
-    fn load_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
-        RefinerModel::from_bytes(weights, sidecar_json)
-    }
-}
-
-impl Loadable for OccupancyModel {
-    fn load_file(path: &Path, weights: &[u8]) -> Result<Self> {
-        OccupancyModel::from_file_bytes(path, weights)
-    }
-    fn load_bytes(weights: &[u8], sidecar_json: &str) -> Result<Self> {
-        OccupancyModel::from_bytes(weights, sidecar_json)
-    }
 }
 
 /// A network with the name and hash recorded in the output.
@@ -75,7 +42,7 @@ impl<M: Loadable> Named<M> {
         Ok(Some(Self {
             name: format!("{name} (embedded)"),
             sha256: hex_sha256(weights),
-            model: M::load_bytes(weights, sidecar)?,
+            model: M::from_bytes(weights, sidecar)?,
         }))
     }
 
@@ -88,7 +55,7 @@ impl<M: Loadable> Named<M> {
                 .unwrap_or("model")
                 .to_string(),
             sha256: hex_sha256(&bytes),
-            model: M::load_file(path, &bytes)?,
+            model: M::from_file_bytes(path, &bytes)?,
         })
     }
 }

@@ -1,4 +1,5 @@
 use super::*;
+use crate::model::Loadable;
 use crate::model::checkpoint::parameter_values;
 use crate::model::config::Preset;
 use crate::model::synthetic::synthetic_pair;

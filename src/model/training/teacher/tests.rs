@@ -1,6 +1,7 @@
 //! Teacher training: learning, exact resumption, fine-tuning.
 
 use super::*;
+use crate::model::Loadable;
 use crate::model::config::Preset;
 use crate::model::synthetic::synthetic_pair;
 use crate::model::training::RunConfig;

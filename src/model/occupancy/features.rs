@@ -62,6 +62,24 @@ impl Grid {
         Some((i as usize * self.side + j as usize, k))
     }
 
+    /// Each grid cell's row among `cells` (a crop's cells, as a prediction or its targets
+    /// hold them), `u32::MAX` for the cells outside them: for [`Self::locate_row`].
+    pub fn rows(&self, cells: &[u32]) -> Vec<u32> {
+        let mut rows = vec![u32::MAX; self.side * self.side];
+        for (row, &c) in cells.iter().enumerate() {
+            rows[c as usize] = row as u32;
+        }
+        rows
+    }
+
+    /// The (row, slice) of a point among the crop cells that `rows` ([`Self::rows`]) numbers,
+    /// if it lies in one of them.
+    pub fn locate_row(&self, p: Point, rows: &[u32]) -> Option<(usize, usize)> {
+        let (cell, k) = self.locate(p)?;
+        let row = rows[cell];
+        (row != u32::MAX).then_some((row as usize, k))
+    }
+
     /// The slice of a height, if inside the grid's slices (a NaN is in none).
     pub fn slice_of(&self, z: f32) -> Option<usize> {
         let k = ((z - self.z0) / self.slice).floor();
@@ -230,21 +248,14 @@ pub fn cell_targets(
 ) -> (Vec<f32>, Vec<f32>) {
     let grid = Grid::new(config);
     let slices = grid.slices;
-    let mut slot = vec![u32::MAX; grid.side * grid.side];
-    for (row, &c) in cells.iter().enumerate() {
-        slot[c as usize] = row as u32;
-    }
+    let rows = grid.rows(cells);
     let mut count = vec![0.0f32; cells.len() * slices];
     let mut height = vec![0.0f32; cells.len() * slices];
     for &p in ground_truth {
-        let Some((cell, k)) = grid.locate(p) else {
+        let Some((row, k)) = grid.locate_row(p, &rows) else {
             continue;
         };
-        let row = slot[cell];
-        if row == u32::MAX {
-            continue;
-        }
-        let at = row as usize * slices + k;
+        let at = row * slices + k;
         count[at] += 1.0;
         height[at] += (p[2] - grid.slice_centre(k)) / grid.slice;
     }

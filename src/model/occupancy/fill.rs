@@ -152,19 +152,13 @@ pub fn prune(
     }
     let grid = Grid::new(config);
     let slices = config.slices;
-    // Grid cell → its row in the prediction (crop cells only).
-    let mut row_of = vec![u32::MAX; grid.side * grid.side];
-    for (row, &cell) in prediction.cells.iter().enumerate() {
-        row_of[cell as usize] = row as u32;
-    }
+    let rows = grid.rows(&prediction.cells);
     let doubtful: Vec<usize> = completion
         .iter()
         .enumerate()
         .filter(|(_, p)| {
-            grid.locate(**p).is_some_and(|(cell, k)| {
-                let row = row_of[cell];
-                row != u32::MAX
-                    && prediction.probability[row as usize * slices + k] < fill.prune_threshold
+            grid.locate_row(**p, &rows).is_some_and(|(row, k)| {
+                prediction.probability[row * slices + k] < fill.prune_threshold
             })
         })
         .map(|(i, _)| i)

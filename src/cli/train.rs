@@ -90,7 +90,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         summary.final_loss,
         summary.seconds_per_step,
         summary.seconds,
-        summary.checkpoint.display()
+        options.artifacts.output.display()
     );
     Ok(())
 }

@@ -161,8 +161,8 @@ pub fn run(a: TrainRefinerArgs) -> anyhow::Result<()> {
         "trained refiner steps {}..{}: CD {:.4} → {:.4} m, {:.2} s/step, {:.0} s in total; wrote {}",
         summary.first_step,
         summary.final_step,
-        summary.initial_chamfer,
-        summary.final_chamfer,
+        summary.initial_loss,
+        summary.final_loss,
         summary.seconds_per_step,
         summary.seconds,
         options.artifacts.output.display()

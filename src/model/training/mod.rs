@@ -310,6 +310,22 @@ pub fn csv_field<T: std::str::FromStr>(
         .ok_or_else(|| Error::parse(path, line_number, format!("bad {name}")))
 }
 
+/// What a finished training run did (the teacher's, the refiner's or the occupancy network's).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunSummary {
+    /// Step the run started from (0 unless resumed).
+    pub first_step: usize,
+    /// Steps completed in total.
+    pub final_step: usize,
+    /// Mean headline loss ([`LossRow::headline`]; the refiner's is its Chamfer distance) of
+    /// the first and last tenth (at least one step) of this run's steps.
+    pub initial_loss: f64,
+    pub final_loss: f64,
+    /// Median seconds per step of this run.
+    pub seconds_per_step: f64,
+    pub seconds: f64,
+}
+
 /// The skeleton of a training run: resume guard, step counting, CSV log, checkpoint schedule,
 /// wall-clock total, loss plot and the sidecar's training state.
 pub struct RunLog<R: LossRow> {
@@ -431,6 +447,19 @@ impl<R: LossRow> RunLog<R> {
         let mean =
             |rows: &[R]| rows.iter().map(R::headline).sum::<f64>() / rows.len().max(1) as f64;
         (mean(&run[..tenth]), mean(&run[run.len() - tenth..]))
+    }
+
+    /// The run's summary, once it has finished.
+    pub fn summary(&self) -> RunSummary {
+        let (initial_loss, final_loss) = self.loss_trend();
+        RunSummary {
+            first_step: self.first_step,
+            final_step: self.step,
+            initial_loss,
+            final_loss,
+            seconds_per_step: self.median_step_seconds(),
+            seconds: self.seconds(),
+        }
     }
 
     /// Median seconds per step of this run.

@@ -117,16 +117,8 @@ impl LossRow for OccupancyLoss {
     }
 }
 
-/// What a run did.
-#[derive(Debug, Clone, PartialEq)]
-pub struct OccupancySummary {
-    pub first_step: usize,
-    pub final_step: usize,
-    pub initial_loss: f64,
-    pub final_loss: f64,
-    pub seconds_per_step: f64,
-    pub seconds: f64,
-}
+/// What a finished occupancy run did.
+pub type OccupancySummary = super::RunSummary;
 
 /// Per feature, the mean and (population) standard deviation, a zero deviation read as 1.
 fn feature_statistics(features: &[f32], width: usize) -> (Vec<f32>, Vec<f32>) {
@@ -274,15 +266,7 @@ pub fn train_occupancy(
             log.checkpointed()?;
         }
     }
-    let (initial_loss, final_loss) = log.loss_trend();
-    Ok(OccupancySummary {
-        first_step,
-        final_step: opts.run.steps,
-        initial_loss,
-        final_loss,
-        seconds_per_step: log.median_step_seconds(),
-        seconds: log.seconds(),
-    })
+    Ok(log.summary())
 }
 
 #[cfg(test)]

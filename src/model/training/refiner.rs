@@ -165,17 +165,8 @@ pub fn example_loss(
     chamfer_loss(refined, &ground_truth, &KdTree::new(&ground_truth))
 }
 
-/// What a finished run did.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RefinerSummary {
-    pub first_step: usize,
-    pub final_step: usize,
-    /// Mean Chamfer distance of the first and last tenth (at least one step) of this run.
-    pub initial_chamfer: f64,
-    pub final_chamfer: f64,
-    pub seconds_per_step: f64,
-    pub seconds: f64,
-}
+/// What a finished refiner run did.
+pub type RefinerSummary = super::RunSummary;
 
 /// Trains a refiner on `examples`. `on_step` sees every step (for a progress bar).
 pub fn train_refiner(
@@ -301,15 +292,7 @@ pub fn train_refiner_from(
             log.checkpointed()?;
         }
     }
-    let (initial_chamfer, final_chamfer) = log.loss_trend();
-    Ok(RefinerSummary {
-        first_step,
-        final_step: opts.run.steps,
-        initial_chamfer,
-        final_chamfer,
-        seconds_per_step: log.median_step_seconds(),
-        seconds: log.seconds(),
-    })
+    Ok(log.summary())
 }
 
 /// Whether two configurations have the same network (weights of one load into the other):
@@ -505,10 +488,10 @@ mod tests {
         let after = chamfer(&refined, &held_out.ground_truth);
         eprintln!(
             "training CD {:.4} -> {:.4}; held-out CD {before:.4} -> {after:.4}",
-            summary.initial_chamfer, summary.final_chamfer
+            summary.initial_loss, summary.final_loss
         );
         assert!(
-            summary.final_chamfer < 0.85 * summary.initial_chamfer,
+            summary.final_loss < 0.85 * summary.initial_loss,
             "{summary:?}"
         );
         assert!(after < 0.85 * before, "held-out CD {before} -> {after}");

@@ -2,7 +2,7 @@
 //! condition dropout, Adam with warm-up and cosine decay, on the shared [`RunLog`] skeleton
 //! (checkpoints with `--resume`, the CSV loss log and the loss plot).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use burn::module::Module;
@@ -48,21 +48,8 @@ pub struct TrainProgress {
     pub learning_rate: f64,
 }
 
-/// What a finished run did.
-#[derive(Debug, Clone, PartialEq)]
-pub struct TrainSummary {
-    /// Step the run started from (0 unless resumed).
-    pub first_step: usize,
-    /// Steps completed in total.
-    pub final_step: usize,
-    /// Mean loss of the first and last tenth (at least one step) of this run's steps.
-    pub initial_loss: f64,
-    pub final_loss: f64,
-    /// Median seconds per step of this run.
-    pub seconds_per_step: f64,
-    pub seconds: f64,
-    pub checkpoint: PathBuf,
-}
+/// What a finished teacher run did.
+pub type TrainSummary = super::RunSummary;
 
 /// A training pair with its cropped, farthest-point-sampled scan cached on first use.
 struct PreparedPair<'a> {
@@ -375,16 +362,7 @@ pub fn train_from(
             log.checkpointed()?;
         }
     }
-    let (initial_loss, final_loss) = log.loss_trend();
-    Ok(TrainSummary {
-        first_step,
-        final_step: opts.run.steps,
-        initial_loss,
-        final_loss,
-        seconds_per_step: log.median_step_seconds(),
-        seconds: log.seconds(),
-        checkpoint: opts.artifacts.output.clone(),
-    })
+    Ok(log.summary())
 }
 
 fn save_training_checkpoint(

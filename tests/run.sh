@@ -13,12 +13,15 @@ pkgs=(pkg-config libfontconfig1-dev fonts-dejavu-core libusb-1.0-0)
 python3 -c 'import ensurepip' 2> /dev/null || pkgs+=(python3-venv)
 command -v npm > /dev/null || pkgs+=(npm)
 bash scripts/debian-packages.sh "${pkgs[@]}"
-# The Python tests write about 3 GiB of drives and completions under the temporary folder; a
-# full disk fails them one by one, minutes in, with "No space left on device". Say so first.
+# The Python tests write drives, completions and a venv under the temporary folder (0.65 GiB
+# at their peak, passing tests' files going as they end); a full disk fails them one by one,
+# minutes in, with "No space left on device". Say so first.
+# A failed run's folder (pytest keeps the newest) is counted as free: pytest removes it first.
 tmp=${TMPDIR:-/tmp}
-free_mib=$(df -Pm "$tmp" | awk 'NR == 2 { print $4 }')
-if [ "${free_mib:-0}" -lt 3584 ]; then
-  echo "tests: only ${free_mib} MiB free under $tmp; the tests need about 3.5 GiB there (set TMPDIR to a roomier folder)" >&2
+free_mib=$(df -Pm "$tmp" 2> /dev/null | awk 'NR == 2 { print $4 }' || true)
+kept_mib=$(du -sm "$tmp/pytest-of-$(id -un)" 2> /dev/null | cut -f1 || true)
+if [ -n "$free_mib" ] && [ $((free_mib + ${kept_mib:-0})) -lt 1536 ]; then
+  echo "tests: only ${free_mib} MiB free under $tmp; the tests need about 1.5 GiB there (set TMPDIR to a roomier folder)" >&2
   exit 1
 fi
 # Cargo's own progress shows: the first build compiles every dependency; later ones take seconds.

@@ -256,8 +256,10 @@ fn merge_neighbours<K: Ord + Copy + Send + Sync>(
             sorted.partition_point(|&(k, _)| k < first)
         });
         for &(key, voxel) in sources {
+            assert!((voxel as usize) < n, "voxel {voxel} of {n}");
             // SAFETY: `table` holds `n * 27` entries and outlives the tasks; `voxel < n`, and
-            // each voxel is in `sorted` once, so this row is written by this task alone.
+            // each voxel is in `sorted` once (both callers number them `0..n`), so this row is
+            // written by this task alone.
             let row =
                 unsafe { std::slice::from_raw_parts_mut(rows.0.add(voxel as usize * 27), 27) };
             for (c, &(dx, dy)) in columns.iter().enumerate() {

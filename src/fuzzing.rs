@@ -3,7 +3,6 @@
 //! libFuzzer targets in `fuzz/` call these, and `tests/fuzz_smoke.rs` runs them on stable over
 //! the seeds and their mutations, so CI exercises the same code without a sanitizer build.
 
-use crate::model::Loadable;
 use std::io::Cursor;
 use std::path::Path;
 
@@ -11,7 +10,7 @@ use crate::dataset::{decode_labels, decode_scan_bin, kitti360, semantickitti};
 use crate::mcap_io::McapInput;
 use crate::mcap_io::pairing::{ScanPairer, TopicPairer};
 use crate::mcap_io::summary::{ids_above, messages_on, summary_and_metadata_of};
-use crate::model::{CompletionModel, RefinerModel};
+use crate::model::{CompletionModel, Loadable, RefinerModel};
 
 /// A target's body.
 pub type Target = fn(&[u8]);

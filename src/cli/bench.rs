@@ -1,11 +1,11 @@
 use super::output::outln;
-use lidar_mcap::model::Loadable;
 use std::path::PathBuf;
 
 use clap::{Args, Subcommand};
 
 use lidar_mcap::bench::BenchRow;
 use lidar_mcap::dataset::{ReadOptions, SemanticKittiSequence, Sequence};
+use lidar_mcap::model::Loadable;
 
 /// Benchmarks with same-run baselines (ingest, map, eval, simulate, model).
 ///

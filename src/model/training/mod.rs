@@ -441,7 +441,7 @@ impl<R: LossRow> RunLog<R> {
     }
 
     /// Mean headline loss of the first and of the last tenth (at least one step) of this run.
-    pub fn loss_trend(&self) -> (f64, f64) {
+    fn loss_trend(&self) -> (f64, f64) {
         let run = self.this_run();
         let tenth = (run.len() / 10).max(1).min(run.len());
         let mean =
@@ -463,7 +463,7 @@ impl<R: LossRow> RunLog<R> {
     }
 
     /// Median seconds per step of this run.
-    pub fn median_step_seconds(&self) -> f64 {
+    fn median_step_seconds(&self) -> f64 {
         let seconds: Vec<f64> = self.this_run().iter().map(R::seconds).collect();
         crate::bench::median(&seconds)
     }

@@ -10,10 +10,10 @@ use crate::model::network::{Condition, SparseHierarchy};
 use crate::model::preprocess::resample_to_count;
 
 /// One sampler step at the scene size, in the parts that recur at different rates: the noisy
-/// cloud's hierarchy once per step, the condition lookup once per conditioned forward, and
-/// the layers once per forward (a guided step's second forward reuses the first's hierarchy
-/// and tap pairs). Which parts a schedule repeats sets how far few steps can beat many: a
-/// student's guided step costs what a teacher's does.
+/// cloud's hierarchy and its tap pairs once per step, the condition lookup once per
+/// conditioned forward, and the layers once per forward (a guided step's second forward
+/// reuses the first's hierarchy and tap pairs). Which parts a schedule repeats sets how far
+/// few steps can beat many: a student's guided step costs what a teacher's does.
 pub(super) fn step_parts(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow>> {
     let (runs, config, device, network, condition) =
         (b.runs, &b.config, &b.device, &b.network, &b.condition);
@@ -26,13 +26,38 @@ pub(super) fn step_parts(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow
     let hierarchy = time_fallible(runs, || SparseHierarchy::new(&x_t, config, device))?;
     let h = SparseHierarchy::new(&x_t, config, device)?;
     let (lookup, _) = time_runs(runs, || {
-        let levels: Vec<_> = h.centers.iter().map(|c| condition.nearest(c)).collect();
+        let levels = condition.nearest_levels(&h);
         (levels, condition.scan_offset_values(&h.cloud))
     });
     // Clones taken before any forward: each holds no tap pairs yet.
     let mut fresh = vec![h.clone(); runs].into_iter();
     let first = time_fallible(runs, || {
         let h = fresh.next().expect("one hierarchy per run");
+        tensor_values(
+            network
+                .denoiser
+                .forward_hierarchy(&h, 500, condition, config),
+        )
+    })?;
+    let mut fresh = vec![h.clone(); runs].into_iter();
+    let (taps, _) = time_runs(runs, || {
+        let h = fresh.next().expect("one hierarchy per run");
+        for map in h.submanifold.iter() {
+            map.tap_pairs();
+        }
+        for map in h.down.iter() {
+            map.tap_pairs();
+            map.transposed_tap_pairs();
+        }
+        h
+    });
+    // The hierarchy's own tap pairs, built by an untimed forward.
+    tensor_values(
+        network
+            .denoiser
+            .forward_hierarchy(&h, 500, condition, config),
+    )?;
+    let conditioned = time_fallible(runs, || {
         tensor_values(
             network
                 .denoiser
@@ -72,6 +97,18 @@ pub(super) fn step_parts(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow
             "the lookup, the tap pairs and the layers: a step's first forward",
         ),
         BenchRow::new(
+            format!("denoiser step: tap pairs of a new hierarchy, {n} points (lite)"),
+            "s",
+            taps,
+            "every kernel map's pairs by tile and tap, built by a step's first forward",
+        ),
+        BenchRow::new(
+            format!("denoiser step: conditioned forward on a ready hierarchy, {n} points (lite)"),
+            "s",
+            conditioned,
+            "the lookup and the layers: a guided step's conditional forward after the first",
+        ),
+        BenchRow::new(
             format!("denoiser step: unconditioned forward on a ready hierarchy, {n} points (lite)"),
             "s",
             layers,
@@ -92,6 +129,8 @@ mod tests {
             "hierarchy",
             "condition lookup",
             "conditioned forward on a new hierarchy",
+            "tap pairs of a new hierarchy",
+            "conditioned forward on a ready hierarchy",
             "unconditioned forward on a ready hierarchy",
         ];
         assert_eq!(names.len(), parts.len() + 1, "{names:?}");

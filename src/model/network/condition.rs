@@ -118,6 +118,48 @@ impl Condition {
         }
     }
 
+    /// [`nearest`](Self::nearest) for the voxel centres of every level of `h`, finest first.
+    ///
+    /// A coarse voxel with a single child has that child's points, hence its centre, so it
+    /// takes the child's answer and only the others are searched: at the scene size most
+    /// voxels of the three finer levels hold one child (24,981 → 24,853 → 23,907 voxels),
+    /// which leaves about a third of the queries. The answers are the same nearest
+    /// condition voxels (at an exact tie of distances the index may pick either, as it may
+    /// for another order of queries).
+    pub fn nearest_levels(&self, h: &SparseHierarchy) -> Vec<(Vec<usize>, Vec<f32>)> {
+        let Some(index) = &self.centers else {
+            return h.centers.iter().map(|c| self.nearest(c)).collect();
+        };
+        let mut levels: Vec<(Vec<usize>, Vec<f32>)> = Vec::with_capacity(h.centers.len());
+        levels.push(index.nearest_with_offsets(&h.centers[0], QueryOrder::Coherent, self.cell));
+        for (l, down) in h.down.iter().enumerate() {
+            let centers = &h.centers[l + 1];
+            let only_child = down.only_children();
+            let searched: Vec<usize> = (0..centers.len())
+                .filter(|&v| only_child[v].is_none())
+                .collect();
+            let queries: Vec<Point> = searched.iter().map(|&v| centers[v]).collect();
+            // A subsequence of the level's Morton order keeps near queries together.
+            let (found_rows, found_offsets) =
+                index.nearest_with_offsets(&queries, QueryOrder::Coherent, self.cell);
+            let (fine_rows, fine_offsets) = &levels[l];
+            let mut rows = vec![0usize; centers.len()];
+            let mut offsets = vec![0.0f32; centers.len() * 3];
+            for (v, child) in only_child.iter().enumerate() {
+                if let Some(c) = *child {
+                    rows[v] = fine_rows[c];
+                    offsets[v * 3..v * 3 + 3].copy_from_slice(&fine_offsets[c * 3..c * 3 + 3]);
+                }
+            }
+            for (k, &v) in searched.iter().enumerate() {
+                rows[v] = found_rows[k];
+                offsets[v * 3..v * 3 + 3].copy_from_slice(&found_offsets[k * 3..k * 3 + 3]);
+            }
+            levels.push((rows, offsets));
+        }
+        levels
+    }
+
     /// [`scan_offsets`](Self::scan_offsets) on the CPU, `[n, 3]` row-major.
     pub fn scan_offset_values(&self, queries: &[Point]) -> Vec<f32> {
         match &self.points {

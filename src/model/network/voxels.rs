@@ -481,6 +481,22 @@ impl KernelMap {
         })
     }
 
+    /// Down maps: for each coarse voxel, its child when it has exactly one.
+    pub fn only_children(&self) -> Vec<Option<usize>> {
+        debug_assert!(self.is_down());
+        let missing = self.inputs as u32;
+        self.neighbours
+            .chunks_exact(self.offsets)
+            .map(|slots| {
+                let mut present = slots.iter().filter(|&&i| i != missing);
+                match (present.next(), present.next()) {
+                    (Some(&child), None) => Some(child as usize),
+                    _ => None,
+                }
+            })
+            .collect()
+    }
+
     /// Multiply-adds per channel pair that hit an existing voxel (the useful work).
     pub fn taps(table: &[u32], inputs: usize) -> usize {
         table.iter().filter(|&&i| i as usize != inputs).count()

@@ -142,6 +142,45 @@ pub fn gathered_conv(
     out
 }
 
+/// `x · weight` for `x` `[rows, cin]` and `weight` `[cin, cout]`, row-major: a dense layer as
+/// the one-tap convolution whose every output row reads its own input row.
+///
+/// The same register blocks as [`gathered_conv`] at AVX-512 width, with no packing, in place
+/// of the `gemm` crate's AVX2 kernel: a scene's dense layers (the modulations, projections and
+/// the head, 20 a forward) have 3 to 80 input channels, where packing costs as much as the
+/// product. Each output is the same multiply-adds in the same order as `gemm`'s (input
+/// channels in order from zero), so the values are the same bits.
+pub fn dense(x: &[f32], cin: usize, weight: &[f32], cout: usize) -> Vec<f32> {
+    assert_eq!(weight.len(), cin * cout);
+    assert!(cin > 0 && x.len().is_multiple_of(cin));
+    let rows = x.len() / cin;
+    assert!(rows < u32::MAX as usize, "{rows} rows");
+    let mut out = vec![0.0f32; rows * cout];
+    if rows == 0 || cout == 0 {
+        return out;
+    }
+    let conv = Conv {
+        x,
+        cin,
+        weight,
+        cout,
+    };
+    let kernel = select_kernel();
+    out.par_chunks_mut(CONV_TILE * cout)
+        .enumerate()
+        .for_each(|(tile, out_tile)| {
+            let first = tile * CONV_TILE;
+            let pairs: Vec<Pair> = (0..out_tile.len() / cout)
+                .map(|local| Pair {
+                    out: local as u32,
+                    input: (first + local) as u32,
+                })
+                .collect();
+            kernel(&conv, &[0, pairs.len() as u32], &pairs, out_tile)
+        });
+    out
+}
+
 /// The operands of one [`gathered_conv`].
 struct Conv<'a> {
     x: &'a [f32],
@@ -395,6 +434,28 @@ mod tests {
                     (*g as f64 - e).abs() <= 1e-5 * e.abs().max(1.0),
                     "{g} vs {e} ({inputs} → {outputs}, {taps} taps, {cin} → {cout})"
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn dense_equals_the_definition_across_tiles_and_widths() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        // A ragged last tile, and widths that take every register block.
+        for (rows, cin, cout) in [(2500, 3, 48), (1100, 48, 29), (7, 22, 20), (1500, 80, 3)] {
+            let x = uniform(&mut rng, rows * cin);
+            let w = uniform(&mut rng, cin * cout);
+            let got = dense(&x, cin, &w, cout);
+            for (j, row) in got.chunks_exact(cout).enumerate() {
+                for (d, &g) in row.iter().enumerate() {
+                    let e: f64 = (0..cin)
+                        .map(|c| x[j * cin + c] as f64 * w[c * cout + d] as f64)
+                        .sum();
+                    assert!(
+                        (g as f64 - e).abs() <= 1e-5 * e.abs().max(1.0),
+                        "{g} vs {e}"
+                    );
+                }
             }
         }
     }

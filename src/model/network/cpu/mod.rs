@@ -1,6 +1,6 @@
 //! The inference path's data and kernels: [`Rows`] (row-major features on the CPU, what every
-//! layer's `infer` reads and returns), a row-tiled [`matmul`], and the sparse convolution's
-//! kernel [`gathered_conv`].
+//! layer's `infer` reads and returns), the sparse convolution's kernel [`gathered_conv`] and
+//! the dense layers' [`dense`] on the same register blocks.
 //!
 //! Why a path beside burn's at all: at 25,000 voxels the network's tensors are a few MB, and
 //! burn's Flex backend spends more time allocating, copying and dispatching each operation
@@ -9,16 +9,17 @@
 //! (autodiff) keeps burn's path, and tests hold the two to 1e-5 relative.
 //!
 //! The sparse convolution's kernel ([`gathered_conv`] on [`TapPairs`]) is the submodule
-//! `conv`, re-exported here; why it is built as it is, is told there.
+//! `conv`, re-exported here; why it is built as it is, is told there. The per-element passes
+//! are in [`elementwise`].
 
 use std::cell::Cell;
 
 use burn::tensor::{Device, Tensor, TensorData};
-use rayon::prelude::*;
 
 mod conv;
+pub mod elementwise;
 
-pub use conv::{CONV_TILE, TapPairs, gathered_conv};
+pub use conv::{CONV_TILE, TapPairs, dense, gathered_conv};
 
 /// Keeps freed memory in the process, for the binary and the Python module to call once at
 /// start. The inference path allocates every layer's output afresh (a few MB each at 25,000
@@ -105,11 +106,7 @@ impl Rows {
 
     /// `max(v, 0)` (`slope` 0) or LeakyReLU with `slope`, in place.
     pub fn leaky_relu(&mut self, slope: f32) {
-        for v in &mut self.values {
-            if *v < 0.0 {
-                *v *= slope;
-            }
-        }
+        elementwise::leaky_relu(&mut self.values, slope);
     }
 }
 
@@ -119,32 +116,6 @@ pub fn tensor_vec<const D: usize>(tensor: Tensor<D>) -> Vec<f32> {
         .into_data()
         .try_into_vec::<f32>()
         .unwrap_or_else(|e| unreachable!("float tensors hold f32 here: {e:?}"))
-}
-
-/// `x · w` for `w` `[x.cols, cout]` row-major, in parallel row tiles.
-pub fn matmul(x: &Rows, w: &[f32], cout: usize) -> Rows {
-    let cin = x.cols;
-    debug_assert_eq!(w.len(), cin * cout);
-    let mut out = vec![0.0f32; x.len() * cout];
-    if cout > 0 && !x.is_empty() {
-        // One block per thread (and a few spare): each GEMM call packs its operands, which
-        // costs more than a 256-row product.
-        let block = x.len().div_ceil(2 * rayon::current_num_threads()).max(TILE);
-        out.par_chunks_mut(block * cout)
-            .zip(x.values.par_chunks(block * cin))
-            .for_each(|(dst, lhs)| {
-                let rows = lhs.len() / cin;
-                matmul_into(
-                    dst,
-                    lhs,
-                    w,
-                    [rows, cin, cout],
-                    false,
-                    gemm::Parallelism::None,
-                )
-            });
-    }
-    Rows::new(out, cout)
 }
 
 /// Rows per parallel task: enough to amortise rayon's scheduling, few enough that a scene of
@@ -237,6 +208,42 @@ fn matmul_into(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn dense_gives_the_gemm_crates_bits_at_the_networks_shapes() {
+        // `dense` replaced `gemm` in the dense layers on the claim that both add the same
+        // products in the same order; a `gemm` that changed its order would fail here.
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for (rows, cin, cout) in [
+            (25_000, 3, 48),
+            (24_000, 48, 32),
+            (2_000, 48, 48),
+            (18_000, 96, 48),
+            (25_000, 22, 20),
+            (25_000, 20, 3),
+            (1, 32, 32),
+        ] {
+            let x: Vec<f32> = (0..rows * cin)
+                .map(|_| rng.random_range(-2.0..2.0))
+                .collect();
+            let w: Vec<f32> = (0..cin * cout)
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let mut expected = vec![0.0f32; rows * cout];
+            matmul_into(
+                &mut expected,
+                &x,
+                &w,
+                [rows, cin, cout],
+                false,
+                gemm::Parallelism::None,
+            );
+            let got = dense(&x, cin, &w, cout);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert!(bits(&got) == bits(&expected), "{rows} x {cin} -> {cout}");
+        }
+    }
 
     #[test]
     fn reference_switch_is_scoped_to_the_closure() {

@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
-use super::cpu::{Rows, TILE, gathered_conv, matmul, reference_requested, tensor_vec};
+use super::cpu::{Rows, TILE, dense, elementwise, gathered_conv, reference_requested, tensor_vec};
 use super::voxels::{CENTER_OFFSET, KernelMap};
 
 /// Whether a layer called with burn tensors takes the inference path: neither the input nor
@@ -172,13 +172,14 @@ impl Dense {
 
     pub fn infer(&self, x: &Rows) -> Rows {
         let [_, cout] = self.weight.dims();
-        let mut out = matmul(x, &tensor_vec(self.weight.val()), cout);
+        let mut out = Rows::new(
+            dense(&x.values, x.cols, &tensor_vec(self.weight.val()), cout),
+            cout,
+        );
         let bias = tensor_vec(self.bias.val());
-        for row in out.values.chunks_exact_mut(cout) {
-            for (v, b) in row.iter_mut().zip(&bias) {
-                *v += b;
-            }
-        }
+        out.values
+            .par_chunks_mut(TILE * cout)
+            .for_each(|rows| elementwise::add_row(rows, &bias));
         out
     }
 }
@@ -217,15 +218,9 @@ impl VoxelNorm {
                 .par_chunks(TILE * c)
                 .map(|chunk| {
                     let mut acc = vec![0.0f64; c];
-                    for row in chunk.chunks_exact(c) {
-                        match mean {
-                            None => acc.iter_mut().zip(row).for_each(|(a, &v)| *a += v as f64),
-                            Some(mean) => acc
-                                .iter_mut()
-                                .zip(row)
-                                .zip(mean)
-                                .for_each(|((a, &v), m)| *a += (v as f64 - m).powi(2)),
-                        }
+                    match mean {
+                        None => elementwise::add_columns(chunk, &mut acc),
+                        Some(mean) => elementwise::add_squared_deviations(chunk, mean, &mut acc),
                     }
                     acc
                 })
@@ -247,14 +242,9 @@ impl VoxelNorm {
         let shift: Vec<f32> = (0..c)
             .map(|j| (beta[j] as f64 - mean[j] * scale[j] as f64) as f32)
             .collect();
-        x.values.par_chunks_mut(TILE * c).for_each(|chunk| {
-            for row in chunk.chunks_exact_mut(c) {
-                for ((v, s), t) in row.iter_mut().zip(&scale).zip(&shift) {
-                    let y = *v * s + t;
-                    *v = if relu { y.max(0.0) } else { y };
-                }
-            }
-        });
+        x.values
+            .par_chunks_mut(TILE * c)
+            .for_each(|chunk| elementwise::scale_shift(chunk, &scale, &shift, relu));
     }
 }
 
@@ -379,9 +369,10 @@ impl ResidualBlock {
             }
             _ => x,
         };
-        for (m, s) in main.values.iter_mut().zip(&skip.values) {
-            *m = (*m + s).max(0.0);
-        }
+        main.values
+            .par_chunks_mut(TILE * main.cols)
+            .zip(skip.values.par_chunks(TILE * main.cols))
+            .for_each(|(m, s)| elementwise::add_relu(m, s));
         main
     }
 }

@@ -11,7 +11,7 @@ use crate::error::Result;
 use crate::geometry::Point;
 
 use super::condition::{Condition, ConditionEncoder};
-use super::cpu::Rows;
+use super::cpu::{Rows, TILE, elementwise};
 use super::hierarchy::{INPUT_FEATURES, SparseHierarchy};
 use super::sparse_conv::{
     ConvBlock, Dense, ResampleBlock, ResidualBlock, constant_param, normal_param,
@@ -193,20 +193,16 @@ impl Modulation {
         let mut h = self.offset.infer(&Rows::new(offsets.to_vec(), 3));
         let width = h.cols;
         h.values
-            .par_chunks_mut(width)
-            .zip(rows.par_iter())
-            .for_each(|(hidden, &row)| {
-                let c = c.row(row);
-                for j in 0..width {
-                    let v = c[j] + hidden[j] + t.values[j];
-                    hidden[j] = if v < 0.0 { v * 0.1 } else { v };
-                }
+            .par_chunks_mut(TILE * width)
+            .zip(rows.par_chunks(TILE))
+            .for_each(|(hidden, rows)| {
+                elementwise::leaky_sum_rows(hidden, rows, &c.values, &t.values[..width], 0.1)
             });
         let weights = self.out.infer(&h);
         x.values
             .par_chunks_mut(4096)
             .zip(weights.values.par_chunks(4096))
-            .for_each(|(x, w)| x.iter_mut().zip(w).for_each(|(v, w)| *v *= w));
+            .for_each(|(x, w)| elementwise::multiply(x, w));
     }
 }
 
@@ -338,8 +334,7 @@ impl Denoiser {
         hidden.leaky_relu(0.1);
         let tau = self.timestep_out.infer(&hidden);
         let condition_features = Rows::from_tensor(condition.features.clone());
-        let rows: Vec<(Vec<usize>, Vec<f32>)> =
-            h.centers.iter().map(|c| condition.nearest(c)).collect();
+        let rows = condition.nearest_levels(h);
         let modulate = |i: usize, level: usize, x: &mut Rows| {
             let (r, o) = &rows[level];
             self.modulations[i].infer(x, &condition_features, r, o, &tau);

@@ -257,3 +257,40 @@ fn inference_path_equals_burn_path_on_lite_and_lidiff_presets() {
         }
     }
 }
+
+#[test]
+fn level_lookup_that_reuses_single_children_equals_a_search_of_every_level() {
+    use crate::model::preprocess::{crop_scan, farthest_point_sample, resample_to_count};
+    use crate::model::synthetic::synthetic_pair;
+    let device = Device::flex();
+    let config = ModelConfig::preset(Preset::Lite);
+    let pair = synthetic_pair(3, 25.0, 0.1, 24);
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let network = DiffusionNetwork::new(&config, 4, &device).unwrap();
+    let scan = farthest_point_sample(&crop_scan(&pair.scan, &config), 1500, &mut rng);
+    let condition = network
+        .condition_encoder
+        .encode(&scan, &config, &device)
+        .unwrap();
+    for sigma in [1.0f32, 0.05] {
+        let x_t: Vec<Point> = resample_to_count(&pair.ground_truth, 8000, &mut rng)
+            .into_iter()
+            .map(|p| p.map(|v| v + sigma * rng.random_range(-1.0..1.0f32)))
+            .collect();
+        let h = SparseHierarchy::new(&x_t, &config, &device).unwrap();
+        // The fixture must hold both kinds of coarse voxel for the reuse to be tested.
+        let single: usize = h
+            .down
+            .iter()
+            .map(|d| d.only_children().iter().flatten().count())
+            .sum();
+        let coarse: usize = h.voxels[1..].iter().sum();
+        assert!(single > 0 && single < coarse, "{single} of {coarse}");
+        let searched: Vec<_> = h.centers.iter().map(|c| condition.nearest(c)).collect();
+        assert!(condition.nearest_levels(&h) == searched, "sigma {sigma}");
+    }
+    let dropped = Condition::unconditional(&config, &device);
+    let h = random_hierarchy(500, &config, &device, 1);
+    let zeros: Vec<_> = h.centers.iter().map(|c| dropped.nearest(c)).collect();
+    assert!(dropped.nearest_levels(&h) == zeros);
+}

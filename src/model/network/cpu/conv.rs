@@ -125,21 +125,16 @@ pub fn gathered_conv(
     let (taps, outputs) = (pairs.taps, pairs.outputs);
     assert_eq!(weight.len(), taps * cin * cout);
     assert_eq!(x.len(), pairs.inputs * cin, "input rows of another map");
-    let mut out = vec![0.0f32; outputs * cout];
-    if outputs == 0 || cout == 0 || cin == 0 {
-        return out;
-    }
     let conv = Conv {
         x,
         cin,
         weight,
         cout,
     };
-    let kernel = select_kernel();
-    out.par_chunks_mut(CONV_TILE * cout)
-        .zip(pairs.starts.par_chunks(taps + 1))
-        .for_each(|(out_tile, starts)| kernel(&conv, starts, &pairs.pairs, out_tile));
-    out
+    by_tiles(&conv, outputs, |kernel, tile, out_tile| {
+        let starts = &pairs.starts[tile * (taps + 1)..(tile + 1) * (taps + 1)];
+        kernel(&conv, starts, &pairs.pairs, out_tile)
+    })
 }
 
 /// `x · weight` for `x` `[rows, cin]` and `weight` `[cin, cout]`, row-major: a dense layer as
@@ -155,33 +150,43 @@ pub fn dense(x: &[f32], cin: usize, weight: &[f32], cout: usize) -> Vec<f32> {
     assert!(cin > 0 && x.len().is_multiple_of(cin));
     let rows = x.len() / cin;
     assert!(rows < u32::MAX as usize, "{rows} rows");
-    let mut out = vec![0.0f32; rows * cout];
-    if rows == 0 || cout == 0 {
-        return out;
-    }
     let conv = Conv {
         x,
         cin,
         weight,
         cout,
     };
+    by_tiles(&conv, rows, |kernel, tile, out_tile| {
+        let first = tile * CONV_TILE;
+        let pairs: Vec<Pair> = (0..out_tile.len() / cout)
+            .map(|local| Pair {
+                out: local as u32,
+                input: (first + local) as u32,
+            })
+            .collect();
+        kernel(&conv, &[0, pairs.len() as u32], &pairs, out_tile)
+    })
+}
+
+/// The `[outputs, cout]` result of `conv`, tile by tile of [`CONV_TILE`] rows in parallel:
+/// `tile(kernel, t, rows)` fills tile `t`'s rows (zeroed) with this CPU's kernel.
+fn by_tiles(
+    conv: &Conv<'_>,
+    outputs: usize,
+    tile: impl Fn(TileKernel, usize, &mut [f32]) + Sync,
+) -> Vec<f32> {
+    let mut out = vec![0.0f32; outputs * conv.cout];
+    if outputs == 0 || conv.cout == 0 || conv.cin == 0 {
+        return out;
+    }
     let kernel = select_kernel();
-    out.par_chunks_mut(CONV_TILE * cout)
+    out.par_chunks_mut(CONV_TILE * conv.cout)
         .enumerate()
-        .for_each(|(tile, out_tile)| {
-            let first = tile * CONV_TILE;
-            let pairs: Vec<Pair> = (0..out_tile.len() / cout)
-                .map(|local| Pair {
-                    out: local as u32,
-                    input: (first + local) as u32,
-                })
-                .collect();
-            kernel(&conv, &[0, pairs.len() as u32], &pairs, out_tile)
-        });
+        .for_each(|(t, rows)| tile(kernel, t, rows));
     out
 }
 
-/// The operands of one [`gathered_conv`].
+/// The operands of one [`gathered_conv`] or [`dense`].
 struct Conv<'a> {
     x: &'a [f32],
     cin: usize,

@@ -141,9 +141,9 @@ pub fn gathered_conv(
 /// the one-tap convolution whose every output row reads its own input row.
 ///
 /// The same register blocks as [`gathered_conv`] at AVX-512 width, with no packing, in place
-/// of the `gemm` crate's AVX2 kernel: a scene's dense layers (the modulations, projections and
-/// the head, 20 a forward) have 3 to 80 input channels, where packing costs as much as the
-/// product. Each output is the same multiply-adds in the same order as `gemm`'s (input
+/// of the `gemm` crate's AVX2 kernel: a scene's per-voxel dense layers (the modulations,
+/// projections and the head, 20 a forward at the `lite` preset) have 3 to 64 input channels,
+/// where packing costs as much as the product. Each output is the same multiply-adds in the same order as `gemm`'s (input
 /// channels in order from zero), so the values are the same bits.
 pub fn dense(x: &[f32], cin: usize, weight: &[f32], cout: usize) -> Vec<f32> {
     assert_eq!(weight.len(), cin * cout);

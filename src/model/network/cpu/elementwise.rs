@@ -5,43 +5,56 @@
 //!
 //! Why: the crate builds for baseline x86-64, whose vectors hold two f64 or four f32, and
 //! these passes ran at that width. A norm's variance pass alone (each value widened to f64,
-//! its deviation squared and summed) took an eighth of a sampler step's samples, more than
-//! about half as many as the convolutions. Compiled for the widest instruction set they do the
+//! its deviation squared and summed) took an eighth of a sampler step's samples, about
+//! half as many as the convolutions. Compiled for the widest instruction set they do the
 //! same operations on each element in the same order (no fused multiply-adds: Rust does not
 //! contract `a * b + c`), so every output is the same bits as before; only the width of the
 //! loop changes. The bodies are plain loops: a closure is its own function, which would not
 //! inherit the features (see the convolution's note).
 
-/// Defines `pub fn $name(...)` that runs `$body` compiled for the widest instruction set this
-/// CPU has.
+/// Defines `pub fn $name(...)`, which runs `$body` compiled for the widest instruction set this
+/// CPU has, and beside it `mod $name` with each build (`baseline`, and on x86-64 `avx2` and
+/// `avx512`, to be called only where the CPU has them), which the tests compare.
 macro_rules! widest {
     ($(#[$meta:meta])* pub fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+        pub mod $name {
+            #[inline(always)]
+            pub fn baseline($($arg: $ty),*) $body
+            /// # Safety
+            /// Only where the CPU has AVX-512F, AVX2 and FMA.
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f,avx2,fma")]
+            pub fn avx512($($arg: $ty),*) {
+                baseline($($arg),*)
+            }
+            /// # Safety
+            /// Only where the CPU has AVX2 and FMA.
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma")]
+            pub fn avx2($($arg: $ty),*) {
+                baseline($($arg),*)
+            }
+        }
+
         $(#[$meta])*
         pub fn $name($($arg: $ty),*) {
-            #[inline(always)]
-            fn body($($arg: $ty),*) $body
             #[cfg(target_arch = "x86_64")]
             {
-                #[target_feature(enable = "avx512f,avx2,fma")]
-                fn avx512($($arg: $ty),*) {
-                    body($($arg),*)
-                }
-                #[target_feature(enable = "avx2,fma")]
-                fn avx2($($arg: $ty),*) {
-                    body($($arg),*)
-                }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: AVX-512F was detected on this CPU just above.
-                    return unsafe { avx512($($arg),*) };
+                if std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: AVX-512F, AVX2 and FMA were detected on this CPU just above.
+                    return unsafe { $name::avx512($($arg),*) };
                 }
                 if std::arch::is_x86_feature_detected!("avx2")
                     && std::arch::is_x86_feature_detected!("fma")
                 {
                     // SAFETY: AVX2 and FMA were detected on this CPU just above.
-                    return unsafe { avx2($($arg),*) };
+                    return unsafe { $name::avx2($($arg),*) };
                 }
             }
-            body($($arg),*)
+            $name::baseline($($arg),*)
         }
     };
 }
@@ -156,9 +169,16 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
+    /// Uniform values with signed zeros among them (the ReLUs' and the sums' edge cases).
     fn values(n: usize, seed: u64) -> Vec<f32> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        (0..n).map(|_| rng.random_range(-3.0..3.0)).collect()
+        (0..n)
+            .map(|i| match i % 11 {
+                3 => 0.0,
+                7 => -0.0,
+                _ => rng.random_range(-3.0..3.0),
+            })
+            .collect()
     }
 
     /// Each kernel against the scalar loop it replaced, bit for bit, at widths that leave
@@ -255,5 +275,52 @@ mod tests {
 
     fn bits(v: &[f32]) -> Vec<u32> {
         v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    /// The wide builds against the baseline build of the same body, which the host's pick
+    /// above does not show on a CPU with AVX-512 (there the AVX2 build never runs).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn every_build_this_cpu_runs_gives_the_baselines_bits() {
+        let has = |f: &str| match f {
+            "avx2" => is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"),
+            _ => is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx2"),
+        };
+        for c in [3, 16, 29, 48] {
+            let rows = values(41 * c, 200 + c as u64);
+            let other = values(41 * c, 300 + c as u64);
+            let mean: Vec<f64> = values(c, 9).iter().map(|&v| v as f64).collect();
+            let mut base = vec![0.0f64; c];
+            add_squared_deviations::baseline(&rows, &mean, &mut base);
+            let mut shifted = rows.clone();
+            scale_shift::baseline(&mut shifted, &other[..c], &other[c..2 * c], true);
+            let mut summed = rows.clone();
+            add_relu::baseline(&mut summed, &other);
+            let mut leaky = rows.clone();
+            leaky_relu::baseline(&mut leaky, 0.0);
+            for build in ["avx2", "avx512"].into_iter().filter(|b| has(b)) {
+                let (mut acc, mut s, mut a, mut l) =
+                    (vec![0.0f64; c], rows.clone(), rows.clone(), rows.clone());
+                // SAFETY: `has` detected the build's features on this CPU.
+                unsafe {
+                    if build == "avx2" {
+                        add_squared_deviations::avx2(&rows, &mean, &mut acc);
+                        scale_shift::avx2(&mut s, &other[..c], &other[c..2 * c], true);
+                        add_relu::avx2(&mut a, &other);
+                        leaky_relu::avx2(&mut l, 0.0);
+                    } else {
+                        add_squared_deviations::avx512(&rows, &mean, &mut acc);
+                        scale_shift::avx512(&mut s, &other[..c], &other[c..2 * c], true);
+                        add_relu::avx512(&mut a, &other);
+                        leaky_relu::avx512(&mut l, 0.0);
+                    }
+                }
+                let f64_bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(f64_bits(&acc), f64_bits(&base), "{build}, {c} columns");
+                assert_eq!(bits(&s), bits(&shifted), "{build}, {c} columns");
+                assert_eq!(bits(&a), bits(&summed), "{build}, {c} columns");
+                assert_eq!(bits(&l), bits(&leaky), "{build}, {c} columns");
+            }
+        }
     }
 }

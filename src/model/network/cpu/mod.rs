@@ -215,14 +215,30 @@ mod tests {
         // products in the same order; a `gemm` that changed its order would fail here.
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        // lite: the modulations' offset and output layers (3 or 48 inputs, 16 to 48 outputs),
+        // the condition's (48 → 48) and timestep's (one row, 32 → 32 or 48) layers, the
+        // residual projections (16 → 24, 24 → 32, 32 → 48, 64 → 32, 48 → 24, 32 → 16) and the
+        // head (22 → 20 → 3); tiny's widths 8 and 12; lidiff's widest (384 → 256) and its head (102 → 20).
         for (rows, cin, cout) in [
             (25_000, 3, 48),
             (24_000, 48, 32),
+            (25_000, 48, 16),
+            (24_000, 48, 24),
             (2_000, 48, 48),
-            (18_000, 96, 48),
+            (1, 32, 32),
+            (1, 32, 48),
+            (25_000, 16, 24),
+            (24_000, 24, 32),
+            (23_000, 32, 48),
+            (18_000, 64, 32),
+            (23_000, 48, 24),
+            (24_000, 32, 16),
             (25_000, 22, 20),
             (25_000, 20, 3),
-            (1, 32, 32),
+            (2_000, 8, 12),
+            (2_000, 12, 8),
+            (3_000, 384, 256),
+            (3_000, 102, 20),
         ] {
             let x: Vec<f32> = (0..rows * cin)
                 .map(|_| rng.random_range(-2.0..2.0))

@@ -286,8 +286,18 @@ fn level_lookup_that_reuses_single_children_equals_a_search_of_every_level() {
             .sum();
         let coarse: usize = h.voxels[1..].iter().sum();
         assert!(single > 0 && single < coarse, "{single} of {coarse}");
+        // Offsets compared as bits, so that a zero's sign counts.
+        let bits = |levels: Vec<(Vec<usize>, Vec<f32>)>| -> Vec<(Vec<usize>, Vec<u32>)> {
+            levels
+                .into_iter()
+                .map(|(r, o)| (r, o.iter().map(|v| v.to_bits()).collect()))
+                .collect()
+        };
         let searched: Vec<_> = h.centers.iter().map(|c| condition.nearest(c)).collect();
-        assert!(condition.nearest_levels(&h) == searched, "sigma {sigma}");
+        assert!(
+            bits(condition.nearest_levels(&h)) == bits(searched),
+            "sigma {sigma}"
+        );
     }
     let dropped = Condition::unconditional(&config, &device);
     let h = random_hierarchy(500, &config, &device, 1);

@@ -21,6 +21,8 @@
 
 use rayon::prelude::*;
 
+use super::Isa;
+
 /// A kernel map's (output, input) pairs, bucketed by tile of [`CONV_TILE`] output rows and,
 /// within a tile, by tap: what [`gathered_conv`] runs on. Built once per map and shared by every
 /// convolution on its level (a UNet level runs several); bucketing inside each convolution
@@ -206,23 +208,19 @@ type TileKernel = fn(&Conv<'_>, &[u32], &[Pair], &mut [f32]);
 /// two registers are twelve accumulators, which leaves room in either register file for the
 /// weights and the broadcast input.
 fn select_kernel() -> TileKernel {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            return |c, starts, pairs, out| {
-                // SAFETY: AVX-512F was detected on this CPU just above.
-                unsafe { conv_tile_avx512(c, starts, pairs, out) }
-            };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            return |c, starts, pairs, out| {
-                // SAFETY: AVX2 and FMA were detected on this CPU just above.
-                unsafe { conv_tile_avx2(c, starts, pairs, out) }
-            };
-        }
+    match Isa::widest() {
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => |c, starts, pairs, out| {
+            // SAFETY: `Isa::widest` detected AVX-512F, AVX2 and FMA on this CPU.
+            unsafe { conv_tile_avx512(c, starts, pairs, out) }
+        },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => |c, starts, pairs, out| {
+            // SAFETY: `Isa::widest` detected AVX2 and FMA on this CPU.
+            unsafe { conv_tile_avx2(c, starts, pairs, out) }
+        },
+        _ => |c, starts, pairs, out| conv_tile::<16, false>(c, starts, pairs, out),
     }
-    |c, starts, pairs, out| conv_tile::<16, false>(c, starts, pairs, out)
 }
 
 #[cfg(target_arch = "x86_64")]

@@ -38,23 +38,15 @@ macro_rules! widest {
 
         $(#[$meta])*
         pub fn $name($($arg: $ty),*) {
-            #[cfg(target_arch = "x86_64")]
-            {
-                if std::arch::is_x86_feature_detected!("avx512f")
-                    && std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    // SAFETY: AVX-512F, AVX2 and FMA were detected on this CPU just above.
-                    return unsafe { $name::avx512($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    // SAFETY: AVX2 and FMA were detected on this CPU just above.
-                    return unsafe { $name::avx2($($arg),*) };
-                }
+            match $crate::model::network::cpu::Isa::widest() {
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: `Isa::widest` detected AVX-512F, AVX2 and FMA on this CPU.
+                $crate::model::network::cpu::Isa::Avx512 => unsafe { $name::avx512($($arg),*) },
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: `Isa::widest` detected AVX2 and FMA on this CPU.
+                $crate::model::network::cpu::Isa::Avx2 => unsafe { $name::avx2($($arg),*) },
+                _ => $name::baseline($($arg),*),
             }
-            $name::baseline($($arg),*)
         }
     };
 }
@@ -282,9 +274,10 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn every_build_this_cpu_runs_gives_the_baselines_bits() {
+        let widest = super::super::Isa::widest();
         let has = |f: &str| match f {
-            "avx2" => is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"),
-            _ => is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx2"),
+            "avx2" => widest != super::super::Isa::Baseline,
+            _ => widest == super::super::Isa::Avx512,
         };
         for c in [3, 16, 29, 48] {
             let rows = values(41 * c, 200 + c as u64);
@@ -301,7 +294,7 @@ mod tests {
             for build in ["avx2", "avx512"].into_iter().filter(|b| has(b)) {
                 let (mut acc, mut s, mut a, mut l) =
                     (vec![0.0f64; c], rows.clone(), rows.clone(), rows.clone());
-                // SAFETY: `has` detected the build's features on this CPU.
+                // SAFETY: `Isa::widest` detected the build's features on this CPU.
                 unsafe {
                     if build == "avx2" {
                         add_squared_deviations::avx2(&rows, &mean, &mut acc);

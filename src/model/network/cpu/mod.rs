@@ -47,6 +47,37 @@ pub fn keep_freed_memory() {
     }
 }
 
+/// The instruction sets the inference kernels ([`gathered_conv`], [`dense`] and the
+/// [`elementwise`] passes) are compiled for, widest first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Isa {
+    /// AVX-512F with AVX2 and FMA.
+    Avx512,
+    /// AVX2 with FMA.
+    Avx2,
+    /// The target's baseline.
+    Baseline,
+}
+
+impl Isa {
+    /// The widest set this CPU runs: the one check behind every kernel's choice, so that the
+    /// `unsafe` calls of the wide builds rest on one detection.
+    pub fn widest() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::is_x86_feature_detected as has;
+            if has!("avx2") && has!("fma") {
+                return if has!("avx512f") {
+                    Isa::Avx512
+                } else {
+                    Isa::Avx2
+                };
+            }
+        }
+        Isa::Baseline
+    }
+}
+
 /// `[len, cols]` row-major features.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Rows {

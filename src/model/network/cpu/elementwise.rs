@@ -16,28 +16,31 @@
 /// CPU has, and beside it `mod $name` with each build (`baseline`, and on x86-64 `avx2` and
 /// `avx512`, to be called only where the CPU has them), which the tests compare.
 macro_rules! widest {
-    ($(#[$meta:meta])* pub fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+    ($(#[$meta:meta])* pub fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         pub mod $name {
+            #[allow(unused_imports)]
+            use super::*;
+
             #[inline(always)]
-            pub fn baseline($($arg: $ty),*) $body
+            pub fn baseline($($arg: $ty),*) $(-> $ret)? $body
             /// # Safety
             /// Only where the CPU has AVX-512F, AVX2 and FMA.
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx512f,avx2,fma")]
-            pub fn avx512($($arg: $ty),*) {
+            pub fn avx512($($arg: $ty),*) $(-> $ret)? {
                 baseline($($arg),*)
             }
             /// # Safety
             /// Only where the CPU has AVX2 and FMA.
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2,fma")]
-            pub fn avx2($($arg: $ty),*) {
+            pub fn avx2($($arg: $ty),*) $(-> $ret)? {
                 baseline($($arg),*)
             }
         }
 
         $(#[$meta])*
-        pub fn $name($($arg: $ty),*) {
+        pub fn $name($($arg: $ty),*) $(-> $ret)? {
             match $crate::model::network::cpu::Isa::widest() {
                 #[cfg(target_arch = "x86_64")]
                 // SAFETY: `Isa::widest` detected AVX-512F, AVX2 and FMA on this CPU.
@@ -50,6 +53,7 @@ macro_rules! widest {
         }
     };
 }
+pub(crate) use widest;
 
 widest! {
     /// `acc[j] += row[j]` in f64 for every row of `rows` (`acc.len()` columns), row by row.

@@ -246,18 +246,34 @@ impl CompletionModel {
 
     /// Crops, samples and encodes a scan for the diffusion samples drawn from it (the samples
     /// seeded with `seed`). A dense condition is encoded here once, for all of them.
+    ///
+    /// The sample seeded with `seed` starts from a cloud known here, so its first step's
+    /// hierarchy (with the convolutions' tap pairs) is built here too, beside the encoding:
+    /// neither depends on the other, and neither keeps two cores busy alone. A one-step
+    /// completion spends about a third of its time on this work.
     pub fn prepare(&self, scan: &[Point], seed: u64) -> Result<PreparedScan> {
         let (cropped, sampled) = self.crop_and_sample(scan, seed)?;
-        let condition = self.network.condition_encoder.encode(
-            &sampled.condition,
-            self.config(),
-            &self.device,
-        )?;
+        let config = self.config();
+        let start = Start::new(&sampled.anchor, config, seed);
+        let (condition, first) = rayon::join(
+            || {
+                self.network
+                    .condition_encoder
+                    .encode(&sampled.condition, config, &self.device)
+            },
+            || {
+                let hierarchy =
+                    network::SparseHierarchy::new(&start.absolute(&start.y), config, &self.device)?;
+                hierarchy.build_tap_pairs();
+                Ok::<_, Error>(hierarchy)
+            },
+        );
         Ok(PreparedScan {
             cropped,
-            anchor: sampled.anchor,
             seed,
-            condition,
+            condition: condition?,
+            start,
+            first: first?,
         })
     }
 
@@ -282,17 +298,29 @@ impl CompletionModel {
         unconditional: &Condition,
         cfg_weight: f32,
     ) -> Result<Vec<f32>> {
+        let hierarchy = network::SparseHierarchy::new(x_t, self.config(), &self.device)?;
+        self.guided_epsilon_on(&hierarchy, timestep, condition, unconditional, cfg_weight)
+    }
+
+    /// [`guided_epsilon`](Self::guided_epsilon) on the hierarchy of `x_t`, built already.
+    fn guided_epsilon_on(
+        &self,
+        hierarchy: &network::SparseHierarchy,
+        timestep: usize,
+        condition: &Condition,
+        unconditional: &Condition,
+        cfg_weight: f32,
+    ) -> Result<Vec<f32>> {
         let config = self.config();
-        let hierarchy = network::SparseHierarchy::new(x_t, config, &self.device)?;
         let denoiser = &self.network.denoiser;
         let eps = if cfg_weight == 1.0 {
-            denoiser.forward_hierarchy(&hierarchy, timestep, condition, config)
+            denoiser.forward_hierarchy(hierarchy, timestep, condition, config)
         } else {
-            let unguided = denoiser.forward_hierarchy(&hierarchy, timestep, unconditional, config);
+            let unguided = denoiser.forward_hierarchy(hierarchy, timestep, unconditional, config);
             if cfg_weight == 0.0 {
                 unguided
             } else {
-                let guided = denoiser.forward_hierarchy(&hierarchy, timestep, condition, config);
+                let guided = denoiser.forward_hierarchy(hierarchy, timestep, condition, config);
                 unguided.clone() + (guided - unguided) * cfg_weight
             }
         };
@@ -315,65 +343,92 @@ impl CompletionModel {
     pub fn sample(&self, prepared: &PreparedScan, opts: &SampleOptions) -> Result<Vec<Point>> {
         let config = self.config();
         self.check_options(opts)?;
-        let own;
-        let (anchor, condition) = if opts.seed == prepared.seed {
-            (prepared.anchor.clone(), &prepared.condition)
+        let (own_start, own_condition);
+        // The prepared sample's first step runs on the hierarchy `prepare` built (the solver
+        // evaluates its first step at the start it is given); another seed's sample starts
+        // from its own farthest-point sample of the crop.
+        let (start, condition, mut first) = if opts.seed == prepared.seed {
+            (&prepared.start, &prepared.condition, Some(&prepared.first))
         } else {
             let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
             let anchor =
                 preprocess::farthest_point_sample(&prepared.cropped, config.scan_points, &mut rng);
-            if config.condition_points.is_some() {
-                (anchor, &prepared.condition)
+            let condition = if config.condition_points.is_some() {
+                &prepared.condition
             } else {
                 // Without a dense condition the condition is the anchor: each sample sees the
                 // scan through its own sample of it, as before dense conditions existed.
-                own = self
-                    .network
-                    .condition_encoder
-                    .encode(&anchor, config, &self.device)?;
-                (anchor, &own)
-            }
+                own_condition =
+                    self.network
+                        .condition_encoder
+                        .encode(&anchor, config, &self.device)?;
+                &own_condition
+            };
+            own_start = Start::new(&anchor, config, opts.seed);
+            (&own_start, condition, None)
         };
-        let x_init = preprocess::repeat_to_count(&anchor, config.scene_points);
         let unconditional = Condition::unconditional(config, &self.device);
-        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed.wrapping_add(1));
-        let y_start: Vec<f32> = (0..x_init.len() * 3)
-            .map(|_| StandardNormal.sample(&mut rng))
-            .collect();
-        let absolute = |y: &[f32]| -> Vec<Point> {
-            x_init
-                .iter()
-                .zip(y.chunks_exact(3))
-                .map(|(p, d)| [p[0] + d[0], p[1] + d[1], p[2] + d[2]])
-                .collect()
-        };
         let y = sampler::dpm_solver_pp(
             &self.schedule,
             &opts.timesteps,
             opts.solver,
-            y_start,
+            start.y.clone(),
             opts.seed.wrapping_add(2),
             |y, timestep| {
-                self.guided_epsilon(
-                    &absolute(y),
-                    timestep,
-                    condition,
-                    &unconditional,
-                    opts.weight_at(timestep),
-                )
+                let weight = opts.weight_at(timestep);
+                match first.take() {
+                    Some(h) => {
+                        self.guided_epsilon_on(h, timestep, condition, &unconditional, weight)
+                    }
+                    None => self.guided_epsilon(
+                        &start.absolute(y),
+                        timestep,
+                        condition,
+                        &unconditional,
+                        weight,
+                    ),
+                }
             },
         )?;
-        Ok(absolute(&y))
+        Ok(start.absolute(&y))
     }
 }
 
-/// A scan prepared for sampling ([`CompletionModel::prepare`]): its crop, the anchor of the
-/// samples seeded with `seed`, and the condition encoded.
+/// Where a diffusion sample starts: the anchor repeated to `scene_points` (`x_init`) and the
+/// N(0, I) offsets `y` from it, drawn from the sample's seed + 1.
+struct Start {
+    x_init: Vec<Point>,
+    y: Vec<f32>,
+}
+
+impl Start {
+    fn new(anchor: &[Point], config: &ModelConfig, seed: u64) -> Self {
+        let x_init = preprocess::repeat_to_count(anchor, config.scene_points);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(1));
+        let y = (0..x_init.len() * 3)
+            .map(|_| StandardNormal.sample(&mut rng))
+            .collect();
+        Self { x_init, y }
+    }
+
+    /// The absolute points `x_init + y`.
+    fn absolute(&self, y: &[f32]) -> Vec<Point> {
+        self.x_init
+            .iter()
+            .zip(y.chunks_exact(3))
+            .map(|(p, d)| [p[0] + d[0], p[1] + d[1], p[2] + d[2]])
+            .collect()
+    }
+}
+
+/// A scan prepared for sampling ([`CompletionModel::prepare`]): its crop, the condition
+/// encoded, and the start of the sample seeded with `seed` with its first step's hierarchy.
 pub struct PreparedScan {
     cropped: Vec<Point>,
-    anchor: Vec<Point>,
     seed: u64,
     condition: Condition,
+    start: Start,
+    first: network::SparseHierarchy,
 }
 
 /// The values of a tensor, row-major.

@@ -39,6 +39,18 @@ pub struct SparseHierarchy {
 }
 
 impl SparseHierarchy {
+    /// Builds the inference pairs of every kernel map now, which each map otherwise builds on
+    /// its first use in a forward (the denoiser reads them all).
+    pub fn build_tap_pairs(&self) {
+        for map in &self.submanifold {
+            map.tap_pairs();
+        }
+        for map in &self.down {
+            map.tap_pairs();
+            map.transposed_tap_pairs();
+        }
+    }
+
     pub fn new(points: &[Point], config: &ModelConfig, device: &Device) -> Result<Self> {
         Self::build(
             points,

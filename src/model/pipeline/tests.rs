@@ -203,3 +203,54 @@ fn the_occupancy_stage_never_runs_on_the_refiner_alone() {
     assert!(added > 0, "the stage would have filled these points");
     assert!(!OccupancyStage::runs_with(false, true) && !OccupancyStage::runs_with(true, false));
 }
+
+#[test]
+fn the_prepared_first_step_equals_a_step_that_builds_its_own_hierarchy() {
+    use crate::model::{Condition, Start, sampler};
+    let scan = synthetic_pair(0, 10.0, 0.25, 16).scan;
+    let model = tiny_model(None);
+    let mut options = SampleOptions::new(3);
+    options.seed = 7;
+    assert!(
+        options.weight_at(options.timesteps[0]) != 1.0,
+        "a guided first step"
+    );
+    let prepared = model.prepare(&scan, 7).unwrap();
+    let sampled = model.sample(&prepared, &options).unwrap();
+    // Every step, the first included, on a hierarchy of its own points.
+    let start = Start::new(
+        &model.prepare_scan(&scan, 7).unwrap().anchor,
+        model.config(),
+        7,
+    );
+    let unconditional = Condition::unconditional(model.config(), &Device::flex());
+    let y = sampler::dpm_solver_pp(
+        &model.schedule,
+        &options.timesteps,
+        options.solver,
+        start.y.clone(),
+        9,
+        |y, t| {
+            let w = options.weight_at(t);
+            model.guided_epsilon(
+                &start.absolute(y),
+                t,
+                &prepared.condition,
+                &unconditional,
+                w,
+            )
+        },
+    )
+    .unwrap();
+    assert_eq!(sampled, start.absolute(&y));
+    // Another seed's sample starts from its own sample of the crop, as a fresh preparation.
+    let other = SampleOptions {
+        seed: 8,
+        ..options.clone()
+    };
+    let fresh = model.prepare(&scan, 8).unwrap();
+    assert_eq!(
+        model.sample(&prepared, &other).unwrap(),
+        model.sample(&fresh, &other).unwrap()
+    );
+}

@@ -8,6 +8,7 @@ use crate::bench::{BenchRow, time_runs};
 use crate::error::Result;
 use crate::model::network::{Condition, SparseHierarchy};
 use crate::model::preprocess::resample_to_count;
+use crate::model::{CompletionModel, Sidecar, Start};
 
 /// One sampler step at the scene size, in the parts that recur at different rates: the noisy
 /// cloud's hierarchy and its tap pairs once per step, the condition lookup once per
@@ -42,13 +43,7 @@ pub(super) fn step_parts(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow
     let mut fresh = vec![h.clone(); runs].into_iter();
     let (taps, _) = time_runs(runs, || {
         let h = fresh.next().expect("one hierarchy per run");
-        for map in h.submanifold.iter() {
-            map.tap_pairs();
-        }
-        for map in h.down.iter() {
-            map.tap_pairs();
-            map.transposed_tap_pairs();
-        }
+        h.build_tap_pairs();
         h
     });
     // The hierarchy's own tap pairs, built by an untimed forward.
@@ -77,6 +72,7 @@ pub(super) fn step_parts(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow
                 .forward_hierarchy(&h, 500, &unconditional, config),
         )
     })?;
+    let (prepare, one_after_another) = preparation(b, rng)?;
     Ok(vec![
         BenchRow::new(
             format!("denoiser step: hierarchy of {n} noisy points (lite)"),
@@ -114,7 +110,41 @@ pub(super) fn step_parts(b: &Bench, rng: &mut ChaCha8Rng) -> Result<Vec<BenchRow
             layers,
             "the layers alone: what guidance adds to a step",
         ),
+        BenchRow::new(
+            "scan preparation, 120,000 points: crop, sampling, the encoder beside the first step's hierarchy and tap pairs (lite)",
+            "s",
+            prepare,
+            "CompletionModel::prepare: once per scan",
+        ),
+        BenchRow::new(
+            "scan preparation, 120,000 points, the same work one after the other (lite)",
+            "s",
+            one_after_another,
+            "the same-run baseline of the row above",
+        ),
     ])
+}
+
+/// A scan's preparation as `complete` runs it (the encoder and the first step's hierarchy side
+/// by side), and the same work in sequence.
+fn preparation(b: &Bench, rng: &mut ChaCha8Rng) -> Result<(Vec<f64>, Vec<f64>)> {
+    let (runs, config, device) = (b.runs, &b.config, &b.device);
+    let sweep = resample_to_count(&b.pair.ground_truth, 120_000, rng);
+    let sidecar = Sidecar::teacher(config.clone(), None);
+    let model = CompletionModel::from_parts(b.network.clone(), sidecar, device.clone());
+    let together = time_fallible(runs, || model.prepare(&sweep, 3))?;
+    let apart = time_fallible(runs, || {
+        let (_, sampled) = model.crop_and_sample(&sweep, 3)?;
+        let condition = b
+            .network
+            .condition_encoder
+            .encode(&sampled.condition, config, device)?;
+        let start = Start::new(&sampled.anchor, config, 3);
+        let h = SparseHierarchy::new(&start.absolute(&start.y), config, device)?;
+        h.build_tap_pairs();
+        Ok::<_, crate::error::Error>((condition, h))
+    })?;
+    Ok((together, apart))
 }
 
 #[cfg(test)]
@@ -133,7 +163,13 @@ mod tests {
             "conditioned forward on a ready hierarchy",
             "unconditioned forward on a ready hierarchy",
         ];
-        assert_eq!(names.len(), parts.len() + 1, "{names:?}");
+        let preparation = &names[parts.len()..parts.len() + 2];
+        assert!(
+            preparation
+                .iter()
+                .all(|n| n.starts_with("scan preparation, 120,000 points"))
+        );
+        assert_eq!(names.len(), parts.len() + 3, "{names:?}");
         for (name, part) in names.iter().zip(parts) {
             assert!(
                 name.starts_with(&format!("denoiser step: {part}")),

@@ -63,8 +63,8 @@ pub enum BenchCommand {
         teacher: PathBuf,
         /// Only these groups of rows, comma-separated (default all): outside (FPS, condition
         /// encoder), forward (lite 25k/100k), step (one sampler step's hierarchy, condition
-        /// lookup and forwards), lidiff (minutes), refiner, training, conv, per-scan. E.g.
-        /// `--only conv,forward`.
+        /// lookup and forwards, and a scan's preparation), lidiff (minutes), refiner, training,
+        /// conv, per-scan. E.g. `--only conv,forward`.
         #[arg(long, value_delimiter = ',', value_parser = lidar_mcap::model::benchmark::Section::parse)]
         only: Vec<lidar_mcap::model::benchmark::Section>,
     },

@@ -78,7 +78,8 @@ pub enum Section {
     Outside,
     /// Lite denoiser forwards at 25,000 and 100,000 points, beside burn's path.
     Forward,
-    /// One sampler step's parts: hierarchy, condition lookup, first and second forward.
+    /// One sampler step's parts (hierarchy, condition lookup, first and second forward) and a
+    /// scan's preparation.
     Step,
     /// Lidiff denoiser forwards at 25,000 and 180,000 points.
     Lidiff,

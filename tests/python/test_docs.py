@@ -141,6 +141,8 @@ SKIP = {
         BENCH + " (needs the previous binary built beside this one, and the held-out drive)",
     "docs/step-time.md: O=../previous/target/release/lidar-mcap   # the binary before the nineteenth round's change":
         BENCH + " (needs the previous binary and the 306886d one built beside this one, and the held-out drive)",
+    "docs/step-time.md: O=../previous/target/release/lidar-mcap   # the binary before the twentieth round's change":
+        BENCH + " (needs the previous binary built beside this one)",
     "docs/ros2.md: .venv/bin/python tests/python/ros2_fixture.py bag        # → bag/bag.mcap":
         "tests/python/test_ros2.py runs this pipeline on the same fixture and checks its numbers",
 }

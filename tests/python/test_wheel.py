@@ -1,7 +1,7 @@
 """The wheel (scripts/build-wheel.sh): `pip install` of it into a fresh venv, with no lidar-mcap
 on PATH, gives a `lidar-mcap` command that is the cargo-built binary itself, so it behaves like
 it: the same bytes written, the same stdout, stderr and exit codes (a bad flag, a closed pipe,
-Ctrl-C), and the hostile-input table of tests/hostile.rs passes against it. `import lidar_mcap`
+Ctrl-C), and the hostile-input table of tests/hostile/ passes against it. `import lidar_mcap`
 works in that venv too."""
 import os
 import shutil
@@ -116,7 +116,7 @@ def test_import_lidar_mcap_from_the_wheel(wheel_venv):
 
 @pytest.mark.skipif(shutil.which("cargo") is None, reason="cargo is not installed")
 def test_the_hostile_input_table_passes_against_the_installed_command(installed):
-    """tests/hostile.rs (malformed inputs, odd targets, closed pipes, full disks, killed stages)
+    """tests/hostile/ (malformed inputs, odd targets, closed pipes, full disks, killed stages)
     with LIDAR_MCAP_BIN naming the installed command; about 30 s once cargo test has built it."""
     env = dict(os.environ, LIDAR_MCAP_BIN=str(installed))
     res = subprocess.run(["cargo", "test", "--release", "--test", "tests", "hostile::"],

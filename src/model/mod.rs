@@ -376,11 +376,12 @@ impl CompletionModel {
             opts.seed.wrapping_add(2),
             |y, timestep| {
                 let weight = opts.weight_at(timestep);
+                // The prepared hierarchy is the start's: used only while `y` is the start.
                 match first.take() {
-                    Some(h) => {
+                    Some(h) if y == start.y.as_slice() => {
                         self.guided_epsilon_on(h, timestep, condition, &unconditional, weight)
                     }
-                    None => self.guided_epsilon(
+                    _ => self.guided_epsilon(
                         &start.absolute(y),
                         timestep,
                         condition,

@@ -154,6 +154,11 @@ mod tests {
     #[test]
     fn step_rows_split_one_step_and_name_the_hierarchy_they_timed() {
         let rows = benchmark(1, &PerScanModels::default(), &[Section::Step]).unwrap();
+        // The peak RSS row comes last where the platform reports it.
+        let rows: Vec<_> = rows
+            .into_iter()
+            .filter(|r| r.name != "model benchmark peak RSS")
+            .collect();
         let names: Vec<_> = rows.iter().map(|r| r.name.as_str()).collect();
         let parts = [
             "hierarchy",
@@ -169,7 +174,7 @@ mod tests {
                 .iter()
                 .all(|n| n.starts_with("scan preparation, 120,000 points"))
         );
-        assert_eq!(names.len(), parts.len() + 3, "{names:?}");
+        assert_eq!(names.len(), parts.len() + 2, "{names:?}");
         for (name, part) in names.iter().zip(parts) {
             assert!(
                 name.starts_with(&format!("denoiser step: {part}")),

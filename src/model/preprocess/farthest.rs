@@ -356,7 +356,7 @@ mod tests {
     #[test]
     fn farthest_point_sampling_of_a_ringed_scan_matches_the_point_by_point_algorithm() {
         // Rings of a spinning sensor at centimetre-quantised coordinates (exact ties), more
-        // points than the parallel threshold, a short last block, and ground far below.
+        // points than the parallel threshold, and a short last block.
         let mut rng = ChaCha8Rng::seed_from_u64(6);
         let points: Vec<Point> = (0..40_001)
             .map(|i| {
@@ -444,6 +444,25 @@ mod tests {
         assert_eq!(&more[..25], &fast[..]);
     }
 
+    #[test]
+    fn ties_go_to_the_lowest_index_when_it_is_last_in_morton_order() {
+        // An integer lattice (many points at the largest distance) over three blocks, indexed
+        // in reverse Morton order: the lowest index among the tied points lies in a later
+        // block than the others.
+        let lattice: Vec<Point> = (0..1500)
+            .map(|i| [(i % 15) as f32, ((i / 15) % 10) as f32, (i / 150) as f32])
+            .collect();
+        let order = morton_order(&lattice);
+        let points: Vec<Point> = order.iter().rev().map(|&i| lattice[i as usize]).collect();
+        let reversed = morton_order(&points);
+        assert_eq!(reversed, (0..1500).rev().collect::<Vec<u32>>());
+        for seed in [11, 12] {
+            let start = ChaCha8Rng::seed_from_u64(seed).random_range(0..points.len());
+            let fast = farthest_point_sample(&points, 30, &mut ChaCha8Rng::seed_from_u64(seed));
+            assert_eq!(fast, brute_force_fps(&points, 30, start), "seed {seed}");
+        }
+    }
+
     /// Each wide build of the sampler's loops against the baseline build, on blocks with the
     /// sample inside, beside and far from their boxes, and distances with ties.
     #[cfg(target_arch = "x86_64")]
@@ -473,8 +492,10 @@ mod tests {
         let max = [&hi[0][..], &hi[1][..], &hi[2][..]];
         let far: Vec<u32> = column(93, 0.0, 30.0).iter().map(|v| v.to_bits()).collect();
         let order: Vec<u32> = (0..777).rev().collect();
+        // Distances so far, some below the new sample's (kept) and some above (lowered).
+        let before: Vec<u32> = column(777, 0.0, 60.0).iter().map(|v| v.to_bits()).collect();
         for c in [[0.0, 0.0, 0.0], [2.25, -3.5, 0.5], [40.0, 40.0, 9.0]] {
-            let mut near_base = vec![f32::INFINITY.to_bits(); 777];
+            let mut near_base = before.clone();
             let base_far = update::baseline(&mut near_base, &x, &y, &z, c);
             let mut marks_base = vec![0u8; 93];
             let base_marked = mark_blocks::baseline(min, max, &far, c, &mut marks_base);
@@ -484,7 +505,7 @@ mod tests {
                 if widest == Isa::Baseline || (build == Isa::Avx512 && widest != Isa::Avx512) {
                     continue;
                 }
-                let (mut near, mut marks) = (vec![f32::INFINITY.to_bits(); 777], vec![0u8; 93]);
+                let (mut near, mut marks) = (before.clone(), vec![0u8; 93]);
                 // SAFETY: `Isa::widest` detected the build's features on this CPU.
                 let (f, m, l, g) = unsafe {
                     if build == Isa::Avx2 {

@@ -488,24 +488,20 @@ impl Crafted {
     pub(super) fn o(&self, name: &str) -> String {
         s(&self.out.join(name)).to_string()
     }
+}
 
-    pub(super) fn sk(&self, root: &Path) -> String {
-        s(root).to_string()
-    }
-
-    /// `ingest semantickitti ROOT --sequence 00 -o TARGET`.
-    pub(super) fn ingest(&self, root: &Path, target: &str) -> Vec<String> {
-        [
-            "ingest",
-            "semantickitti",
-            &self.sk(root),
-            "--sequence",
-            "00",
-            "-o",
-            target,
-        ]
-        .iter()
-        .map(|a| a.to_string())
-        .collect()
-    }
+/// `ingest semantickitti ROOT --sequence 00 -o TARGET`.
+pub(super) fn ingest(root: &Path, target: &str) -> Vec<String> {
+    [
+        "ingest",
+        "semantickitti",
+        s(root),
+        "--sequence",
+        "00",
+        "-o",
+        target,
+    ]
+    .iter()
+    .map(|a| a.to_string())
+    .collect()
 }

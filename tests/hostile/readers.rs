@@ -1,7 +1,7 @@
 //! Hostile cases of the commands that read datasets and MCAP files: `ingest`, `info` and
 //! `info --check`, `map`, and ROS 2 logs.
 
-use super::craft::Crafted;
+use super::craft::{Crafted, ingest};
 use super::{Case, case};
 use crate::util::{fixtures, s};
 
@@ -11,55 +11,55 @@ pub(super) fn cases(f: &Crafted) -> Vec<Case> {
         // ingest
         case(
             "ingest: .bin size not a multiple of 16",
-            f.ingest(&f.odd, &f.o_),
+            ingest(&f.odd, &f.o_),
             1,
             &["000000.bin", "not a multiple of 16"],
         ),
         case(
             "ingest: 2 GiB .bin refused by its size",
-            f.ingest(&f.huge, &f.o_),
+            ingest(&f.huge, &f.o_),
             1,
             &["000000.bin", "more than any scan"],
         ),
         case(
             "ingest: .bin is a link to /dev/zero",
-            f.ingest(&f.zero, &f.o_),
+            ingest(&f.zero, &f.o_),
             1,
             &["000000.bin", "character device"],
         ),
         case(
             "ingest: coordinate 1e30",
-            f.ingest(&f.far, &f.o_),
+            ingest(&f.far, &f.o_),
             1,
             &["000000.bin", "point 0", "beyond"],
         ),
         case(
             "ingest: NaN coordinate",
-            f.ingest(&f.nan, &f.o_),
+            ingest(&f.nan, &f.o_),
             1,
             &["000000.bin", "non-finite"],
         ),
         case(
             "ingest: garbage in poses.txt",
-            f.ingest(&f.poses, &f.o_),
+            ingest(&f.poses, &f.o_),
             1,
             &["poses.txt:1", "12 numbers"],
         ),
         case(
             "ingest: calib.txt without Tr",
-            f.ingest(&f.calib, &f.o_),
+            ingest(&f.calib, &f.o_),
             1,
             &["calib.txt", "Tr"],
         ),
         case(
             "ingest: SemanticKITTI times go backwards",
-            f.ingest(&f.back, &f.o_),
+            ingest(&f.back, &f.o_),
             1,
             &["times.txt", "backwards"],
         ),
         case(
             "ingest: two SemanticKITTI scans with the same time",
-            f.ingest(&f.same, &f.o_),
+            ingest(&f.same, &f.o_),
             1,
             &["times.txt:3", "the same time as the scan before"],
         ),
@@ -68,7 +68,7 @@ pub(super) fn cases(f: &Crafted) -> Vec<Case> {
             a![
                 "ingest",
                 "kitti360",
-                f.sk(&f.k360_back),
+                s(&f.k360_back),
                 "--sequence",
                 "0000",
                 "-o",
@@ -79,20 +79,20 @@ pub(super) fn cases(f: &Crafted) -> Vec<Case> {
         ),
         case(
             "ingest: output is the dataset's poses.txt",
-            f.ingest(&f.own_poses, s(&f.own_poses_file)),
+            ingest(&f.own_poses, s(&f.own_poses_file)),
             1,
             &["poses.txt", "is the input"],
         ),
         case(
             "ingest: output is /dev/null",
-            f.ingest(&fixtures().join("semantickitti-sim"), "/dev/null"),
+            ingest(&fixtures().join("semantickitti-sim"), "/dev/null"),
             1,
             &["/dev/null", "not a regular file"],
         ),
         case(
             "ingest: --frames past the last scan",
             {
-                let mut v = f.ingest(&fixtures().join("semantickitti-sim"), &f.o_);
+                let mut v = ingest(&fixtures().join("semantickitti-sim"), &f.o_);
                 v.extend(["--frames".to_string(), "2..9".to_string()]);
                 v
             },
@@ -102,7 +102,7 @@ pub(super) fn cases(f: &Crafted) -> Vec<Case> {
         case(
             "ingest: a scan missing inside the --frames range",
             {
-                let mut v = f.ingest(&f.gap, &f.o_);
+                let mut v = ingest(&f.gap, &f.o_);
                 v.extend(["--frames".to_string(), "0..3".to_string()]);
                 v
             },
@@ -128,7 +128,7 @@ pub(super) fn cases(f: &Crafted) -> Vec<Case> {
         case(
             "ingest: a label file that is a directory, with --allow-missing-labels",
             {
-                let mut v = f.ingest(&f.label_dir, &f.o_);
+                let mut v = ingest(&f.label_dir, &f.o_);
                 v.push("--allow-missing-labels".to_string());
                 v
             },
@@ -138,7 +138,7 @@ pub(super) fn cases(f: &Crafted) -> Vec<Case> {
         case(
             "ingest: --epoch-nanos so late that the times overflow",
             {
-                let mut v = f.ingest(&fixtures().join("semantickitti-sim"), &f.o_);
+                let mut v = ingest(&fixtures().join("semantickitti-sim"), &f.o_);
                 v.extend(["--epoch-nanos".to_string(), u64::MAX.to_string()]);
                 v
             },
